@@ -1,0 +1,423 @@
+//! The control laws: pure functions of the area's own seven measured states and the
+//! controller's own memory. Never another area's state, never the disturbance inputs.
+
+use nalgebra::{DMatrix, SVector};
+use plant_node::model::{signed_power, state_index, AreaModel, AreaState, STATE_DIM};
+use serde::{Deserialize, Serialize};
+
+use crate::design::{design_surface, DesignError, SurfaceDesign};
+
+/// Which law runs in an area.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerKind {
+    Gitsmc,
+    Pi,
+    /// No secondary command: primary response and the area's own dE loop only.
+    None,
+}
+
+impl ControllerKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            ControllerKind::Gitsmc => "gitsmc",
+            ControllerKind::Pi => "pi",
+            ControllerKind::None => "none",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "gitsmc" => Some(ControllerKind::Gitsmc),
+            "pi" => Some(ControllerKind::Pi),
+            "none" => Some(ControllerKind::None),
+            _ => None,
+        }
+    }
+}
+
+/// How the GITSMC surface row vartheta is chosen.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SurfaceChoice {
+    /// LQ-optimal sliding surface of the local model (Utkin and Young 1978); the default.
+    Designed,
+    /// The paper's Appendix B row `[0 0 0 0 1/(K_g/T_g) 0 0]`: shown to fail on purpose.
+    PaperLiteral,
+    /// A user-given row (normalised so that vartheta B = 1).
+    Explicit,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GitsmcConfig {
+    pub surface: SurfaceChoice,
+    /// Used when `surface = "explicit"`.
+    pub surface_row: Option<[f64; STATE_DIM]>,
+    pub design: SurfaceDesign,
+    /// Weight of the integral of x in the surface (1/s).
+    pub lambda1: f64,
+    /// Weight of the integral of sig(x)^alpha in the surface.
+    pub lambda2: f64,
+    /// Exponent of the signed power, 1 < alpha < 2 as in the paper.
+    pub alpha: f64,
+    /// Proportional reaching gain (1/s).
+    pub eta1: f64,
+    /// Switching reaching gain (pu/s of Theta).
+    pub eta2: f64,
+    /// Boundary-layer width phi of Theta/|Theta| (0 = the discontinuous sign, as printed).
+    pub boundary_layer: f64,
+}
+
+impl Default for GitsmcConfig {
+    fn default() -> Self {
+        GitsmcConfig {
+            surface: SurfaceChoice::Designed,
+            surface_row: None,
+            design: SurfaceDesign::default(),
+            lambda1: 24.0,
+            lambda2: 24.0,
+            alpha: 1.7,
+            eta1: 10.0,
+            eta2: 0.01,
+            boundary_layer: 0.005,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PiConfig {
+    /// Proportional gain on ACE (pu/pu).
+    pub kp: f64,
+    /// Integral gain on ACE (1/s).
+    pub ki: f64,
+}
+
+impl Default for PiConfig {
+    /// The paper-style PI, fixed before GITSMC was tuned (docs/paper-fidelity.md gives the source).
+    fn default() -> Self {
+        PiConfig { kp: 0.1, ki: 0.05 }
+    }
+}
+
+/// Everything a controller node needs besides its area's nominal model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerConfig {
+    pub kind: ControllerKind,
+    pub gitsmc: GitsmcConfig,
+    pub pi: PiConfig,
+    /// Sampled operation (AGC cycle, s): the law runs every `sample_period_s` and holds its
+    /// output in between. None = every control period.
+    pub sample_period_s: Option<f64>,
+    /// Optional controller-side output limit |mu| <= limit (PI integrates conditionally).
+    pub command_limit_pu: Option<f64>,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        ControllerConfig {
+            kind: ControllerKind::Gitsmc,
+            gitsmc: GitsmcConfig::default(),
+            pi: PiConfig::default(),
+            sample_period_s: None,
+            command_limit_pu: None,
+        }
+    }
+}
+
+/// A discrete linear description `xi(k+1) = A xi + B x`, `mu = C xi + D x` of a law, for the
+/// closed-loop spectrum.
+#[derive(Debug, Clone)]
+pub struct LinearLaw {
+    pub a: DMatrix<f64>,
+    pub b: DMatrix<f64>,
+    pub c: DMatrix<f64>,
+    pub d: DMatrix<f64>,
+}
+
+/// What every law offers its runtime.
+pub trait ControlLaw: Send {
+    /// The command for this control period's measurement; advances the law's memory by one period.
+    fn command(&mut self, measurement: &AreaState) -> f64;
+    /// A scalar diagnostic (the sliding variable for GITSMC, the ACE integral for PI).
+    fn diagnostic(&self) -> f64 {
+        0.0
+    }
+    /// The linearisation around the origin, where the law has one.
+    fn linearization(&self) -> Option<LinearLaw> {
+        None
+    }
+}
+
+/// Builds the law of `config` for an area with nominal model `nominal`, run every `control_period_s`.
+pub fn build_law(
+    config: &ControllerConfig,
+    nominal: &AreaModel,
+    control_period_s: f64,
+) -> Result<Box<dyn ControlLaw>, DesignError> {
+    let period = match config.sample_period_s {
+        Some(p) => p,
+        None => control_period_s,
+    };
+    let inner: Box<dyn ControlLaw> = match config.kind {
+        ControllerKind::Gitsmc => Box::new(Gitsmc::new(&config.gitsmc, nominal, period)?),
+        ControllerKind::Pi => Box::new(Pi::new(
+            &config.pi,
+            nominal.bias_beta_pu,
+            period,
+            config.command_limit_pu,
+        )),
+        ControllerKind::None => Box::new(NoControl),
+    };
+    let limited: Box<dyn ControlLaw> = match (config.kind, config.command_limit_pu) {
+        (ControllerKind::Gitsmc, Some(limit)) => Box::new(Limited { inner, limit }),
+        _ => inner,
+    };
+    Ok(match config.sample_period_s {
+        Some(p) => {
+            let every = (p / control_period_s).round().max(1.0) as u64;
+            Box::new(SampleAndHold {
+                inner: limited,
+                every,
+                count: 0,
+                held: 0.0,
+            })
+        }
+        None => limited,
+    })
+}
+
+/// `mu = 0`.
+pub struct NoControl;
+
+impl ControlLaw for NoControl {
+    fn command(&mut self, _: &AreaState) -> f64 {
+        0.0
+    }
+    fn linearization(&self) -> Option<LinearLaw> {
+        Some(LinearLaw {
+            a: DMatrix::zeros(0, 0),
+            b: DMatrix::zeros(0, STATE_DIM),
+            c: DMatrix::zeros(1, 0),
+            d: DMatrix::zeros(1, STATE_DIM),
+        })
+    }
+}
+
+/// PI on ACE = beta df + dP_tie, with conditional integration as anti-windup.
+pub struct Pi {
+    kp: f64,
+    ki: f64,
+    beta: f64,
+    period_s: f64,
+    limit: Option<f64>,
+    integral: f64,
+}
+
+impl Pi {
+    pub fn new(config: &PiConfig, beta: f64, period_s: f64, limit: Option<f64>) -> Self {
+        Pi {
+            kp: config.kp,
+            ki: config.ki,
+            beta,
+            period_s,
+            limit,
+            integral: 0.0,
+        }
+    }
+}
+
+impl ControlLaw for Pi {
+    fn command(&mut self, x: &AreaState) -> f64 {
+        let ace = self.beta * x[state_index::FREQUENCY] + x[state_index::TIE_LINE];
+        let raw = -(self.kp * ace + self.ki * self.integral);
+        let mu = match self.limit {
+            Some(l) => raw.clamp(-l, l),
+            None => raw,
+        };
+        // Integrate only while the output is not saturated in the direction the error pushes.
+        let saturated = mu != raw && (raw - mu).signum() == (-ace).signum();
+        if !saturated {
+            self.integral += self.period_s * ace;
+        }
+        mu
+    }
+    fn diagnostic(&self) -> f64 {
+        self.integral
+    }
+    fn linearization(&self) -> Option<LinearLaw> {
+        let mut ace_row = DMatrix::zeros(1, STATE_DIM);
+        ace_row[(0, state_index::FREQUENCY)] = self.beta;
+        ace_row[(0, state_index::TIE_LINE)] = 1.0;
+        Some(LinearLaw {
+            a: DMatrix::from_element(1, 1, 1.0),
+            b: &ace_row * self.period_s,
+            c: DMatrix::from_element(1, 1, -self.ki),
+            d: ace_row * -self.kp,
+        })
+    }
+}
+
+/// Global integral terminal sliding mode control with the constant-plus-proportional reaching law.
+///
+/// `Theta = vartheta (x + lambda1 int x + lambda2 int sig(x)^alpha)`; the controller stores the
+/// integral part as one scalar. `mu = -(vartheta B0)^-1 (vartheta A0 x + lambda1 vartheta x +
+/// lambda2 vartheta sig(x)^alpha + eta1 Theta + eta2 sw(Theta))`, with `sw` the sign or its
+/// boundary-layer saturation. The integral is advanced by forward Euler over the period, which is
+/// exact for the sampled implementation.
+pub struct Gitsmc {
+    row: SVector<f64, STATE_DIM>,
+    row_a: SVector<f64, STATE_DIM>,
+    inv_row_b: f64,
+    lambda1: f64,
+    lambda2: f64,
+    alpha: f64,
+    eta1: f64,
+    eta2: f64,
+    boundary_layer: f64,
+    period_s: f64,
+    integral: f64,
+    theta: f64,
+}
+
+impl Gitsmc {
+    pub fn new(
+        config: &GitsmcConfig,
+        nominal: &AreaModel,
+        period_s: f64,
+    ) -> Result<Self, DesignError> {
+        let row = surface_row(config, nominal, period_s)?;
+        let row_b = row.dot(&nominal.b);
+        if row_b.abs() < 1e-12 {
+            return Err(DesignError::SingularInputGain);
+        }
+        Ok(Gitsmc {
+            row,
+            row_a: nominal.a.transpose() * row,
+            inv_row_b: 1.0 / row_b,
+            lambda1: config.lambda1,
+            lambda2: config.lambda2,
+            alpha: config.alpha,
+            eta1: config.eta1,
+            eta2: config.eta2,
+            boundary_layer: config.boundary_layer,
+            period_s,
+            integral: 0.0,
+            theta: 0.0,
+        })
+    }
+
+    pub fn surface(&self) -> &SVector<f64, STATE_DIM> {
+        &self.row
+    }
+
+    fn switching(&self, theta: f64) -> f64 {
+        if self.boundary_layer > 0.0 {
+            (theta / self.boundary_layer).clamp(-1.0, 1.0)
+        } else if theta == 0.0 {
+            0.0
+        } else {
+            theta.signum()
+        }
+    }
+}
+
+impl ControlLaw for Gitsmc {
+    fn command(&mut self, x: &AreaState) -> f64 {
+        let s = self.row.dot(x);
+        let terminal: f64 = (0..STATE_DIM)
+            .filter(|&k| self.row[k] != 0.0)
+            .map(|k| self.row[k] * signed_power(x[k], self.alpha))
+            .sum();
+        let theta = s + self.integral;
+        let integrand = self.lambda1 * s + self.lambda2 * terminal;
+        let equivalent = self.row_a.dot(x) + integrand;
+        let reaching = self.eta1 * theta + self.eta2 * self.switching(theta);
+        self.integral += self.period_s * integrand;
+        self.theta = theta;
+        -self.inv_row_b * (equivalent + reaching)
+    }
+    fn diagnostic(&self) -> f64 {
+        self.theta
+    }
+    fn linearization(&self) -> Option<LinearLaw> {
+        // alpha > 1 makes the terminal term second order at the origin; inside the boundary
+        // layer the switching term is the linear gain eta2 / phi.
+        let k = self.eta1
+            + if self.boundary_layer > 0.0 {
+                self.eta2 / self.boundary_layer
+            } else {
+                0.0
+            };
+        let row = DMatrix::from_row_slice(1, STATE_DIM, self.row.as_slice());
+        let row_a = DMatrix::from_row_slice(1, STATE_DIM, self.row_a.as_slice());
+        Some(LinearLaw {
+            a: DMatrix::from_element(1, 1, 1.0),
+            b: &row * (self.period_s * self.lambda1),
+            c: DMatrix::from_element(1, 1, -self.inv_row_b * k),
+            d: (row_a + &row * (self.lambda1 + k)) * -self.inv_row_b,
+        })
+    }
+}
+
+fn surface_row(
+    config: &GitsmcConfig,
+    nominal: &AreaModel,
+    period_s: f64,
+) -> Result<SVector<f64, STATE_DIM>, DesignError> {
+    let row = match config.surface {
+        SurfaceChoice::Designed => design_surface(nominal, &config.design, period_s)?,
+        SurfaceChoice::PaperLiteral => {
+            let mut r = SVector::<f64, STATE_DIM>::zeros();
+            // Appendix B prints vartheta_i = 1 / B_0i's governor entry.
+            r[state_index::GOVERNOR] = 1.0 / nominal.b[state_index::GOVERNOR];
+            r
+        }
+        SurfaceChoice::Explicit => {
+            let given = config.surface_row.ok_or(DesignError::MissingSurfaceRow)?;
+            SVector::<f64, STATE_DIM>::from_column_slice(&given)
+        }
+    };
+    if row.iter().any(|v| !v.is_finite()) {
+        return Err(DesignError::NonFinite);
+    }
+    Ok(row)
+}
+
+/// Output clamp for laws without their own anti-windup.
+struct Limited {
+    inner: Box<dyn ControlLaw>,
+    limit: f64,
+}
+
+impl ControlLaw for Limited {
+    fn command(&mut self, x: &AreaState) -> f64 {
+        self.inner.command(x).clamp(-self.limit, self.limit)
+    }
+    fn diagnostic(&self) -> f64 {
+        self.inner.diagnostic()
+    }
+}
+
+/// Runs the inner law every `every` control periods and holds its output in between.
+struct SampleAndHold {
+    inner: Box<dyn ControlLaw>,
+    every: u64,
+    count: u64,
+    held: f64,
+}
+
+impl ControlLaw for SampleAndHold {
+    fn command(&mut self, x: &AreaState) -> f64 {
+        if self.count % self.every == 0 {
+            self.held = self.inner.command(x);
+        }
+        self.count += 1;
+        self.held
+    }
+    fn diagnostic(&self) -> f64 {
+        self.inner.diagnostic()
+    }
+}

@@ -1,0 +1,176 @@
+//! Disturbance schedules: piecewise-constant steps per area for load, PV input and wind input,
+//! plus optional zero-mean Gaussian noise with a seed.
+//!
+//! Noise is drawn every `sample_period_s` and held, from a counter-based generator (a hash of
+//! seed, area, channel and sample index), so any step's value can be computed on its own, by any
+//! process, in any order: the coordinator's blocks and the simulator see identical numbers.
+
+use crate::scenario::{DisturbanceSection, NoiseSection, StepEvent};
+
+/// Values held over one step: load, PV input, wind input (pu).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct DisturbanceValue {
+    pub load_pu: f64,
+    pub pv_input_pu: f64,
+    pub wind_input_pu: f64,
+}
+
+#[derive(Debug, Clone)]
+struct Step {
+    from_s: f64,
+    until_s: f64,
+    value_pu: f64,
+}
+
+#[derive(Debug, Clone)]
+pub struct DisturbanceSchedule {
+    step_s: f64,
+    /// [area][channel] -> steps
+    steps: Vec<[Vec<Step>; 3]>,
+    noise: NoiseSection,
+}
+
+impl DisturbanceSchedule {
+    pub fn new(section: &DisturbanceSection, areas: usize, step_s: f64) -> Self {
+        let mut steps: Vec<[Vec<Step>; 3]> = (0..areas).map(|_| Default::default()).collect();
+        for (channel, events) in [&section.load, &section.pv, &section.wind]
+            .iter()
+            .enumerate()
+        {
+            for ev in events.iter() {
+                for (area, slot) in steps.iter_mut().enumerate() {
+                    if ev.area.includes(area) {
+                        slot[channel].push(step_of(ev));
+                    }
+                }
+            }
+        }
+        DisturbanceSchedule {
+            step_s,
+            steps,
+            noise: section.noise.clone(),
+        }
+    }
+
+    /// The value applied over step `k` (time `k * step_s`).
+    pub fn at_step(&self, area: usize, k: u64) -> DisturbanceValue {
+        // Evaluated at the step's start time; a tiny offset keeps k*h exactly on an edge inside.
+        let t = k as f64 * self.step_s + 1e-9 * self.step_s;
+        let mut v = [0.0; 3];
+        for (channel, slot) in v.iter_mut().enumerate() {
+            *slot = self.steps[area][channel]
+                .iter()
+                .filter(|s| s.from_s <= t && t < s.until_s)
+                .map(|s| s.value_pu)
+                .sum();
+        }
+        if self.noise.enabled {
+            let j = (t / self.noise.sample_period_s).floor() as u64;
+            let stds = [
+                self.noise.load_std_pu,
+                self.noise.pv_std_pu,
+                self.noise.wind_std_pu,
+            ];
+            for (channel, slot) in v.iter_mut().enumerate() {
+                if stds[channel] > 0.0 {
+                    *slot += stds[channel]
+                        * standard_normal(self.noise.seed, area as u64, channel as u64, j);
+                }
+            }
+        }
+        DisturbanceValue {
+            load_pu: v[0],
+            pv_input_pu: v[1],
+            wind_input_pu: v[2],
+        }
+    }
+
+    /// Times (s) at which any scheduled step begins or ends, sorted.
+    pub fn event_times(&self) -> Vec<f64> {
+        let mut t: Vec<f64> = self
+            .steps
+            .iter()
+            .flat_map(|a| a.iter().flatten())
+            .flat_map(|s| [s.from_s, s.until_s])
+            .filter(|t| t.is_finite())
+            .collect();
+        t.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        t.dedup();
+        t
+    }
+}
+
+fn step_of(ev: &StepEvent) -> Step {
+    Step {
+        from_s: ev.from_s,
+        until_s: ev.until_s.unwrap_or(f64::INFINITY),
+        value_pu: ev.value_pu,
+    }
+}
+
+fn splitmix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+fn unit_open(bits: u64) -> f64 {
+    // 53 random bits into (0, 1).
+    ((bits >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+}
+
+/// A standard normal sample determined by its coordinates (Box-Muller on two hashed uniforms).
+pub fn standard_normal(seed: u64, area: u64, channel: u64, index: u64) -> f64 {
+    let key = splitmix64(seed ^ splitmix64(area ^ splitmix64(channel ^ splitmix64(index))));
+    let u1 = unit_open(splitmix64(key));
+    let u2 = unit_open(splitmix64(key ^ 0xA5A5_A5A5_A5A5_A5A5));
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::AreaSelector;
+
+    fn ev(area: AreaSelector, from: f64, until: Option<f64>, v: f64) -> StepEvent {
+        StepEvent {
+            area,
+            from_s: from,
+            until_s: until,
+            value_pu: v,
+        }
+    }
+
+    #[test]
+    fn steps_are_half_open_and_add() {
+        let section = DisturbanceSection {
+            load: vec![
+                ev(AreaSelector::One(1), 1.0, Some(2.0), 0.5),
+                ev(AreaSelector::Named("all".into()), 1.5, None, 0.25),
+            ],
+            ..Default::default()
+        };
+        let s = DisturbanceSchedule::new(&section, 2, 0.5);
+        let load = |a, k| s.at_step(a, k).load_pu;
+        assert_eq!(load(0, 1), 0.0); // t = 0.5
+        assert_eq!(load(0, 2), 0.5); // t = 1.0: the step has begun
+        assert_eq!(load(0, 3), 0.75); // t = 1.5
+        assert_eq!(load(0, 4), 0.25); // t = 2.0: the first step has ended
+        assert_eq!(load(1, 3), 0.25);
+        assert_eq!(s.event_times(), vec![1.0, 1.5, 2.0]);
+    }
+
+    #[test]
+    fn noise_is_zero_mean_unit_variance_and_reproducible() {
+        let n = 200_000;
+        let xs: Vec<f64> = (0..n).map(|j| standard_normal(7, 1, 0, j)).collect();
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
+        assert!(mean.abs() < 0.01, "mean {mean}");
+        assert!((var - 1.0).abs() < 0.02, "variance {var}");
+        assert_eq!(standard_normal(7, 1, 0, 5), standard_normal(7, 1, 0, 5));
+        assert_ne!(standard_normal(7, 1, 0, 5), standard_normal(8, 1, 0, 5));
+        assert_ne!(standard_normal(7, 1, 0, 5), standard_normal(7, 2, 0, 5));
+    }
+}

@@ -1,0 +1,19 @@
+//! coordinator: the scenario, time, disturbance injection, recording, indices, reports and
+//! process launching of the LFC testbed.
+//!
+//! Layout:
+//! - [`scenario`]: TOML scenario files, `--set` overrides, validation with file/line/field/range.
+//! - [`disturbance`]: piecewise-constant steps and seeded noise, computable per step anywhere.
+//! - [`sim`]: the in-process simulator (the same plant and law code the nodes run).
+//! - [`indices`]: ITAE/IAE/ITSE/ISE and per-area figures; [`report`]: summary JSON, CSV, tables.
+//! - [`compare`]: GITSMC vs paper-style PI vs an ISE-optimal PI found by search.
+//! - [`plots`]: PNG figures in the spirit of the paper's Figures 3-5.
+
+pub mod compare;
+pub mod disturbance;
+pub mod indices;
+pub mod plots;
+pub mod report;
+pub mod scenario;
+pub mod sim;
+pub mod trace;

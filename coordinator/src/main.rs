@@ -1,0 +1,261 @@
+//! The `coordinator` command: simulate, compare (and later run, sweep ...).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use controller_node::{ControllerConfig, ControllerKind};
+use coordinator::report::{area_table, index_table, summarize, write_csv, Summary};
+use coordinator::scenario::Scenario;
+use coordinator::sim::{linear_spectral_radius, simulate};
+use coordinator::trace::RunTrace;
+
+#[derive(Parser)]
+#[command(
+    name = "coordinator",
+    version,
+    about = "Distributed real-time LFC testbed: scenarios, runs, reports"
+)]
+struct Cli {
+    /// Override any scenario field: --set dotted.path=value (repeatable).
+    #[arg(long = "set", global = true, value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scenario in one process (no network).
+    Simulate {
+        scenario: PathBuf,
+        /// Controller(s) to run; comma separated (gitsmc,pi,none). Default: the scenario's.
+        #[arg(long, value_delimiter = ',')]
+        controller: Vec<String>,
+        /// Results directory (CSV, JSON summary, PNG plots).
+        #[arg(long, default_value = "results/simulate")]
+        out: PathBuf,
+        /// Print the JSON summary on stdout (an array when several controllers run).
+        #[arg(long)]
+        json: bool,
+        /// Skip the PNG plots.
+        #[arg(long)]
+        no_plots: bool,
+    },
+    /// GITSMC vs the paper-style PI vs an ISE-optimal PI, as the paper's table.
+    Compare {
+        scenario: PathBuf,
+        #[arg(long, default_value = "results/compare")]
+        out: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Simulate {
+            scenario,
+            controller,
+            out,
+            json,
+            no_plots,
+        } => cmd_simulate(&scenario, &cli.set, &controller, &out, json, no_plots),
+        Command::Compare {
+            scenario,
+            out,
+            json,
+        } => cmd_compare(&scenario, &cli.set, &out, json),
+    }
+}
+
+fn load(path: &Path, set: &[String]) -> Result<Scenario> {
+    Scenario::load(path, set).map_err(anyhow::Error::new)
+}
+
+fn config_for(scenario: &Scenario, kind: ControllerKind) -> ControllerConfig {
+    let mut c = scenario.file.controller.clone();
+    c.kind = kind;
+    c
+}
+
+fn parse_kinds(scenario: &Scenario, names: &[String]) -> Result<Vec<ControllerKind>> {
+    if names.is_empty() {
+        return Ok(vec![scenario.file.controller.kind]);
+    }
+    names
+        .iter()
+        .map(|n| {
+            ControllerKind::from_name(n)
+                .with_context(|| format!("--controller {n}: allowed are gitsmc, pi, none"))
+        })
+        .collect()
+}
+
+fn run_inprocess(scenario: &Scenario, cfg: &ControllerConfig) -> Result<(RunTrace, Summary)> {
+    let started = Instant::now();
+    let trace = simulate(scenario, cfg)?;
+    let wall = started.elapsed().as_secs_f64();
+    let summary = summarize(
+        scenario,
+        &trace,
+        "inprocess",
+        wall,
+        linear_spectral_radius(scenario, cfg),
+    );
+    Ok((trace, summary))
+}
+
+fn write_run(out: &Path, trace: &RunTrace, summary: &Summary, scenario: &Scenario) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let stem = &summary.controller;
+    write_csv(&out.join(format!("{stem}.csv")), trace)
+        .with_context(|| format!("writing {stem}.csv in {}", out.display()))?;
+    std::fs::write(
+        out.join(format!("{stem}.summary.json")),
+        serde_json::to_string_pretty(summary)?,
+    )?;
+    std::fs::write(out.join("scenario.resolved.toml"), &scenario.resolved_toml)?;
+    Ok(())
+}
+
+fn cmd_simulate(
+    path: &Path,
+    set: &[String],
+    controllers: &[String],
+    out: &Path,
+    json: bool,
+    no_plots: bool,
+) -> Result<()> {
+    let scenario = load(path, set)?;
+    let kinds = parse_kinds(&scenario, controllers)?;
+    let mut runs = Vec::new();
+    for kind in kinds {
+        let (trace, summary) = run_inprocess(&scenario, &config_for(&scenario, kind))?;
+        write_run(out, &trace, &summary, &scenario)?;
+        runs.push((trace, summary));
+    }
+    if !no_plots {
+        let traces: Vec<&RunTrace> = runs.iter().map(|(t, _)| t).collect();
+        coordinator::plots::write_plots(out, &traces).context("writing plots")?;
+    }
+    let summaries: Vec<&Summary> = runs.iter().map(|(_, s)| s).collect();
+    if json {
+        if summaries.len() == 1 {
+            println!("{}", serde_json::to_string(summaries[0])?);
+        } else {
+            println!("{}", serde_json::to_string(&summaries)?);
+        }
+    } else {
+        println!(
+            "scenario {} ({} areas, {} steps of {} s)",
+            scenario.name(),
+            scenario.area_count(),
+            scenario.steps,
+            scenario.step_s()
+        );
+        print!("{}", index_table(&summaries));
+        for s in &summaries {
+            println!("\n{}:", s.controller);
+            print!("{}", area_table(s));
+        }
+        println!("\nresults in {}", out.display());
+    }
+    Ok(())
+}
+
+fn cmd_compare(path: &Path, set: &[String], out: &Path, json: bool) -> Result<()> {
+    let scenario = load(path, set)?;
+    std::fs::create_dir_all(out)?;
+    let (g_trace, mut gitsmc) =
+        run_inprocess(&scenario, &config_for(&scenario, ControllerKind::Gitsmc))?;
+    let (p_trace, mut pi) = run_inprocess(&scenario, &config_for(&scenario, ControllerKind::Pi))?;
+    gitsmc.controller = "gitsmc".into();
+    pi.controller = "pi-paper".into();
+    let search = coordinator::compare::ise_optimal_pi(&scenario, &scenario.file.controller)?;
+    let mut best_cfg = config_for(&scenario, ControllerKind::Pi);
+    best_cfg.pi.kp = search.kp;
+    best_cfg.pi.ki = search.ki;
+    let (b_trace, mut best) = run_inprocess(&scenario, &best_cfg)?;
+    best.controller = "pi-ise-optimal".into();
+    let mut traces = [g_trace, p_trace, b_trace];
+    for (t, s) in traces.iter_mut().zip([&gitsmc, &pi, &best]) {
+        t.controller = s.controller.clone();
+        write_run(out, t, s, &scenario)?;
+    }
+    coordinator::plots::write_plots(out, &traces.iter().collect::<Vec<_>>())?;
+    let rel = |a: f64, b: f64| 100.0 * (b - a) / b;
+    let mut md = String::new();
+    md.push_str(&format!("# {}: GITSMC vs PI\n\n", scenario.name()));
+    md.push_str(&format!(
+        "paper-style PI: kp = {}, ki = {}; ISE-optimal PI: kp = {:.4}, ki = {:.4} ({} runs searched)\n\n",
+        pi_gain(&scenario).0, pi_gain(&scenario).1, search.kp, search.ki, search.evaluations
+    ));
+    md.push_str("| index | GITSMC | PI (paper-style) | improvement | PI (ISE-optimal) | improvement |\n|---|---|---|---|---|---|\n");
+    let rows = [
+        (
+            "ITAE",
+            gitsmc.indices.itae,
+            pi.indices.itae,
+            best.indices.itae,
+        ),
+        ("IAE", gitsmc.indices.iae, pi.indices.iae, best.indices.iae),
+        (
+            "ITSE",
+            gitsmc.indices.itse,
+            pi.indices.itse,
+            best.indices.itse,
+        ),
+        ("ISE", gitsmc.indices.ise, pi.indices.ise, best.indices.ise),
+    ];
+    for (name, g, p, b) in rows {
+        md.push_str(&format!(
+            "| {name} | {g:.6e} | {p:.6e} | {:+.1} % | {b:.6e} | {:+.1} % |\n",
+            rel(g, p),
+            rel(g, b)
+        ));
+    }
+    md.push_str("\nimprovement = (PI - GITSMC) / PI: positive means GITSMC is lower (better).\n");
+    std::fs::write(out.join("compare.md"), &md)?;
+    let result = serde_json::json!({
+        "schema": "lfc-compare/1",
+        "scenario": scenario.name(),
+        "gitsmc": gitsmc,
+        "pi_paper": pi,
+        "pi_ise_optimal": best,
+        "pi_search": search,
+        "improvement_percent": {
+            "vs_pi_paper": {"ITAE": rel(gitsmc.indices.itae, pi.indices.itae), "IAE": rel(gitsmc.indices.iae, pi.indices.iae), "ITSE": rel(gitsmc.indices.itse, pi.indices.itse), "ISE": rel(gitsmc.indices.ise, pi.indices.ise)},
+            "vs_pi_ise_optimal": {"ITAE": rel(gitsmc.indices.itae, best.indices.itae), "IAE": rel(gitsmc.indices.iae, best.indices.iae), "ITSE": rel(gitsmc.indices.itse, best.indices.itse), "ISE": rel(gitsmc.indices.ise, best.indices.ise)},
+        }
+    });
+    std::fs::write(
+        out.join("compare.json"),
+        serde_json::to_string_pretty(&result)?,
+    )?;
+    if json {
+        println!("{}", serde_json::to_string(&result)?);
+    } else {
+        print!("{md}");
+        println!("\nresults in {}", out.display());
+    }
+    Ok(())
+}
+
+fn pi_gain(s: &Scenario) -> (f64, f64) {
+    (s.file.controller.pi.kp, s.file.controller.pi.ki)
+}

@@ -1,0 +1,853 @@
+//! PNG figures of recorded runs, in the spirit of the paper's figures: one panel per control area,
+//! several runs (e.g. GITSMC and PI) overlaid with a legend naming each run's controller.
+//!
+//! Long series are decimated per pixel column before drawing (first, minimum, maximum and last
+//! sample of every column are kept, in time order), so spikes and sliding-mode chattering stay
+//! visible while a 40,001-sample run draws only a few thousand points per line.
+//!
+//! Text uses the DejaVu Sans font embedded in the binary; no system font lookup is done.
+
+use std::error::Error as StdError;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use plant_node::model::{state_index, STATE_DIM};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::register_font;
+
+use crate::trace::{AreaTrace, RunTrace};
+
+/// Width of every figure in pixels.
+pub const PLOT_WIDTH: u32 = 1400;
+/// Height of every figure in pixels.
+pub const PLOT_HEIGHT: u32 = 900;
+
+/// File names written by [`write_plots`], in the order they are returned.
+pub const PLOT_FILES: [&str; 4] = [
+    "disturbances.png",
+    "frequency.png",
+    "tie_line.png",
+    "command.png",
+];
+
+const FONT_FAMILY: &str = "sans-serif";
+static FONT_BYTES: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+
+/// Line colours, by trace index (the first trace always gets the first colour, in every file).
+const PALETTE: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),  // blue
+    RGBColor(214, 39, 40),   // red
+    RGBColor(44, 160, 44),   // green
+    RGBColor(255, 127, 14),  // orange
+    RGBColor(148, 103, 189), // purple
+    RGBColor(140, 86, 75),   // brown
+    RGBColor(227, 119, 194), // pink
+    RGBColor(127, 127, 127), // grey
+    RGBColor(188, 189, 34),  // olive
+    RGBColor(23, 190, 207),  // cyan
+];
+
+/// Colours of the load, PV input and wind input lines of `disturbances.png`.
+const DISTURBANCE_COLOURS: [RGBColor; 3] = [
+    RGBColor(40, 40, 40),  // load: near black
+    RGBColor(230, 159, 0), // PV: amber
+    RGBColor(0, 140, 160), // wind: teal
+];
+
+/// Height of the figure header holding the title and the legend.
+const HEADER_PX: u32 = 76;
+
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    #[error("no traces to plot")]
+    NoTraces,
+    #[error("trace {index} (controller `{controller}`) has no samples")]
+    EmptyTrace { index: usize, controller: String },
+    #[error("no trace has any area to plot")]
+    NoAreas,
+    #[error("the embedded font could not be registered with plotters")]
+    Font,
+    #[error("cannot create plot directory {}: {source}", path.display())]
+    CreateDir {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("drawing {} failed: {message}", path.display())]
+    Draw { path: PathBuf, message: String },
+}
+
+/// Renders the standard figures of `traces` into `dir` (created if missing) and returns the paths
+/// written, in [`PLOT_FILES`] order:
+///
+/// 1. `disturbances.png`: load, PV input and wind input per area (from the first trace);
+/// 2. `frequency.png`: the frequency deviation of each area, every trace overlaid;
+/// 3. `tie_line.png`: the tie-line power deviation of each area, every trace overlaid;
+/// 4. `command.png`: the control command of each area, every trace overlaid.
+///
+/// Each trace gets the colour of its index in `traces` (consistently across files) and a legend
+/// entry named after its `controller`. Existing files are overwritten. Traces may have different
+/// lengths and area counts; one panel is drawn per area of the trace with the most areas, and a
+/// series is cut at the shortest of its time and value vectors. Non-finite samples are left out
+/// (the line is broken there).
+pub fn write_plots(dir: &Path, traces: &[&RunTrace]) -> Result<Vec<PathBuf>, PlotError> {
+    if traces.is_empty() {
+        return Err(PlotError::NoTraces);
+    }
+    for (index, trace) in traces.iter().enumerate() {
+        if trace.is_empty() {
+            return Err(PlotError::EmptyTrace {
+                index,
+                controller: trace.controller.clone(),
+            });
+        }
+    }
+    let n_areas = traces.iter().map(|t| t.areas.len()).max().unwrap_or(0);
+    if n_areas == 0 {
+        return Err(PlotError::NoAreas);
+    }
+    ensure_font()?;
+    std::fs::create_dir_all(dir).map_err(|source| PlotError::CreateDir {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+
+    let first = traces[0];
+    let scenario = if first.scenario.is_empty() {
+        String::new()
+    } else {
+        format!(" \u{2014} scenario {}", first.scenario)
+    };
+    let trace_legend: Vec<(String, RGBColor)> = traces
+        .iter()
+        .enumerate()
+        .map(|(i, t)| (legend_name(t, i), colour(i)))
+        .collect();
+
+    let mut written = Vec::with_capacity(PLOT_FILES.len());
+
+    // 1. Disturbances, from the first trace.
+    {
+        let path = dir.join(PLOT_FILES[0]);
+        let signals: [(&str, Disturbance); 3] = [
+            ("load", |a| a.load_pu.as_slice()),
+            ("PV input", |a| a.pv_input_pu.as_slice()),
+            ("wind input", |a| a.wind_input_pu.as_slice()),
+        ];
+        let legend: Vec<(String, RGBColor)> = signals
+            .iter()
+            .zip(DISTURBANCE_COLOURS)
+            .map(|((name, _), c)| (name.to_string(), c))
+            .collect();
+        let figure = Figure {
+            title: format!(
+                "Disturbances: load, PV and wind inputs{scenario} (from run `{}`)",
+                legend_name(first, 0)
+            ),
+            y_desc: "disturbance (pu)",
+            legend: &legend,
+            n_panels: first.areas.len().max(1),
+        };
+        render(&path, &figure, |area| {
+            let Some(a) = first.areas.get(area) else {
+                return Vec::new();
+            };
+            signals
+                .iter()
+                .zip(DISTURBANCE_COLOURS)
+                .map(|((_, get), c)| Series {
+                    time: &first.time_s,
+                    values: Values::Slice(get(a)),
+                    colour: c,
+                })
+                .collect()
+        })?;
+        written.push(path);
+    }
+
+    // 2.-4. One state or command per area, every trace overlaid.
+    let overlays: [(usize, &str, &str, Signal); 3] = [
+        (
+            1,
+            "Frequency deviation \u{0394}f",
+            "df (pu)",
+            Signal::State(state_index::FREQUENCY),
+        ),
+        (
+            2,
+            "Tie-line power deviation \u{0394}P_tie",
+            "dP_tie (pu)",
+            Signal::State(state_index::TIE_LINE),
+        ),
+        (3, "Control command \u{03bc}", "mu (pu)", Signal::Command),
+    ];
+    for (file, title, y_desc, signal) in overlays {
+        let path = dir.join(PLOT_FILES[file]);
+        let figure = Figure {
+            title: format!("{title}{scenario}"),
+            y_desc,
+            legend: &trace_legend,
+            n_panels: n_areas,
+        };
+        render(&path, &figure, |area| {
+            traces
+                .iter()
+                .enumerate()
+                .filter_map(|(i, t)| {
+                    let a = t.areas.get(area)?;
+                    Some(Series {
+                        time: &t.time_s,
+                        values: signal.values(a),
+                        colour: colour(i),
+                    })
+                })
+                .collect()
+        })?;
+        written.push(path);
+    }
+
+    Ok(written)
+}
+
+/// Registers the embedded font with plotters (once per process).
+fn ensure_font() -> Result<(), PlotError> {
+    static REGISTERED: OnceLock<bool> = OnceLock::new();
+    let ok = *REGISTERED
+        .get_or_init(|| register_font(FONT_FAMILY, FontStyle::Normal, FONT_BYTES).is_ok());
+    if ok {
+        Ok(())
+    } else {
+        Err(PlotError::Font)
+    }
+}
+
+fn colour(index: usize) -> RGBColor {
+    PALETTE[index % PALETTE.len()]
+}
+
+fn legend_name(trace: &RunTrace, index: usize) -> String {
+    if trace.controller.is_empty() {
+        format!("run {}", index + 1)
+    } else {
+        trace.controller.clone()
+    }
+}
+
+/// Picks one disturbance input out of an area's trace.
+type Disturbance = fn(&AreaTrace) -> &[f64];
+
+/// Which per-area signal an overlay figure shows.
+#[derive(Clone, Copy)]
+enum Signal {
+    State(usize),
+    Command,
+}
+
+impl Signal {
+    fn values(self, area: &AreaTrace) -> Values<'_> {
+        match self {
+            Signal::State(i) => Values::State(&area.states, i),
+            Signal::Command => Values::Slice(&area.command_pu),
+        }
+    }
+}
+
+/// The y samples of one line.
+#[derive(Clone, Copy)]
+enum Values<'a> {
+    Slice(&'a [f64]),
+    State(&'a [[f64; STATE_DIM]], usize),
+}
+
+impl Values<'_> {
+    fn len(&self) -> usize {
+        match self {
+            Values::Slice(v) => v.len(),
+            Values::State(v, _) => v.len(),
+        }
+    }
+
+    fn get(&self, k: usize) -> f64 {
+        match self {
+            Values::Slice(v) => v[k],
+            Values::State(v, i) => v[k].get(*i).copied().unwrap_or(f64::NAN),
+        }
+    }
+}
+
+/// One line of a panel.
+struct Series<'a> {
+    time: &'a [f64],
+    values: Values<'a>,
+    colour: RGBColor,
+}
+
+impl Series<'_> {
+    /// The (time, value) samples, cut at the shorter of the two vectors.
+    fn points(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
+        let n = self.time.len().min(self.values.len());
+        (0..n).map(move |k| (self.time[k], self.values.get(k)))
+    }
+}
+
+struct Figure<'a> {
+    title: String,
+    y_desc: &'a str,
+    legend: &'a [(String, RGBColor)],
+    n_panels: usize,
+}
+
+type BoxError = Box<dyn StdError>;
+
+fn render<'a>(
+    path: &Path,
+    figure: &Figure<'_>,
+    series_of_panel: impl Fn(usize) -> Vec<Series<'a>>,
+) -> Result<(), PlotError> {
+    draw_figure(path, figure, series_of_panel).map_err(|e| PlotError::Draw {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+fn draw_figure<'a>(
+    path: &Path,
+    figure: &Figure<'_>,
+    series_of_panel: impl Fn(usize) -> Vec<Series<'a>>,
+) -> Result<(), BoxError> {
+    let root = BitMapBackend::new(path, (PLOT_WIDTH, PLOT_HEIGHT)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (header, body) = root.split_vertically(HEADER_PX);
+    draw_header(&header, &figure.title, figure.legend)?;
+
+    let n = figure.n_panels.max(1);
+    let cols = grid_columns(n);
+    let rows = n.div_ceil(cols);
+    let panels = body.split_evenly((rows, cols));
+    let (panel_w, panel_h) = panels[0].dim_in_pixel();
+    let scale = panel_scale(panel_w, panel_h);
+    for (area, panel) in panels.iter().enumerate().take(n) {
+        draw_panel(panel, area, figure.y_desc, &series_of_panel(area), scale)?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+/// Number of grid columns for `n` panels: ceil(sqrt(n)).
+fn grid_columns(n: usize) -> usize {
+    let mut cols = (n as f64).sqrt().ceil() as usize;
+    while cols * cols < n {
+        cols += 1;
+    }
+    while cols > 1 && (cols - 1) * (cols - 1) >= n {
+        cols -= 1;
+    }
+    cols.max(1)
+}
+
+/// Text and margin scale for a panel of the given size (1 for a 2x2 grid at 1400x900).
+fn panel_scale(w: u32, h: u32) -> f64 {
+    (f64::from(w) / 700.0)
+        .min(f64::from(h) / 412.0)
+        .clamp(0.35, 1.0)
+}
+
+fn draw_header(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    title: &str,
+    legend: &[(String, RGBColor)],
+) -> Result<(), BoxError> {
+    let (w, _) = area.dim_in_pixel();
+    let title_style = TextStyle::from((FONT_FAMILY, 26).into_font()).color(&BLACK);
+    let (tw, _) = area.estimate_text_size(title, &title_style)?;
+    area.draw_text(title, &title_style, (centre(w, tw), 10))?;
+
+    let text_style = TextStyle::from((FONT_FAMILY, 18).into_font()).color(&BLACK);
+    const SWATCH: i32 = 32;
+    const GAP: i32 = 8;
+    const SPACING: i32 = 28;
+    let mut widths = Vec::with_capacity(legend.len());
+    for (name, _) in legend {
+        widths.push(area.estimate_text_size(name, &text_style)?.0 as i32);
+    }
+    let total: i32 = widths.iter().map(|tw| SWATCH + GAP + tw).sum::<i32>()
+        + SPACING * (legend.len() as i32 - 1).max(0);
+    let mut x = (w as i32 - total).max(0) / 2;
+    let y = 50;
+    for ((name, c), tw) in legend.iter().zip(widths) {
+        area.draw(&PathElement::new(
+            vec![(x, y), (x + SWATCH, y)],
+            c.stroke_width(3),
+        ))?;
+        area.draw_text(name, &text_style, (x + SWATCH + GAP, y - 9))?;
+        x += SWATCH + GAP + tw + SPACING;
+    }
+    Ok(())
+}
+
+fn centre(outer: u32, inner: u32) -> i32 {
+    (outer as i32 - inner as i32).max(0) / 2
+}
+
+fn draw_panel(
+    panel: &DrawingArea<BitMapBackend<'_>, Shift>,
+    area: usize,
+    y_desc: &str,
+    series: &[Series<'_>],
+    scale: f64,
+) -> Result<(), BoxError> {
+    let (x_range, y_range) = ranges(series);
+    let px = |v: f64| (v * scale).round().max(1.0) as u32;
+    let y_fmt = |v: &f64| format_tick(*v, y_range.1 - y_range.0);
+    let x_fmt = |v: &f64| format_tick(*v, x_range.1 - x_range.0);
+
+    let mut chart = ChartBuilder::on(panel)
+        .caption(format!("Area {}", area + 1), (FONT_FAMILY, px(20.0)))
+        .margin(px(10.0))
+        .x_label_area_size(px(44.0))
+        .y_label_area_size(px(86.0))
+        .build_cartesian_2d(x_range.0..x_range.1, y_range.0..y_range.1)?;
+    chart
+        .configure_mesh()
+        .x_desc("time (s)")
+        .y_desc(y_desc)
+        .label_style((FONT_FAMILY, px(14.0)))
+        .axis_desc_style((FONT_FAMILY, px(16.0)))
+        .x_label_formatter(&x_fmt)
+        .y_label_formatter(&y_fmt)
+        .x_labels(8)
+        .y_labels(7)
+        .bold_line_style(BLACK.mix(0.15))
+        .light_line_style(BLACK.mix(0.05))
+        .draw()?;
+
+    let columns = chart.plotting_area().dim_in_pixel().0.max(1) as usize;
+    for s in series {
+        for segment in decimate(s.points(), x_range.0, x_range.1, columns) {
+            chart.draw_series(LineSeries::new(segment, s.colour.stroke_width(1)))?;
+        }
+    }
+    Ok(())
+}
+
+/// The x and y ranges covering every finite sample of `series`, padded so that neither is empty.
+fn ranges(series: &[Series<'_>]) -> ((f64, f64), (f64, f64)) {
+    let mut x = (f64::INFINITY, f64::NEG_INFINITY);
+    let mut y = (f64::INFINITY, f64::NEG_INFINITY);
+    for s in series {
+        for (t, v) in s.points() {
+            if t.is_finite() && v.is_finite() {
+                x = (x.0.min(t), x.1.max(t));
+                y = (y.0.min(v), y.1.max(v));
+            }
+        }
+    }
+    (pad_range(x, 0.0), pad_range(y, 0.05))
+}
+
+/// Makes `(lo, hi)` a non-empty finite range: a missing range becomes [-1, 1], a (nearly)
+/// constant one is widened around its value, and otherwise `margin` of the span is added on each
+/// side.
+fn pad_range((lo, hi): (f64, f64), margin: f64) -> (f64, f64) {
+    const LIMIT: f64 = f64::MAX / 4.0;
+    if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+        return (-1.0, 1.0);
+    }
+    let (lo, hi) = (lo.clamp(-LIMIT, LIMIT), hi.clamp(-LIMIT, LIMIT));
+    let span = hi - lo;
+    let magnitude = lo.abs().max(hi.abs());
+    if span <= magnitude * 1e-9 || span < 1e-200 {
+        let mid = 0.5 * (lo + hi);
+        let pad = if magnitude > 1e-200 {
+            magnitude * 0.1
+        } else {
+            1.0
+        };
+        return (mid - pad, mid + pad);
+    }
+    (lo - span * margin, hi + span * margin)
+}
+
+/// A tick label with as many decimals as the axis span calls for.
+fn format_tick(v: f64, span: f64) -> String {
+    if !v.is_finite() {
+        return String::new();
+    }
+    let step = span.abs() / 8.0;
+    let magnitude = v.abs().max(span.abs());
+    if magnitude >= 1e5 || (magnitude < 1e-3 && magnitude > 0.0) {
+        let digits = if step > 0.0 && step.is_finite() {
+            ((magnitude.log10().floor() - step.log10().floor()).max(0.0) as usize).min(6)
+        } else {
+            2
+        };
+        return format!("{v:.digits$e}");
+    }
+    let decimals = if step > 0.0 && step.is_finite() {
+        (-step.log10().floor()).clamp(0.0, 10.0) as usize
+    } else {
+        3
+    };
+    let text = format!("{v:.decimals$}");
+    // No "-0.000" for a tick at (numerically) zero.
+    match text.strip_prefix('-') {
+        Some(rest) if rest.bytes().all(|b| b == b'0' || b == b'.') => rest.to_string(),
+        _ => text,
+    }
+}
+
+/// Splits `points` into runs of finite samples and reduces every run to at most four points per
+/// pixel column (the first, minimum, maximum and last sample of the column, in time order).
+///
+/// `columns` pixel columns span `[x0, x1]`; samples outside are clamped to the edge columns.
+fn decimate(
+    points: impl Iterator<Item = (f64, f64)>,
+    x0: f64,
+    x1: f64,
+    columns: usize,
+) -> Vec<Vec<(f64, f64)>> {
+    let columns = columns.max(1);
+    let width = x1 - x0;
+    let scale = if width > 0.0 && width.is_finite() {
+        columns as f64 / width
+    } else {
+        0.0
+    };
+    let column_of = |x: f64| -> usize {
+        let c = ((x - x0) * scale).floor();
+        if c.is_nan() || c < 0.0 {
+            0
+        } else {
+            (c as usize).min(columns - 1)
+        }
+    };
+
+    let mut segments = Vec::new();
+    let mut current: Vec<(f64, f64)> = Vec::new();
+    let mut bucket: Option<Bucket> = None;
+    for (i, (x, y)) in points.enumerate() {
+        if !(x.is_finite() && y.is_finite()) {
+            if let Some(b) = bucket.take() {
+                b.flush(&mut current);
+            }
+            if !current.is_empty() {
+                segments.push(std::mem::take(&mut current));
+            }
+            continue;
+        }
+        let col = column_of(x);
+        match &mut bucket {
+            Some(b) if b.column == col => b.push(i, x, y),
+            _ => {
+                if let Some(b) = bucket.take() {
+                    b.flush(&mut current);
+                }
+                bucket = Some(Bucket::new(col, i, x, y));
+            }
+        }
+    }
+    if let Some(b) = bucket.take() {
+        b.flush(&mut current);
+    }
+    if !current.is_empty() {
+        segments.push(current);
+    }
+    segments
+}
+
+/// The samples of one pixel column that survive decimation, each with its index.
+struct Bucket {
+    column: usize,
+    first: (usize, f64, f64),
+    min: (usize, f64, f64),
+    max: (usize, f64, f64),
+    last: (usize, f64, f64),
+}
+
+impl Bucket {
+    fn new(column: usize, i: usize, x: f64, y: f64) -> Self {
+        let p = (i, x, y);
+        Bucket {
+            column,
+            first: p,
+            min: p,
+            max: p,
+            last: p,
+        }
+    }
+
+    fn push(&mut self, i: usize, x: f64, y: f64) {
+        let p = (i, x, y);
+        if y < self.min.2 {
+            self.min = p;
+        }
+        if y > self.max.2 {
+            self.max = p;
+        }
+        self.last = p;
+    }
+
+    fn flush(self, out: &mut Vec<(f64, f64)>) {
+        let mut pts = [self.first, self.min, self.max, self.last];
+        pts.sort_by_key(|p| p.0);
+        let mut prev = None;
+        for (i, x, y) in pts {
+            if prev != Some(i) {
+                out.push((x, y));
+                prev = Some(i);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::time::Instant;
+
+    fn temp_dir(name: &str) -> PathBuf {
+        static COUNTER: AtomicUsize = AtomicUsize::new(0);
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0);
+        std::env::temp_dir().join(format!(
+            "lfc-plots-{name}-{}-{nanos}-{}",
+            std::process::id(),
+            COUNTER.fetch_add(1, Ordering::Relaxed)
+        ))
+    }
+
+    /// A run with `n_areas` areas and `steps + 1` samples at 1 ms, with a load step, noisy PV,
+    /// gusty wind and (for `chatter > 0`) a fast square-wave component in the command.
+    fn synthetic(controller: &str, n_areas: usize, steps: usize, gain: f64) -> RunTrace {
+        let step_s = 1e-3;
+        let time_s: Vec<f64> = (0..=steps).map(|k| k as f64 * step_s).collect();
+        let areas = (0..n_areas)
+            .map(|a| {
+                let mut trace = AreaTrace::with_capacity(steps + 1);
+                let phase = a as f64;
+                for &t in &time_s {
+                    let load = if t >= 1.0 { 0.01 * (a + 1) as f64 } else { 0.0 };
+                    let df = -load
+                        * gain
+                        * (-(t - 1.0).max(0.0) / 2.0).exp()
+                        * ((t - 1.0).max(0.0) * 3.0 + phase).cos();
+                    let mut x = [0.0; STATE_DIM];
+                    x[state_index::FREQUENCY] = df;
+                    x[state_index::TIE_LINE] = 0.3 * df * (t * 0.7 + phase).sin();
+                    trace.states.push(x);
+                    let chatter = if (t * 500.0) as i64 % 2 == 0 {
+                        1.0
+                    } else {
+                        -1.0
+                    };
+                    trace
+                        .command_pu
+                        .push(load * (1.0 - (-t / 3.0).exp()) + 0.002 * gain * chatter);
+                    trace.load_pu.push(load);
+                    trace
+                        .pv_input_pu
+                        .push(0.005 * (1.0 + (t * 1.3 + phase).sin()));
+                    trace
+                        .wind_input_pu
+                        .push(0.004 * (t * 0.4).cos() + 0.001 * (t * 17.0).sin());
+                }
+                trace
+            })
+            .collect();
+        RunTrace {
+            scenario: "test".to_string(),
+            controller: controller.to_string(),
+            step_s,
+            time_s,
+            areas,
+        }
+    }
+
+    fn png_size(path: &Path) -> (u32, u32) {
+        let bytes = std::fs::read(path).expect("read png");
+        assert!(bytes.len() > 24, "{} too short", path.display());
+        assert_eq!(
+            &bytes[..8],
+            b"\x89PNG\r\n\x1a\n",
+            "{} is not a PNG",
+            path.display()
+        );
+        assert_eq!(&bytes[12..16], b"IHDR");
+        let w = u32::from_be_bytes(bytes[16..20].try_into().unwrap());
+        let h = u32::from_be_bytes(bytes[20..24].try_into().unwrap());
+        (w, h)
+    }
+
+    fn check_files(dir: &Path, written: &[PathBuf]) {
+        assert_eq!(written.len(), PLOT_FILES.len());
+        for (path, name) in written.iter().zip(PLOT_FILES) {
+            assert_eq!(path, &dir.join(name));
+            assert!(path.is_file(), "{} missing", path.display());
+            assert_eq!(png_size(path), (PLOT_WIDTH, PLOT_HEIGHT));
+        }
+    }
+
+    #[test]
+    fn renders_overlaid_traces() {
+        let dir = temp_dir("overlay");
+        let a = synthetic("gitsmc", 4, 20_000, 0.5);
+        let b = synthetic("pi", 4, 20_000, 1.0);
+        let written = write_plots(&dir, &[&a, &b]).expect("plots");
+        check_files(&dir, &written);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn large_run_renders_quickly() {
+        let dir = temp_dir("large");
+        let traces: Vec<RunTrace> = ["gitsmc", "pi", "other"]
+            .iter()
+            .enumerate()
+            .map(|(i, c)| synthetic(c, 4, 40_000, 0.5 + i as f64 * 0.3))
+            .collect();
+        let refs: Vec<&RunTrace> = traces.iter().collect();
+        let start = Instant::now();
+        let written = write_plots(&dir, &refs).expect("plots");
+        let elapsed = start.elapsed();
+        check_files(&dir, &written);
+        eprintln!("3 traces x 4 areas x 40,001 samples: {elapsed:?}");
+        if !cfg!(debug_assertions) {
+            assert!(elapsed.as_secs_f64() < 2.0, "took {elapsed:?}");
+        }
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn survives_nan_constant_and_odd_shapes() {
+        let dir = temp_dir("edge");
+        // Constant signals everywhere, NaN and infinities sprinkled in, mismatched lengths.
+        let mut a = synthetic("constant", 3, 500, 0.0);
+        for area in &mut a.areas {
+            for (k, x) in area.states.iter_mut().enumerate() {
+                x[state_index::FREQUENCY] = 0.25;
+                x[state_index::TIE_LINE] = if k % 7 == 0 { f64::NAN } else { 0.0 };
+            }
+            area.command_pu.iter_mut().for_each(|v| *v = f64::NAN);
+            area.load_pu.truncate(100);
+            area.wind_input_pu[3] = f64::INFINITY;
+            area.pv_input_pu[4] = f64::NEG_INFINITY;
+        }
+        a.time_s[10] = f64::NAN;
+        // A single-sample trace with one area and an empty controller name.
+        let mut b = synthetic("", 1, 0, 1.0);
+        b.areas[0].states[0][state_index::FREQUENCY] = 1e300;
+        let written = write_plots(&dir, &[&a, &b]).expect("plots");
+        check_files(&dir, &written);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn any_number_of_areas() {
+        for n in [1, 2, 3, 5, 9, 30] {
+            let dir = temp_dir("areas");
+            let a = synthetic("gitsmc", n, 200, 1.0);
+            let written = write_plots(&dir, &[&a]).expect("plots");
+            check_files(&dir, &written);
+            std::fs::remove_dir_all(&dir).ok();
+        }
+    }
+
+    #[test]
+    fn rejects_empty_input() {
+        let dir = temp_dir("empty");
+        assert!(matches!(write_plots(&dir, &[]), Err(PlotError::NoTraces)));
+        let a = synthetic("gitsmc", 2, 10, 1.0);
+        let empty = RunTrace {
+            controller: "pi".to_string(),
+            ..RunTrace::default()
+        };
+        assert!(matches!(
+            write_plots(&dir, &[&a, &empty]),
+            Err(PlotError::EmptyTrace { index: 1, .. })
+        ));
+        let no_areas = RunTrace {
+            time_s: vec![0.0, 1.0],
+            ..RunTrace::default()
+        };
+        assert!(matches!(
+            write_plots(&dir, &[&no_areas]),
+            Err(PlotError::NoAreas)
+        ));
+        assert!(!dir.exists());
+    }
+
+    #[test]
+    fn grid_is_ceil_sqrt() {
+        let expected = [
+            (1, 1),
+            (2, 2),
+            (3, 2),
+            (4, 2),
+            (5, 3),
+            (9, 3),
+            (10, 4),
+            (17, 5),
+        ];
+        for (n, cols) in expected {
+            assert_eq!(grid_columns(n), cols, "n = {n}");
+        }
+    }
+
+    #[test]
+    fn decimation_keeps_extremes_and_breaks_at_nan() {
+        let n = 100_000;
+        let points: Vec<(f64, f64)> = (0..n)
+            .map(|k| {
+                let y = match k {
+                    50_000 => 10.0,
+                    50_001 => -10.0,
+                    60_000 => f64::NAN,
+                    _ => (k % 2) as f64,
+                };
+                (k as f64, y)
+            })
+            .collect();
+        let segments = decimate(points.iter().copied(), 0.0, (n - 1) as f64, 500);
+        assert_eq!(segments.len(), 2);
+        let total: usize = segments.iter().map(Vec::len).sum();
+        assert!(total <= 4 * 501, "{total} points kept");
+        let ys: Vec<f64> = segments.iter().flatten().map(|p| p.1).collect();
+        assert!(ys.contains(&10.0) && ys.contains(&-10.0));
+        assert!(ys.iter().all(|y| y.is_finite()));
+        // Time order is preserved.
+        for s in &segments {
+            assert!(s.windows(2).all(|w| w[0].0 < w[1].0));
+        }
+        assert_eq!(segments[0].first(), Some(&(0.0, 0.0)));
+        assert_eq!(segments[1].last(), Some(&((n - 1) as f64, 1.0)));
+    }
+
+    #[test]
+    fn tick_labels() {
+        assert_eq!(format_tick(0.0, 0.04), "0.000");
+        assert_eq!(format_tick(-1e-18, 0.04), "0.000");
+        assert_eq!(format_tick(0.01, 0.04), "0.010");
+        assert_eq!(format_tick(20.0, 40.0), "20");
+        assert_eq!(format_tick(2e-4, 8e-4), "2.0e-4");
+        assert_eq!(format_tick(f64::NAN, 1.0), "");
+    }
+
+    #[test]
+    fn ranges_are_padded() {
+        assert_eq!(
+            pad_range((f64::INFINITY, f64::NEG_INFINITY), 0.05),
+            (-1.0, 1.0)
+        );
+        let (lo, hi) = pad_range((0.0, 0.0), 0.05);
+        assert!(lo < 0.0 && hi > 0.0);
+        let (lo, hi) = pad_range((2.0, 2.0), 0.05);
+        assert!(lo < 2.0 && hi > 2.0);
+        let (lo, hi) = pad_range((-f64::MAX, f64::MAX), 0.05);
+        assert!(lo.is_finite() && hi.is_finite() && lo < hi);
+        assert_eq!(pad_range((0.0, 10.0), 0.0), (0.0, 10.0));
+    }
+}

@@ -1,0 +1,701 @@
+//! Scenario files (TOML): parsing, `--set key=value` overrides, validation with file, line,
+//! field and allowed range, and resolution into the models and schedules a run needs.
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::path::Path;
+
+use controller_node::ControllerConfig;
+use plant_node::model::AreaParams;
+use plant_node::presets::{PlantSystem, Preset, PRESET_NAMES};
+use plant_node::Nonlinearities;
+use serde::{Deserialize, Serialize};
+
+use crate::disturbance::DisturbanceSchedule;
+
+/// A scenario error that names the file, the line (where known), the field and what is allowed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScenarioError {
+    pub file: String,
+    pub line: Option<usize>,
+    pub field: String,
+    pub message: String,
+}
+
+impl fmt::Display for ScenarioError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.line {
+            Some(line) => write!(
+                f,
+                "{}:{}: field `{}`: {}",
+                self.file, line, self.field, self.message
+            ),
+            None => write!(f, "{}: field `{}`: {}", self.file, self.field, self.message),
+        }
+    }
+}
+
+impl std::error::Error for ScenarioError {}
+
+/// A selector of areas in disturbance events: a 1-based area number or "all".
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum AreaSelector {
+    One(i64),
+    Named(String),
+}
+
+impl AreaSelector {
+    pub fn includes(&self, area: usize) -> bool {
+        match self {
+            AreaSelector::One(n) => *n == area as i64 + 1,
+            AreaSelector::Named(s) => s == "all",
+        }
+    }
+}
+
+/// A step of value `value_pu` on `[from_s, until_s)` (until the end when `until_s` is absent).
+/// Overlapping events add.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StepEvent {
+    pub area: AreaSelector,
+    pub from_s: f64,
+    #[serde(default)]
+    pub until_s: Option<f64>,
+    pub value_pu: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NoiseSection {
+    pub enabled: bool,
+    pub load_std_pu: f64,
+    pub pv_std_pu: f64,
+    pub wind_std_pu: f64,
+    /// The noise is drawn every `sample_period_s` and held (independent of the step).
+    pub sample_period_s: f64,
+    pub seed: u64,
+}
+
+impl Default for NoiseSection {
+    fn default() -> Self {
+        NoiseSection {
+            enabled: false,
+            load_std_pu: 0.01,
+            pv_std_pu: 0.01,
+            wind_std_pu: 0.01,
+            sample_period_s: 0.1,
+            seed: 1,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DisturbanceSection {
+    pub load: Vec<StepEvent>,
+    pub pv: Vec<StepEvent>,
+    pub wind: Vec<StepEvent>,
+    pub noise: NoiseSection,
+}
+
+/// Overrides of an area's physical parameters (every field optional).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AreaOverride {
+    pub inertia_h_s: Option<f64>,
+    pub damping_d_pu: Option<f64>,
+    pub droop_r_pu: Option<f64>,
+    pub bias_beta_pu: Option<f64>,
+    pub turbine_time_s: Option<f64>,
+    pub turbine_gain: Option<f64>,
+    pub governor_time_s: Option<f64>,
+    pub governor_gain: Option<f64>,
+    pub ace_integral_gain: Option<f64>,
+    pub pv_time_s: Option<f64>,
+    pub pv_gain: Option<f64>,
+    pub wind_time_s: Option<f64>,
+    pub wind_gain: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SystemSection {
+    pub preset: String,
+    /// Per-area overrides keyed by 1-based area number or "all" (applied first).
+    pub area: BTreeMap<String, AreaOverride>,
+}
+
+impl Default for SystemSection {
+    fn default() -> Self {
+        SystemSection {
+            preset: "ieee39-4area".into(),
+            area: BTreeMap::new(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimeSection {
+    pub duration_s: f64,
+    /// The one base step: plant step, measurement period and control period.
+    #[serde(default = "default_step")]
+    pub step_s: f64,
+}
+
+fn default_step() -> f64 {
+    0.01
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReportSection {
+    /// Settling band as a fraction of the area's peak |df| (and |dP_tie|).
+    pub settling_band_fraction: f64,
+    /// Lower bound of the settling band (pu).
+    pub settling_floor_pu: f64,
+}
+
+impl Default for ReportSection {
+    fn default() -> Self {
+        ReportSection {
+            settling_band_fraction: 0.02,
+            settling_floor_pu: 1e-4,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RuntimeSection {
+    /// Realtime pacing: 1.0 = wall clock, > 1 faster.
+    pub speed_factor: f64,
+}
+
+impl Default for RuntimeSection {
+    fn default() -> Self {
+        RuntimeSection { speed_factor: 1.0 }
+    }
+}
+
+/// The file as written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioFile {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    #[serde(default)]
+    pub system: SystemSection,
+    pub time: TimeSection,
+    #[serde(default)]
+    pub controller: ControllerConfig,
+    #[serde(default)]
+    pub disturbances: DisturbanceSection,
+    #[serde(default)]
+    pub nonlinear: Nonlinearities,
+    #[serde(default)]
+    pub report: ReportSection,
+    #[serde(default)]
+    pub runtime: RuntimeSection,
+}
+
+/// A scenario ready to run.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    pub file: ScenarioFile,
+    /// The TOML text after overrides (recorded with every run so it explains itself).
+    pub resolved_toml: String,
+    pub source: String,
+    pub system: PlantSystem,
+    pub steps: u64,
+    pub disturbances: DisturbanceSchedule,
+}
+
+impl Scenario {
+    pub fn name(&self) -> &str {
+        &self.file.name
+    }
+
+    pub fn step_s(&self) -> f64 {
+        self.file.time.step_s
+    }
+
+    pub fn area_count(&self) -> usize {
+        self.system.model.area_count()
+    }
+
+    /// Loads `path`, applies `overrides` (`dotted.path=value`), validates, resolves.
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Scenario, ScenarioError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| ScenarioError {
+            file: file.clone(),
+            line: None,
+            field: "-".into(),
+            message: format!("cannot read: {e}"),
+        })?;
+        Scenario::from_str(&text, &file, overrides)
+    }
+
+    pub fn from_str(
+        text: &str,
+        file: &str,
+        overrides: &[String],
+    ) -> Result<Scenario, ScenarioError> {
+        let mut doc: toml_edit::DocumentMut =
+            text.parse()
+                .map_err(|e: toml_edit::TomlError| ScenarioError {
+                    file: file.into(),
+                    line: e.span().map(|s| line_at(text, s.start)),
+                    field: "-".into(),
+                    message: format!("not valid TOML: {}", e.message()),
+                })?;
+        for o in overrides {
+            apply_override(&mut doc, o).map_err(|message| ScenarioError {
+                file: file.into(),
+                line: None,
+                field: o.split('=').next().unwrap_or("").trim().to_string(),
+                message,
+            })?;
+        }
+        let resolved = doc.to_string();
+        let parsed: ScenarioFile = toml::from_str(&resolved).map_err(|e| {
+            let line = e.span().map(|s| line_at(&resolved, s.start));
+            ScenarioError {
+                file: file.into(),
+                line,
+                field: "-".into(),
+                message: e.message().to_string(),
+            }
+        })?;
+        let problems = validate(&parsed);
+        if let Some((field, message)) = problems.into_iter().next() {
+            return Err(ScenarioError {
+                file: file.into(),
+                line: line_of_field(&resolved, &field),
+                field,
+                message,
+            });
+        }
+        let system = resolve_system(&parsed.system).map_err(|(field, message)| ScenarioError {
+            file: file.into(),
+            line: line_of_field(&resolved, &field),
+            field,
+            message,
+        })?;
+        let steps = (parsed.time.duration_s / parsed.time.step_s).round() as u64;
+        let n = system.model.area_count();
+        for (kind, events) in [
+            ("load", &parsed.disturbances.load),
+            ("pv", &parsed.disturbances.pv),
+            ("wind", &parsed.disturbances.wind),
+        ] {
+            for (k, ev) in events.iter().enumerate() {
+                let ok = match &ev.area {
+                    AreaSelector::One(a) => *a >= 1 && *a <= n as i64,
+                    AreaSelector::Named(s) => s == "all",
+                };
+                if !ok {
+                    let field = format!("disturbances.{kind}.{k}.area");
+                    return Err(ScenarioError {
+                        file: file.into(),
+                        line: line_of_field(&resolved, &field),
+                        field,
+                        message: format!("must be an area number in 1..={n} or \"all\""),
+                    });
+                }
+            }
+        }
+        let disturbances = DisturbanceSchedule::new(&parsed.disturbances, n, parsed.time.step_s);
+        Ok(Scenario {
+            file: parsed,
+            resolved_toml: resolved,
+            source: file.into(),
+            system,
+            steps,
+            disturbances,
+        })
+    }
+}
+
+fn resolve_system(section: &SystemSection) -> Result<PlantSystem, (String, String)> {
+    let preset = Preset::from_name(&section.preset).ok_or_else(|| {
+        (
+            "system.preset".to_string(),
+            format!("unknown preset; allowed: {}", PRESET_NAMES.join(", ")),
+        )
+    })?;
+    if section.area.is_empty() {
+        return Ok(preset.system());
+    }
+    let Some(mut params) = preset.params() else {
+        return Err((
+            "system.area".into(),
+            format!(
+                "preset {} is given as printed matrices and has no physical parameters to override",
+                preset.name()
+            ),
+        ));
+    };
+    let n = params.len();
+    let mut keys: Vec<&String> = section.area.keys().collect();
+    // "all" first, then numbered areas, so a specific override wins.
+    keys.sort_by_key(|k| (k.as_str() != "all", k.parse::<usize>().unwrap_or(0)));
+    for key in keys {
+        let ov = &section.area[key];
+        let targets: Vec<usize> = if key == "all" {
+            (0..n).collect()
+        } else {
+            match key.parse::<usize>() {
+                Ok(i) if i >= 1 && i <= n => vec![i - 1],
+                _ => {
+                    return Err((
+                        format!("system.area.{key}"),
+                        format!("must be an area number in 1..={n} or \"all\""),
+                    ))
+                }
+            }
+        };
+        for i in targets {
+            apply_area_override(&mut params[i], ov);
+        }
+    }
+    for (i, p) in params.iter().enumerate() {
+        for (name, value, lo, hi) in area_param_ranges(p) {
+            if !(value.is_finite() && value >= lo && value <= hi) {
+                return Err((
+                    format!("system.area.{}.{name}", i + 1),
+                    format!("{value} is outside the allowed range [{lo}, {hi}]"),
+                ));
+            }
+        }
+    }
+    Ok(PlantSystem::from_params(
+        preset.name(),
+        params,
+        preset.tie_lines(),
+    ))
+}
+
+fn apply_area_override(p: &mut AreaParams, ov: &AreaOverride) {
+    macro_rules! set {
+        ($($f:ident),*) => { $( if let Some(v) = ov.$f { p.$f = v; } )* };
+    }
+    set!(
+        inertia_h_s,
+        damping_d_pu,
+        droop_r_pu,
+        bias_beta_pu,
+        turbine_time_s,
+        turbine_gain,
+        governor_time_s,
+        governor_gain,
+        ace_integral_gain,
+        pv_time_s,
+        pv_gain,
+        wind_time_s,
+        wind_gain
+    );
+}
+
+fn area_param_ranges(p: &AreaParams) -> Vec<(&'static str, f64, f64, f64)> {
+    vec![
+        ("inertia_h_s", p.inertia_h_s, 0.01, 100.0),
+        ("damping_d_pu", p.damping_d_pu, 0.0, 100.0),
+        ("droop_r_pu", p.droop_r_pu, 1e-4, 10.0),
+        ("bias_beta_pu", p.bias_beta_pu, 0.0, 1e4),
+        ("turbine_time_s", p.turbine_time_s, 1e-3, 100.0),
+        ("turbine_gain", p.turbine_gain, 0.0, 100.0),
+        ("governor_time_s", p.governor_time_s, 1e-3, 100.0),
+        ("governor_gain", p.governor_gain, 0.0, 100.0),
+        ("ace_integral_gain", p.ace_integral_gain, 0.0, 100.0),
+        ("pv_time_s", p.pv_time_s, 1e-3, 100.0),
+        ("pv_gain", p.pv_gain, 0.0, 100.0),
+        ("wind_time_s", p.wind_time_s, 1e-3, 100.0),
+        ("wind_gain", p.wind_gain, 0.0, 100.0),
+    ]
+}
+
+/// Every range check, as (dotted field, message). Empty when the file is valid.
+fn validate(f: &ScenarioFile) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    let mut range = |field: &str, v: f64, lo: f64, hi: f64, lo_open: bool| {
+        let ok = v.is_finite() && (if lo_open { v > lo } else { v >= lo }) && v <= hi;
+        if !ok {
+            let open = if lo_open { "(" } else { "[" };
+            out.push((
+                field.to_string(),
+                format!("{v} is outside the allowed range {open}{lo}, {hi}]"),
+            ));
+        }
+    };
+    range("time.duration_s", f.time.duration_s, 0.0, 1e6, true);
+    range("time.step_s", f.time.step_s, 0.0, 1.0, true);
+    if f.time.step_s > 0.0 && f.time.duration_s / f.time.step_s > 1e8 {
+        range(
+            "time.duration_s",
+            f.time.duration_s,
+            0.0,
+            f.time.step_s * 1e8,
+            true,
+        );
+    }
+    range(
+        "runtime.speed_factor",
+        f.runtime.speed_factor,
+        0.0,
+        1e4,
+        true,
+    );
+    let g = &f.controller.gitsmc;
+    range("controller.gitsmc.lambda1", g.lambda1, 0.0, 1e4, false);
+    range("controller.gitsmc.lambda2", g.lambda2, 0.0, 1e4, false);
+    range("controller.gitsmc.alpha", g.alpha, 0.0, 2.0, true);
+    range("controller.gitsmc.eta1", g.eta1, 0.0, 1e4, false);
+    range("controller.gitsmc.eta2", g.eta2, 0.0, 1e4, false);
+    range(
+        "controller.gitsmc.boundary_layer",
+        g.boundary_layer,
+        0.0,
+        1e3,
+        false,
+    );
+    let d = &g.design;
+    range(
+        "controller.gitsmc.design.q_tie_line",
+        d.q_tie_line,
+        0.0,
+        1e12,
+        false,
+    );
+    range(
+        "controller.gitsmc.design.q_frequency",
+        d.q_frequency,
+        0.0,
+        1e12,
+        false,
+    );
+    range(
+        "controller.gitsmc.design.q_mechanical",
+        d.q_mechanical,
+        0.0,
+        1e12,
+        false,
+    );
+    range(
+        "controller.gitsmc.design.q_ace_integral",
+        d.q_ace_integral,
+        0.0,
+        1e12,
+        false,
+    );
+    range(
+        "controller.gitsmc.design.r_governor",
+        d.r_governor,
+        0.0,
+        1e12,
+        true,
+    );
+    range("controller.pi.kp", f.controller.pi.kp, -1e4, 1e4, false);
+    range("controller.pi.ki", f.controller.pi.ki, -1e4, 1e4, false);
+    if let Some(p) = f.controller.sample_period_s {
+        range(
+            "controller.sample_period_s",
+            p,
+            f.time.step_s * 0.999,
+            3600.0,
+            false,
+        );
+    }
+    if let Some(l) = f.controller.command_limit_pu {
+        range("controller.command_limit_pu", l, 0.0, 1e3, true);
+    }
+    let nl = &f.nonlinear;
+    if let Some(v) = nl.governor_rate_limit_pu_per_s {
+        range("nonlinear.governor_rate_limit_pu_per_s", v, 0.0, 1e3, true);
+    }
+    if let Some(v) = nl.governor_deadband_pu {
+        range("nonlinear.governor_deadband_pu", v, 0.0, 1.0, false);
+    }
+    if let Some(v) = nl.command_limit_pu {
+        range("nonlinear.command_limit_pu", v, 0.0, 1e3, true);
+    }
+    if let Some(v) = nl.rk4_substeps {
+        range("nonlinear.rk4_substeps", v as f64, 1.0, 10000.0, false);
+    }
+    let n = &f.disturbances.noise;
+    range(
+        "disturbances.noise.load_std_pu",
+        n.load_std_pu,
+        0.0,
+        10.0,
+        false,
+    );
+    range(
+        "disturbances.noise.pv_std_pu",
+        n.pv_std_pu,
+        0.0,
+        10.0,
+        false,
+    );
+    range(
+        "disturbances.noise.wind_std_pu",
+        n.wind_std_pu,
+        0.0,
+        10.0,
+        false,
+    );
+    range(
+        "disturbances.noise.sample_period_s",
+        n.sample_period_s,
+        0.0,
+        3600.0,
+        true,
+    );
+    for (kind, events) in [
+        ("load", &f.disturbances.load),
+        ("pv", &f.disturbances.pv),
+        ("wind", &f.disturbances.wind),
+    ] {
+        for (k, ev) in events.iter().enumerate() {
+            range(
+                &format!("disturbances.{kind}.{k}.from_s"),
+                ev.from_s,
+                0.0,
+                1e6,
+                false,
+            );
+            range(
+                &format!("disturbances.{kind}.{k}.value_pu"),
+                ev.value_pu,
+                -100.0,
+                100.0,
+                false,
+            );
+            if let Some(u) = ev.until_s {
+                range(
+                    &format!("disturbances.{kind}.{k}.until_s"),
+                    u,
+                    ev.from_s,
+                    1e6,
+                    true,
+                );
+            }
+        }
+    }
+    range(
+        "report.settling_band_fraction",
+        f.report.settling_band_fraction,
+        0.0,
+        1.0,
+        true,
+    );
+    range(
+        "report.settling_floor_pu",
+        f.report.settling_floor_pu,
+        0.0,
+        1.0,
+        false,
+    );
+    out
+}
+
+/// Applies `a.b.c=value`; numeric segments index arrays (0-based). The value is parsed as a TOML
+/// value, and taken as a string when it does not parse.
+fn apply_override(doc: &mut toml_edit::DocumentMut, spec: &str) -> Result<(), String> {
+    let (path, raw) = spec
+        .split_once('=')
+        .ok_or_else(|| format!("override `{spec}` must be key=value"))?;
+    let path: Vec<&str> = path.trim().split('.').collect();
+    if path.iter().any(|s| s.is_empty()) {
+        return Err(format!("override `{spec}` has an empty path segment"));
+    }
+    let raw = raw.trim();
+    let value: toml_edit::Value = raw
+        .parse()
+        .unwrap_or_else(|_| toml_edit::Value::from(raw.to_string()));
+    set_in(doc.as_table_mut(), &path, value)
+}
+
+fn set_in(
+    table: &mut dyn toml_edit::TableLike,
+    path: &[&str],
+    value: toml_edit::Value,
+) -> Result<(), String> {
+    let seg = path[0];
+    if path.len() == 1 {
+        table.insert(seg, toml_edit::Item::Value(value));
+        return Ok(());
+    }
+    if table.get(seg).is_none() {
+        table.insert(seg, toml_edit::Item::Table(toml_edit::Table::new()));
+    }
+    let item = table.get_mut(seg).expect("inserted above");
+    if let Some(arr) = item.as_array_of_tables_mut() {
+        let idx: usize = path[1]
+            .parse()
+            .map_err(|_| format!("`{seg}` is an array: the next segment must be an index"))?;
+        let len = arr.len();
+        let t = arr
+            .get_mut(idx)
+            .ok_or_else(|| format!("index {idx} of `{seg}` out of range (array has {len})"))?;
+        if path.len() < 3 {
+            return Err(format!("`{seg}.{idx}` is a table: name one of its fields"));
+        }
+        return set_in(t, &path[2..], value);
+    }
+    if let Some(arr) = item.as_array_mut() {
+        let idx: usize = path[1]
+            .parse()
+            .map_err(|_| format!("`{seg}` is an array: the next segment must be an index"))?;
+        if path.len() != 2 || idx >= arr.len() {
+            return Err(format!(
+                "index {idx} of `{seg}` out of range (array has {})",
+                arr.len()
+            ));
+        }
+        arr.replace(idx, value);
+        return Ok(());
+    }
+    let inner = item
+        .as_table_like_mut()
+        .ok_or_else(|| format!("`{seg}` is a value, not a table"))?;
+    set_in(inner, &path[1..], value)
+}
+
+fn line_at(text: &str, byte: usize) -> usize {
+    text[..byte.min(text.len())].matches('\n').count() + 1
+}
+
+/// The line on which a dotted field (with numeric array indices) is written, if it is written.
+fn line_of_field(text: &str, field: &str) -> Option<usize> {
+    let doc: toml_edit::ImDocument<&str> = toml_edit::ImDocument::parse(text).ok()?;
+    let mut item: &toml_edit::Item = doc.as_item();
+    let mut best = None;
+    for seg in field.split('.') {
+        if let Ok(idx) = seg.parse::<usize>() {
+            if let Some(arr) = item.as_array_of_tables() {
+                let t = arr.get(idx)?;
+                best = t.span().or(best);
+                // Look up the remaining keys in this table.
+                let rest: Vec<&str> = field.split('.').skip_while(|s| *s != seg).skip(1).collect();
+                let mut cur: &toml_edit::Table = t;
+                for (k, key) in rest.iter().enumerate() {
+                    let (kspan, it) = cur.get_key_value(key)?;
+                    best = kspan.span().or(best);
+                    if k + 1 < rest.len() {
+                        cur = it.as_table()?;
+                    }
+                }
+                return best.map(|s| line_at(text, s.start));
+            }
+        }
+        let table = item.as_table_like()?;
+        let (key, next) = table.get_key_value(seg)?;
+        best = key.span().or(next.span()).or(best);
+        item = next;
+    }
+    best.map(|s| line_at(text, s.start))
+}

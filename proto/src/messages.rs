@@ -1,0 +1,337 @@
+//! The six message types. One key expression carries exactly one of them, so
+//! there is no envelope enum on the wire; [`Header::kind`] says which one a
+//! payload claims to be.
+
+use alloc::vec::Vec;
+use core::fmt;
+
+use serde::de::{SeqAccess, Visitor};
+use serde::{Deserialize, Deserializer, Serialize};
+
+use crate::header::{Header, MessageKind, Role};
+
+/// Number of local states in a [`Measurement`].
+pub const STATE_LEN: usize = 7;
+
+/// Most samples one [`DisturbanceBlock`] may carry; decoders reject more.
+///
+/// Bounds what one untrusted payload can make a plant buffer (a full block
+/// is under 100 kB) while still covering 40 s of a 10 ms-step run.
+pub const MAX_DISTURBANCE_SAMPLES: usize = 4096;
+
+/// Positions in [`Measurement::state`]. The order is part of the wire format.
+pub mod state_index {
+    /// Metered tie-line power deviation dP_tie, positive when the area
+    /// exports (the sign used in ACE = B * df + dP_tie).
+    pub const TIE_LINE: usize = 0;
+    /// Frequency deviation df.
+    pub const FREQUENCY: usize = 1;
+    /// Turbine mechanical power deviation dP_m.
+    pub const MECHANICAL: usize = 2;
+    /// Integral of the area control error, dE.
+    pub const ACE_INTEGRAL: usize = 3;
+    /// Governor valve position deviation dP_g.
+    pub const GOVERNOR: usize = 4;
+    /// Photovoltaic output deviation.
+    pub const PV: usize = 5;
+    /// Wind output deviation.
+    pub const WIND: usize = 6;
+
+    /// Field names by index, as used in [`crate::DecodeError::NonFinite`]
+    /// and by recorders that flatten the state into columns.
+    pub const NAMES: [&str; super::STATE_LEN] = [
+        "tie_line_pu",
+        "frequency_pu",
+        "mechanical_pu",
+        "ace_integral_pu",
+        "governor_pu",
+        "pv_pu",
+        "wind_pu",
+    ];
+}
+
+/// The seven local states of an area with names, for code that would rather
+/// not index an array. Converts losslessly to and from [`Measurement::state`].
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct AreaState {
+    pub tie_line_pu: f64,
+    pub frequency_pu: f64,
+    pub mechanical_pu: f64,
+    pub ace_integral_pu: f64,
+    pub governor_pu: f64,
+    pub pv_pu: f64,
+    pub wind_pu: f64,
+}
+
+impl AreaState {
+    /// The states in wire order (see [`state_index`]).
+    pub const fn to_array(self) -> [f64; STATE_LEN] {
+        [
+            self.tie_line_pu,
+            self.frequency_pu,
+            self.mechanical_pu,
+            self.ace_integral_pu,
+            self.governor_pu,
+            self.pv_pu,
+            self.wind_pu,
+        ]
+    }
+
+    /// Inverse of [`AreaState::to_array`].
+    pub const fn from_array(state: [f64; STATE_LEN]) -> AreaState {
+        AreaState {
+            tie_line_pu: state[state_index::TIE_LINE],
+            frequency_pu: state[state_index::FREQUENCY],
+            mechanical_pu: state[state_index::MECHANICAL],
+            ace_integral_pu: state[state_index::ACE_INTEGRAL],
+            governor_pu: state[state_index::GOVERNOR],
+            pv_pu: state[state_index::PV],
+            wind_pu: state[state_index::WIND],
+        }
+    }
+}
+
+impl From<[f64; STATE_LEN]> for AreaState {
+    fn from(state: [f64; STATE_LEN]) -> Self {
+        AreaState::from_array(state)
+    }
+}
+
+impl From<AreaState> for [f64; STATE_LEN] {
+    fn from(state: AreaState) -> Self {
+        state.to_array()
+    }
+}
+
+/// Plant -> controller: the local states after step `header.step`.
+/// Key: `lfc/<run>/area/<i>/meas`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Measurement {
+    pub header: Header,
+    /// In the order of [`state_index`].
+    pub state: [f64; STATE_LEN],
+    /// Sender's wall clock (Unix epoch, ns) when the message left; only ever
+    /// compared against the same clock when echoed back in a
+    /// [`GovernorCommand`], so the nodes need no clock synchronisation.
+    pub sent_wall_ns: u64,
+}
+
+impl Measurement {
+    pub fn area_state(&self) -> AreaState {
+        AreaState::from_array(self.state)
+    }
+
+    pub fn tie_line_pu(&self) -> f64 {
+        self.state[state_index::TIE_LINE]
+    }
+
+    pub fn frequency_pu(&self) -> f64 {
+        self.state[state_index::FREQUENCY]
+    }
+
+    pub fn mechanical_pu(&self) -> f64 {
+        self.state[state_index::MECHANICAL]
+    }
+
+    pub fn ace_integral_pu(&self) -> f64 {
+        self.state[state_index::ACE_INTEGRAL]
+    }
+
+    pub fn governor_pu(&self) -> f64 {
+        self.state[state_index::GOVERNOR]
+    }
+
+    pub fn pv_pu(&self) -> f64 {
+        self.state[state_index::PV]
+    }
+
+    pub fn wind_pu(&self) -> f64 {
+        self.state[state_index::WIND]
+    }
+}
+
+/// Plant -> neighbouring plants: the frequency deviation df an area shares
+/// with its tie-line neighbours so each can integrate its tie-line flow.
+/// Key: `lfc/<run>/area/<i>/freq`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FrequencyShare {
+    pub header: Header,
+    pub frequency_pu: f64,
+}
+
+/// Controller -> plant: the governor set-point computed from the measurement
+/// of `measurement_step`. Key: `lfc/<run>/area/<i>/cmd`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GovernorCommand {
+    pub header: Header,
+    /// Control input u to the governor.
+    pub mu_pu: f64,
+    /// Echo of the measurement's `header.step`.
+    pub measurement_step: u64,
+    /// Echo of the measurement's `header.seq`.
+    pub measurement_seq: u64,
+    /// Echo of the measurement's `sent_wall_ns`, so the plant can measure the
+    /// measurement-to-command latency on its own clock.
+    pub measurement_sent_wall_ns: u64,
+}
+
+impl GovernorCommand {
+    /// The command answering `measurement`: same area and step, echo fields
+    /// filled in, `sim_time_s` copied.
+    pub fn reply_to(measurement: &Measurement, role: Role, seq: u64, mu_pu: f64) -> Self {
+        let m = &measurement.header;
+        GovernorCommand {
+            header: Header::new(
+                MessageKind::GovernorCommand,
+                role,
+                m.area,
+                seq,
+                m.step,
+                m.sim_time_s,
+            ),
+            mu_pu,
+            measurement_step: m.step,
+            measurement_seq: m.seq,
+            measurement_sent_wall_ns: measurement.sent_wall_ns,
+        }
+    }
+}
+
+/// One step's worth of exogenous inputs to an area.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct DisturbanceSample {
+    /// Load deviation dP_L.
+    pub load_pu: f64,
+    /// Irradiance-driven input to the PV model.
+    pub pv_input_pu: f64,
+    /// Wind-speed-driven input to the wind model.
+    pub wind_input_pu: f64,
+}
+
+/// Coordinator -> plant: disturbance samples; `samples[k]` applies to step
+/// `first_step + k`. Key: `lfc/<run>/disturbance/<i>`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DisturbanceBlock {
+    pub header: Header,
+    pub first_step: u64,
+    /// At most [`MAX_DISTURBANCE_SAMPLES`].
+    #[serde(deserialize_with = "deserialize_samples")]
+    pub samples: Vec<DisturbanceSample>,
+}
+
+impl DisturbanceBlock {
+    /// The sample for `step`, if this block covers it.
+    pub fn sample_for_step(&self, step: u64) -> Option<&DisturbanceSample> {
+        let offset = step.checked_sub(self.first_step)?;
+        self.samples.get(usize::try_from(offset).ok()?)
+    }
+}
+
+/// Like serde's `Vec` impl, but never reserves room for more than
+/// [`MAX_DISTURBANCE_SAMPLES`] up front: the length prefix is untrusted, and
+/// memory then grows only with samples actually present in the input.
+fn deserialize_samples<'de, D>(deserializer: D) -> Result<Vec<DisturbanceSample>, D::Error>
+where
+    D: Deserializer<'de>,
+{
+    struct SamplesVisitor;
+
+    impl<'de> Visitor<'de> for SamplesVisitor {
+        type Value = Vec<DisturbanceSample>;
+
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            f.write_str("a sequence of disturbance samples")
+        }
+
+        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
+            let capacity = seq.size_hint().unwrap_or(0).min(MAX_DISTURBANCE_SAMPLES);
+            let mut samples = Vec::with_capacity(capacity);
+            while let Some(sample) = seq.next_element()? {
+                samples.push(sample);
+            }
+            Ok(samples)
+        }
+    }
+
+    deserializer.deserialize_seq(SamplesVisitor)
+}
+
+/// Coordinator -> everyone: start or stop the run. Key: `lfc/<run>/clock`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunControl {
+    pub header: Header,
+    pub command: RunCommand,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum RunCommand {
+    /// Run steps `header.step .. end_step` (end exclusive).
+    Start {
+        end_step: u64,
+        /// Simulated time per step; receivers must reject `<= 0`.
+        step_s: f64,
+        /// Simulated seconds per wall-clock second; `0` means lockstep (a
+        /// step advances as soon as every input for it has arrived).
+        /// Receivers must reject negative values.
+        speed_factor: f64,
+    },
+    Stop {
+        reason: StopReason,
+    },
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum StopReason {
+    /// `end_step` reached.
+    Completed,
+    /// An operator asked for it (Ctrl-C, test harness).
+    Interrupted,
+    /// A node went away or reported [`NodeState::Failed`].
+    NodeFailed,
+    /// The coordinator itself hit an error.
+    Error,
+}
+
+/// Any node -> recorder/coordinator: health and counters.
+/// Key: `lfc/<run>/status/<role>/<i>`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NodeStatus {
+    pub header: Header,
+    pub state: NodeState,
+    pub counters: NodeCounters,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum NodeState {
+    Starting,
+    Ready,
+    Running,
+    Finished,
+    Failed,
+}
+
+/// Cumulative since the node started. A plain struct rather than a map so
+/// its layout is fixed; version 2 may append fields.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct NodeCounters {
+    pub messages_sent: u64,
+    pub messages_received: u64,
+    /// Payloads that failed [`crate::decode`] for any reason but a version
+    /// mismatch.
+    pub decode_errors: u64,
+    /// Well-formed payloads refused: other version, header not matching its
+    /// key, values out of range.
+    pub rejected: u64,
+    /// Duplicates or out-of-date messages (seq not increasing, step already
+    /// past).
+    pub stale: u64,
+    pub deadline_overruns: u64,
+    /// Steps in which a fallback (e.g. holding the last command) was used.
+    pub fallbacks: u64,
+    pub last_step: u64,
+    /// 0 when unknown, like the latencies below.
+    pub jitter_p99_s: f64,
+    pub latency_p50_s: f64,
+    pub latency_p99_s: f64,
+    pub latency_p999_s: f64,
+}

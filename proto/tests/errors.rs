@@ -1,0 +1,310 @@
+//! Every DecodeError variant from a crafted input, and the order in which
+//! the checks apply.
+
+mod common;
+
+use common::*;
+use proto::{
+    decode, encode, DecodeError, DisturbanceBlock, DisturbanceSample, FrequencyShare,
+    GovernorCommand, Measurement, MessageKind, NodeStatus, RunCommand, RunControl,
+    MAX_DISTURBANCE_SAMPLES,
+};
+
+#[test]
+fn empty() {
+    assert_eq!(decode::<Measurement>(&[]), Err(DecodeError::Empty));
+    assert_eq!(decode::<DisturbanceBlock>(&[]), Err(DecodeError::Empty));
+}
+
+#[test]
+fn unsupported_version_even_if_the_rest_does_not_parse() {
+    assert_eq!(
+        decode::<Measurement>(&[2]),
+        Err(DecodeError::UnsupportedVersion { got: 2 })
+    );
+    assert_eq!(
+        decode::<Measurement>(&[0, 0xff, 0xff]),
+        Err(DecodeError::UnsupportedVersion { got: 0 })
+    );
+    // 300 as a two-byte varint.
+    assert_eq!(
+        decode::<NodeStatus>(&[0xac, 0x02]),
+        Err(DecodeError::UnsupportedVersion { got: 300 })
+    );
+    let mut v2 = doc_measurement();
+    v2.header.version = 2;
+    assert_eq!(
+        decode::<Measurement>(&encode(&v2)),
+        Err(DecodeError::UnsupportedVersion { got: 2 })
+    );
+}
+
+#[test]
+fn wrong_kind() {
+    let meas = encode(&doc_measurement());
+    assert_eq!(
+        decode::<GovernorCommand>(&meas),
+        Err(DecodeError::WrongKind {
+            expected: MessageKind::GovernorCommand,
+            got: 1
+        })
+    );
+    assert_eq!(
+        decode::<Measurement>(&encode(&doc_command())),
+        Err(DecodeError::WrongKind {
+            expected: MessageKind::Measurement,
+            got: 3
+        })
+    );
+    // An unknown kind, with nothing parseable after it.
+    assert_eq!(
+        decode::<RunControl>(&[1, 99]),
+        Err(DecodeError::WrongKind {
+            expected: MessageKind::RunControl,
+            got: 99
+        })
+    );
+}
+
+#[test]
+fn malformed() {
+    let cases: Vec<(&str, Vec<u8>)> = vec![
+        ("truncated version varint", vec![0x80]),
+        (
+            "version varint wider than u16",
+            vec![0xff, 0xff, 0xff, 0x01],
+        ),
+        ("version alone", vec![1]),
+        (
+            "header only, no body",
+            encode(&doc_measurement())[..21].to_vec(),
+        ),
+        ("one byte short", {
+            let bytes = encode(&doc_measurement());
+            bytes[..bytes.len() - 1].to_vec()
+        }),
+        ("unknown role", {
+            let mut bytes = encode(&doc_measurement());
+            bytes[2] = 4;
+            bytes
+        }),
+        ("seq varint of 11 bytes", {
+            let mut bytes = vec![1, 1, 0, 2];
+            bytes.extend([0xff; 10]);
+            bytes.push(0x01);
+            bytes.extend(&encode(&doc_measurement())[6..]);
+            bytes
+        }),
+    ];
+    for (what, bytes) in cases {
+        assert_eq!(
+            decode::<Measurement>(&bytes),
+            Err(DecodeError::Malformed),
+            "{what}"
+        );
+    }
+
+    // RunCommand has two variants, index 2 is none of them.
+    let mut run = encode(&run_stop());
+    let variant_at = run.len() - 2;
+    assert_eq!(run[variant_at], 1, "Stop is variant 1");
+    run[variant_at] = 2;
+    assert_eq!(decode::<RunControl>(&run), Err(DecodeError::Malformed));
+
+    // StopReason has four variants.
+    let mut run = encode(&run_stop());
+    *run.last_mut().unwrap() = 4;
+    assert_eq!(decode::<RunControl>(&run), Err(DecodeError::Malformed));
+
+    // NodeState has five; it is the byte right after the 15-byte header.
+    let mut status = encode(&node_status());
+    assert_eq!(status[15], 2, "Running is variant 2");
+    status[15] = 5;
+    assert_eq!(decode::<NodeStatus>(&status), Err(DecodeError::Malformed));
+
+    // A sample count far beyond the bytes present.
+    let mut block = encode(&DisturbanceBlock {
+        samples: Vec::new(),
+        ..disturbance_block()
+    });
+    assert_eq!(block.pop(), Some(0), "empty Vec is length 0");
+    block.extend([0xff, 0xff, 0xff, 0xff, 0x0f]);
+    assert_eq!(
+        decode::<DisturbanceBlock>(&block),
+        Err(DecodeError::Malformed)
+    );
+}
+
+#[test]
+fn trailing_bytes() {
+    let mut bytes = encode(&frequency_share());
+    bytes.extend([0, 0, 0]);
+    assert_eq!(
+        decode::<FrequencyShare>(&bytes),
+        Err(DecodeError::TrailingBytes { count: 3 })
+    );
+}
+
+#[test]
+fn non_finite_names_the_field() {
+    fn check<T: proto::WireMessage + PartialEq + std::fmt::Debug>(message: T, field: &'static str) {
+        assert_eq!(
+            decode::<T>(&encode(&message)),
+            Err(DecodeError::NonFinite { field }),
+            "{field}"
+        );
+        assert_eq!(message.validate(), Err(DecodeError::NonFinite { field }));
+    }
+
+    for (index, name) in proto::state_index::NAMES.iter().enumerate() {
+        let mut meas = doc_measurement();
+        meas.state[index] = f64::NAN;
+        let field = format!("state.{name}");
+        let decoded = decode::<Measurement>(&encode(&meas));
+        assert!(
+            matches!(decoded, Err(DecodeError::NonFinite { field: got }) if got == field),
+            "{field}: {decoded:?}"
+        );
+    }
+
+    let mut meas = doc_measurement();
+    meas.header.sim_time_s = f64::INFINITY;
+    check(meas, "header.sim_time_s");
+
+    let mut cmd = doc_command();
+    cmd.mu_pu = f64::NEG_INFINITY;
+    check(cmd, "mu_pu");
+
+    let mut share = frequency_share();
+    share.frequency_pu = f64::NAN;
+    check(share, "frequency_pu");
+
+    for (sample, field) in [
+        (
+            DisturbanceSample {
+                load_pu: f64::NAN,
+                ..Default::default()
+            },
+            "samples.load_pu",
+        ),
+        (
+            DisturbanceSample {
+                pv_input_pu: f64::NAN,
+                ..Default::default()
+            },
+            "samples.pv_input_pu",
+        ),
+        (
+            DisturbanceSample {
+                wind_input_pu: f64::NAN,
+                ..Default::default()
+            },
+            "samples.wind_input_pu",
+        ),
+    ] {
+        let mut block = disturbance_block();
+        block.samples[4] = sample;
+        check(block, field);
+    }
+
+    let start = |step_s, speed_factor| RunControl {
+        command: RunCommand::Start {
+            end_step: 10,
+            step_s,
+            speed_factor,
+        },
+        ..run_start()
+    };
+    check(start(f64::NAN, 0.0), "command.step_s");
+    check(start(0.01, f64::INFINITY), "command.speed_factor");
+
+    let mut status = node_status();
+    status.counters.jitter_p99_s = f64::NAN;
+    check(status, "counters.jitter_p99_s");
+    let mut status = node_status();
+    status.counters.latency_p50_s = f64::NAN;
+    check(status, "counters.latency_p50_s");
+    let mut status = node_status();
+    status.counters.latency_p99_s = f64::NAN;
+    check(status, "counters.latency_p99_s");
+    let mut status = node_status();
+    status.counters.latency_p999_s = f64::NAN;
+    check(status, "counters.latency_p999_s");
+}
+
+#[test]
+fn too_many_samples() {
+    let mut block = disturbance_block();
+    block.samples = vec![DisturbanceSample::default(); MAX_DISTURBANCE_SAMPLES + 1];
+    assert_eq!(
+        decode::<DisturbanceBlock>(&encode(&block)),
+        Err(DecodeError::TooManySamples {
+            count: MAX_DISTURBANCE_SAMPLES + 1
+        })
+    );
+}
+
+#[test]
+fn checks_apply_in_the_documented_order() {
+    // Trailing bytes are reported before a non-finite value.
+    let mut cmd = doc_command();
+    cmd.mu_pu = f64::NAN;
+    let mut bytes = encode(&cmd);
+    bytes.push(0);
+    assert_eq!(
+        decode::<GovernorCommand>(&bytes),
+        Err(DecodeError::TrailingBytes { count: 1 })
+    );
+
+    // A non-finite sample is reported before the sample bound.
+    let mut block = disturbance_block();
+    block.samples = vec![DisturbanceSample::default(); MAX_DISTURBANCE_SAMPLES + 1];
+    block.samples[0].load_pu = f64::NAN;
+    assert_eq!(
+        decode::<DisturbanceBlock>(&encode(&block)),
+        Err(DecodeError::NonFinite {
+            field: "samples.load_pu"
+        })
+    );
+
+    // Wrong kind is reported before a truncated body.
+    assert_eq!(
+        decode::<NodeStatus>(&encode(&doc_measurement())[..5]),
+        Err(DecodeError::WrongKind {
+            expected: MessageKind::NodeStatus,
+            got: 1
+        })
+    );
+}
+
+#[test]
+fn errors_display_their_details() {
+    let cases = [
+        (DecodeError::Empty, "empty"),
+        (DecodeError::UnsupportedVersion { got: 7 }, "version 7"),
+        (
+            DecodeError::WrongKind {
+                expected: MessageKind::Measurement,
+                got: 3,
+            },
+            "GovernorCommand",
+        ),
+        (
+            DecodeError::WrongKind {
+                expected: MessageKind::Measurement,
+                got: 200,
+            },
+            "unknown kind 200",
+        ),
+        (DecodeError::Malformed, "malformed"),
+        (DecodeError::TrailingBytes { count: 3 }, "3 trailing"),
+        (DecodeError::NonFinite { field: "mu_pu" }, "mu_pu"),
+        (DecodeError::TooManySamples { count: 5000 }, "5000"),
+    ];
+    for (error, needle) in cases {
+        let text = error.to_string();
+        assert!(text.contains(needle), "{text:?} lacks {needle:?}");
+        // std feature: usable as a boxed error.
+        let _: Box<dyn std::error::Error> = Box::new(error);
+    }
+}

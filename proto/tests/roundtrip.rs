@@ -1,0 +1,417 @@
+//! Round trips of fixed messages, encoded sizes, and the key scheme.
+
+mod common;
+
+use common::*;
+use proto::keys::{self, InvalidRunId, MAX_RUN_ID_LEN};
+use proto::{
+    decode, decode_header, encode, encode_to_slice, parse_key, state_index, AreaState,
+    BufferTooSmall, DecodeError, DisturbanceBlock, DisturbanceSample, FrequencyShare,
+    GovernorCommand, Header, KeyKind, Measurement, MessageKind, NodeCounters, NodeState,
+    NodeStatus, Role, RunCommand, RunControl, RunId, WireMessage, FORMAT_VERSION,
+    MAX_DISTURBANCE_SAMPLES,
+};
+
+fn assert_round_trip<T: WireMessage + PartialEq + std::fmt::Debug>(message: &T) {
+    assert_eq!(
+        message.header().kind,
+        T::KIND,
+        "test message has a wrong kind"
+    );
+    let bytes = encode(message);
+    assert!(bytes.len() <= T::MAX_ENCODED_LEN);
+    assert_eq!(decode::<T>(&bytes).as_ref(), Ok(message));
+    assert_eq!(decode_header(&bytes), Ok(*message.header()));
+
+    let mut buf = vec![0u8; T::MAX_ENCODED_LEN];
+    let used = encode_to_slice(message, &mut buf).expect("MAX_ENCODED_LEN suffices");
+    assert_eq!(used, bytes.as_slice());
+}
+
+#[test]
+fn every_message_round_trips() {
+    assert_round_trip(&doc_measurement());
+    assert_round_trip(&doc_command());
+    assert_round_trip(&frequency_share());
+    assert_round_trip(&disturbance_block());
+    assert_round_trip(&run_start());
+    assert_round_trip(&run_stop());
+    assert_round_trip(&node_status());
+}
+
+#[test]
+fn every_enum_value_round_trips() {
+    for state in [
+        NodeState::Starting,
+        NodeState::Ready,
+        NodeState::Running,
+        NodeState::Finished,
+        NodeState::Failed,
+    ] {
+        for role in Role::ALL {
+            let mut status = node_status();
+            status.state = state;
+            status.header.role = role;
+            assert_round_trip(&status);
+        }
+    }
+    for reason in [
+        proto::StopReason::Completed,
+        proto::StopReason::Interrupted,
+        proto::StopReason::NodeFailed,
+        proto::StopReason::Error,
+    ] {
+        let mut stop = run_stop();
+        stop.command = RunCommand::Stop { reason };
+        assert_round_trip(&stop);
+    }
+}
+
+#[test]
+fn empty_and_full_disturbance_blocks_round_trip() {
+    let mut block = disturbance_block();
+    block.samples.clear();
+    assert_round_trip(&block);
+    block.samples = vec![DisturbanceSample::default(); MAX_DISTURBANCE_SAMPLES];
+    assert_round_trip(&block);
+}
+
+// Measurement: 81 bytes, GovernorCommand: 37 bytes for the documented
+// examples (realistic seq/step/timestamps); worst cases 100 and 72 bytes.
+#[test]
+fn hot_path_messages_are_small() {
+    let meas = encode(&doc_measurement()).len();
+    let cmd = encode(&doc_command()).len();
+    println!("encoded sizes: Measurement {meas} B, GovernorCommand {cmd} B");
+    assert_eq!(meas, 81);
+    assert_eq!(cmd, 37);
+    assert!(meas < 100 && cmd < 100);
+    assert_eq!(Measurement::MAX_ENCODED_LEN, 100);
+    assert_eq!(GovernorCommand::MAX_ENCODED_LEN, 72);
+}
+
+fn widest_header(kind: MessageKind) -> Header {
+    Header {
+        version: FORMAT_VERSION,
+        kind,
+        role: Role::External,
+        area: u16::MAX,
+        seq: u64::MAX,
+        step: u64::MAX,
+        sim_time_s: f64::MAX,
+    }
+}
+
+/// MAX_ENCODED_LEN is exact: messages with every varint at its widest hit it.
+#[test]
+fn max_encoded_len_is_reached_by_widest_messages() {
+    fn check<T: WireMessage>(message: T) {
+        assert_eq!(encode(&message).len(), T::MAX_ENCODED_LEN, "{}", T::KIND);
+        let mut short = vec![0u8; T::MAX_ENCODED_LEN - 1];
+        assert_eq!(encode_to_slice(&message, &mut short), Err(BufferTooSmall));
+    }
+    check(Measurement {
+        header: widest_header(MessageKind::Measurement),
+        state: [f64::MIN; 7],
+        sent_wall_ns: u64::MAX,
+    });
+    check(FrequencyShare {
+        header: widest_header(MessageKind::FrequencyShare),
+        frequency_pu: 1.0,
+    });
+    check(GovernorCommand {
+        header: widest_header(MessageKind::GovernorCommand),
+        mu_pu: 1.0,
+        measurement_step: u64::MAX,
+        measurement_seq: u64::MAX,
+        measurement_sent_wall_ns: u64::MAX,
+    });
+    check(DisturbanceBlock {
+        header: widest_header(MessageKind::DisturbanceBlock),
+        first_step: u64::MAX,
+        samples: vec![DisturbanceSample::default(); MAX_DISTURBANCE_SAMPLES],
+    });
+    check(RunControl {
+        header: widest_header(MessageKind::RunControl),
+        command: RunCommand::Start {
+            end_step: u64::MAX,
+            step_s: 1.0,
+            speed_factor: 1.0,
+        },
+    });
+    check(NodeStatus {
+        header: widest_header(MessageKind::NodeStatus),
+        state: NodeState::Failed,
+        counters: NodeCounters {
+            messages_sent: u64::MAX,
+            messages_received: u64::MAX,
+            decode_errors: u64::MAX,
+            rejected: u64::MAX,
+            stale: u64::MAX,
+            deadline_overruns: u64::MAX,
+            fallbacks: u64::MAX,
+            last_step: u64::MAX,
+            ..NodeCounters::default()
+        },
+    });
+}
+
+#[test]
+fn message_kinds_are_one_to_six() {
+    let wire: Vec<u8> = MessageKind::ALL.iter().map(|k| *k as u8).collect();
+    assert_eq!(wire, [1, 2, 3, 4, 5, 6]);
+    for kind in MessageKind::ALL {
+        assert_eq!(MessageKind::try_from(kind as u8), Ok(kind));
+    }
+    assert_eq!(MessageKind::try_from(0), Err(0));
+    assert_eq!(MessageKind::try_from(7), Err(7));
+    assert_eq!(Measurement::KIND, MessageKind::Measurement);
+    assert_eq!(FrequencyShare::KIND, MessageKind::FrequencyShare);
+    assert_eq!(GovernorCommand::KIND, MessageKind::GovernorCommand);
+    assert_eq!(DisturbanceBlock::KIND, MessageKind::DisturbanceBlock);
+    assert_eq!(RunControl::KIND, MessageKind::RunControl);
+    assert_eq!(NodeStatus::KIND, MessageKind::NodeStatus);
+}
+
+#[test]
+fn roles_are_zero_to_three() {
+    let wire: Vec<u8> = Role::ALL.iter().map(|r| *r as u8).collect();
+    assert_eq!(wire, [0, 1, 2, 3]);
+    assert_eq!(Role::try_from(4), Err(4));
+    for role in Role::ALL {
+        assert_eq!(Role::try_from(role as u8), Ok(role));
+        assert_eq!(Role::from_key_segment(role.key_segment()), Some(role));
+    }
+}
+
+#[test]
+fn area_state_matches_state_indices() {
+    let meas = doc_measurement();
+    let state = meas.area_state();
+    assert_eq!(state.tie_line_pu, meas.state[state_index::TIE_LINE]);
+    assert_eq!(state.frequency_pu, meas.state[state_index::FREQUENCY]);
+    assert_eq!(state.mechanical_pu, meas.state[state_index::MECHANICAL]);
+    assert_eq!(state.ace_integral_pu, meas.state[state_index::ACE_INTEGRAL]);
+    assert_eq!(state.governor_pu, meas.state[state_index::GOVERNOR]);
+    assert_eq!(state.pv_pu, meas.state[state_index::PV]);
+    assert_eq!(state.wind_pu, meas.state[state_index::WIND]);
+    assert_eq!(meas.tie_line_pu(), state.tie_line_pu);
+    assert_eq!(meas.frequency_pu(), state.frequency_pu);
+    assert_eq!(meas.mechanical_pu(), state.mechanical_pu);
+    assert_eq!(meas.ace_integral_pu(), state.ace_integral_pu);
+    assert_eq!(meas.governor_pu(), state.governor_pu);
+    assert_eq!(meas.pv_pu(), state.pv_pu);
+    assert_eq!(meas.wind_pu(), state.wind_pu);
+    assert_eq!(<[f64; 7]>::from(state), meas.state);
+    assert_eq!(AreaState::from(meas.state), state);
+    assert_eq!(state_index::NAMES[state_index::WIND], "wind_pu");
+}
+
+#[test]
+fn command_reply_echoes_the_measurement() {
+    let meas = doc_measurement();
+    let cmd = doc_command();
+    assert_eq!(cmd.header.kind, MessageKind::GovernorCommand);
+    assert_eq!(cmd.header.version, FORMAT_VERSION);
+    assert_eq!(cmd.header.area, meas.header.area);
+    assert_eq!(cmd.header.step, meas.header.step);
+    assert_eq!(cmd.measurement_step, meas.header.step);
+    assert_eq!(cmd.measurement_seq, meas.header.seq);
+    assert_eq!(cmd.measurement_sent_wall_ns, meas.sent_wall_ns);
+}
+
+#[test]
+fn disturbance_sample_lookup() {
+    let block = disturbance_block();
+    assert_eq!(block.sample_for_step(999), None);
+    assert_eq!(block.sample_for_step(1000), Some(&block.samples[0]));
+    assert_eq!(block.sample_for_step(1009), Some(&block.samples[9]));
+    assert_eq!(block.sample_for_step(1010), None);
+    assert_eq!(block.sample_for_step(u64::MAX), None);
+}
+
+#[test]
+fn decode_header_reads_any_kind() {
+    assert_eq!(
+        decode_header(&encode(&node_status())),
+        Ok(node_status().header)
+    );
+    assert_eq!(decode_header(&[]), Err(DecodeError::Empty));
+    assert_eq!(
+        decode_header(&[2]),
+        Err(DecodeError::UnsupportedVersion { got: 2 })
+    );
+    // Kind 9 is no MessageKind.
+    assert_eq!(
+        decode_header(&[1, 9, 0, 0, 0, 0]),
+        Err(DecodeError::Malformed)
+    );
+}
+
+fn run() -> RunId {
+    RunId::new("run-42_a").unwrap()
+}
+
+#[test]
+fn keys_follow_the_scheme() {
+    let run = run();
+    assert_eq!(keys::measurement(&run, 3), "lfc/run-42_a/area/3/meas");
+    assert_eq!(keys::command(&run, 3), "lfc/run-42_a/area/3/cmd");
+    assert_eq!(keys::frequency(&run, 0), "lfc/run-42_a/area/0/freq");
+    assert_eq!(
+        keys::disturbance(&run, 65535),
+        "lfc/run-42_a/disturbance/65535"
+    );
+    assert_eq!(keys::clock(&run), "lfc/run-42_a/clock");
+    assert_eq!(
+        keys::status(&run, Role::Controller, 1),
+        "lfc/run-42_a/status/controller/1"
+    );
+    assert_eq!(
+        keys::alive(&run, Role::Coordinator, 0),
+        "lfc/run-42_a/alive/coordinator/0"
+    );
+    assert_eq!(
+        keys::status(&run, Role::Plant, 2),
+        "lfc/run-42_a/status/plant/2"
+    );
+    assert_eq!(keys::all(&run), "lfc/run-42_a/**");
+    assert_eq!(keys::all_status(&run), "lfc/run-42_a/status/**");
+    assert_eq!(keys::all_alive(&run), "lfc/run-42_a/alive/**");
+    assert_eq!(KeyKind::Measurement { area: 3 }.to_string(), "area/3/meas");
+}
+
+#[test]
+fn parse_key_inverts_the_builders() {
+    let run = run();
+    let kinds = [
+        KeyKind::Measurement { area: 0 },
+        KeyKind::Command { area: 7 },
+        KeyKind::Frequency { area: 65535 },
+        KeyKind::Disturbance { area: 10 },
+        KeyKind::Clock,
+        KeyKind::Status {
+            role: Role::External,
+            index: 3,
+        },
+        KeyKind::Alive {
+            role: Role::Plant,
+            index: 1,
+        },
+    ];
+    for kind in kinds {
+        let key = kind.key(&run);
+        assert_eq!(parse_key(&key), Some(kind), "{key}");
+        assert_eq!(
+            keys::parse_key_with_run(&key),
+            Some(("run-42_a", kind)),
+            "{key}"
+        );
+    }
+}
+
+#[test]
+fn parse_key_rejects_foreign_keys() {
+    for key in [
+        "",
+        "lfc",
+        "lfc/run",
+        "lfc/run/",
+        "other/run/clock",
+        "lfc/bad.run/clock",
+        "lfc//clock",
+        "lfc/run/clock/extra",
+        "lfc/run/area/1",
+        "lfc/run/area/1/meas/x",
+        "lfc/run/area/1/power",
+        "lfc/run/area/01/meas",
+        "lfc/run/area/+1/meas",
+        "lfc/run/area/-1/meas",
+        "lfc/run/area/65536/meas",
+        "lfc/run/area/*/meas",
+        "lfc/run/area//meas",
+        "lfc/run/disturbance",
+        "lfc/run/disturbance/1/2",
+        "lfc/run/status/plant",
+        "lfc/run/status/robot/1",
+        "lfc/run/alive/Plant/1",
+        "lfc/run/**",
+    ] {
+        assert_eq!(parse_key(key), None, "{key:?}");
+    }
+    assert_eq!(
+        parse_key("lfc/run/area/0/meas"),
+        Some(KeyKind::Measurement { area: 0 })
+    );
+}
+
+#[test]
+fn run_ids_are_validated() {
+    assert_eq!(proto::validate_run_id("A-z_09"), Ok(()));
+    assert_eq!(proto::validate_run_id(""), Err(InvalidRunId::Empty));
+    let longest = "x".repeat(MAX_RUN_ID_LEN);
+    assert_eq!(proto::validate_run_id(&longest), Ok(()));
+    assert_eq!(
+        proto::validate_run_id(&format!("{longest}x")),
+        Err(InvalidRunId::TooLong { len: 65 })
+    );
+    for (run, ch, index) in [
+        ("a/b", '/', 1),
+        ("*", '*', 0),
+        ("a b", ' ', 1),
+        ("run$", '$', 3),
+        ("é", 'é', 0),
+        ("ab.c", '.', 2),
+    ] {
+        assert_eq!(
+            proto::validate_run_id(run),
+            Err(InvalidRunId::BadChar { ch, index }),
+            "{run:?}"
+        );
+    }
+    assert!(RunId::new("a/b").is_err());
+    assert_eq!("abc".parse::<RunId>().unwrap().as_str(), "abc");
+    assert_eq!(RunId::try_from("abc").unwrap().to_string(), "abc");
+    assert!(!InvalidRunId::Empty.to_string().is_empty());
+}
+
+#[test]
+fn key_accepts_matching_headers_only() {
+    let meas = doc_measurement().header;
+    assert!(KeyKind::Measurement { area: 2 }.accepts(&meas));
+    assert!(!KeyKind::Measurement { area: 1 }.accepts(&meas));
+    assert!(!KeyKind::Command { area: 2 }.accepts(&meas));
+    assert!(!KeyKind::Alive {
+        role: Role::Plant,
+        index: 2
+    }
+    .accepts(&meas));
+
+    let status = node_status().header;
+    assert!(KeyKind::Status {
+        role: Role::Controller,
+        index: 2
+    }
+    .accepts(&status));
+    assert!(!KeyKind::Status {
+        role: Role::Plant,
+        index: 2
+    }
+    .accepts(&status));
+    assert!(KeyKind::Clock.accepts(&run_start().header));
+    for kind in [
+        KeyKind::Command { area: 2 },
+        KeyKind::Frequency { area: 1 },
+        KeyKind::Disturbance { area: 3 },
+    ] {
+        let header = Header::new(
+            kind.message_kind().unwrap(),
+            Role::Coordinator,
+            kind.area().unwrap(),
+            0,
+            0,
+            0.0,
+        );
+        assert!(kind.accepts(&header), "{kind}");
+    }
+}

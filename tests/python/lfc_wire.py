@@ -1,0 +1,665 @@
+"""LFC testbed wire format, version 1, in plain Python 3.11 (no dependencies).
+
+Encodes and decodes the messages exactly as docs/wire-format.md describes
+them (postcard as produced by the Rust `proto` crate), with the same checks
+in the same order, so a Python node (e.g. a hardware-in-the-loop controller)
+refuses exactly what a Rust node refuses.
+
+    python3 tests/python/lfc_wire.py              # self-check on the doc examples
+    python3 tests/python/lfc_wire.py --roundtrip  # stdin "<Type> <hex>" lines,
+                                                  # stdout re-encoding or error
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import struct
+import sys
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+FORMAT_VERSION = 1
+STATE_LEN = 7
+MAX_DISTURBANCE_SAMPLES = 4096
+
+STATE_NAMES = (
+    "tie_line_pu",
+    "frequency_pu",
+    "mechanical_pu",
+    "ace_integral_pu",
+    "governor_pu",
+    "pv_pu",
+    "wind_pu",
+)
+
+
+class MessageKind(IntEnum):
+    MEASUREMENT = 1
+    FREQUENCY_SHARE = 2
+    GOVERNOR_COMMAND = 3
+    DISTURBANCE_BLOCK = 4
+    RUN_CONTROL = 5
+    NODE_STATUS = 6
+
+
+class Role(IntEnum):
+    PLANT = 0
+    CONTROLLER = 1
+    COORDINATOR = 2
+    EXTERNAL = 3
+
+
+class StopReason(IntEnum):
+    COMPLETED = 0
+    INTERRUPTED = 1
+    NODE_FAILED = 2
+    ERROR = 3
+
+
+class NodeState(IntEnum):
+    STARTING = 0
+    READY = 1
+    RUNNING = 2
+    FINISHED = 3
+    FAILED = 4
+
+
+# --- errors: one class per Rust DecodeError variant -------------------------
+
+
+class DecodeError(ValueError):
+    """A payload was refused; the subclass says why."""
+
+
+class Empty(DecodeError):
+    def __init__(self) -> None:
+        super().__init__("empty payload")
+
+
+class UnsupportedVersion(DecodeError):
+    def __init__(self, got: int) -> None:
+        super().__init__(f"unsupported wire format version {got}")
+        self.got = got
+
+
+class WrongKind(DecodeError):
+    def __init__(self, expected: MessageKind, got: int) -> None:
+        super().__init__(f"expected kind {int(expected)}, got {got}")
+        self.expected = expected
+        self.got = got
+
+
+class Malformed(DecodeError):
+    def __init__(self, why: str = "malformed payload") -> None:
+        super().__init__(why)
+
+
+class TrailingBytes(DecodeError):
+    def __init__(self, count: int) -> None:
+        super().__init__(f"{count} trailing bytes after the message")
+        self.count = count
+
+
+class NonFinite(DecodeError):
+    def __init__(self, field_name: str) -> None:
+        super().__init__(f"field {field_name} is not finite")
+        self.field = field_name
+
+
+class TooManySamples(DecodeError):
+    def __init__(self, count: int) -> None:
+        super().__init__(f"{count} disturbance samples in one block")
+        self.count = count
+
+
+# --- messages ----------------------------------------------------------------
+
+
+@dataclass
+class Header:
+    kind: MessageKind
+    role: Role
+    area: int
+    seq: int
+    step: int
+    sim_time_s: float
+    version: int = FORMAT_VERSION
+
+
+@dataclass
+class Measurement:
+    header: Header
+    state: tuple[float, ...]  # STATE_LEN values, order of STATE_NAMES
+    sent_wall_ns: int
+
+    KIND = MessageKind.MEASUREMENT
+
+    def __getattr__(self, name: str) -> float:
+        # m.frequency_pu etc., by the state's wire name.
+        if name in STATE_NAMES:
+            return self.state[STATE_NAMES.index(name)]
+        raise AttributeError(name)
+
+
+@dataclass
+class FrequencyShare:
+    header: Header
+    frequency_pu: float
+
+    KIND = MessageKind.FREQUENCY_SHARE
+
+
+@dataclass
+class GovernorCommand:
+    header: Header
+    mu_pu: float
+    measurement_step: int
+    measurement_seq: int
+    measurement_sent_wall_ns: int
+
+    KIND = MessageKind.GOVERNOR_COMMAND
+
+    @classmethod
+    def reply_to(
+        cls, measurement: Measurement, role: Role, seq: int, mu_pu: float
+    ) -> GovernorCommand:
+        m = measurement.header
+        return cls(
+            header=Header(
+                MessageKind.GOVERNOR_COMMAND, role, m.area, seq, m.step, m.sim_time_s
+            ),
+            mu_pu=mu_pu,
+            measurement_step=m.step,
+            measurement_seq=m.seq,
+            measurement_sent_wall_ns=measurement.sent_wall_ns,
+        )
+
+
+@dataclass
+class DisturbanceSample:
+    load_pu: float
+    pv_input_pu: float
+    wind_input_pu: float
+
+
+@dataclass
+class DisturbanceBlock:
+    header: Header
+    first_step: int
+    samples: list[DisturbanceSample] = field(default_factory=list)
+
+    KIND = MessageKind.DISTURBANCE_BLOCK
+
+
+@dataclass
+class Start:
+    """RunCommand variant 0."""
+
+    end_step: int
+    step_s: float
+    speed_factor: float  # 0 = lockstep
+
+
+@dataclass
+class Stop:
+    """RunCommand variant 1."""
+
+    reason: StopReason
+
+
+@dataclass
+class RunControl:
+    header: Header
+    command: Start | Stop
+
+    KIND = MessageKind.RUN_CONTROL
+
+
+COUNTER_NAMES = (
+    "messages_sent",
+    "messages_received",
+    "decode_errors",
+    "rejected",
+    "stale",
+    "deadline_overruns",
+    "fallbacks",
+    "last_step",
+)
+LATENCY_NAMES = ("jitter_p99_s", "latency_p50_s", "latency_p99_s", "latency_p999_s")
+
+
+@dataclass
+class NodeCounters:
+    messages_sent: int = 0
+    messages_received: int = 0
+    decode_errors: int = 0
+    rejected: int = 0
+    stale: int = 0
+    deadline_overruns: int = 0
+    fallbacks: int = 0
+    last_step: int = 0
+    jitter_p99_s: float = 0.0
+    latency_p50_s: float = 0.0
+    latency_p99_s: float = 0.0
+    latency_p999_s: float = 0.0
+
+
+@dataclass
+class NodeStatus:
+    header: Header
+    state: NodeState
+    counters: NodeCounters = field(default_factory=NodeCounters)
+
+    KIND = MessageKind.NODE_STATUS
+
+
+MESSAGE_TYPES = (
+    Measurement,
+    FrequencyShare,
+    GovernorCommand,
+    DisturbanceBlock,
+    RunControl,
+    NodeStatus,
+)
+
+# --- primitives (postcard 1.x) -----------------------------------------------
+
+_F64 = struct.Struct("<d")
+
+
+def _varint_max_len(bits: int) -> int:
+    return (bits + 6) // 7
+
+
+class _Writer:
+    def __init__(self) -> None:
+        self.out = bytearray()
+
+    def u8(self, value: int) -> None:
+        if not 0 <= value <= 0xFF:
+            raise ValueError(f"{value} does not fit a u8")
+        self.out.append(value)
+
+    def varint(self, value: int, bits: int) -> None:
+        """Unsigned LEB128, shortest form."""
+        if not 0 <= value < (1 << bits):
+            raise ValueError(f"{value} does not fit a u{bits}")
+        while value >= 0x80:
+            self.out.append((value & 0x7F) | 0x80)
+            value >>= 7
+        self.out.append(value)
+
+    def f64(self, value: float) -> None:
+        self.out += _F64.pack(value)
+
+
+class _Reader:
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+        self.pos = 0
+
+    def remaining(self) -> int:
+        return len(self.data) - self.pos
+
+    def u8(self) -> int:
+        if self.pos >= len(self.data):
+            raise Malformed("unexpected end")
+        value = self.data[self.pos]
+        self.pos += 1
+        return value
+
+    def varint(self, bits: int) -> int:
+        # Same acceptance as postcard: at most ceil(bits/7) bytes, and the
+        # last possible byte may only carry the bits that are left.
+        max_len = _varint_max_len(bits)
+        max_last = (1 << (bits % 7)) - 1
+        out = 0
+        for i in range(max_len):
+            byte = self.u8()
+            out |= (byte & 0x7F) << (7 * i)
+            if byte & 0x80 == 0:
+                if i == max_len - 1 and byte > max_last:
+                    raise Malformed("varint overflows")
+                return out
+        raise Malformed("varint too long")
+
+    def f64(self) -> float:
+        if self.remaining() < 8:
+            raise Malformed("unexpected end")
+        (value,) = _F64.unpack_from(self.data, self.pos)
+        self.pos += 8
+        return value
+
+    def variant(self, count: int) -> int:
+        index = self.varint(32)
+        if index >= count:
+            raise Malformed(f"enum variant {index} out of range")
+        return index
+
+
+# --- encoding ----------------------------------------------------------------
+
+
+def _check_finite(value: float, name: str) -> None:
+    if not math.isfinite(value):
+        raise NonFinite(name)
+
+
+def _write_header(w: _Writer, h: Header) -> None:
+    w.varint(h.version, 16)
+    w.u8(int(h.kind))
+    w.u8(int(h.role))
+    w.varint(h.area, 16)
+    w.varint(h.seq, 64)
+    w.varint(h.step, 64)
+    w.f64(h.sim_time_s)
+
+
+def encode(message: object) -> bytes:
+    """The wire bytes of `message`, header written as given.
+
+    Raises ValueError for out-of-range integers and NonFinite for NaN or
+    infinite floats (which every receiver would refuse).
+    """
+    if not isinstance(message, MESSAGE_TYPES):
+        raise TypeError(f"not a wire message: {message!r}")
+    problem = _validate(message)
+    if problem is not None:
+        raise problem
+    w = _Writer()
+    _write_header(w, message.header)
+    match message:
+        case Measurement():
+            if len(message.state) != STATE_LEN:
+                raise ValueError(f"state needs {STATE_LEN} values")
+            for value in message.state:
+                w.f64(value)
+            w.varint(message.sent_wall_ns, 64)
+        case FrequencyShare():
+            w.f64(message.frequency_pu)
+        case GovernorCommand():
+            w.f64(message.mu_pu)
+            w.varint(message.measurement_step, 64)
+            w.varint(message.measurement_seq, 64)
+            w.varint(message.measurement_sent_wall_ns, 64)
+        case DisturbanceBlock():
+            w.varint(message.first_step, 64)
+            w.varint(len(message.samples), 64)
+            for s in message.samples:
+                w.f64(s.load_pu)
+                w.f64(s.pv_input_pu)
+                w.f64(s.wind_input_pu)
+        case RunControl(command=Start() as start):
+            w.varint(0, 32)
+            w.varint(start.end_step, 64)
+            w.f64(start.step_s)
+            w.f64(start.speed_factor)
+        case RunControl(command=Stop() as stop):
+            w.varint(1, 32)
+            w.varint(int(stop.reason), 32)
+        case NodeStatus():
+            w.varint(int(message.state), 32)
+            for name in COUNTER_NAMES:
+                w.varint(getattr(message.counters, name), 64)
+            for name in LATENCY_NAMES:
+                w.f64(getattr(message.counters, name))
+        case _:
+            raise TypeError(f"cannot encode {message!r}")
+    return bytes(w.out)
+
+
+# --- decoding ----------------------------------------------------------------
+
+
+def _check_preamble(data: bytes) -> int:
+    if not data:
+        raise Empty()
+    r = _Reader(data)
+    version = r.varint(16)
+    if version != FORMAT_VERSION:
+        raise UnsupportedVersion(version)
+    return r.u8()
+
+
+def _read_header(r: _Reader) -> Header:
+    version = r.varint(16)
+    kind = r.u8()
+    role = r.u8()
+    if kind not in MessageKind._value2member_map_:
+        raise Malformed(f"unknown kind {kind}")
+    if role not in Role._value2member_map_:
+        raise Malformed(f"unknown role {role}")
+    return Header(
+        version=version,
+        kind=MessageKind(kind),
+        role=Role(role),
+        area=r.varint(16),
+        seq=r.varint(64),
+        step=r.varint(64),
+        sim_time_s=r.f64(),
+    )
+
+
+def _read_body(r: _Reader, cls: type, header: Header) -> object:
+    if cls is Measurement:
+        state = tuple(r.f64() for _ in range(STATE_LEN))
+        return Measurement(header, state, r.varint(64))
+    if cls is FrequencyShare:
+        return FrequencyShare(header, r.f64())
+    if cls is GovernorCommand:
+        return GovernorCommand(header, r.f64(), r.varint(64), r.varint(64), r.varint(64))
+    if cls is DisturbanceBlock:
+        first_step = r.varint(64)
+        count = r.varint(64)
+        # Refuse a count the bytes cannot hold before allocating for it.
+        if count * 24 > r.remaining():
+            raise Malformed("sample count exceeds the payload")
+        samples = [DisturbanceSample(r.f64(), r.f64(), r.f64()) for _ in range(count)]
+        return DisturbanceBlock(header, first_step, samples)
+    if cls is RunControl:
+        if r.variant(2) == 0:
+            command: Start | Stop = Start(r.varint(64), r.f64(), r.f64())
+        else:
+            command = Stop(StopReason(r.variant(len(StopReason))))
+        return RunControl(header, command)
+    if cls is NodeStatus:
+        state = NodeState(r.variant(len(NodeState)))
+        counts = [r.varint(64) for _ in COUNTER_NAMES]
+        latencies = [r.f64() for _ in LATENCY_NAMES]
+        return NodeStatus(header, state, NodeCounters(*counts, *latencies))
+    raise TypeError(f"not a wire message type: {cls!r}")
+
+
+def _validate(message: object) -> DecodeError | None:
+    """The value checks, in the order the Rust decoder applies them."""
+    fields: list[tuple[float, str]] = [(message.header.sim_time_s, "header.sim_time_s")]
+    match message:
+        case Measurement():
+            fields += [(v, f"state.{n}") for v, n in zip(message.state, STATE_NAMES)]
+        case FrequencyShare():
+            fields.append((message.frequency_pu, "frequency_pu"))
+        case GovernorCommand():
+            fields.append((message.mu_pu, "mu_pu"))
+        case DisturbanceBlock():
+            for s in message.samples:
+                fields += [
+                    (s.load_pu, "samples.load_pu"),
+                    (s.pv_input_pu, "samples.pv_input_pu"),
+                    (s.wind_input_pu, "samples.wind_input_pu"),
+                ]
+        case RunControl(command=Start() as start):
+            fields += [
+                (start.step_s, "command.step_s"),
+                (start.speed_factor, "command.speed_factor"),
+            ]
+        case NodeStatus():
+            fields += [(getattr(message.counters, n), f"counters.{n}") for n in LATENCY_NAMES]
+    for value, name in fields:
+        if not math.isfinite(value):
+            return NonFinite(name)
+    if isinstance(message, DisturbanceBlock) and len(message.samples) > MAX_DISTURBANCE_SAMPLES:
+        return TooManySamples(len(message.samples))
+    return None
+
+
+def decode(data: bytes, cls: type) -> object:
+    """Decodes a `cls` (one of MESSAGE_TYPES) or raises a DecodeError subclass.
+
+    Checks, in order: non-empty, version, kind, parse, no trailing bytes,
+    finite floats, sample bound.
+    """
+    kind = _check_preamble(data)
+    if kind != cls.KIND:
+        raise WrongKind(cls.KIND, kind)
+    r = _Reader(data)
+    message = _read_body(r, cls, _read_header(r))
+    if r.remaining():
+        raise TrailingBytes(r.remaining())
+    problem = _validate(message)
+    if problem is not None:
+        raise problem
+    return message
+
+
+def decode_header(data: bytes) -> Header:
+    """Only the header, of a payload of any kind."""
+    _check_preamble(data)
+    header = _read_header(_Reader(data))
+    _check_finite(header.sim_time_s, "header.sim_time_s")
+    return header
+
+
+# --- key expressions ---------------------------------------------------------
+
+_RUN_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+
+def validate_run_id(run: str) -> str:
+    if not _RUN_ID.fullmatch(run):
+        raise ValueError(f"invalid run id {run!r}: need [A-Za-z0-9_-]{{1,64}}")
+    return run
+
+
+def measurement_key(run: str, area: int) -> str:
+    return f"lfc/{validate_run_id(run)}/area/{area}/meas"
+
+
+def command_key(run: str, area: int) -> str:
+    return f"lfc/{validate_run_id(run)}/area/{area}/cmd"
+
+
+def frequency_key(run: str, area: int) -> str:
+    return f"lfc/{validate_run_id(run)}/area/{area}/freq"
+
+
+def disturbance_key(run: str, area: int) -> str:
+    return f"lfc/{validate_run_id(run)}/disturbance/{area}"
+
+
+def clock_key(run: str) -> str:
+    return f"lfc/{validate_run_id(run)}/clock"
+
+
+def status_key(run: str, role: Role, index: int) -> str:
+    return f"lfc/{validate_run_id(run)}/status/{role.name.lower()}/{index}"
+
+
+def alive_key(run: str, role: Role, index: int) -> str:
+    return f"lfc/{validate_run_id(run)}/alive/{role.name.lower()}/{index}"
+
+
+# --- self-check --------------------------------------------------------------
+
+# The worked examples of docs/wire-format.md; a Rust test checks that these
+# strings are what the Rust encoder produces.
+EXAMPLE_MEASUREMENT_HEX = (
+    "01010002ac02fa01000000000000044000000000000080bf00000000000050bf"
+    "000000000000903f00000000000060bf000000000000983f000000000000c03f"
+    "000000000000b0bf959a97ece39fe7cb17"
+)
+EXAMPLE_GOVERNOR_COMMAND_HEX = (
+    "01030102ab02fa010000000000000440000000000000a8bffa01ac02959a97ece39fe7cb17"
+)
+
+EXAMPLE_MEASUREMENT = Measurement(
+    header=Header(MessageKind.MEASUREMENT, Role.PLANT, 2, 300, 250, 2.5),
+    state=(-0.0078125, -0.0009765625, 0.015625, -0.001953125, 0.0234375, 0.125, -0.0625),
+    sent_wall_ns=1_700_000_000_123_456_789,
+)
+EXAMPLE_GOVERNOR_COMMAND = GovernorCommand.reply_to(
+    EXAMPLE_MEASUREMENT, Role.CONTROLLER, 299, -0.046875
+)
+
+
+def _self_check() -> int:
+    checks = 0
+
+    def check(condition: bool, what: str) -> None:
+        nonlocal checks
+        if not condition:
+            raise AssertionError(what)
+        checks += 1
+
+    def refuses(data: bytes, cls: type, error: type) -> None:
+        try:
+            decode(data, cls)
+        except error:
+            check(True, "")
+        except DecodeError as other:
+            raise AssertionError(f"{data.hex()}: {type(other).__name__}, not {error.__name__}")
+        else:
+            raise AssertionError(f"{data.hex()}: accepted, expected {error.__name__}")
+
+    meas_bytes = bytes.fromhex(EXAMPLE_MEASUREMENT_HEX)
+    cmd_bytes = bytes.fromhex(EXAMPLE_GOVERNOR_COMMAND_HEX)
+    check(len(meas_bytes) == 81, "Measurement example is 81 bytes")
+    check(len(cmd_bytes) == 37, "GovernorCommand example is 37 bytes")
+    meas = decode(meas_bytes, Measurement)
+    check(meas == EXAMPLE_MEASUREMENT, f"Measurement decodes to {meas}")
+    check(meas.frequency_pu == -0.0009765625, "state accessor")
+    cmd = decode(cmd_bytes, GovernorCommand)
+    check(cmd == EXAMPLE_GOVERNOR_COMMAND, f"GovernorCommand decodes to {cmd}")
+    check(encode(meas) == meas_bytes, "Measurement re-encodes")
+    check(encode(cmd) == cmd_bytes, "GovernorCommand re-encodes")
+    check(decode_header(cmd_bytes) == cmd.header, "decode_header")
+
+    refuses(b"", Measurement, Empty)
+    refuses(b"\x02" + meas_bytes[1:], Measurement, UnsupportedVersion)
+    refuses(meas_bytes, GovernorCommand, WrongKind)
+    refuses(meas_bytes[:-1], Measurement, Malformed)
+    refuses(meas_bytes + b"\x00", Measurement, TrailingBytes)
+    refuses(cmd_bytes[:16] + _F64.pack(math.nan) + cmd_bytes[24:], GovernorCommand, NonFinite)
+
+    check(
+        measurement_key("run-1", 2) == "lfc/run-1/area/2/meas"
+        and status_key("run-1", Role.CONTROLLER, 0) == "lfc/run-1/status/controller/0",
+        "keys",
+    )
+    return checks
+
+
+def _roundtrip_stdin() -> None:
+    """For each "<Type> <hex>" line: "ok <hex of the re-encoding>" or
+    "error <DecodeError subclass>[ <field>]"."""
+    types = {cls.__name__: cls for cls in MESSAGE_TYPES}
+    for line in sys.stdin:
+        if not line.strip():
+            continue
+        name, _, hex_payload = line.strip().partition(" ")
+        try:
+            message = decode(bytes.fromhex(hex_payload), types[name])
+        except NonFinite as e:
+            print(f"error NonFinite {e.field}")
+        except DecodeError as e:
+            print(f"error {type(e).__name__}")
+        else:
+            print(f"ok {encode(message).hex()}")
+
+
+if __name__ == "__main__":
+    if sys.argv[1:] == ["--roundtrip"]:
+        _roundtrip_stdin()
+    else:
+        n = _self_check()
+        print(f"lfc_wire self-check: {n} passed, 0 failed")
