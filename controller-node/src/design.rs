@@ -70,7 +70,15 @@ pub fn design_surface(
     if b_g == 0.0 {
         return Err(DesignError::NoGovernorInput);
     }
-    let a = SMatrix::<f64, 4, 4>::from_fn(|r, c| nominal.a[(REDUCED[r], REDUCED[c])]);
+    let mut a = SMatrix::<f64, 4, 4>::from_fn(|r, c| nominal.a[(REDUCED[r], REDUCED[c])]);
+    let mut design = design.clone();
+    if nominal.neighbours.is_empty() {
+        // An isolated area has no tie-line dynamics: drop the flow from the design.
+        for r in 0..4 {
+            a[(r, 0)] = 0.0;
+        }
+        design.q_tie_line = 0.0;
+    }
     let b = SMatrix::<f64, 4, 1>::from_fn(|r, _| nominal.a[(REDUCED[r], state_index::GOVERNOR)]);
     let q = SMatrix::<f64, 4, 4>::from_diagonal(&SVector::<f64, 4>::new(
         design.q_tie_line,

@@ -13,6 +13,7 @@ pub mod compare;
 pub mod disturbance;
 pub mod indices;
 pub mod plots;
+pub mod record;
 pub mod report;
 pub mod scenario;
 pub mod sim;

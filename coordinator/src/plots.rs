@@ -477,8 +477,11 @@ fn format_tick(v: f64, span: f64) -> String {
     let step = span.abs() / 8.0;
     let magnitude = v.abs().max(span.abs());
     if magnitude >= 1e5 || (magnitude < 1e-3 && magnitude > 0.0) {
+        if v.abs() <= step * 1e-6 {
+            return "0".to_string();
+        }
         let digits = if step > 0.0 && step.is_finite() {
-            ((magnitude.log10().floor() - step.log10().floor()).max(0.0) as usize).min(6)
+            ((v.abs().log10().floor() - step.log10().floor()).max(0.0) as usize).min(6)
         } else {
             2
         };
@@ -832,7 +835,10 @@ mod tests {
         assert_eq!(format_tick(-1e-18, 0.04), "0.000");
         assert_eq!(format_tick(0.01, 0.04), "0.010");
         assert_eq!(format_tick(20.0, 40.0), "20");
-        assert_eq!(format_tick(2e-4, 8e-4), "2.0e-4");
+        assert_eq!(format_tick(2e-4, 8e-4), "2e-4");
+        assert_eq!(format_tick(-1.5e-4, 4e-4), "-1.5e-4");
+        assert_eq!(format_tick(1e-20, 8e-4), "0");
+        assert_eq!(format_tick(2.5e6, 4e6), "2.5e6");
         assert_eq!(format_tick(f64::NAN, 1.0), "");
     }
 

@@ -262,7 +262,10 @@ impl Scenario {
         }
         let resolved = doc.to_string();
         let parsed: ScenarioFile = toml::from_str(&resolved).map_err(|e| {
-            let line = e.span().map(|s| line_at(&resolved, s.start));
+            let line = e
+                .span()
+                .map(|s| line_at(&resolved, s.start))
+                .or_else(|| line_of_named_key(&resolved, e.message()));
             ScenarioError {
                 file: file.into(),
                 line,
@@ -650,14 +653,18 @@ fn set_in(
         let idx: usize = path[1]
             .parse()
             .map_err(|_| format!("`{seg}` is an array: the next segment must be an index"))?;
-        if path.len() != 2 || idx >= arr.len() {
-            return Err(format!(
-                "index {idx} of `{seg}` out of range (array has {})",
-                arr.len()
-            ));
+        let len = arr.len();
+        let element = arr
+            .get_mut(idx)
+            .ok_or_else(|| format!("index {idx} of `{seg}` out of range (array has {len})"))?;
+        if path.len() == 2 {
+            *element = value;
+            return Ok(());
         }
-        arr.replace(idx, value);
-        return Ok(());
+        let inner = element
+            .as_inline_table_mut()
+            .ok_or_else(|| format!("`{seg}.{idx}` is a value, not a table"))?;
+        return set_in(inner, &path[2..], value);
     }
     let inner = item
         .as_table_like_mut()
@@ -665,37 +672,67 @@ fn set_in(
     set_in(inner, &path[1..], value)
 }
 
+/// For errors without a span ("unknown field `x`"): the first line that assigns the named key.
+fn line_of_named_key(text: &str, message: &str) -> Option<usize> {
+    let key = message.split('`').nth(1)?;
+    text.lines()
+        .position(|l| {
+            let l = l.trim_start();
+            l.strip_prefix(key)
+                .is_some_and(|rest| rest.trim_start().starts_with('='))
+        })
+        .map(|i| i + 1)
+}
+
 fn line_at(text: &str, byte: usize) -> usize {
     text[..byte.min(text.len())].matches('\n').count() + 1
 }
 
-/// The line on which a dotted field (with numeric array indices) is written, if it is written.
+/// The line on which a dotted field (numeric segments index arrays) is written, or the line of
+/// its closest written parent.
 fn line_of_field(text: &str, field: &str) -> Option<usize> {
+    enum Node<'a> {
+        Item(&'a toml_edit::Item),
+        Table(&'a toml_edit::Table),
+        Value(&'a toml_edit::Value),
+    }
     let doc: toml_edit::ImDocument<&str> = toml_edit::ImDocument::parse(text).ok()?;
-    let mut item: &toml_edit::Item = doc.as_item();
-    let mut best = None;
+    let mut best: Option<std::ops::Range<usize>> = None;
+    let mut cur = Node::Item(doc.as_item());
     for seg in field.split('.') {
-        if let Ok(idx) = seg.parse::<usize>() {
-            if let Some(arr) = item.as_array_of_tables() {
-                let t = arr.get(idx)?;
-                best = t.span().or(best);
-                // Look up the remaining keys in this table.
-                let rest: Vec<&str> = field.split('.').skip_while(|s| *s != seg).skip(1).collect();
-                let mut cur: &toml_edit::Table = t;
-                for (k, key) in rest.iter().enumerate() {
-                    let (kspan, it) = cur.get_key_value(key)?;
-                    best = kspan.span().or(best);
-                    if k + 1 < rest.len() {
-                        cur = it.as_table()?;
-                    }
-                }
-                return best.map(|s| line_at(text, s.start));
+        let index = seg.parse::<usize>().ok();
+        let next = match (&cur, index) {
+            (Node::Item(item), Some(i)) if item.is_array_of_tables() => {
+                let t = item.as_array_of_tables()?.get(i);
+                t.map(|t| (t.span(), Node::Table(t)))
             }
+            (Node::Item(item), Some(i)) if item.is_array() => {
+                let v = item.as_array()?.get(i);
+                v.map(|v| (v.span(), Node::Value(v)))
+            }
+            (Node::Value(v), Some(i)) if v.is_array() => {
+                let v = v.as_array()?.get(i);
+                v.map(|v| (v.span(), Node::Value(v)))
+            }
+            (Node::Item(item), _) => item
+                .as_table_like()
+                .and_then(|t| t.get_key_value(seg))
+                .map(|(k, v)| (k.span().or(v.span()), Node::Item(v))),
+            (Node::Table(t), _) => t
+                .get_key_value(seg)
+                .map(|(k, v)| (k.span().or(v.span()), Node::Item(v))),
+            (Node::Value(v), _) => v
+                .as_inline_table()
+                .and_then(|t| t.get_key_value(seg))
+                .map(|(k, v)| (k.span().or(v.span()), Node::Item(v))),
+        };
+        match next {
+            Some((span, node)) => {
+                best = span.or(best);
+                cur = node;
+            }
+            None => break,
         }
-        let table = item.as_table_like()?;
-        let (key, next) = table.get_key_value(seg)?;
-        best = key.span().or(next.span()).or(best);
-        item = next;
     }
     best.map(|s| line_at(text, s.start))
 }

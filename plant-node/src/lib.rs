@@ -12,6 +12,7 @@
 pub mod analysis;
 pub mod model;
 pub mod presets;
+pub mod runtime;
 pub mod stepper;
 
 pub use model::{AreaModel, AreaParams, AreaState, SystemModel, TieLine, STATE_DIM};

@@ -2,13 +2,17 @@
 //! the plant node.
 //!
 //! Scheme: with every nonlinearity off (the default) the area's linear dynamics are discretised
-//! exactly under a zero-order hold of its inputs (`Phi = e^{A h}`, `Gamma = int_0^h e^{A s} ds G`,
-//! from the matrix exponential of the augmented matrix `[[A, G], [0, 0]] h`). The inputs held over
-//! a step are the command, the three disturbances and the neighbours' frequency deviations *at the
-//! start of the step*: a plant node knows nothing else of its neighbours. That hold of the
-//! coupling is the only discretisation error (first order in `h`); `tests` measure it against a
-//! fine reference. With a nonlinearity on, the area is integrated by classical RK4 with
-//! `rk4_substeps` substeps per step, inputs held the same way.
+//! exactly under a zero-order hold of its inputs (`Phi = e^{A' h}`, `Gamma = int_0^h e^{A' s} ds G`,
+//! from the matrix exponential of the augmented matrix `[[A', G], [0, 0]] h`). The inputs held over
+//! a step are the command, the three disturbances and the tie-line derivative
+//! `2 pi sum_j T_ij (df_i - df_j)` formed from the frequencies of *both* ends at the start of the
+//! step (so `A'` is `A` without its tie-line/frequency entry): a plant node knows nothing of its
+//! neighbours but their sampled df, and sampling both ends alike keeps the physical invariant
+//! `sum_i dP_tie,i = const` exact, which holding only the far end would break (and with it the
+//! steady-state frequency). The tie-line row is thus forward Euler; that sampling is the only
+//! discretisation error (first order in `h`), which the tests measure against a fine reference.
+//! With a nonlinearity on, the area is integrated by classical RK4 with `rk4_substeps` substeps
+//! per step, inputs held the same way.
 
 use nalgebra::{DMatrix, SMatrix};
 use serde::{Deserialize, Serialize};
@@ -73,6 +77,9 @@ pub struct AreaStepper {
     step_s: f64,
     phi: SMatrix<f64, STATE_DIM, STATE_DIM>,
     gamma: SMatrix<f64, STATE_DIM, INPUT_DIM>,
+    /// `A` without the tie-line row's own-frequency entry (that term is sampled like the far end).
+    held_a: SMatrix<f64, STATE_DIM, STATE_DIM>,
+    own_coupling: f64,
     input_matrix: SMatrix<f64, STATE_DIM, INPUT_DIM>,
     nonlinear: Nonlinearities,
 }
@@ -90,12 +97,22 @@ impl AreaStepper {
             return Err(StepperError::NonFiniteModel);
         }
         let input_matrix = model.input_matrix();
-        let (phi, gamma) = zoh_discretise(&model.a, &input_matrix, step_s);
+        let own_coupling = model.a[(state_index::TIE_LINE, state_index::FREQUENCY)];
+        let mut held = model.a;
+        held[(state_index::TIE_LINE, state_index::FREQUENCY)] = 0.0;
+        let (phi, gamma) = zoh_discretise(&held, &input_matrix, step_s);
+        // Fold the sampled own frequency of the tie-line input into Phi.
+        let mut phi_folded = phi;
+        for r in 0..STATE_DIM {
+            phi_folded[(r, state_index::FREQUENCY)] -= gamma[(r, INPUT_DIM - 1)] * own_coupling;
+        }
         Ok(AreaStepper {
             model,
             step_s,
-            phi,
+            phi: phi_folded,
             gamma,
+            held_a: held,
+            own_coupling,
             input_matrix,
             nonlinear,
         })
@@ -105,7 +122,8 @@ impl AreaStepper {
         &self.model
     }
 
-    /// `(Phi, Gamma)` of the exact linear step; Gamma's columns follow [`StepInput`]'s order.
+    /// `(Phi, Gamma)` of the linear step `x(k+1) = Phi x(k) + Gamma u(k)`; Gamma's columns follow
+    /// [`StepInput`]'s order (the last one multiplies the neighbours' coupling `sum_j c_j df_j`).
     pub fn discretisation(
         &self,
     ) -> (
@@ -134,7 +152,8 @@ impl AreaStepper {
         if self.nonlinear.has_state_nonlinearity() {
             let n = self.nonlinear.rk4_substeps.unwrap_or(10).max(1);
             let h = self.step_s / n as f64;
-            let u = input.vector();
+            let mut u = input.vector();
+            u[INPUT_DIM - 1] -= self.own_coupling * x[state_index::FREQUENCY];
             let mut x = *x;
             for _ in 0..n {
                 let k1 = self.derivative(&x, &u);
@@ -152,7 +171,7 @@ impl AreaStepper {
     /// The (possibly nonlinear) right-hand side with the inputs `u`.
     fn derivative(&self, x: &AreaState, u: &SMatrix<f64, INPUT_DIM, 1>) -> AreaState {
         use state_index::{FREQUENCY, GOVERNOR};
-        let mut dx = self.model.a * x + self.input_matrix * u;
+        let mut dx = self.held_a * x + self.input_matrix * u;
         if let Some(band) = self.nonlinear.governor_deadband_pu {
             // Replace the governor's view of df by its dead-banded value (no jump at the edges).
             let df = x[FREQUENCY];

@@ -1,1 +1,587 @@
-//! placeholder
+//! Zenoh glue shared by the LFC nodes and the coordinator.
+//!
+//! - [`ZenohArgs`]: the `--zenoh-config / --connect / --listen` command-line arguments every
+//!   binary flattens, and [`build_config`] / [`open_session`] that turn them into a session
+//!   (sync API only: zenoh panics inside a current-thread tokio runtime).
+//! - [`TypedPublisher`]: a reliable, blocking (`CongestionControl::Block`), express publisher of
+//!   one [`proto`] message type with its own `seq` counter and a reused encode buffer.
+//! - [`subscribe`]: a callback subscriber that decodes with [`proto::decode`], checks the header
+//!   against the key ([`proto::KeyKind::accepts`]) and the `seq` for monotonicity, counts every
+//!   refusal in [`RxCounters`] and pushes accepted messages into a `std::sync::mpsc` channel.
+//! - [`watch_liveliness`]: liveliness token appear/disappear events into the same kind of channel.
+//! - Small helpers the node runtimes share: [`wall_ns`], [`install_signal_handlers`],
+//!   [`init_tracing`], [`Samples`] (percentiles without allocation per sample).
+
+use std::marker::PhantomData;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::Sender;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use proto::{DecodeError, KeyKind, WireMessage};
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::CongestionControl;
+use zenoh::sample::SampleKind;
+use zenoh::{Config, Session, Wait};
+
+pub use zenoh;
+
+/// Largest |command| (pu) a receiver accepts; anything larger is counted as `rejected`.
+pub const MAX_ABS_COMMAND_PU: f64 = 1e3;
+
+/// Errors of this crate.
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    #[error("reading zenoh config {path}: {message}")]
+    ConfigFile { path: PathBuf, message: String },
+    #[error("zenoh config key {key} = {value}: {message}")]
+    ConfigKey {
+        key: String,
+        value: String,
+        message: String,
+    },
+    #[error("opening the zenoh session: {0}")]
+    Open(String),
+    #[error("declaring {what} on {key}: {message}")]
+    Declare {
+        what: &'static str,
+        key: String,
+        message: String,
+    },
+    #[error("publishing on {key}: {message}")]
+    Put { key: String, message: String },
+    #[error("{0} is not a key of the lfc key scheme")]
+    BadKey(String),
+    #[error("timed out after {0:?}")]
+    Timeout(Duration),
+}
+
+/// Zenoh command-line arguments shared by every binary of the testbed.
+///
+/// Without `--zenoh-config` the session is a peer with multicast scouting off, gossip scouting
+/// on (zenoh's default, so peers that connect to a common node learn each other's locators and
+/// connect directly), listening on `tcp/127.0.0.1:0` unless `--listen` is given.
+#[derive(clap::Args, Debug, Clone, Default, PartialEq, Eq)]
+pub struct ZenohArgs {
+    /// JSON5 zenoh configuration file used as the base configuration.
+    #[arg(long = "zenoh-config", value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable).
+    #[arg(long = "connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Endpoint to listen on, e.g. tcp/127.0.0.1:0 (repeatable; default tcp/127.0.0.1:0
+    /// without --zenoh-config).
+    #[arg(long = "listen", value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+}
+
+impl ZenohArgs {
+    /// Arguments that only connect to `endpoint`, e.g. for a node spawned by the coordinator.
+    pub fn connecting_to(endpoint: impl Into<String>) -> Self {
+        ZenohArgs {
+            connect: vec![endpoint.into()],
+            ..Default::default()
+        }
+    }
+
+    /// The same arguments as a command line (`--zenoh-config F --connect E ...`), for spawning
+    /// a child process.
+    pub fn to_cli_args(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        if let Some(path) = &self.zenoh_config {
+            out.push("--zenoh-config".to_string());
+            out.push(path.display().to_string());
+        }
+        for e in &self.connect {
+            out.push("--connect".to_string());
+            out.push(e.clone());
+        }
+        for e in &self.listen {
+            out.push("--listen".to_string());
+            out.push(e.clone());
+        }
+        out
+    }
+}
+
+fn insert(config: &mut Config, key: &str, value: String) -> Result<(), TransportError> {
+    config
+        .insert_json5(key, &value)
+        .map_err(|e| TransportError::ConfigKey {
+            key: key.to_string(),
+            value,
+            message: e.to_string(),
+        })
+}
+
+fn json_strings(items: &[String]) -> String {
+    serde_json::to_string(items).expect("a list of strings always serializes")
+}
+
+/// The zenoh configuration described by `args` (see [`ZenohArgs`]).
+pub fn build_config(args: &ZenohArgs) -> Result<Config, TransportError> {
+    let mut config = match &args.zenoh_config {
+        Some(path) => Config::from_file(path).map_err(|e| TransportError::ConfigFile {
+            path: path.clone(),
+            message: e.to_string(),
+        })?,
+        None => {
+            let mut c = Config::default();
+            insert(&mut c, "mode", "\"peer\"".to_string())?;
+            insert(&mut c, "scouting/multicast/enabled", "false".to_string())?;
+            insert(&mut c, "scouting/gossip/enabled", "true".to_string())?;
+            let listen = if args.listen.is_empty() {
+                vec!["tcp/127.0.0.1:0".to_string()]
+            } else {
+                args.listen.clone()
+            };
+            insert(&mut c, "listen/endpoints", json_strings(&listen))?;
+            c
+        }
+    };
+    if args.zenoh_config.is_some() && !args.listen.is_empty() {
+        insert(&mut config, "listen/endpoints", json_strings(&args.listen))?;
+    }
+    if !args.connect.is_empty() {
+        insert(
+            &mut config,
+            "connect/endpoints",
+            json_strings(&args.connect),
+        )?;
+    }
+    Ok(config)
+}
+
+/// Opens a session with the configuration of `args` (sync API; safe to call from any thread
+/// that is not inside a current-thread tokio runtime).
+///
+/// In peer mode this succeeds even when a `--connect` peer is unreachable (zenoh keeps
+/// retrying); wait for an application-level sign of life, e.g. [`wait_for_matching`].
+pub fn open_session(args: &ZenohArgs) -> Result<Session, TransportError> {
+    let config = build_config(args)?;
+    zenoh::open(config)
+        .wait()
+        .map_err(|e| TransportError::Open(e.to_string()))
+}
+
+/// Closes a session, logging (not returning) a failure.
+pub fn close_session(session: Session) {
+    if let Err(e) = session.close().wait() {
+        tracing::warn!("closing the zenoh session: {e}");
+    }
+}
+
+/// Wall clock, Unix epoch nanoseconds.
+pub fn wall_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// Receive-side counters shared by every subscriber of a node.
+#[derive(Debug, Default)]
+pub struct RxCounters {
+    /// Samples that arrived (accepted or not).
+    pub received: AtomicU64,
+    /// Payloads [`proto::decode`] refused for any reason but a version mismatch.
+    pub decode_errors: AtomicU64,
+    /// Other versions, header/key mismatches, implausible values.
+    pub rejected: AtomicU64,
+    /// Duplicates / replays (seq not increasing).
+    pub stale: AtomicU64,
+}
+
+impl RxCounters {
+    pub fn new() -> Arc<Self> {
+        Arc::new(Self::default())
+    }
+    pub fn received(&self) -> u64 {
+        self.received.load(Ordering::Relaxed)
+    }
+    pub fn decode_errors(&self) -> u64 {
+        self.decode_errors.load(Ordering::Relaxed)
+    }
+    pub fn rejected(&self) -> u64 {
+        self.rejected.load(Ordering::Relaxed)
+    }
+    pub fn stale(&self) -> u64 {
+        self.stale.load(Ordering::Relaxed)
+    }
+}
+
+/// A publisher of one message type on one key: reliable, `CongestionControl::Block`, express.
+/// Owns the per-key `seq` counter (starting at 0) and a reused encode buffer.
+pub struct TypedPublisher<T: WireMessage> {
+    publisher: Publisher<'static>,
+    key: String,
+    buf: Vec<u8>,
+    next_seq: u64,
+    sent: Arc<AtomicU64>,
+    _kind: PhantomData<fn(&T)>,
+}
+
+impl<T: WireMessage> TypedPublisher<T> {
+    /// Declares the publisher; `sent` is incremented for every message published.
+    pub fn declare(
+        session: &Session,
+        key: &str,
+        sent: Arc<AtomicU64>,
+    ) -> Result<Self, TransportError> {
+        let publisher = session
+            .declare_publisher(key.to_string())
+            .congestion_control(CongestionControl::Block)
+            .express(true)
+            .wait()
+            .map_err(|e| TransportError::Declare {
+                what: "publisher",
+                key: key.to_string(),
+                message: e.to_string(),
+            })?;
+        Ok(TypedPublisher {
+            publisher,
+            key: key.to_string(),
+            buf: vec![0u8; T::MAX_ENCODED_LEN],
+            next_seq: 0,
+            sent,
+            _kind: PhantomData,
+        })
+    }
+
+    /// The seq the next message should carry; [`TypedPublisher::put`] advances it.
+    pub fn next_seq(&self) -> u64 {
+        self.next_seq
+    }
+
+    pub fn key(&self) -> &str {
+        &self.key
+    }
+
+    /// Encodes `message` (header as given: build it with [`TypedPublisher::next_seq`]) and
+    /// publishes it; advances the seq counter.
+    pub fn put(&mut self, message: &T) -> Result<(), TransportError> {
+        let len = match proto::encode_to_slice(message, &mut self.buf) {
+            Ok(bytes) => bytes.len(),
+            Err(_) => {
+                // Cannot happen with MAX_ENCODED_LEN; fall back to an allocating encode.
+                self.buf = proto::encode(message);
+                self.buf.len()
+            }
+        };
+        self.publisher
+            .put(&self.buf[..len])
+            .wait()
+            .map_err(|e| TransportError::Put {
+                key: self.key.clone(),
+                message: e.to_string(),
+            })?;
+        self.next_seq += 1;
+        self.sent.fetch_add(1, Ordering::Relaxed);
+        Ok(())
+    }
+
+    /// Publishes raw bytes (for tests injecting garbage); does not touch seq.
+    pub fn put_raw(&self, bytes: &[u8]) -> Result<(), TransportError> {
+        self.publisher
+            .put(bytes)
+            .wait()
+            .map_err(|e| TransportError::Put {
+                key: self.key.clone(),
+                message: e.to_string(),
+            })
+    }
+
+    /// Whether at least one subscriber currently matches this publisher.
+    pub fn has_subscribers(&self) -> bool {
+        self.publisher
+            .matching_status()
+            .wait()
+            .map(|s| s.matching())
+            .unwrap_or(false)
+    }
+
+    pub fn inner(&self) -> &Publisher<'static> {
+        &self.publisher
+    }
+}
+
+/// Waits until `publisher` has a matching subscriber, polling every 10 ms.
+pub fn wait_for_matching<T: WireMessage>(
+    publisher: &TypedPublisher<T>,
+    timeout: Duration,
+) -> Result<(), TransportError> {
+    let deadline = Instant::now() + timeout;
+    while !publisher.has_subscribers() {
+        if Instant::now() >= deadline {
+            return Err(TransportError::Timeout(timeout));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    Ok(())
+}
+
+/// Checks beyond [`proto::decode`] that a receiver applies before accepting a message.
+pub fn plausible<T: WireMessage + 'static>(message: &T) -> bool {
+    use std::any::Any;
+    let any = message as &dyn Any;
+    if let Some(cmd) = any.downcast_ref::<proto::GovernorCommand>() {
+        return cmd.mu_pu.abs() <= MAX_ABS_COMMAND_PU;
+    }
+    if let Some(rc) = any.downcast_ref::<proto::RunControl>() {
+        if let proto::RunCommand::Start {
+            end_step,
+            step_s,
+            speed_factor,
+        } = rc.command
+        {
+            return step_s > 0.0 && speed_factor >= 0.0 && end_step > rc.header.step;
+        }
+    }
+    true
+}
+
+/// Declares a callback subscriber on the concrete key `key` for messages of type `T`.
+///
+/// Every sample is counted in `counters.received`, decoded, checked against the key
+/// ([`KeyKind::accepts`]), [`plausible`] and seq monotonicity (first message accepted with any
+/// seq); refusals are counted (`decode_errors`, `rejected`, `stale`) and dropped. Accepted
+/// messages are mapped by `map` (which may return `None` to drop, counted as `rejected`) and sent
+/// into `tx`. A closed channel drops silently. Keep the returned handle alive: dropping it
+/// undeclares the subscriber.
+pub fn subscribe<T, E, F>(
+    session: &Session,
+    key: &str,
+    counters: Arc<RxCounters>,
+    tx: Sender<E>,
+    map: F,
+) -> Result<Subscriber<()>, TransportError>
+where
+    T: WireMessage + Send + 'static,
+    E: Send + 'static,
+    F: Fn(T) -> Option<E> + Send + Sync + 'static,
+{
+    let kind = proto::parse_key(key).ok_or_else(|| TransportError::BadKey(key.to_string()))?;
+    let tx = Mutex::new(tx);
+    let last_seq: Mutex<Option<u64>> = Mutex::new(None);
+    let key_for_log = key.to_string();
+    let logged_version = AtomicBool::new(false);
+    session
+        .declare_subscriber(key.to_string())
+        .callback(move |sample| {
+            counters.received.fetch_add(1, Ordering::Relaxed);
+            let payload = sample.payload().to_bytes();
+            let message: T = match proto::decode::<T>(&payload) {
+                Ok(m) => m,
+                Err(DecodeError::UnsupportedVersion { got }) => {
+                    counters.rejected.fetch_add(1, Ordering::Relaxed);
+                    if !logged_version.swap(true, Ordering::Relaxed) {
+                        tracing::warn!("{key_for_log}: dropping wire format version {got}");
+                    }
+                    return;
+                }
+                Err(e) => {
+                    counters.decode_errors.fetch_add(1, Ordering::Relaxed);
+                    tracing::debug!("{key_for_log}: {e}");
+                    return;
+                }
+            };
+            if !accepts(&kind, message.header()) || !plausible(&message) {
+                counters.rejected.fetch_add(1, Ordering::Relaxed);
+                tracing::debug!("{key_for_log}: rejected {:?}", message.header());
+                return;
+            }
+            {
+                let mut last = last_seq.lock().unwrap_or_else(|p| p.into_inner());
+                let seq = message.header().seq;
+                if matches!(*last, Some(prev) if seq <= prev) {
+                    counters.stale.fetch_add(1, Ordering::Relaxed);
+                    return;
+                }
+                *last = Some(seq);
+            }
+            match map(message) {
+                Some(event) => {
+                    let tx = tx.lock().unwrap_or_else(|p| p.into_inner());
+                    let _ = tx.send(event);
+                }
+                None => {
+                    counters.rejected.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        })
+        .wait()
+        .map_err(|e| TransportError::Declare {
+            what: "subscriber",
+            key: key.to_string(),
+            message: e.to_string(),
+        })
+}
+
+fn accepts(kind: &KeyKind, header: &proto::Header) -> bool {
+    kind.accepts(header)
+}
+
+/// Declares a liveliness token (keep it alive; dropping it undeclares it).
+pub fn declare_token(session: &Session, key: &str) -> Result<LivelinessToken, TransportError> {
+    session
+        .liveliness()
+        .declare_token(key.to_string())
+        .wait()
+        .map_err(|e| TransportError::Declare {
+            what: "liveliness token",
+            key: key.to_string(),
+            message: e.to_string(),
+        })
+}
+
+/// Watches liveliness tokens matching `key` (history on): `map(true)` is sent when a token
+/// appears (or is already there), `map(false)` when it disappears.
+pub fn watch_liveliness<E, F>(
+    session: &Session,
+    key: &str,
+    tx: Sender<E>,
+    map: F,
+) -> Result<Subscriber<()>, TransportError>
+where
+    E: Send + 'static,
+    F: Fn(bool) -> E + Send + Sync + 'static,
+{
+    let tx = Mutex::new(tx);
+    session
+        .liveliness()
+        .declare_subscriber(key.to_string())
+        .history(true)
+        .callback(move |sample| {
+            let alive = sample.kind() == SampleKind::Put;
+            let tx = tx.lock().unwrap_or_else(|p| p.into_inner());
+            let _ = tx.send(map(alive));
+        })
+        .wait()
+        .map_err(|e| TransportError::Declare {
+            what: "liveliness subscriber",
+            key: key.to_string(),
+            message: e.to_string(),
+        })
+}
+
+/// Set by SIGINT / SIGTERM once [`install_signal_handlers`] ran.
+pub static SHUTDOWN: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_signal: libc::c_int) {
+    SHUTDOWN.store(true, Ordering::SeqCst);
+}
+
+/// Installs SIGINT and SIGTERM handlers that set [`SHUTDOWN`]; loops poll [`shutdown_requested`].
+pub fn install_signal_handlers() {
+    let handler = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
+    // SAFETY: the handler only stores into an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, handler);
+        libc::signal(libc::SIGTERM, handler);
+    }
+}
+
+pub fn shutdown_requested() -> bool {
+    SHUTDOWN.load(Ordering::Relaxed)
+}
+
+/// Logs to stderr; `RUST_LOG` overrides the default `<crate>=info,zenoh=warn,warn`.
+pub fn init_tracing(crate_target: &str) {
+    use tracing_subscriber::EnvFilter;
+    let default = format!("{crate_target}=info,transport=info,zenoh=warn,warn");
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+/// A bounded sample store for percentiles: capacity fixed up front, so recording never
+/// allocates; samples beyond the capacity are counted but not stored.
+#[derive(Debug, Clone)]
+pub struct Samples {
+    values: Vec<f64>,
+    dropped: u64,
+}
+
+impl Samples {
+    pub fn with_capacity(capacity: usize) -> Self {
+        Samples {
+            values: Vec::with_capacity(capacity),
+            dropped: 0,
+        }
+    }
+
+    #[inline]
+    pub fn record(&mut self, value: f64) {
+        if self.values.len() < self.values.capacity() && value.is_finite() {
+            self.values.push(value);
+        } else {
+            self.dropped += 1;
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.values.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.values.is_empty()
+    }
+
+    pub fn max(&self) -> f64 {
+        self.values.iter().copied().fold(0.0, f64::max)
+    }
+
+    /// The `q` quantile (0..=1, nearest rank), 0 when empty. Sorts a copy.
+    pub fn quantile(&self, q: f64) -> f64 {
+        if self.values.is_empty() {
+            return 0.0;
+        }
+        let mut sorted = self.values.clone();
+        sorted.sort_by(|a, b| a.total_cmp(b));
+        let rank = ((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len());
+        sorted[rank - 1]
+    }
+
+    /// (p50, p99, p99.9).
+    pub fn percentiles(&self) -> (f64, f64, f64) {
+        (
+            self.quantile(0.5),
+            self.quantile(0.99),
+            self.quantile(0.999),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_config_builds() {
+        let args = ZenohArgs {
+            connect: vec!["tcp/127.0.0.1:7447".into()],
+            ..Default::default()
+        };
+        build_config(&args).unwrap();
+        assert_eq!(
+            args.to_cli_args(),
+            vec!["--connect".to_string(), "tcp/127.0.0.1:7447".to_string()]
+        );
+    }
+
+    #[test]
+    fn quantiles() {
+        let mut s = Samples::with_capacity(1000);
+        for i in 1..=1000 {
+            s.record(i as f64);
+        }
+        s.record(5.0); // beyond capacity
+        assert_eq!(s.quantile(0.5), 500.0);
+        assert_eq!(s.quantile(0.99), 990.0);
+        assert_eq!(s.quantile(0.999), 999.0);
+    }
+}

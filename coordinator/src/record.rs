@@ -1,0 +1,781 @@
+//! MCAP recording of a run: one file per run, readable by the official MCAP readers and by
+//! Foxglove.
+//!
+//! # Layout of a recording
+//!
+//! - Two Metadata records written by [`Recorder::create`]: `lfc.run` (run id, scenario name,
+//!   mode, software version, wire format version, plus [`RunMetadata::extra`]) and
+//!   `lfc.scenario` (scenario name and the full scenario TOML), so a file explains itself.
+//! - One channel per key expression (topic = the key expression, e.g. `lfc/run1/area/0/meas`),
+//!   created on first use, `message_encoding` `json`, with a permissive `jsonschema` schema per
+//!   message type (`lfc.Measurement`, ...). Each message is the postcard payload decoded with
+//!   [`proto::parse_key`] and the typed [`proto::decode`], written as JSON: a `header` object
+//!   (kind and role as names, plus `kind_id`/`role_id`), `header_matches_key`, and the message's
+//!   own fields (a [`proto::Measurement`] also gets its states by name under `states`).
+//! - Payloads that do not decode (or keys outside the `lfc/<run>/...` scheme) go to
+//!   `<key>/_undecodable` as `{"error", "bytes_hex", "len"}` (plus `header` when at least the
+//!   header decoded). They are counted in [`RecordStats::undecodable`]; nothing panics.
+//! - `log_time` is what the caller passes, `publish_time = log_time`, and `sequence` is
+//!   `header.seq` truncated to the 32 bits MCAP has (0 when no header decoded); the full `seq`
+//!   is in the JSON.
+//!
+//! # Crash safety
+//!
+//! Chunks are small ([`RecorderOptions::chunk_size`], 64 KiB by default) and are built in
+//! memory (`disable_seeking`), so a chunk only reaches the file complete, with its real
+//! lengths. The recorder finishes the open chunk and flushes the `BufWriter` every
+//! [`RecorderOptions::flush_interval`] (250 ms) of wall time or every
+//! [`RecorderOptions::flush_every_messages`] messages, whichever comes first, checked on each
+//! [`Recorder::record`]; a caller with idle periods should also call [`Recorder::flush`] from a
+//! timer. What a killed process leaves is a file without summary, footer and end magic whose
+//! data section ends at (or, if killed mid-write, inside) the last chunk. On such a file
+//! [`mcap::MessageStream`] yields every message of every complete chunk (and of a chunk cut
+//! mid-write, as far as it decompresses) and then one `Err` (`UnexpectedEof`, or `BadMagic`
+//! style errors with the default options) instead of ending cleanly; with
+//! `Options::IgnoreEndMagic` a file cut exactly at a record boundary ends without error.
+//! [`read_recording`] does exactly this and reports the error in
+//! [`RecordingSummary::read_error`]. At most the last flush interval of messages is lost.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fmt::Write as _;
+use std::fs::File;
+use std::io::{self, BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use mcap::read::Options as ReadOptions;
+use mcap::records::{MessageHeader, Metadata, Record};
+use mcap::{Compression, WriteOptions};
+use proto::{
+    decode, decode_header, parse_key, state_index, DecodeError, DisturbanceBlock, FrequencyShare,
+    GovernorCommand, Header, KeyKind, Measurement, MessageKind, NodeStatus, RunCommand, RunControl,
+    WireMessage, FORMAT_VERSION,
+};
+use serde_json::{json, Map, Value};
+
+/// Name of the Metadata record describing the run.
+pub const RUN_METADATA_NAME: &str = "lfc.run";
+/// Name of the Metadata record holding the scenario TOML.
+pub const SCENARIO_METADATA_NAME: &str = "lfc.scenario";
+/// Suffix of the channel that holds payloads of a key that failed to decode.
+pub const UNDECODABLE_SUFFIX: &str = "/_undecodable";
+/// Schema name of the undecodable channels.
+pub const UNDECODABLE_SCHEMA_NAME: &str = "lfc.Undecodable";
+
+/// What the recording says about its run, written as Metadata records.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct RunMetadata {
+    pub run_id: String,
+    pub scenario_name: String,
+    /// The full scenario file, written to the `lfc.scenario` record.
+    pub scenario_toml: String,
+    pub software_version: String,
+    /// e.g. `distributed` or `simulate`.
+    pub mode: String,
+    /// Further `lfc.run` entries; the fixed entries win on a name clash.
+    pub extra: BTreeMap<String, String>,
+}
+
+/// Tuning of the crash-safety trade-off; [`Default`] is what [`Recorder::create`] uses.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RecorderOptions {
+    /// Target uncompressed chunk size in bytes.
+    pub chunk_size: u64,
+    /// Longest wall time between flushes while messages arrive.
+    pub flush_interval: Duration,
+    /// Most messages between flushes.
+    pub flush_every_messages: u64,
+}
+
+impl Default for RecorderOptions {
+    fn default() -> Self {
+        RecorderOptions {
+            chunk_size: 64 * 1024,
+            flush_interval: Duration::from_millis(250),
+            flush_every_messages: 2000,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    #[error("cannot create recording {path}: {source}")]
+    Create { path: PathBuf, source: io::Error },
+    #[error("cannot read recording {path}: {source}")]
+    Read { path: PathBuf, source: io::Error },
+    #[error("{path} is not a readable MCAP file: {source}")]
+    NotMcap {
+        path: PathBuf,
+        source: mcap::McapError,
+    },
+    #[error("MCAP write failed: {0}")]
+    Mcap(#[from] mcap::McapError),
+    #[error("I/O error while recording: {0}")]
+    Io(#[from] io::Error),
+    #[error("JSON encoding failed: {0}")]
+    Json(#[from] serde_json::Error),
+}
+
+/// Counters of a recording so far.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct RecordStats {
+    /// Messages written, decoded or not.
+    pub messages: u64,
+    /// Of those, payloads written to a `<key>/_undecodable` channel.
+    pub undecodable: u64,
+    /// Messages per MCAP topic (undecodable channels included).
+    pub channels: BTreeMap<String, u64>,
+    /// Sum of the raw (postcard) payload sizes passed to [`Recorder::record`].
+    pub bytes: u64,
+}
+
+/// Writes one MCAP file for one run. See the module documentation.
+pub struct Recorder {
+    /// `None` once finished.
+    writer: Option<mcap::Writer<BufWriter<File>>>,
+    path: PathBuf,
+    options: RecorderOptions,
+    /// Key expression -> decoded channel id.
+    channels: HashMap<String, u16>,
+    /// Key expression -> undecodable channel id.
+    undecodable_channels: HashMap<String, u16>,
+    /// Message kind (or `None` for undecodable) -> schema id.
+    schemas: HashMap<Option<MessageKind>, u16>,
+    stats: RecordStats,
+    last_flush: Instant,
+    since_flush: u64,
+}
+
+impl Recorder {
+    /// Creates (truncating) `path` and writes the run's Metadata records, flushed to disk.
+    pub fn create(path: &Path, metadata: RunMetadata) -> Result<Recorder, RecordError> {
+        Recorder::create_with_options(path, metadata, RecorderOptions::default())
+    }
+
+    pub fn create_with_options(
+        path: &Path,
+        metadata: RunMetadata,
+        options: RecorderOptions,
+    ) -> Result<Recorder, RecordError> {
+        let file = File::create(path).map_err(|source| RecordError::Create {
+            path: path.to_owned(),
+            source,
+        })?;
+        let mut writer = WriteOptions::new()
+            .compression(Some(Compression::Zstd))
+            .compression_threads(0)
+            .chunk_size(Some(options.chunk_size.max(1)))
+            .disable_seeking(true)
+            .library(format!(
+                "lfc-coordinator/{} {}",
+                env!("CARGO_PKG_VERSION"),
+                mcap::LIBRARY_IDENTIFIER
+            ))
+            .create(BufWriter::new(file))?;
+
+        let mut run = metadata.extra.clone();
+        run.insert("run_id".into(), metadata.run_id.clone());
+        run.insert("scenario_name".into(), metadata.scenario_name.clone());
+        run.insert("mode".into(), metadata.mode.clone());
+        run.insert("software_version".into(), metadata.software_version.clone());
+        run.insert("wire_format_version".into(), FORMAT_VERSION.to_string());
+        writer.write_metadata(&Metadata {
+            name: RUN_METADATA_NAME.into(),
+            metadata: run,
+        })?;
+        writer.write_metadata(&Metadata {
+            name: SCENARIO_METADATA_NAME.into(),
+            metadata: BTreeMap::from([
+                ("name".to_string(), metadata.scenario_name),
+                ("toml".to_string(), metadata.scenario_toml),
+            ]),
+        })?;
+        writer.flush()?;
+
+        Ok(Recorder {
+            writer: Some(writer),
+            path: path.to_owned(),
+            options,
+            channels: HashMap::new(),
+            undecodable_channels: HashMap::new(),
+            schemas: HashMap::new(),
+            stats: RecordStats::default(),
+            last_flush: Instant::now(),
+            since_flush: 0,
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub fn stats(&self) -> &RecordStats {
+        &self.stats
+    }
+
+    /// Records one payload received on `key_expr` at `log_time_ns` (Unix epoch ns, or whatever
+    /// clock the caller uses consistently). Decode failures are recorded, not returned; `Err`
+    /// means the file could not be written.
+    pub fn record(
+        &mut self,
+        key_expr: &str,
+        payload: &[u8],
+        log_time_ns: u64,
+    ) -> Result<(), RecordError> {
+        let key_kind = parse_key(key_expr);
+        let decoded = match key_kind {
+            None => Err(format!(
+                "{key_expr:?} is not a key of the lfc/<run>/... scheme"
+            )),
+            Some(kind) => match kind.message_kind() {
+                None => Err(format!("{kind} carries no payload (liveliness token)")),
+                Some(message_kind) => decode_json(message_kind, payload)
+                    .map(|(header, body)| (message_kind, header, body, kind))
+                    .map_err(|err| err.to_string()),
+            },
+        };
+
+        let (channel_id, sequence, data) = match decoded {
+            Ok((message_kind, header, mut body, kind)) => {
+                body.insert("header".into(), header_json(&header));
+                body.insert("header_matches_key".into(), kind.accepts(&header).into());
+                let channel_id = self.channel(key_expr, Some(message_kind), Some(kind))?;
+                let data = serde_json::to_vec(&Value::Object(body))?;
+                (channel_id, header.seq as u32, data)
+            }
+            Err(error) => {
+                let header = decode_header(payload).ok();
+                let mut body = Map::new();
+                body.insert("error".into(), error.into());
+                body.insert("bytes_hex".into(), hex(payload).into());
+                body.insert("len".into(), payload.len().into());
+                if let Some(header) = &header {
+                    body.insert("header".into(), header_json(header));
+                }
+                let channel_id = self.channel(key_expr, None, key_kind)?;
+                let data = serde_json::to_vec(&Value::Object(body))?;
+                self.stats.undecodable += 1;
+                (channel_id, header.map_or(0, |h| h.seq as u32), data)
+            }
+        };
+
+        let writer = self.writer_mut()?;
+        writer.write_to_known_channel(
+            &MessageHeader {
+                channel_id,
+                sequence,
+                log_time: log_time_ns,
+                publish_time: log_time_ns,
+            },
+            &data,
+        )?;
+        self.stats.messages += 1;
+        self.stats.bytes += payload.len() as u64;
+        let topic = if self.undecodable_channels.get(key_expr) == Some(&channel_id) {
+            format!("{key_expr}{UNDECODABLE_SUFFIX}")
+        } else {
+            key_expr.to_owned()
+        };
+        *self.stats.channels.entry(topic).or_insert(0) += 1;
+
+        self.since_flush += 1;
+        if self.since_flush >= self.options.flush_every_messages
+            || self.last_flush.elapsed() >= self.options.flush_interval
+        {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Closes the open chunk and flushes it to the OS, so a reader of the unfinished file sees
+    /// every message recorded so far. Cheap when nothing is pending; call it from a timer if
+    /// messages may stop arriving for long.
+    pub fn flush(&mut self) -> Result<(), RecordError> {
+        self.last_flush = Instant::now();
+        self.since_flush = 0;
+        self.writer_mut()?.flush()?;
+        Ok(())
+    }
+
+    /// Writes the summary, footer and end magic, flushes and syncs the file.
+    pub fn finish(mut self) -> Result<RecordStats, RecordError> {
+        self.finish_inner()?;
+        Ok(std::mem::take(&mut self.stats))
+    }
+
+    fn finish_inner(&mut self) -> Result<(), RecordError> {
+        let Some(mut writer) = self.writer.take() else {
+            return Ok(());
+        };
+        writer.finish()?;
+        let mut out = writer.into_inner();
+        out.flush()?;
+        out.get_ref().sync_all()?;
+        Ok(())
+    }
+
+    fn writer_mut(&mut self) -> Result<&mut mcap::Writer<BufWriter<File>>, RecordError> {
+        // Only `finish` (which consumes self) and Drop take the writer.
+        self.writer.as_mut().ok_or_else(|| {
+            RecordError::Io(io::Error::new(
+                io::ErrorKind::Other,
+                "recorder already finished",
+            ))
+        })
+    }
+
+    /// The channel for `key_expr`: the decoded one for `Some(kind)`, the undecodable one for
+    /// `None`; added (with its schema) on first use.
+    fn channel(
+        &mut self,
+        key_expr: &str,
+        message_kind: Option<MessageKind>,
+        key_kind: Option<KeyKind>,
+    ) -> Result<u16, RecordError> {
+        let known = match message_kind {
+            Some(_) => self.channels.get(key_expr),
+            None => self.undecodable_channels.get(key_expr),
+        };
+        if let Some(&id) = known {
+            return Ok(id);
+        }
+        let schema_id = match self.schemas.get(&message_kind) {
+            Some(&id) => id,
+            None => {
+                let (name, schema) = match message_kind {
+                    Some(kind) => (format!("lfc.{}", kind.name()), schema_for(kind)),
+                    None => (UNDECODABLE_SCHEMA_NAME.to_string(), undecodable_schema()),
+                };
+                let data = serde_json::to_vec(&schema)?;
+                let id = self.writer_mut()?.add_schema(&name, "jsonschema", &data)?;
+                self.schemas.insert(message_kind, id);
+                id
+            }
+        };
+        let mut metadata = BTreeMap::new();
+        metadata.insert(
+            "message_type".to_string(),
+            message_kind
+                .map_or("undecodable", MessageKind::name)
+                .to_string(),
+        );
+        if let Some(kind) = key_kind {
+            metadata.insert("channel".to_string(), kind.to_string());
+        }
+        metadata.insert(
+            "wire_format_version".to_string(),
+            FORMAT_VERSION.to_string(),
+        );
+        let topic = match message_kind {
+            Some(_) => key_expr.to_owned(),
+            None => format!("{key_expr}{UNDECODABLE_SUFFIX}"),
+        };
+        let id = self
+            .writer_mut()?
+            .add_channel(schema_id, &topic, "json", &metadata)?;
+        match message_kind {
+            Some(_) => self.channels.insert(key_expr.to_owned(), id),
+            None => self.undecodable_channels.insert(key_expr.to_owned(), id),
+        };
+        Ok(id)
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        if self.writer.is_some() {
+            if let Err(err) = self.finish_inner() {
+                tracing::warn!(path = %self.path.display(), "finishing the recording failed: {err}");
+            }
+        }
+    }
+}
+
+/// What [`read_recording`] found in a file.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct RecordingSummary {
+    /// The file has a valid footer and end magic, i.e. [`Recorder::finish`] ran.
+    pub finished: bool,
+    /// Messages read per topic.
+    pub topics: BTreeMap<String, u64>,
+    /// Total messages read.
+    pub messages: u64,
+    /// Metadata records by name (a later record of the same name replaces an earlier one).
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// Smallest and largest log time of the messages read.
+    pub log_time_range_ns: Option<(u64, u64)>,
+    /// The error that ended the streaming read early, if any: for an unfinished file, usually
+    /// `UnexpectedEof` where the writer was cut off. Everything before it was counted.
+    pub read_error: Option<String>,
+}
+
+/// Reads a recording back with mcap's streaming readers (whole file in memory). Works on
+/// finished files and on unfinished ones (killed writer): counts every message up to where the
+/// file was cut and reports `finished = false`.
+pub fn read_recording(path: impl AsRef<Path>) -> Result<RecordingSummary, RecordError> {
+    let path = path.as_ref();
+    let buf = std::fs::read(path).map_err(|source| RecordError::Read {
+        path: path.to_owned(),
+        source,
+    })?;
+    if !buf.starts_with(mcap::MAGIC) {
+        return Err(RecordError::NotMcap {
+            path: path.to_owned(),
+            source: mcap::McapError::BadMagic,
+        });
+    }
+    let finished = mcap::read::footer(&buf).is_ok() && mcap::Summary::read(&buf).is_ok();
+    let options = if finished {
+        Default::default()
+    } else {
+        ReadOptions::IgnoreEndMagic.into()
+    };
+
+    let mut summary = RecordingSummary {
+        finished,
+        ..RecordingSummary::default()
+    };
+
+    // Metadata records sit outside chunks; the linear reader yields chunks without
+    // decompressing them.
+    let records = mcap::read::LinearReader::new_with_options(&buf, options).map_err(|source| {
+        RecordError::NotMcap {
+            path: path.to_owned(),
+            source,
+        }
+    })?;
+    for record in records {
+        match record {
+            Ok(Record::Metadata(metadata)) => {
+                summary.metadata.insert(metadata.name, metadata.metadata);
+            }
+            Ok(_) => {}
+            Err(_) => break,
+        }
+    }
+
+    let messages = mcap::MessageStream::new_with_options(&buf, options).map_err(|source| {
+        RecordError::NotMcap {
+            path: path.to_owned(),
+            source,
+        }
+    })?;
+    for message in messages {
+        match message {
+            Ok(message) => {
+                summary.messages += 1;
+                *summary
+                    .topics
+                    .entry(message.channel.topic.clone())
+                    .or_insert(0) += 1;
+                let t = message.log_time;
+                summary.log_time_range_ns = Some(match summary.log_time_range_ns {
+                    None => (t, t),
+                    Some((lo, hi)) => (lo.min(t), hi.max(t)),
+                });
+            }
+            Err(err) => {
+                summary.read_error = Some(err.to_string());
+                break;
+            }
+        }
+    }
+    Ok(summary)
+}
+
+fn hex(bytes: &[u8]) -> String {
+    let mut out = String::with_capacity(bytes.len() * 2);
+    for b in bytes {
+        let _ = write!(out, "{b:02x}");
+    }
+    out
+}
+
+fn header_json(header: &Header) -> Value {
+    json!({
+        "version": header.version,
+        "kind": header.kind.name(),
+        "kind_id": header.kind as u8,
+        "role": header.role.key_segment(),
+        "role_id": header.role as u8,
+        "area": header.area,
+        "seq": header.seq,
+        "step": header.step,
+        "sim_time_s": header.sim_time_s,
+    })
+}
+
+/// Why a payload could not be turned into JSON.
+enum JsonError {
+    Decode(DecodeError),
+    Json(serde_json::Error),
+}
+
+impl std::fmt::Display for JsonError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            JsonError::Decode(err) => write!(f, "{err}"),
+            JsonError::Json(err) => write!(f, "cannot convert to JSON: {err}"),
+        }
+    }
+}
+
+/// The message's fields except the header, as a JSON object.
+fn typed<T: WireMessage>(payload: &[u8]) -> Result<(Header, T, Map<String, Value>), JsonError> {
+    let message = decode::<T>(payload).map_err(JsonError::Decode)?;
+    let header = *message.header();
+    let mut body = match serde_json::to_value(&message).map_err(JsonError::Json)? {
+        Value::Object(map) => map,
+        other => Map::from_iter([("value".to_string(), other)]),
+    };
+    body.remove("header");
+    Ok((header, message, body))
+}
+
+fn decode_json(
+    kind: MessageKind,
+    payload: &[u8],
+) -> Result<(Header, Map<String, Value>), JsonError> {
+    Ok(match kind {
+        MessageKind::Measurement => {
+            let (header, message, mut body) = typed::<Measurement>(payload)?;
+            let states: Map<String, Value> = state_index::NAMES
+                .iter()
+                .zip(message.state)
+                .map(|(name, value)| (name.to_string(), value.into()))
+                .collect();
+            body.insert("states".into(), Value::Object(states));
+            (header, body)
+        }
+        MessageKind::FrequencyShare => {
+            let (header, _, body) = typed::<FrequencyShare>(payload)?;
+            (header, body)
+        }
+        MessageKind::GovernorCommand => {
+            let (header, _, body) = typed::<GovernorCommand>(payload)?;
+            (header, body)
+        }
+        MessageKind::DisturbanceBlock => {
+            let (header, _, body) = typed::<DisturbanceBlock>(payload)?;
+            (header, body)
+        }
+        MessageKind::RunControl => {
+            let (header, message, mut body) = typed::<RunControl>(payload)?;
+            // serde's externally tagged enum is awkward to plot; flatten it.
+            let command = match message.command {
+                RunCommand::Start {
+                    end_step,
+                    step_s,
+                    speed_factor,
+                } => json!({
+                    "type": "start",
+                    "end_step": end_step,
+                    "step_s": step_s,
+                    "speed_factor": speed_factor,
+                }),
+                RunCommand::Stop { reason } => json!({
+                    "type": "stop",
+                    "reason": format!("{reason:?}"),
+                }),
+            };
+            body.insert("command".into(), command);
+            (header, body)
+        }
+        MessageKind::NodeStatus => {
+            let (header, _, body) = typed::<NodeStatus>(payload)?;
+            (header, body)
+        }
+    })
+}
+
+fn object_schema(title: &str, properties: Value) -> Value {
+    json!({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "type": "object",
+        "properties": properties,
+        "additionalProperties": true,
+    })
+}
+
+fn header_schema() -> Value {
+    json!({
+        "type": "object",
+        "properties": {
+            "version": {"type": "integer"},
+            "kind": {"type": "string"},
+            "kind_id": {"type": "integer"},
+            "role": {"type": "string"},
+            "role_id": {"type": "integer"},
+            "area": {"type": "integer"},
+            "seq": {"type": "integer"},
+            "step": {"type": "integer"},
+            "sim_time_s": {"type": "number"},
+        },
+        "additionalProperties": true,
+    })
+}
+
+fn numbers(names: &[&str]) -> Value {
+    Value::Object(
+        names
+            .iter()
+            .map(|name| (name.to_string(), json!({"type": "number"})))
+            .collect(),
+    )
+}
+
+fn integers(names: &[&str]) -> Value {
+    Value::Object(
+        names
+            .iter()
+            .map(|name| (name.to_string(), json!({"type": "integer"})))
+            .collect(),
+    )
+}
+
+fn merge(a: Value, b: Value) -> Value {
+    match (a, b) {
+        (Value::Object(mut a), Value::Object(b)) => {
+            a.extend(b);
+            Value::Object(a)
+        }
+        (a, _) => a,
+    }
+}
+
+/// A permissive JSON Schema describing the JSON [`Recorder::record`] writes for `kind`.
+fn schema_for(kind: MessageKind) -> Value {
+    let common = json!({
+        "header": header_schema(),
+        "header_matches_key": {"type": "boolean"},
+    });
+    let own = match kind {
+        MessageKind::Measurement => json!({
+            "state": {"type": "array", "items": {"type": "number"}},
+            "states": {
+                "type": "object",
+                "properties": numbers(&state_index::NAMES),
+                "additionalProperties": true,
+            },
+            "sent_wall_ns": {"type": "integer"},
+        }),
+        MessageKind::FrequencyShare => numbers(&["frequency_pu"]),
+        MessageKind::GovernorCommand => merge(
+            numbers(&["mu_pu"]),
+            integers(&[
+                "measurement_step",
+                "measurement_seq",
+                "measurement_sent_wall_ns",
+            ]),
+        ),
+        MessageKind::DisturbanceBlock => json!({
+            "first_step": {"type": "integer"},
+            "samples": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "properties": numbers(&["load_pu", "pv_input_pu", "wind_input_pu"]),
+                },
+            },
+        }),
+        MessageKind::RunControl => json!({
+            "command": {
+                "type": "object",
+                "properties": merge(
+                    json!({"type": {"type": "string"}, "reason": {"type": "string"}}),
+                    merge(integers(&["end_step"]), numbers(&["step_s", "speed_factor"])),
+                ),
+                "additionalProperties": true,
+            },
+        }),
+        MessageKind::NodeStatus => json!({
+            "state": {"type": "string"},
+            "counters": {
+                "type": "object",
+                "properties": merge(
+                    integers(&[
+                        "messages_sent",
+                        "messages_received",
+                        "decode_errors",
+                        "rejected",
+                        "stale",
+                        "deadline_overruns",
+                        "fallbacks",
+                        "last_step",
+                    ]),
+                    numbers(&[
+                        "jitter_p99_s",
+                        "latency_p50_s",
+                        "latency_p99_s",
+                        "latency_p999_s",
+                    ]),
+                ),
+                "additionalProperties": true,
+            },
+        }),
+    };
+    object_schema(&format!("lfc.{}", kind.name()), merge(common, own))
+}
+
+fn undecodable_schema() -> Value {
+    object_schema(
+        UNDECODABLE_SCHEMA_NAME,
+        json!({
+            "error": {"type": "string"},
+            "bytes_hex": {"type": "string"},
+            "len": {"type": "integer"},
+            "header": header_schema(),
+        }),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proto::{encode, Role};
+
+    #[test]
+    fn hex_is_lowercase_pairs() {
+        assert_eq!(hex(&[0x00, 0xab, 0x7f]), "00ab7f");
+    }
+
+    #[test]
+    fn measurement_json_has_header_and_named_states() {
+        let header = Header::new(MessageKind::Measurement, Role::Plant, 1, 7, 9, 0.09);
+        let meas = Measurement {
+            header,
+            state: [0.0, -0.25, 0.0, 0.0, 0.0, 0.0, 0.5],
+            sent_wall_ns: 11,
+        };
+        let (h, body) =
+            decode_json(MessageKind::Measurement, &encode(&meas)).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(h, header);
+        assert_eq!(body["states"]["frequency_pu"], json!(-0.25));
+        assert_eq!(body["states"]["wind_pu"], json!(0.5));
+        assert_eq!(body["sent_wall_ns"], json!(11));
+        assert!(body.get("header").is_none());
+        assert_eq!(header_json(&h)["kind"], json!("Measurement"));
+        assert_eq!(header_json(&h)["role"], json!("plant"));
+    }
+
+    #[test]
+    fn wrong_kind_is_an_error_not_a_panic() {
+        let header = Header::new(MessageKind::FrequencyShare, Role::Plant, 0, 0, 0, 0.0);
+        let share = FrequencyShare {
+            header,
+            frequency_pu: 0.1,
+        };
+        assert!(decode_json(MessageKind::Measurement, &encode(&share)).is_err());
+        assert!(decode_json(MessageKind::NodeStatus, &[]).is_err());
+    }
+
+    #[test]
+    fn every_schema_is_an_object_schema() {
+        for kind in MessageKind::ALL {
+            let schema = schema_for(kind);
+            assert_eq!(schema["type"], json!("object"));
+            assert!(schema["properties"]["header"].is_object(), "{kind}");
+        }
+    }
+}

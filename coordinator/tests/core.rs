@@ -1,0 +1,300 @@
+//! The numerical core against analytic results and against the paper's claims.
+
+use std::path::PathBuf;
+
+use controller_node::design::closed_loop_spectral_radius;
+use controller_node::laws::{Gitsmc, GitsmcConfig};
+use controller_node::{ControlLaw, ControllerConfig, ControllerKind};
+use coordinator::indices::{indices, is_stable};
+use coordinator::report::summarize;
+use coordinator::scenario::Scenario;
+use coordinator::sim::{laws, linear_spectral_radius, simulate, steppers};
+use nalgebra::DVector;
+use plant_node::analysis::CoupledReference;
+use plant_node::model::{state_index, AreaModel, AreaState};
+use plant_node::{AreaStepper, Nonlinearities, Preset, StepInput};
+
+fn paper() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper.toml")
+}
+
+fn load(set: &[&str]) -> Scenario {
+    let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+    Scenario::load(&paper(), &set).expect("paper scenario loads")
+}
+
+fn cfg(s: &Scenario, kind: ControllerKind) -> ControllerConfig {
+    let mut c = s.file.controller.clone();
+    c.kind = kind;
+    c
+}
+
+#[test]
+fn primary_only_steady_state_matches_the_analytic_value() {
+    // No secondary loop at all (K_E = 0, mu = 0): df_ss = -dP_L / sum_i (D_i + 1/R_i).
+    let s = load(&[
+        "system.area.all.ace_integral_gain=0",
+        "time.duration_s=1500",
+        "time.step_s=0.05",
+        "disturbances.pv=[]",
+        "disturbances.wind=[]",
+        "disturbances.load=[{ area = 2, from_s = 1.0, value_pu = 0.3 }]",
+    ]);
+    let trace = simulate(&s, &cfg(&s, ControllerKind::None)).unwrap();
+    let params = s.system.params.as_ref().unwrap();
+    let stiffness: f64 = params
+        .iter()
+        .map(|p| p.damping_d_pu + 1.0 / p.droop_r_pu)
+        .sum();
+    let expected = -0.3 / stiffness;
+    for area in &trace.areas {
+        let df = area.states.last().unwrap()[state_index::FREQUENCY];
+        assert!(
+            ((df - expected) / expected).abs() < 1e-6,
+            "df_ss {df} vs analytic {expected}"
+        );
+    }
+    // The tie-line flows still sum to zero (conserved by a symmetric topology).
+    let total: f64 = trace
+        .areas
+        .iter()
+        .map(|a| a.states.last().unwrap()[0])
+        .sum();
+    assert!(total.abs() < 1e-9, "sum of tie-line flows {total}");
+}
+
+#[test]
+fn per_area_discretisation_converges_to_the_coupled_reference_at_first_order() {
+    // Per-area exact ZOH with the neighbours' df held over a step, against the exact ZOH of the
+    // whole coupled system at a 1000x finer step (mu = 0; K_E loop on).
+    let sys = Preset::Ieee39FourArea.system();
+    let horizon_s = 20.0;
+    let load = |i: usize| if i == 1 { 0.5 } else { 0.0 };
+    let run_per_area = |h: f64| -> Vec<AreaState> {
+        let st: Vec<AreaStepper> = sys
+            .model
+            .areas
+            .iter()
+            .map(|m| AreaStepper::new(m.clone(), h, Nonlinearities::default()).unwrap())
+            .collect();
+        let mut x = vec![AreaState::zeros(); 4];
+        for _ in 0..(horizon_s / h).round() as usize {
+            let next: Vec<AreaState> = (0..4)
+                .map(|i| {
+                    let c = st[i]
+                        .model()
+                        .neighbour_coupling(|j| x[j][state_index::FREQUENCY]);
+                    st[i].step(
+                        &x[i],
+                        &StepInput {
+                            load_pu: load(i),
+                            neighbour_coupling: c,
+                            ..Default::default()
+                        },
+                    )
+                })
+                .collect();
+            x = next;
+        }
+        x
+    };
+    let fine_h = 1e-5;
+    let reference = CoupledReference::new(&sys.model, fine_h);
+    let mut d = DVector::<f64>::zeros(12);
+    d[3] = 0.5; // area 2 load
+    let mut xr = DVector::<f64>::zeros(28);
+    for _ in 0..(horizon_s / fine_h).round() as usize {
+        xr = reference.step(&xr, &d);
+    }
+    let err = |x: &[AreaState]| -> f64 {
+        (0..4)
+            .flat_map(|i| (0..7).map(move |k| (i, k)))
+            .map(|(i, k)| (x[i][k] - xr[7 * i + k]).abs())
+            .fold(0.0, f64::max)
+    };
+    let scale = xr.amax();
+    let e1 = err(&run_per_area(0.01)) / scale;
+    let e2 = err(&run_per_area(0.005)) / scale;
+    eprintln!(
+        "relative max error: h = 10 ms {e1:.3e}, h = 5 ms {e2:.3e}, ratio {:.2}",
+        e1 / e2
+    );
+    assert!(e1 < 5e-3, "relative error at the default step {e1}");
+    let order = (e1 / e2).log2();
+    assert!((0.8..1.3).contains(&order), "observed order {order}");
+}
+
+#[test]
+fn sliding_variable_reaches_zero_in_finite_time_on_a_nominal_isolated_area() {
+    // One area, no neighbours, no disturbance, nominal model = plant, pure sign (no boundary
+    // layer): Theta reaches a band of O(eta2 * h) no later than the continuous-time bound
+    // t_r = ln(1 + eta1 |Theta0| / eta2) / eta1, and stays there.
+    let params = Preset::Ieee39FourArea.params().unwrap();
+    let model = AreaModel::from_params(0, &params[0], &[]);
+    let h = 0.001;
+    let stepper = AreaStepper::new(model.clone(), h, Nonlinearities::default()).unwrap();
+    let mut config = GitsmcConfig {
+        boundary_layer: 0.0,
+        eta1: 5.0,
+        eta2: 0.05,
+        ..Default::default()
+    };
+    // An isolated area has no tie line: its flow is neither controllable nor worth weighting.
+    config.design.q_tie_line = 0.0;
+    let mut law = Gitsmc::new(&config, &model, h).unwrap();
+    let mut x = AreaState::zeros();
+    x[state_index::FREQUENCY] = 0.01;
+    x[state_index::MECHANICAL] = -0.02;
+    let theta0 = law.surface().dot(&x);
+    let t_reach = (1.0 + config.eta1 * theta0.abs() / config.eta2).ln() / config.eta1;
+    let band = 3.0 * config.eta2 * h;
+    let mut first_inside = None;
+    for k in 0..((t_reach + 2.0) / h) as usize {
+        let mu = law.command(&x);
+        let theta = law.diagnostic();
+        let t = k as f64 * h;
+        if theta.abs() <= band && first_inside.is_none() {
+            first_inside = Some(t);
+        }
+        if let Some(t0) = first_inside {
+            assert!(
+                theta.abs() <= band,
+                "left the band at t = {t} (entered {t0})"
+            );
+        }
+        x = stepper.step(
+            &x,
+            &StepInput {
+                command_pu: mu,
+                ..Default::default()
+            },
+        );
+    }
+    let t_in = first_inside.expect("Theta never reached the band");
+    assert!(
+        t_in > 0.0 && t_in <= t_reach * 1.05 + 5.0 * h,
+        "reached at {t_in}, bound {t_reach}, Theta0 {theta0}"
+    );
+}
+
+#[test]
+fn paper_scenario_gitsmc_regulates_every_area() {
+    let s = load(&[]);
+    let trace = simulate(&s, &cfg(&s, ControllerKind::Gitsmc)).unwrap();
+    assert!(is_stable(&trace));
+    for (i, a) in trace.areas.iter().enumerate() {
+        let x = a.states.last().unwrap();
+        assert!(
+            x[state_index::FREQUENCY].abs() < 1e-4,
+            "area {} df {}",
+            i + 1,
+            x[1]
+        );
+        assert!(
+            x[state_index::TIE_LINE].abs() < 1e-3,
+            "area {} tie {}",
+            i + 1,
+            x[0]
+        );
+    }
+    let rho = linear_spectral_radius(&s, &cfg(&s, ControllerKind::Gitsmc)).unwrap();
+    assert!(rho < 1.0, "linear closed-loop spectral radius {rho}");
+}
+
+#[test]
+fn paper_claim_gitsmc_ise_and_itse_at_most_ten_percent_of_paper_style_pi() {
+    let s = load(&[]);
+    let g = indices(&simulate(&s, &cfg(&s, ControllerKind::Gitsmc)).unwrap());
+    let p = indices(&simulate(&s, &cfg(&s, ControllerKind::Pi)).unwrap());
+    assert!(g.ise <= 0.1 * p.ise, "ISE {} vs PI {}", g.ise, p.ise);
+    assert!(g.itse <= 0.1 * p.itse, "ITSE {} vs PI {}", g.itse, p.itse);
+}
+
+#[test]
+fn gitsmc_beats_the_ise_optimal_pi() {
+    let s = load(&[]);
+    let search = coordinator::compare::ise_optimal_pi(&s, &s.file.controller).unwrap();
+    let g = indices(&simulate(&s, &cfg(&s, ControllerKind::Gitsmc)).unwrap());
+    eprintln!(
+        "ISE-optimal PI kp = {:.4} ki = {:.4} ISE = {:.4e}; GITSMC ISE = {:.4e}",
+        search.kp, search.ki, search.ise, g.ise
+    );
+    assert!(search.ise.is_finite());
+    assert!(g.ise < search.ise);
+    // The optimum must be interior, or the search range would be what decided it.
+    assert!(search.kp < search.kp_range[1] && search.ki < search.ki_range[1]);
+}
+
+#[test]
+fn paper_literal_surface_does_not_regulate() {
+    let s = load(&["controller.gitsmc.surface=paper-literal"]);
+    let c = cfg(&s, ControllerKind::Gitsmc);
+    let trace = simulate(&s, &c).unwrap();
+    let summary = summarize(&s, &trace, "inprocess", 0.0, linear_spectral_radius(&s, &c));
+    assert!(!summary.regulated);
+    assert!(summary.linear_spectral_radius.unwrap() >= 1.0 - 1e-9);
+}
+
+#[test]
+fn designed_closed_loop_is_stable_on_the_textbook_preset_too() {
+    let s = load(&["system.preset=two-area-textbook", "disturbances.load=[]"]);
+    let c = cfg(&s, ControllerKind::Gitsmc);
+    let st = steppers(&s).unwrap();
+    let lin: Vec<_> = laws(&s, &c)
+        .unwrap()
+        .iter()
+        .map(|l| l.linearization().unwrap())
+        .collect();
+    assert!(closed_loop_spectral_radius(&st, &lin) < 1.0);
+}
+
+#[test]
+fn simulation_is_deterministic() {
+    let s = load(&["disturbances.noise.enabled=true"]);
+    let a = simulate(&s, &cfg(&s, ControllerKind::Gitsmc)).unwrap();
+    let b = simulate(&s, &cfg(&s, ControllerKind::Gitsmc)).unwrap();
+    assert_eq!(a, b);
+}
+
+#[test]
+fn bad_scenarios_name_file_line_field_and_range() {
+    let text = std::fs::read_to_string(paper()).unwrap();
+    let bad = text.replace("step_s = 0.01", "step_s = -0.5");
+    let err = Scenario::from_str(&bad, "bad.toml", &[]).unwrap_err();
+    let line = text.lines().position(|l| l.starts_with("step_s")).unwrap() + 1;
+    assert_eq!(err.file, "bad.toml");
+    assert_eq!(err.field, "time.step_s");
+    assert_eq!(err.line, Some(line));
+    let msg = err.to_string();
+    assert!(msg.contains("bad.toml:") && msg.contains("(0, 1]"), "{msg}");
+
+    let err =
+        Scenario::from_str(&text, "p.toml", &["controller.gitsmc.alpha=3".into()]).unwrap_err();
+    assert_eq!(err.field, "controller.gitsmc.alpha");
+    assert!(err.to_string().contains("(0, 2]"));
+
+    let err =
+        Scenario::from_str(&text, "p.toml", &["disturbances.load.0.area=9".into()]).unwrap_err();
+    assert_eq!(err.field, "disturbances.load.0.area");
+    assert!(err.line.is_some());
+
+    let err = Scenario::from_str(&text, "p.toml", &["system.preset=nope".into()]).unwrap_err();
+    assert!(err.to_string().contains("ieee39-4area"), "{err}");
+
+    let unknown = text.replace("[time]", "[time]\nstep_size = 3");
+    let err = Scenario::from_str(&unknown, "u.toml", &[]).unwrap_err();
+    assert!(err.to_string().contains("step_size"), "{err}");
+    assert!(err.line.is_some());
+}
+
+#[test]
+fn overrides_reach_nested_fields() {
+    let s = load(&[
+        "controller.pi.kp=0.7",
+        "disturbances.load.1.value_pu=0.25",
+        "runtime.speed_factor=20",
+    ]);
+    assert_eq!(s.file.controller.pi.kp, 0.7);
+    assert_eq!(s.file.disturbances.load[1].value_pu, 0.25);
+    assert_eq!(s.file.runtime.speed_factor, 20.0);
+}

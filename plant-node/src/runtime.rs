@@ -1,0 +1,816 @@
+//! The networked plant node: one area's physics as its own process, talking Zenoh.
+//!
+//! Per run: declare subscribers (own command, neighbours' frequencies, own disturbance, clock,
+//! liveliness of the coordinator, the own controller and the neighbour plants), declare the
+//! liveliness token, then publish `NodeStatus` every 100 ms (`Starting` until the controller's
+//! and every neighbour's token is visible, so that the direct peer links exist, then `Ready`)
+//! until `RunControl::Start`.
+//!
+//! - Lockstep (`speed_factor == 0`): publish x(k); wait for the command answering x(k), the df(k)
+//!   of every neighbour and d(k); step exactly as the in-process simulator does
+//!   (`applied_command`, `neighbour_coupling` by area index, `AreaStepper::step`); repeat until
+//!   x(end_step) is published. Stalled for a second, the node re-publishes x(k) and df(k) (same
+//!   step, new seq): the controller answers a repeated step from its cache without advancing its
+//!   law, neighbours ignore a df they already hold.
+//! - Real time (`speed_factor > 0`): a tick every `step_s / speed_factor` wall seconds (sleep to
+//!   an absolute deadline, then spin the last 100 us); each tick steps with the latest command,
+//!   the latest df of each neighbour and d(k) (or the last disturbance held, counted `stale`).
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use proto::{
+    keys, DisturbanceBlock, FrequencyShare, GovernorCommand, Header, Measurement, MessageKind,
+    NodeCounters, NodeState, NodeStatus, Role, RunCommand, RunControl, RunId, StopReason,
+};
+use serde::{Deserialize, Serialize};
+use transport::{RxCounters, Samples, TypedPublisher, ZenohArgs};
+use zenoh::Session;
+
+use crate::model::{state_index, AreaModel, AreaState};
+use crate::stepper::{AreaStepper, Nonlinearities, StepInput};
+
+fn default_startup_timeout_s() -> f64 {
+    60.0
+}
+
+/// How long a node waits for `Stop` after it reported `Finished`.
+pub const FINISH_GRACE: Duration = Duration::from_secs(5);
+/// Period of `Ready` (and `Running`) status messages.
+pub const STATUS_PERIOD: Duration = Duration::from_millis(100);
+/// A lockstep plant stalled this long re-publishes its measurement and frequency.
+pub const LOCKSTEP_RESEND_AFTER: Duration = Duration::from_secs(1);
+
+/// Configuration of one plant node, written as JSON by the coordinator (`--config FILE`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlantNodeConfig {
+    pub run_id: String,
+    /// 0-based area index (wire area = area + 1).
+    pub area: usize,
+    /// The true plant model of this area.
+    pub model: AreaModel,
+    pub step_s: f64,
+    #[serde(default)]
+    pub nonlinear: Nonlinearities,
+    #[serde(default = "default_startup_timeout_s")]
+    pub startup_timeout_s: f64,
+}
+
+impl PlantNodeConfig {
+    /// Reads and parses a JSON config file.
+    pub fn from_file(path: &std::path::Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading plant config {}", path.display()))?;
+        serde_json::from_str(&text)
+            .with_context(|| format!("parsing plant config {}", path.display()))
+    }
+
+    pub fn wire_area(&self) -> anyhow::Result<u16> {
+        u16::try_from(self.area + 1).context("area index does not fit the wire's u16")
+    }
+}
+
+/// How a node run ended (errors are returned as `Err`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// Ran to `end_step`, then got `Stop` or the grace period passed.
+    Completed,
+    /// `RunControl::Stop` before the end.
+    Stopped(StopReason),
+    /// SIGINT / SIGTERM.
+    Interrupted,
+    /// The coordinator's liveliness token went away during the run.
+    Orphaned,
+    /// No `Start` within `startup_timeout_s`.
+    StartupTimeout,
+}
+
+impl Outcome {
+    /// Process exit code: 0 for completion and `Stop`, non-zero otherwise.
+    pub fn exit_code(self) -> i32 {
+        match self {
+            Outcome::Completed | Outcome::Stopped(_) => 0,
+            Outcome::Interrupted => 130,
+            Outcome::Orphaned => 3,
+            Outcome::StartupTimeout => 2,
+        }
+    }
+
+    fn final_state(self) -> NodeState {
+        match self {
+            Outcome::Completed | Outcome::Stopped(_) => NodeState::Finished,
+            _ => NodeState::Failed,
+        }
+    }
+}
+
+/// What the subscriber callbacks hand to the node thread.
+enum Event {
+    Command(GovernorCommand, u64),
+    Frequency(usize, FrequencyShare),
+    Disturbance(DisturbanceBlock),
+    Clock(RunControl),
+    /// (role, wire index, alive)
+    Liveliness(Role, u16, bool),
+}
+
+const RING: usize = 8;
+
+/// Values per step for the few steps around the current one, without allocation.
+#[derive(Clone, Copy)]
+struct Ring {
+    slots: [Option<(u64, f64)>; RING],
+}
+
+impl Ring {
+    fn new() -> Self {
+        Ring {
+            slots: [None; RING],
+        }
+    }
+    fn insert(&mut self, step: u64, value: f64) {
+        self.slots[(step % RING as u64) as usize] = Some((step, value));
+    }
+    fn get(&self, step: u64) -> Option<f64> {
+        match self.slots[(step % RING as u64) as usize] {
+            Some((s, v)) if s == step => Some(v),
+            _ => None,
+        }
+    }
+}
+
+struct Publishers {
+    meas: TypedPublisher<Measurement>,
+    freq: TypedPublisher<FrequencyShare>,
+    status: TypedPublisher<NodeStatus>,
+}
+
+struct Plant {
+    wire: u16,
+    step_s: f64,
+    stepper: AreaStepper,
+    /// Neighbour model indices (0-based), in model order.
+    neighbour_areas: Vec<usize>,
+    /// Per neighbour (same order): df by step.
+    neighbour_df: Vec<Ring>,
+    /// Per neighbour: latest df received (step, value), for real time.
+    neighbour_latest: Vec<Option<(u64, f64)>>,
+    commands: Ring,
+    latest_command: Option<(u64, f64)>,
+    disturbances: BTreeMap<u64, DisturbanceBlock>,
+    rx: Arc<RxCounters>,
+    sent: Arc<AtomicU64>,
+    local_rejected: u64,
+    local_stale: u64,
+    fallbacks: u64,
+    overruns: u64,
+    latency: Samples,
+    jitter: Samples,
+    /// Current step (the state x is x(k)).
+    k: u64,
+    /// Highest step for which x has been published (commands for later steps are forged).
+    published: Option<u64>,
+    run_started: bool,
+    coordinator_alive: bool,
+    peers_alive: Vec<(Role, u16, bool)>,
+    pubs: Publishers,
+}
+
+enum Control {
+    Continue,
+    Exit(Outcome),
+}
+
+impl Plant {
+    fn counters(&self) -> NodeCounters {
+        let (p50, p99, p999) = self.latency.percentiles();
+        NodeCounters {
+            messages_sent: self.sent.load(Ordering::Relaxed),
+            messages_received: self.rx.received(),
+            decode_errors: self.rx.decode_errors(),
+            rejected: self.rx.rejected() + self.local_rejected,
+            stale: self.rx.stale() + self.local_stale,
+            deadline_overruns: self.overruns,
+            fallbacks: self.fallbacks,
+            last_step: self.k,
+            jitter_p99_s: self.jitter.quantile(0.99),
+            latency_p50_s: p50,
+            latency_p99_s: p99,
+            latency_p999_s: p999,
+        }
+    }
+
+    fn publish_status(&mut self, state: NodeState) {
+        let counters = self.counters();
+        let header = Header::new(
+            MessageKind::NodeStatus,
+            Role::Plant,
+            self.wire,
+            self.pubs.status.next_seq(),
+            self.k,
+            self.k as f64 * self.step_s,
+        );
+        let msg = NodeStatus {
+            header,
+            state,
+            counters,
+        };
+        if let Err(e) = self.pubs.status.put(&msg) {
+            tracing::warn!("status: {e}");
+        }
+    }
+
+    fn publish_step(&mut self, x: &AreaState) -> anyhow::Result<()> {
+        let k = self.k;
+        let sim_time_s = k as f64 * self.step_s;
+        let meas = Measurement {
+            header: Header::new(
+                MessageKind::Measurement,
+                Role::Plant,
+                self.wire,
+                self.pubs.meas.next_seq(),
+                k,
+                sim_time_s,
+            ),
+            state: std::array::from_fn(|i| x[i]),
+            sent_wall_ns: transport::wall_ns(),
+        };
+        self.pubs.meas.put(&meas)?;
+        let share = FrequencyShare {
+            header: Header::new(
+                MessageKind::FrequencyShare,
+                Role::Plant,
+                self.wire,
+                self.pubs.freq.next_seq(),
+                k,
+                sim_time_s,
+            ),
+            frequency_pu: x[state_index::FREQUENCY],
+        };
+        self.pubs.freq.put(&share)?;
+        self.published = Some(k);
+        Ok(())
+    }
+
+    fn peers_ready(&self) -> bool {
+        self.peers_alive.iter().all(|(_, _, alive)| *alive)
+    }
+
+    fn handle(&mut self, event: Event) -> Control {
+        match event {
+            Event::Command(cmd, recv_ns) => {
+                if !matches!(cmd.header.role, Role::Controller | Role::External) {
+                    self.local_rejected += 1;
+                    return Control::Continue;
+                }
+                let step = cmd.measurement_step;
+                match self.published {
+                    Some(p) if step <= p => {}
+                    _ => {
+                        // A command for a measurement never sent.
+                        self.local_rejected += 1;
+                        return Control::Continue;
+                    }
+                }
+                if step < self.k {
+                    self.local_stale += 1;
+                    return Control::Continue;
+                }
+                if cmd.measurement_sent_wall_ns > 0 && recv_ns >= cmd.measurement_sent_wall_ns {
+                    self.latency
+                        .record((recv_ns - cmd.measurement_sent_wall_ns) as f64 * 1e-9);
+                }
+                self.commands.insert(step, cmd.mu_pu);
+                if self.latest_command.is_none_or(|(s, _)| step >= s) {
+                    self.latest_command = Some((step, cmd.mu_pu));
+                }
+            }
+            Event::Frequency(idx, share) => {
+                let step = share.header.step;
+                if step < self.k {
+                    self.local_stale += 1;
+                    return Control::Continue;
+                }
+                if self.neighbour_df[idx].get(step).is_some() {
+                    // A re-sent share of a step already held.
+                    self.local_stale += 1;
+                    return Control::Continue;
+                }
+                self.neighbour_df[idx].insert(step, share.frequency_pu);
+                if self.neighbour_latest[idx].is_none_or(|(s, _)| step >= s) {
+                    self.neighbour_latest[idx] = Some((step, share.frequency_pu));
+                }
+            }
+            Event::Disturbance(block) => {
+                self.disturbances.insert(block.first_step, block);
+            }
+            Event::Clock(rc) => match rc.command {
+                RunCommand::Stop { reason } => {
+                    tracing::info!("area {}: Stop ({reason:?}) at step {}", self.wire, self.k);
+                    return Control::Exit(Outcome::Stopped(reason));
+                }
+                RunCommand::Start { .. } => {
+                    if self.run_started {
+                        self.local_rejected += 1;
+                    }
+                }
+            },
+            Event::Liveliness(role, index, alive) => {
+                if role == Role::Coordinator {
+                    self.coordinator_alive = alive;
+                    if !alive && self.run_started {
+                        tracing::error!(
+                            "area {}: the coordinator went away at step {}",
+                            self.wire,
+                            self.k
+                        );
+                        return Control::Exit(Outcome::Orphaned);
+                    }
+                } else if let Some(p) = self
+                    .peers_alive
+                    .iter_mut()
+                    .find(|(r, i, _)| *r == role && *i == index)
+                {
+                    p.2 = alive;
+                }
+            }
+        }
+        Control::Continue
+    }
+
+    fn disturbance_for(&self, k: u64) -> Option<proto::DisturbanceSample> {
+        self.disturbances
+            .range(..=k)
+            .next_back()
+            .and_then(|(_, b)| b.sample_for_step(k).copied())
+    }
+
+    /// The step x(k) -> x(k+1), exactly the simulator's calls.
+    fn advance(
+        &self,
+        x: &AreaState,
+        mu: f64,
+        d: &proto::DisturbanceSample,
+        df_of: impl Fn(usize) -> f64,
+    ) -> AreaState {
+        let command_pu = self.stepper.applied_command(mu);
+        let coupling = self.stepper.model().neighbour_coupling(df_of);
+        self.stepper.step(
+            x,
+            &StepInput {
+                command_pu,
+                load_pu: d.load_pu,
+                pv_input_pu: d.pv_input_pu,
+                wind_input_pu: d.wind_input_pu,
+                neighbour_coupling: coupling,
+            },
+        )
+    }
+
+    fn neighbour_slot(&self, area: usize) -> usize {
+        self.neighbour_areas
+            .iter()
+            .position(|a| *a == area)
+            .expect("neighbour_coupling only asks for neighbours")
+    }
+}
+
+/// Opens a session from `args`, runs the plant, closes the session.
+pub fn run(config: &PlantNodeConfig, args: &ZenohArgs) -> anyhow::Result<Outcome> {
+    let session = transport::open_session(args)?;
+    let result = run_with_session(config, &session);
+    transport::close_session(session);
+    result
+}
+
+/// Runs the plant node on an open session until the run ends.
+pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::Result<Outcome> {
+    let run = RunId::new(config.run_id.clone())
+        .map_err(|e| anyhow::anyhow!("run id {:?}: {e}", config.run_id))?;
+    let wire = config.wire_area()?;
+    let stepper = AreaStepper::new(
+        config.model.clone(),
+        config.step_s,
+        config.nonlinear.clone(),
+    )
+    .context("building the area stepper")?;
+    let neighbour_areas: Vec<usize> = config.model.neighbours.iter().map(|n| n.area).collect();
+    let mut neighbour_wires = Vec::new();
+    for a in &neighbour_areas {
+        neighbour_wires.push(u16::try_from(a + 1).context("neighbour index too large")?);
+    }
+
+    let (tx, rx_events) = mpsc::channel::<Event>();
+    let rx = RxCounters::new();
+    let sent = Arc::new(AtomicU64::new(0));
+
+    // Subscribers first.
+    let mut subscribers = Vec::new();
+    subscribers.push(transport::subscribe::<GovernorCommand, _, _>(
+        session,
+        &keys::command(&run, wire),
+        rx.clone(),
+        tx.clone(),
+        |cmd| Some(Event::Command(cmd, transport::wall_ns())),
+    )?);
+    for (idx, nw) in neighbour_wires.iter().enumerate() {
+        subscribers.push(transport::subscribe::<FrequencyShare, _, _>(
+            session,
+            &keys::frequency(&run, *nw),
+            rx.clone(),
+            tx.clone(),
+            move |share| Some(Event::Frequency(idx, share)),
+        )?);
+    }
+    subscribers.push(transport::subscribe::<DisturbanceBlock, _, _>(
+        session,
+        &keys::disturbance(&run, wire),
+        rx.clone(),
+        tx.clone(),
+        |block| Some(Event::Disturbance(block)),
+    )?);
+    subscribers.push(transport::subscribe::<RunControl, _, _>(
+        session,
+        &keys::clock(&run),
+        rx.clone(),
+        tx.clone(),
+        |rc| Some(Event::Clock(rc)),
+    )?);
+    let mut watched = vec![(Role::Coordinator, 0u16), (Role::Controller, wire)];
+    watched.extend(neighbour_wires.iter().map(|w| (Role::Plant, *w)));
+    let mut liveliness = Vec::new();
+    for (role, index) in watched.iter().copied() {
+        liveliness.push(transport::watch_liveliness(
+            session,
+            &keys::alive(&run, role, index),
+            tx.clone(),
+            move |alive| Event::Liveliness(role, index, alive),
+        )?);
+    }
+    drop(tx);
+
+    let pubs = Publishers {
+        meas: TypedPublisher::declare(session, &keys::measurement(&run, wire), sent.clone())?,
+        freq: TypedPublisher::declare(session, &keys::frequency(&run, wire), sent.clone())?,
+        status: TypedPublisher::declare(
+            session,
+            &keys::status(&run, Role::Plant, wire),
+            sent.clone(),
+        )?,
+    };
+    let _token = transport::declare_token(session, &keys::alive(&run, Role::Plant, wire))?;
+
+    let n = neighbour_areas.len();
+    let mut plant = Plant {
+        wire,
+        step_s: config.step_s,
+        stepper,
+        neighbour_areas,
+        neighbour_df: vec![Ring::new(); n],
+        neighbour_latest: vec![None; n],
+        commands: Ring::new(),
+        latest_command: None,
+        disturbances: BTreeMap::new(),
+        rx,
+        sent,
+        local_rejected: 0,
+        local_stale: 0,
+        fallbacks: 0,
+        overruns: 0,
+        latency: Samples::with_capacity(0),
+        jitter: Samples::with_capacity(0),
+        k: 0,
+        published: None,
+        run_started: false,
+        coordinator_alive: false,
+        peers_alive: watched[1..].iter().map(|(r, i)| (*r, *i, false)).collect(),
+        pubs,
+    };
+
+    let result = run_plant(&mut plant, &rx_events, config);
+    let state = match &result {
+        Ok(outcome) => outcome.final_state(),
+        Err(_) => NodeState::Failed,
+    };
+    plant.publish_status(state);
+    // Let the last status leave before the session closes.
+    std::thread::sleep(Duration::from_millis(50));
+    drop(subscribers);
+    drop(liveliness);
+    result
+}
+
+fn run_plant(
+    plant: &mut Plant,
+    events: &Receiver<Event>,
+    config: &PlantNodeConfig,
+) -> anyhow::Result<Outcome> {
+    // Startup: Starting / Ready every 100 ms until Start.
+    let startup_deadline =
+        Instant::now() + Duration::from_secs_f64(config.startup_timeout_s.max(0.0));
+    let mut next_status = Instant::now();
+    let start = loop {
+        if transport::shutdown_requested() {
+            return Ok(Outcome::Interrupted);
+        }
+        let now = Instant::now();
+        if now >= startup_deadline {
+            tracing::error!(
+                "area {}: no Start within {} s (startup_timeout_s)",
+                plant.wire,
+                config.startup_timeout_s
+            );
+            return Ok(Outcome::StartupTimeout);
+        }
+        if now >= next_status {
+            let state = if plant.peers_ready() {
+                NodeState::Ready
+            } else {
+                NodeState::Starting
+            };
+            plant.publish_status(state);
+            next_status = now + STATUS_PERIOD;
+        }
+        let wait = next_status
+            .min(startup_deadline)
+            .saturating_duration_since(now);
+        match events.recv_timeout(wait.min(Duration::from_millis(50))) {
+            Ok(Event::Clock(rc)) => match rc.command {
+                RunCommand::Start {
+                    end_step,
+                    step_s,
+                    speed_factor,
+                } => break (rc.header.step, end_step, step_s, speed_factor),
+                RunCommand::Stop { reason } => return Ok(Outcome::Stopped(reason)),
+            },
+            Ok(ev) => {
+                if let Control::Exit(o) = plant.handle(ev) {
+                    return Ok(o);
+                }
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => bail!("event channel closed"),
+        }
+    };
+    let (first_step, end_step, step_s, speed_factor) = start;
+    if step_s != config.step_s {
+        bail!(
+            "Start has step_s {step_s} but this plant was configured with {}",
+            config.step_s
+        );
+    }
+    if !plant.peers_ready() {
+        tracing::warn!(
+            "area {}: Start before every peer's liveliness token was seen: {:?}",
+            plant.wire,
+            plant.peers_alive
+        );
+    }
+    plant.run_started = true;
+    let steps = (end_step - first_step) as usize;
+    plant.latency = Samples::with_capacity(steps + 16);
+    plant.jitter = Samples::with_capacity(if speed_factor > 0.0 { steps + 16 } else { 0 });
+    plant.k = first_step;
+    tracing::info!(
+        "area {}: Start steps {first_step}..{end_step}, step_s {step_s}, speed_factor {speed_factor}",
+        plant.wire
+    );
+    plant.publish_status(NodeState::Running);
+
+    let outcome = if speed_factor == 0.0 {
+        lockstep(plant, events, end_step)?
+    } else {
+        realtime(plant, events, end_step, step_s / speed_factor)?
+    };
+    if outcome != Outcome::Completed {
+        return Ok(outcome);
+    }
+    let c = plant.counters();
+    tracing::info!(
+        "area {}: finished at step {}; sent {} received {} decode_errors {} rejected {} stale {} \
+         overruns {} fallbacks {} latency p50 {:.1} us p99 {:.1} us jitter p99 {:.1} us",
+        plant.wire,
+        plant.k,
+        c.messages_sent,
+        c.messages_received,
+        c.decode_errors,
+        c.rejected,
+        c.stale,
+        c.deadline_overruns,
+        c.fallbacks,
+        c.latency_p50_s * 1e6,
+        c.latency_p99_s * 1e6,
+        c.jitter_p99_s * 1e6
+    );
+    plant.publish_status(NodeState::Finished);
+    // Wait for Stop (or the coordinator leaving, or the grace period).
+    let grace_end = Instant::now() + FINISH_GRACE;
+    loop {
+        if transport::shutdown_requested() {
+            return Ok(Outcome::Completed);
+        }
+        let left = grace_end.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Ok(Outcome::Completed);
+        }
+        match events.recv_timeout(left.min(Duration::from_millis(50))) {
+            Ok(Event::Clock(RunControl {
+                command: RunCommand::Stop { .. },
+                ..
+            })) => return Ok(Outcome::Completed),
+            Ok(Event::Liveliness(Role::Coordinator, _, false)) => return Ok(Outcome::Completed),
+            Ok(_) | Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => return Ok(Outcome::Completed),
+        }
+    }
+}
+
+fn periodic_status(plant: &mut Plant, next_status: &mut Instant) {
+    let now = Instant::now();
+    if now >= *next_status {
+        plant.publish_status(NodeState::Running);
+        *next_status = now + Duration::from_secs(1);
+    }
+}
+
+/// Lockstep: returns Some(Completed) after publishing x(end_step), or another outcome.
+fn lockstep(plant: &mut Plant, events: &Receiver<Event>, end_step: u64) -> anyhow::Result<Outcome> {
+    let mut x = AreaState::zeros();
+    plant.publish_step(&x)?;
+    let mut next_status = Instant::now() + Duration::from_secs(1);
+    while plant.k < end_step {
+        let k = plant.k;
+        let mut waiting_since = Instant::now();
+        // Wait for every input of step k.
+        let (mu, d) = loop {
+            if let (Some(mu), Some(d)) = (plant.commands.get(k), plant.disturbance_for(k)) {
+                if plant.neighbour_df.iter().all(|r| r.get(k).is_some()) {
+                    break (mu, d);
+                }
+            }
+            if transport::shutdown_requested() {
+                return Ok(Outcome::Interrupted);
+            }
+            match events.recv_timeout(Duration::from_millis(50)) {
+                Ok(ev) => {
+                    if let Control::Exit(o) = plant.handle(ev) {
+                        return Ok(o);
+                    }
+                    // Drain whatever else is there before checking again.
+                    while let Ok(ev) = events.try_recv() {
+                        if let Control::Exit(o) = plant.handle(ev) {
+                            return Ok(o);
+                        }
+                    }
+                }
+                Err(RecvTimeoutError::Timeout) => {
+                    periodic_status(plant, &mut next_status);
+                    if waiting_since.elapsed() >= LOCKSTEP_RESEND_AFTER {
+                        tracing::warn!(
+                            "area {}: step {k} stalled (command {}, disturbance {}, neighbours {:?}); re-publishing",
+                            plant.wire,
+                            plant.commands.get(k).is_some(),
+                            plant.disturbance_for(k).is_some(),
+                            plant.neighbour_df.iter().map(|r| r.get(k).is_some()).collect::<Vec<_>>()
+                        );
+                        plant.publish_step(&x)?;
+                        waiting_since = Instant::now();
+                    }
+                }
+                Err(RecvTimeoutError::Disconnected) => bail!("event channel closed"),
+            }
+        };
+        let next = {
+            let p = &*plant;
+            p.advance(&x, mu, &d, |j| {
+                p.neighbour_df[p.neighbour_slot(j)]
+                    .get(k)
+                    .expect("checked above")
+            })
+        };
+        x = next;
+        plant.k = k + 1;
+        plant.publish_step(&x)?;
+        periodic_status(plant, &mut next_status);
+    }
+    Ok(Outcome::Completed)
+}
+
+/// Sleeps to `deadline - 100 us`, then spins.
+fn sleep_until(deadline: Instant) {
+    let spin = Duration::from_micros(100);
+    let now = Instant::now();
+    if deadline > now + spin {
+        std::thread::sleep(deadline - now - spin);
+    }
+    while Instant::now() < deadline {
+        std::hint::spin_loop();
+    }
+}
+
+/// Real time: one step per `period` wall seconds with the latest inputs held.
+fn realtime(
+    plant: &mut Plant,
+    events: &Receiver<Event>,
+    end_step: u64,
+    period_s: f64,
+) -> anyhow::Result<Outcome> {
+    let period = Duration::from_secs_f64(period_s);
+    let mut x = AreaState::zeros();
+    let t0 = Instant::now();
+    plant.publish_step(&x)?;
+    let first_step = plant.k;
+    let mut next_status = Instant::now() + Duration::from_secs(1);
+    let mut held_d: proto::DisturbanceSample = Default::default();
+    let mut held_mu = 0.0;
+    let mut tick: u32 = 0;
+    while plant.k < end_step {
+        tick += 1;
+        let deadline = t0 + period * tick;
+        // Handle events until close to the deadline, then sleep/spin to it.
+        loop {
+            if transport::shutdown_requested() {
+                return Ok(Outcome::Interrupted);
+            }
+            let now = Instant::now();
+            if now + Duration::from_micros(300) >= deadline {
+                break;
+            }
+            let wait = (deadline - now - Duration::from_micros(250)).min(Duration::from_millis(50));
+            match events.recv_timeout(wait) {
+                Ok(ev) => {
+                    if let Control::Exit(o) = plant.handle(ev) {
+                        return Ok(o);
+                    }
+                }
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => bail!("event channel closed"),
+            }
+        }
+        sleep_until(deadline);
+        let started = Instant::now();
+        let late = started.saturating_duration_since(deadline);
+        plant.jitter.record(late.as_secs_f64());
+        if late > period {
+            plant.overruns += 1;
+        }
+        while let Ok(ev) = events.try_recv() {
+            if let Control::Exit(o) = plant.handle(ev) {
+                return Ok(o);
+            }
+        }
+        let k = plant.k;
+        let mut fallback = false;
+        match plant.latest_command {
+            Some((s, mu)) => {
+                held_mu = mu;
+                if s != k {
+                    fallback = true;
+                }
+            }
+            None => fallback = true,
+        }
+        match plant.disturbance_for(k) {
+            Some(d) => held_d = d,
+            None => {
+                plant.local_stale += 1;
+                fallback = true;
+            }
+        }
+        if plant
+            .neighbour_latest
+            .iter()
+            .any(|l| !matches!(l, Some((s, _)) if *s == k))
+        {
+            fallback = true;
+        }
+        if fallback {
+            plant.fallbacks += 1;
+        }
+        let next = {
+            let p = &*plant;
+            p.advance(&x, held_mu, &held_d, |j| {
+                p.neighbour_latest[p.neighbour_slot(j)]
+                    .map(|(_, v)| v)
+                    .unwrap_or(0.0)
+            })
+        };
+        x = next;
+        plant.k = k + 1;
+        plant.publish_step(&x)?;
+        periodic_status(plant, &mut next_status);
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    tracing::info!(
+        "area {}: {} real-time steps in {:.3} s (period {:.1} us)",
+        plant.wire,
+        plant.k - first_step,
+        wall,
+        period_s * 1e6
+    );
+    Ok(Outcome::Completed)
+}
