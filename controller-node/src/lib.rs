@@ -7,5 +7,6 @@
 
 pub mod design;
 pub mod laws;
+pub mod runtime;
 
 pub use laws::{build_law, ControlLaw, ControllerConfig, ControllerKind};

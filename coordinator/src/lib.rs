@@ -8,10 +8,14 @@
 //! - [`indices`]: ITAE/IAE/ITSE/ISE and per-area figures; [`report`]: summary JSON, CSV, tables.
 //! - [`compare`]: GITSMC vs paper-style PI vs an ISE-optimal PI found by search.
 //! - [`plots`]: PNG figures in the spirit of the paper's Figures 3-5.
+//! - [`distributed`]: `run`, the scenario as node processes over Zenoh (lockstep or realtime);
+//!   [`launch`] starts and always stops the children; [`record`] writes the MCAP recording.
 
 pub mod compare;
+pub mod distributed;
 pub mod disturbance;
 pub mod indices;
+pub mod launch;
 pub mod plots;
 pub mod record;
 pub mod report;

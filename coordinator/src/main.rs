@@ -43,6 +43,38 @@ enum Command {
         #[arg(long)]
         no_plots: bool,
     },
+    /// Run the scenario distributed: one plant and one controller process per area over Zenoh.
+    Run {
+        scenario: PathBuf,
+        #[arg(long, value_enum, default_value = "lockstep")]
+        mode: ModeArg,
+        /// Controller law for every area (default: the scenario's).
+        #[arg(long)]
+        controller: Option<String>,
+        /// Realtime speed factor (1 = wall clock; default: the scenario's runtime.speed_factor).
+        #[arg(long)]
+        speed: Option<f64>,
+        #[arg(long, default_value = "results/run")]
+        out: PathBuf,
+        #[arg(long)]
+        json: bool,
+        /// Drive nodes started by hand (configs are written to OUT/nodes/) instead of spawning.
+        #[arg(long)]
+        attach: bool,
+        /// Directory of the plant-node and controller-node binaries (default: next to this one).
+        #[arg(long)]
+        bin_dir: Option<PathBuf>,
+        /// Run id used in the key expressions lfc/<run>/... (default: generated).
+        #[arg(long)]
+        run_id: Option<String>,
+        /// Give up when no step progress is seen for this many seconds.
+        #[arg(long, default_value_t = 60.0)]
+        stall_timeout_s: f64,
+        #[arg(long)]
+        no_plots: bool,
+        #[command(flatten)]
+        zenoh: transport::ZenohArgs,
+    },
     /// GITSMC vs the paper-style PI vs an ISE-optimal PI, as the paper's table.
     Compare {
         scenario: PathBuf,
@@ -51,6 +83,12 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum ModeArg {
+    Lockstep,
+    Realtime,
 }
 
 fn main() {
@@ -80,6 +118,47 @@ fn run(cli: Cli) -> Result<()> {
             out,
             json,
         } => cmd_compare(&scenario, &cli.set, &out, json),
+        Command::Run {
+            scenario,
+            mode,
+            controller,
+            speed,
+            out,
+            json,
+            attach,
+            bin_dir,
+            run_id,
+            stall_timeout_s,
+            no_plots,
+            zenoh,
+        } => {
+            let scenario = load(&scenario, &cli.set)?;
+            let kind = match controller {
+                Some(name) => ControllerKind::from_name(&name).with_context(|| {
+                    format!("--controller {name}: allowed are gitsmc, pi, none")
+                })?,
+                None => scenario.file.controller.kind,
+            };
+            let speed_factor = speed.unwrap_or(scenario.file.runtime.speed_factor);
+            if !(speed_factor.is_finite() && speed_factor > 0.0) {
+                anyhow::bail!("--speed {speed_factor}: must be > 0");
+            }
+            let opts = coordinator::distributed::RunOptions {
+                mode: match mode {
+                    ModeArg::Lockstep => coordinator::distributed::TimeMode::Lockstep,
+                    ModeArg::Realtime => coordinator::distributed::TimeMode::Realtime,
+                },
+                speed_factor,
+                controller: config_for(&scenario, kind),
+                out,
+                attach,
+                zenoh,
+                bin_dir,
+                run_id,
+                stall_timeout_s,
+            };
+            cmd_run(&scenario, &opts, json, no_plots)
+        }
     }
 }
 
@@ -252,6 +331,76 @@ fn cmd_compare(path: &Path, set: &[String], out: &Path, json: bool) -> Result<()
     } else {
         print!("{md}");
         println!("\nresults in {}", out.display());
+    }
+    Ok(())
+}
+
+fn cmd_run(
+    scenario: &Scenario,
+    opts: &coordinator::distributed::RunOptions,
+    json: bool,
+    no_plots: bool,
+) -> Result<()> {
+    transport::install_signal_handlers();
+    let started = Instant::now();
+    let (outcome, error) = match coordinator::distributed::run_distributed(scenario, opts) {
+        Ok(o) => (o, None),
+        Err(e) => match e.downcast::<coordinator::distributed::RunFailed>() {
+            Ok(failed) => {
+                let msg = failed.message.clone();
+                (*failed.outcome, Some(msg))
+            }
+            Err(e) => return Err(e),
+        },
+    };
+    let wall = started.elapsed().as_secs_f64();
+    let mut summary = summarize(
+        scenario,
+        &outcome.trace,
+        opts.mode.name(),
+        wall,
+        linear_spectral_radius(scenario, &opts.controller),
+    );
+    summary.nodes = Some(outcome.nodes.clone());
+    summary.transport = Some(outcome.transport.clone());
+    // Whatever happened, what was recorded is written.
+    write_run(&opts.out, &outcome.trace, &summary, scenario)?;
+    if !no_plots && outcome.trace.len() > 1 {
+        if let Err(e) = coordinator::plots::write_plots(&opts.out, &[&outcome.trace]) {
+            eprintln!("warning: plots not written: {e}");
+        }
+    }
+    if json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        println!(
+            "scenario {} distributed ({}), {} areas, {} steps, {:.2} s wall",
+            scenario.name(),
+            opts.mode.name(),
+            scenario.area_count(),
+            outcome.trace.len().saturating_sub(1),
+            wall
+        );
+        print!("{}", index_table(&[&summary]));
+        print!("{}", area_table(&summary));
+        println!(
+            "\ntransport: {}",
+            serde_json::to_string_pretty(&outcome.transport)?
+        );
+        println!(
+            "results in {} (recording {})",
+            opts.out.display(),
+            outcome.recording.display()
+        );
+    }
+    if outcome.interrupted {
+        anyhow::bail!(
+            "interrupted; partial results written to {}",
+            opts.out.display()
+        );
+    }
+    if let Some(e) = error {
+        anyhow::bail!("{e}; partial results written to {}", opts.out.display());
     }
     Ok(())
 }

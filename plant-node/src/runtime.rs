@@ -276,21 +276,25 @@ impl Plant {
                         return Control::Continue;
                     }
                 }
-                if step < self.k {
-                    self.local_stale += 1;
-                    return Control::Continue;
-                }
                 if cmd.measurement_sent_wall_ns > 0 && recv_ns >= cmd.measurement_sent_wall_ns {
                     self.latency
                         .record((recv_ns - cmd.measurement_sent_wall_ns) as f64 * 1e-9);
                 }
-                self.commands.insert(step, cmd.mu_pu);
+                // Late (real time: the plant moved on) still becomes the held command.
                 if self.latest_command.is_none_or(|(s, _)| step >= s) {
                     self.latest_command = Some((step, cmd.mu_pu));
                 }
+                if step < self.k {
+                    self.local_stale += 1;
+                    return Control::Continue;
+                }
+                self.commands.insert(step, cmd.mu_pu);
             }
             Event::Frequency(idx, share) => {
                 let step = share.header.step;
+                if self.neighbour_latest[idx].is_none_or(|(s, _)| step >= s) {
+                    self.neighbour_latest[idx] = Some((step, share.frequency_pu));
+                }
                 if step < self.k {
                     self.local_stale += 1;
                     return Control::Continue;
@@ -301,9 +305,6 @@ impl Plant {
                     return Control::Continue;
                 }
                 self.neighbour_df[idx].insert(step, share.frequency_pu);
-                if self.neighbour_latest[idx].is_none_or(|(s, _)| step >= s) {
-                    self.neighbour_latest[idx] = Some((step, share.frequency_pu));
-                }
             }
             Event::Disturbance(block) => {
                 self.disturbances.insert(block.first_step, block);

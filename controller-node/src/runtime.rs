@@ -1,0 +1,431 @@
+//! The networked controller node: one area's control law as its own process.
+//!
+//! Subscribes to its own area's measurement key and the clock only (plus the liveliness tokens
+//! of the coordinator, for orphan protection, and of its own plant, to report `Ready` once the
+//! direct link to it exists). Event-driven in both modes: on `Measurement(k)` with
+//! `k < end_step`, `mu = law.command(&x)` and `GovernorCommand::reply_to` is published. A
+//! measurement of a step already answered (a lockstep plant re-publishing after a stall) is
+//! answered from the cache, without advancing the law. Compute time is measured and reported
+//! as the `latency_*` percentiles of the controller's `NodeStatus`.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use plant_node::model::{AreaModel, AreaState};
+use proto::{
+    keys, GovernorCommand, Header, Measurement, MessageKind, NodeCounters, NodeState, NodeStatus,
+    Role, RunCommand, RunControl, RunId,
+};
+use serde::{Deserialize, Serialize};
+use transport::{RxCounters, Samples, TypedPublisher, ZenohArgs};
+use zenoh::Session;
+
+use crate::laws::{build_law, ControlLaw, ControllerConfig};
+
+pub use plant_node::runtime::{Outcome, FINISH_GRACE, STATUS_PERIOD};
+
+fn default_startup_timeout_s() -> f64 {
+    60.0
+}
+
+/// Configuration of one controller node, written as JSON by the coordinator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ControllerNodeConfig {
+    pub run_id: String,
+    /// 0-based area index (wire area = area + 1).
+    pub area: usize,
+    /// The nominal model the law is designed from.
+    pub nominal: AreaModel,
+    pub controller: ControllerConfig,
+    pub step_s: f64,
+    #[serde(default = "default_startup_timeout_s")]
+    pub startup_timeout_s: f64,
+}
+
+impl ControllerNodeConfig {
+    pub fn from_file(path: &std::path::Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading controller config {}", path.display()))?;
+        serde_json::from_str(&text)
+            .with_context(|| format!("parsing controller config {}", path.display()))
+    }
+
+    pub fn wire_area(&self) -> anyhow::Result<u16> {
+        u16::try_from(self.area + 1).context("area index does not fit the wire's u16")
+    }
+}
+
+enum Event {
+    Measurement(Measurement),
+    Clock(RunControl),
+    Liveliness(Role, bool),
+}
+
+struct Controller {
+    wire: u16,
+    step_s: f64,
+    law: Box<dyn ControlLaw>,
+    cmd: TypedPublisher<GovernorCommand>,
+    status: TypedPublisher<NodeStatus>,
+    rx: Arc<RxCounters>,
+    sent: Arc<AtomicU64>,
+    local_rejected: u64,
+    local_stale: u64,
+    compute: Samples,
+    /// (step, mu) of the last measurement answered.
+    last: Option<(u64, f64)>,
+    /// Start window [first_step, end_step).
+    window: Option<(u64, u64)>,
+    plant_alive: bool,
+    run_started: bool,
+}
+
+enum Control {
+    Continue,
+    /// The last step of the run was answered.
+    Done,
+    Exit(Outcome),
+}
+
+impl Controller {
+    fn counters(&self) -> NodeCounters {
+        let (p50, p99, p999) = self.compute.percentiles();
+        NodeCounters {
+            messages_sent: self.sent.load(Ordering::Relaxed),
+            messages_received: self.rx.received(),
+            decode_errors: self.rx.decode_errors(),
+            rejected: self.rx.rejected() + self.local_rejected,
+            stale: self.rx.stale() + self.local_stale,
+            deadline_overruns: 0,
+            fallbacks: 0,
+            last_step: self.last.map(|(s, _)| s).unwrap_or(0),
+            jitter_p99_s: 0.0,
+            latency_p50_s: p50,
+            latency_p99_s: p99,
+            latency_p999_s: p999,
+        }
+    }
+
+    fn publish_status(&mut self, state: NodeState) {
+        let step = self.last.map(|(s, _)| s).unwrap_or(0);
+        let msg = NodeStatus {
+            header: Header::new(
+                MessageKind::NodeStatus,
+                Role::Controller,
+                self.wire,
+                self.status.next_seq(),
+                step,
+                step as f64 * self.step_s,
+            ),
+            state,
+            counters: self.counters(),
+        };
+        if let Err(e) = self.status.put(&msg) {
+            tracing::warn!("status: {e}");
+        }
+    }
+
+    fn answer(&mut self, meas: &Measurement) -> anyhow::Result<Control> {
+        let Some((first_step, end_step)) = self.window else {
+            unreachable!("measurements are answered only after Start")
+        };
+        let step = meas.header.step;
+        if meas.header.role != Role::Plant || step < first_step {
+            self.local_rejected += 1;
+            return Ok(Control::Continue);
+        }
+        if step >= end_step {
+            // x(end_step) is published for the record only.
+            return Ok(Control::Done);
+        }
+        let mu = match self.last {
+            Some((s, mu)) if s == step => {
+                // A re-published measurement: answer again without advancing the law.
+                mu
+            }
+            Some((s, _)) if step < s => {
+                self.local_stale += 1;
+                return Ok(Control::Continue);
+            }
+            _ => {
+                let x = AreaState::from(meas.state);
+                let t = Instant::now();
+                let mu = self.law.command(&x);
+                self.compute.record(t.elapsed().as_secs_f64());
+                mu
+            }
+        };
+        self.last = Some((step, mu));
+        let reply = GovernorCommand::reply_to(meas, Role::Controller, self.cmd.next_seq(), mu);
+        if reply.mu_pu.is_finite() {
+            self.cmd.put(&reply)?;
+        } else {
+            tracing::error!(
+                "area {}: the law produced a non-finite command at step {step}",
+                self.wire
+            );
+            bail!("non-finite command at step {step}");
+        }
+        Ok(if step + 1 >= end_step {
+            Control::Done
+        } else {
+            Control::Continue
+        })
+    }
+
+    fn handle(&mut self, event: Event, pending: &mut Vec<Measurement>) -> anyhow::Result<Control> {
+        match event {
+            Event::Measurement(m) => {
+                if self.window.is_some() {
+                    return self.answer(&m);
+                }
+                // Before Start (Start may arrive after the plant's first measurement).
+                if pending.len() < 64 {
+                    pending.push(m);
+                } else {
+                    self.local_rejected += 1;
+                }
+            }
+            Event::Clock(rc) => match rc.command {
+                RunCommand::Stop { reason } => {
+                    tracing::info!("area {}: Stop ({reason:?})", self.wire);
+                    return Ok(Control::Exit(Outcome::Stopped(reason)));
+                }
+                RunCommand::Start { .. } => {
+                    // Handled by the startup loop; a second Start is refused.
+                    self.local_rejected += 1;
+                }
+            },
+            Event::Liveliness(Role::Coordinator, alive) => {
+                if !alive && self.run_started {
+                    tracing::error!("area {}: the coordinator went away", self.wire);
+                    return Ok(Control::Exit(Outcome::Orphaned));
+                }
+            }
+            Event::Liveliness(_, alive) => self.plant_alive = alive,
+        }
+        Ok(Control::Continue)
+    }
+}
+
+/// Opens a session from `args`, runs the controller, closes the session.
+pub fn run(config: &ControllerNodeConfig, args: &ZenohArgs) -> anyhow::Result<Outcome> {
+    let session = transport::open_session(args)?;
+    let result = run_with_session(config, &session);
+    transport::close_session(session);
+    result
+}
+
+/// Runs the controller node on an open session until the run ends.
+pub fn run_with_session(
+    config: &ControllerNodeConfig,
+    session: &Session,
+) -> anyhow::Result<Outcome> {
+    let run = RunId::new(config.run_id.clone())
+        .map_err(|e| anyhow::anyhow!("run id {:?}: {e}", config.run_id))?;
+    let wire = config.wire_area()?;
+    let law = build_law(&config.controller, &config.nominal, config.step_s)
+        .map_err(|e| anyhow::anyhow!("area {wire}: controller design failed: {e}"))?;
+
+    let (tx, events) = mpsc::channel::<Event>();
+    let rx = RxCounters::new();
+    let sent = Arc::new(AtomicU64::new(0));
+    let subscribers = vec![
+        transport::subscribe::<Measurement, _, _>(
+            session,
+            &keys::measurement(&run, wire),
+            rx.clone(),
+            tx.clone(),
+            |m| Some(Event::Measurement(m)),
+        )?,
+        transport::subscribe::<RunControl, _, _>(
+            session,
+            &keys::clock(&run),
+            rx.clone(),
+            tx.clone(),
+            |rc| Some(Event::Clock(rc)),
+        )?,
+    ];
+    let liveliness = vec![
+        transport::watch_liveliness(
+            session,
+            &keys::alive(&run, Role::Coordinator, 0),
+            tx.clone(),
+            |alive| Event::Liveliness(Role::Coordinator, alive),
+        )?,
+        transport::watch_liveliness(
+            session,
+            &keys::alive(&run, Role::Plant, wire),
+            tx.clone(),
+            |alive| Event::Liveliness(Role::Plant, alive),
+        )?,
+    ];
+    drop(tx);
+    let cmd = TypedPublisher::declare(session, &keys::command(&run, wire), sent.clone())?;
+    let status = TypedPublisher::declare(
+        session,
+        &keys::status(&run, Role::Controller, wire),
+        sent.clone(),
+    )?;
+    let _token = transport::declare_token(session, &keys::alive(&run, Role::Controller, wire))?;
+
+    let mut ctl = Controller {
+        wire,
+        step_s: config.step_s,
+        law,
+        cmd,
+        status,
+        rx,
+        sent,
+        local_rejected: 0,
+        local_stale: 0,
+        compute: Samples::with_capacity(0),
+        last: None,
+        window: None,
+        plant_alive: false,
+        run_started: false,
+    };
+    let result = run_controller(&mut ctl, &events, config);
+    let state = match &result {
+        Ok(o) if o.exit_code() == 0 => NodeState::Finished,
+        _ => NodeState::Failed,
+    };
+    ctl.publish_status(state);
+    std::thread::sleep(Duration::from_millis(50));
+    drop(subscribers);
+    drop(liveliness);
+    result
+}
+
+fn run_controller(
+    ctl: &mut Controller,
+    events: &Receiver<Event>,
+    config: &ControllerNodeConfig,
+) -> anyhow::Result<Outcome> {
+    let startup_deadline =
+        Instant::now() + Duration::from_secs_f64(config.startup_timeout_s.max(0.0));
+    let mut next_status = Instant::now();
+    let mut pending = Vec::new();
+    loop {
+        if transport::shutdown_requested() {
+            return Ok(Outcome::Interrupted);
+        }
+        let now = Instant::now();
+        if now >= startup_deadline {
+            tracing::error!(
+                "area {}: no Start within {} s (startup_timeout_s)",
+                ctl.wire,
+                config.startup_timeout_s
+            );
+            return Ok(Outcome::StartupTimeout);
+        }
+        if now >= next_status {
+            let state = if ctl.plant_alive {
+                NodeState::Ready
+            } else {
+                NodeState::Starting
+            };
+            ctl.publish_status(state);
+            next_status = now + STATUS_PERIOD;
+        }
+        match events.recv_timeout(Duration::from_millis(50)) {
+            Ok(Event::Clock(RunControl {
+                header,
+                command:
+                    RunCommand::Start {
+                        end_step, step_s, ..
+                    },
+            })) => {
+                if step_s != config.step_s {
+                    bail!(
+                        "Start has step_s {step_s} but this controller was configured with {}",
+                        config.step_s
+                    );
+                }
+                ctl.window = Some((header.step, end_step));
+                ctl.compute = Samples::with_capacity((end_step - header.step) as usize + 16);
+                ctl.run_started = true;
+                tracing::info!("area {}: Start steps {}..{end_step}", ctl.wire, header.step);
+                break;
+            }
+            Ok(ev) => {
+                if let Control::Exit(o) = ctl.handle(ev, &mut pending)? {
+                    return Ok(o);
+                }
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => bail!("event channel closed"),
+        }
+    }
+    ctl.publish_status(NodeState::Running);
+    let mut done = false;
+    for m in std::mem::take(&mut pending) {
+        match ctl.answer(&m)? {
+            Control::Done => done = true,
+            Control::Exit(o) => return Ok(o),
+            Control::Continue => {}
+        }
+    }
+    let mut next_status = Instant::now() + Duration::from_secs(1);
+    while !done {
+        if transport::shutdown_requested() {
+            return Ok(Outcome::Interrupted);
+        }
+        match events.recv_timeout(Duration::from_millis(50)) {
+            Ok(ev) => match ctl.handle(ev, &mut pending)? {
+                Control::Done => done = true,
+                Control::Exit(o) => return Ok(o),
+                Control::Continue => {}
+            },
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => bail!("event channel closed"),
+        }
+        let now = Instant::now();
+        if now >= next_status {
+            ctl.publish_status(NodeState::Running);
+            next_status = now + Duration::from_secs(1);
+        }
+    }
+    let c = ctl.counters();
+    tracing::info!(
+        "area {}: answered up to step {}; sent {} received {} decode_errors {} rejected {} stale {} \
+         compute p50 {:.2} us p99 {:.2} us p99.9 {:.2} us",
+        ctl.wire,
+        c.last_step,
+        c.messages_sent,
+        c.messages_received,
+        c.decode_errors,
+        c.rejected,
+        c.stale,
+        c.latency_p50_s * 1e6,
+        c.latency_p99_s * 1e6,
+        c.latency_p999_s * 1e6
+    );
+    ctl.publish_status(NodeState::Finished);
+    // Keep answering re-published measurements until Stop, the coordinator leaving, or the grace.
+    let grace_end = Instant::now() + FINISH_GRACE;
+    loop {
+        if transport::shutdown_requested() {
+            return Ok(Outcome::Completed);
+        }
+        let left = grace_end.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Ok(Outcome::Completed);
+        }
+        match events.recv_timeout(left.min(Duration::from_millis(50))) {
+            Ok(Event::Clock(RunControl {
+                command: RunCommand::Stop { .. },
+                ..
+            })) => return Ok(Outcome::Completed),
+            Ok(Event::Liveliness(Role::Coordinator, false)) => return Ok(Outcome::Completed),
+            Ok(Event::Measurement(m)) => {
+                ctl.answer(&m)?;
+            }
+            Ok(_) | Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => return Ok(Outcome::Completed),
+        }
+    }
+}

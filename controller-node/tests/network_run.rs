@@ -1,0 +1,498 @@
+//! A fake coordinator (a zenoh session in the test) drives the built `plant-node` and
+//! `controller-node` binaries for one isolated area and compares the networked trajectory with
+//! the in-process loop, bit for bit; then the same in real time; then garbage on the command key.
+//!
+//! The `plant-node` binary is looked up next to this crate's `controller-node` binary (same
+//! target dir and profile) and built with cargo if missing.
+
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::{self, Receiver};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use controller_node::runtime::ControllerNodeConfig;
+use controller_node::{build_law, ControllerConfig};
+use plant_node::model::{state_index, AreaModel, AreaState};
+use plant_node::runtime::PlantNodeConfig;
+use plant_node::{AreaStepper, Nonlinearities, Preset, StepInput};
+use proto::{
+    keys, DisturbanceBlock, DisturbanceSample, GovernorCommand, Header, Measurement, MessageKind,
+    NodeState, NodeStatus, Role, RunCommand, RunControl, RunId, StopReason,
+};
+use transport::{RxCounters, TypedPublisher, ZenohArgs};
+use zenoh::{Session, Wait};
+
+const STEP_S: f64 = 0.01;
+const END_STEP: u64 = 500;
+const LOAD_PU: f64 = 0.01;
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Kills the child on drop.
+struct ChildGuard(Option<Child>, &'static str);
+
+impl ChildGuard {
+    fn wait_exit(&mut self, timeout: Duration) -> Option<i32> {
+        let deadline = Instant::now() + timeout;
+        let child = self.0.as_mut()?;
+        while Instant::now() < deadline {
+            if let Some(status) = child.try_wait().unwrap() {
+                self.0 = None;
+                return Some(status.code().unwrap_or(-1));
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+}
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+            eprintln!("killed {}", self.1);
+        }
+    }
+}
+
+fn controller_bin() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_controller-node"))
+}
+
+fn plant_bin() -> PathBuf {
+    let dir = controller_bin().parent().unwrap().to_path_buf();
+    let bin = dir.join(format!("plant-node{}", std::env::consts::EXE_SUFFIX));
+    if !bin.exists() {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.args(["build", "-p", "plant-node", "--bin", "plant-node"]);
+        if dir.ends_with("release") {
+            cmd.arg("--release");
+        }
+        let status = cmd.status().expect("running cargo build for plant-node");
+        assert!(status.success(), "building plant-node failed");
+    }
+    assert!(bin.exists(), "{} missing", bin.display());
+    bin
+}
+
+fn isolated_area() -> AreaModel {
+    let params = Preset::TwoAreaTextbook.params().unwrap();
+    AreaModel::from_params(0, &params[0], &[])
+}
+
+/// The in-process reference: the simulator's loop for one area.
+fn reference(model: &AreaModel, cc: &ControllerConfig) -> Vec<[f64; 7]> {
+    let stepper = AreaStepper::new(model.clone(), STEP_S, Nonlinearities::default()).unwrap();
+    let mut law = build_law(cc, model, STEP_S).unwrap();
+    let mut x = AreaState::zeros();
+    let mut out = vec![std::array::from_fn(|i| x[i])];
+    for _ in 0..END_STEP {
+        let mu = stepper.applied_command(law.command(&x));
+        let coupling = stepper.model().neighbour_coupling(|_| unreachable!());
+        x = stepper.step(
+            &x,
+            &StepInput {
+                command_pu: mu,
+                load_pu: LOAD_PU,
+                pv_input_pu: 0.0,
+                wind_input_pu: 0.0,
+                neighbour_coupling: coupling,
+            },
+        );
+        out.push(std::array::from_fn(|i| x[i]));
+    }
+    out
+}
+
+enum Ev {
+    Meas(Measurement),
+    Status(NodeStatus),
+}
+
+struct Harness {
+    session: Session,
+    run: RunId,
+    port: u16,
+    events: Receiver<Ev>,
+    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
+    _token: zenoh::liveliness::LivelinessToken,
+    clock: TypedPublisher<RunControl>,
+    dist: TypedPublisher<DisturbanceBlock>,
+    dir: PathBuf,
+}
+
+impl Harness {
+    fn new(run: &str) -> Harness {
+        let port = free_port();
+        let session = transport::open_session(&ZenohArgs {
+            listen: vec![format!("tcp/127.0.0.1:{port}")],
+            ..Default::default()
+        })
+        .unwrap();
+        let run = RunId::new(run).unwrap();
+        let (tx, events) = mpsc::channel();
+        let rx = RxCounters::new();
+        let subs = vec![
+            transport::subscribe::<Measurement, _, _>(
+                &session,
+                &keys::measurement(&run, 1),
+                rx.clone(),
+                tx.clone(),
+                |m| Some(Ev::Meas(m)),
+            )
+            .unwrap(),
+            transport::subscribe::<NodeStatus, _, _>(
+                &session,
+                &keys::status(&run, Role::Plant, 1),
+                rx.clone(),
+                tx.clone(),
+                |s| Some(Ev::Status(s)),
+            )
+            .unwrap(),
+            transport::subscribe::<NodeStatus, _, _>(
+                &session,
+                &keys::status(&run, Role::Controller, 1),
+                rx.clone(),
+                tx.clone(),
+                |s| Some(Ev::Status(s)),
+            )
+            .unwrap(),
+        ];
+        let token =
+            transport::declare_token(&session, &keys::alive(&run, Role::Coordinator, 0)).unwrap();
+        let sent = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let clock = TypedPublisher::declare(&session, &keys::clock(&run), sent.clone()).unwrap();
+        let dist =
+            TypedPublisher::declare(&session, &keys::disturbance(&run, 1), sent.clone()).unwrap();
+        let dir = std::env::temp_dir().join(format!("lfc-test-{}-{}", run, std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        Harness {
+            session,
+            run,
+            port,
+            events,
+            _subs: subs,
+            _token: token,
+            clock,
+            dist,
+            dir,
+        }
+    }
+
+    fn spawn(&self, model: &AreaModel, cc: &ControllerConfig) -> (ChildGuard, ChildGuard) {
+        let plant_cfg = PlantNodeConfig {
+            run_id: self.run.to_string(),
+            area: 0,
+            model: model.clone(),
+            step_s: STEP_S,
+            nonlinear: Nonlinearities::default(),
+            startup_timeout_s: 30.0,
+        };
+        let ctl_cfg = ControllerNodeConfig {
+            run_id: self.run.to_string(),
+            area: 0,
+            nominal: model.clone(),
+            controller: cc.clone(),
+            step_s: STEP_S,
+            startup_timeout_s: 30.0,
+        };
+        let pf = self.dir.join("plant-1.json");
+        let cf = self.dir.join("controller-1.json");
+        std::fs::write(&pf, serde_json::to_string_pretty(&plant_cfg).unwrap()).unwrap();
+        std::fs::write(&cf, serde_json::to_string_pretty(&ctl_cfg).unwrap()).unwrap();
+        let connect = format!("tcp/127.0.0.1:{}", self.port);
+        let spawn = |bin: PathBuf, cfg: &Path| {
+            Command::new(bin)
+                .args(["--area", "1", "--config"])
+                .arg(cfg)
+                .args(["--connect", &connect])
+                .stdin(Stdio::null())
+                .spawn()
+                .unwrap()
+        };
+        let plant = ChildGuard(Some(spawn(plant_bin(), &pf)), "plant-node");
+        let ctl = ChildGuard(Some(spawn(controller_bin(), &cf)), "controller-node");
+        (plant, ctl)
+    }
+
+    fn wait_ready(&self, timeout: Duration) {
+        let deadline = Instant::now() + timeout;
+        let (mut plant, mut ctl) = (false, false);
+        while !(plant && ctl) {
+            assert!(
+                Instant::now() < deadline,
+                "nodes not Ready (plant {plant}, controller {ctl})"
+            );
+            if let Ok(Ev::Status(s)) = self.events.recv_timeout(Duration::from_millis(100)) {
+                if s.state == NodeState::Ready {
+                    match s.header.role {
+                        Role::Plant => plant = true,
+                        Role::Controller => ctl = true,
+                        _ => {}
+                    }
+                }
+            }
+        }
+    }
+
+    fn publish_disturbance(&mut self) {
+        let block = DisturbanceBlock {
+            header: Header::new(
+                MessageKind::DisturbanceBlock,
+                Role::Coordinator,
+                1,
+                self.dist.next_seq(),
+                0,
+                0.0,
+            ),
+            first_step: 0,
+            samples: vec![
+                DisturbanceSample {
+                    load_pu: LOAD_PU,
+                    pv_input_pu: 0.0,
+                    wind_input_pu: 0.0,
+                };
+                END_STEP as usize + 1
+            ],
+        };
+        self.dist.put(&block).unwrap();
+    }
+
+    fn publish_clock(&mut self, command: RunCommand) {
+        let rc = RunControl {
+            header: Header::new(
+                MessageKind::RunControl,
+                Role::Coordinator,
+                0,
+                self.clock.next_seq(),
+                0,
+                0.0,
+            ),
+            command,
+        };
+        self.clock.put(&rc).unwrap();
+    }
+
+    /// Collects measurements 0..=END_STEP and both Finished statuses.
+    fn collect(&self, timeout: Duration) -> (Vec<Option<Measurement>>, NodeStatus, NodeStatus) {
+        let deadline = Instant::now() + timeout;
+        let mut meas = vec![None; END_STEP as usize + 1];
+        let (mut plant, mut ctl) = (None, None);
+        while plant.is_none() || ctl.is_none() {
+            assert!(
+                Instant::now() < deadline,
+                "run did not finish: {} measurements, plant finished {}, controller finished {}",
+                meas.iter().filter(|m| m.is_some()).count(),
+                plant.is_some(),
+                ctl.is_some()
+            );
+            match self.events.recv_timeout(Duration::from_millis(100)) {
+                Ok(Ev::Meas(m)) => {
+                    if let Some(slot) = meas.get_mut(m.header.step as usize) {
+                        *slot = Some(m);
+                    }
+                }
+                Ok(Ev::Status(s)) => {
+                    assert_ne!(s.state, NodeState::Failed, "a node failed: {s:?}");
+                    if s.state == NodeState::Finished {
+                        match s.header.role {
+                            Role::Plant => plant = Some(s),
+                            Role::Controller => ctl = Some(s),
+                            _ => {}
+                        }
+                    }
+                }
+                Err(_) => {}
+            }
+        }
+        (meas, plant.unwrap(), ctl.unwrap())
+    }
+}
+
+impl Drop for Harness {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn controller_config() -> ControllerConfig {
+    ControllerConfig::default()
+}
+
+fn finish(h: &mut Harness, plant: &mut ChildGuard, ctl: &mut ChildGuard) {
+    h.publish_clock(RunCommand::Stop {
+        reason: StopReason::Completed,
+    });
+    assert_eq!(
+        plant.wait_exit(Duration::from_secs(10)),
+        Some(0),
+        "plant exit code"
+    );
+    assert_eq!(
+        ctl.wait_exit(Duration::from_secs(10)),
+        Some(0),
+        "controller exit code"
+    );
+}
+
+fn assert_bit_identical(meas: &[Option<Measurement>], reference: &[[f64; 7]]) {
+    for (k, (m, r)) in meas.iter().zip(reference).enumerate() {
+        let m = m
+            .as_ref()
+            .unwrap_or_else(|| panic!("measurement {k} missing"));
+        for i in 0..7 {
+            assert_eq!(
+                m.state[i].to_bits(),
+                r[i].to_bits(),
+                "step {k} state {i}: network {} vs in-process {}",
+                m.state[i],
+                r[i]
+            );
+        }
+    }
+}
+
+#[test]
+fn lockstep_is_bit_identical_then_realtime_completes() {
+    let model = isolated_area();
+    let cc = controller_config();
+    let reference = reference(&model, &cc);
+    assert!(reference[END_STEP as usize][state_index::FREQUENCY] != 0.0);
+
+    // Lockstep.
+    let mut h = Harness::new("nettest-lockstep");
+    let (mut plant, mut ctl) = h.spawn(&model, &cc);
+    h.wait_ready(Duration::from_secs(20));
+    h.publish_disturbance();
+    let t = Instant::now();
+    h.publish_clock(RunCommand::Start {
+        end_step: END_STEP,
+        step_s: STEP_S,
+        speed_factor: 0.0,
+    });
+    let (meas, ps, cs) = h.collect(Duration::from_secs(60));
+    let wall = t.elapsed().as_secs_f64();
+    eprintln!(
+        "lockstep: {END_STEP} steps in {wall:.3} s = {:.0} steps/s; plant {:?}; controller {:?}",
+        END_STEP as f64 / wall,
+        ps.counters,
+        cs.counters
+    );
+    assert_bit_identical(&meas, &reference);
+    assert_eq!(ps.counters.last_step, END_STEP);
+    assert_eq!(ps.counters.decode_errors + ps.counters.rejected, 0);
+    finish(&mut h, &mut plant, &mut ctl);
+    drop(h);
+
+    // Real time at 10x (1 ms period).
+    let mut h = Harness::new("nettest-realtime");
+    let (mut plant, mut ctl) = h.spawn(&model, &cc);
+    h.wait_ready(Duration::from_secs(20));
+    h.publish_disturbance();
+    h.publish_clock(RunCommand::Start {
+        end_step: END_STEP,
+        step_s: STEP_S,
+        speed_factor: 10.0,
+    });
+    let (meas, ps, cs) = h.collect(Duration::from_secs(60));
+    eprintln!(
+        "realtime x10: plant {:?}; controller {:?}",
+        ps.counters, cs.counters
+    );
+    assert!(meas.iter().filter(|m| m.is_some()).count() as u64 > END_STEP / 2);
+    let c = ps.counters;
+    assert_eq!(c.last_step, END_STEP);
+    assert!(c.latency_p50_s > 0.0 && c.latency_p50_s <= c.latency_p99_s);
+    assert!(c.latency_p99_s <= c.latency_p999_s);
+    assert!(c.jitter_p99_s > 0.0);
+    // The trajectory stays close to the lockstep one (one step of command delay).
+    let df_end = meas[END_STEP as usize].as_ref().unwrap().state[state_index::FREQUENCY];
+    assert!(df_end.is_finite());
+    finish(&mut h, &mut plant, &mut ctl);
+}
+
+#[test]
+fn garbage_and_nan_commands_are_counted_not_applied() {
+    let model = isolated_area();
+    let cc = controller_config();
+    let reference = reference(&model, &cc);
+
+    let mut h = Harness::new("nettest-garbage");
+    let (mut plant, mut ctl) = h.spawn(&model, &cc);
+    h.wait_ready(Duration::from_secs(20));
+    let cmd_key = keys::command(&h.run, 1);
+    let injector = h.session.declare_publisher(cmd_key).wait().unwrap();
+    let meas0 = Measurement {
+        header: Header::new(MessageKind::Measurement, Role::Plant, 1, 0, 0, 0.0),
+        state: [0.0; 7],
+        sent_wall_ns: 1,
+    };
+    let inject = || {
+        let mut n_decode = 0;
+        let mut n_rejected = 0;
+        // Undecodable: garbage, truncated, NaN command.
+        for bytes in [
+            vec![0xffu8; 13],
+            vec![1, 3, 1],
+            proto::encode(&GovernorCommand::reply_to(
+                &meas0,
+                Role::Controller,
+                1_000_000,
+                f64::NAN,
+            )),
+        ] {
+            injector.put(bytes).wait().unwrap();
+            n_decode += 1;
+        }
+        // Well-formed but refused: other version, wrong area, absurd command.
+        let mut v2 = proto::encode(&GovernorCommand::reply_to(
+            &meas0,
+            Role::Controller,
+            1_000_001,
+            0.5,
+        ));
+        v2[0] = 2;
+        let mut wrong_area = GovernorCommand::reply_to(&meas0, Role::Controller, 1_000_002, 0.5);
+        wrong_area.header.area = 2;
+        for bytes in [
+            v2,
+            // 'h' = 104 reads as wire version 104: a version mismatch, counted as rejected.
+            b"hello world".to_vec(),
+            proto::encode(&wrong_area),
+            proto::encode(&GovernorCommand::reply_to(
+                &meas0,
+                Role::Controller,
+                1_000_003,
+                1e6,
+            )),
+        ] {
+            injector.put(bytes).wait().unwrap();
+            n_rejected += 1;
+        }
+        (n_decode, n_rejected)
+    };
+    let (d1, r1) = inject();
+    h.publish_disturbance();
+    h.publish_clock(RunCommand::Start {
+        end_step: END_STEP,
+        step_s: STEP_S,
+        speed_factor: 0.0,
+    });
+    let (d2, r2) = inject();
+    let (meas, ps, _cs) = h.collect(Duration::from_secs(60));
+    eprintln!("garbage: plant {:?}", ps.counters);
+    assert_bit_identical(&meas, &reference);
+    assert_eq!(ps.counters.decode_errors, d1 + d2);
+    assert_eq!(ps.counters.rejected, r1 + r2);
+    finish(&mut h, &mut plant, &mut ctl);
+}

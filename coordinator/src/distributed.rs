@@ -1,0 +1,655 @@
+//! `coordinator run`: the scenario as separate node processes over Zenoh.
+//!
+//! The coordinator starts one plant and one controller process per area (or attaches to nodes
+//! started elsewhere), waits until every node is ready, publishes each area's whole disturbance
+//! schedule as blocks tagged with their steps, then `Start`. From there the data drive the steps
+//! (lockstep) or the plants' wall clocks do (realtime); the coordinator only listens: it records
+//! every message on `lfc/<run>/**` into MCAP, rebuilds the time series from the plants'
+//! measurements, and ends the run when every plant has reported its last step.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use controller_node::runtime::ControllerNodeConfig;
+use controller_node::ControllerConfig;
+use plant_node::runtime::PlantNodeConfig;
+use proto::keys::{self, KeyKind, RunId};
+use proto::{
+    DisturbanceBlock, DisturbanceSample, GovernorCommand, Header, Measurement, MessageKind,
+    NodeState, NodeStatus, Role, RunCommand, RunControl, StopReason, MAX_DISTURBANCE_SAMPLES,
+};
+use serde_json::json;
+use transport::{TypedPublisher, ZenohArgs};
+use zenoh::Wait;
+
+use crate::launch::{free_local_port, node_binary, Children};
+use crate::record::{Recorder, RunMetadata};
+use crate::scenario::Scenario;
+use crate::trace::{AreaTrace, RunTrace};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TimeMode {
+    Lockstep,
+    Realtime,
+}
+
+impl TimeMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            TimeMode::Lockstep => "lockstep",
+            TimeMode::Realtime => "realtime",
+        }
+    }
+}
+
+pub struct RunOptions {
+    pub mode: TimeMode,
+    pub speed_factor: f64,
+    pub controller: ControllerConfig,
+    pub out: PathBuf,
+    /// Drive nodes started elsewhere (with configs from `out/nodes/`) instead of spawning them.
+    pub attach: bool,
+    pub zenoh: ZenohArgs,
+    pub bin_dir: Option<PathBuf>,
+    pub run_id: Option<String>,
+    /// Give up when no progress is seen for this long.
+    pub stall_timeout_s: f64,
+}
+
+pub struct RunOutcome {
+    pub trace: RunTrace,
+    pub nodes: serde_json::Value,
+    pub transport: serde_json::Value,
+    pub interrupted: bool,
+    pub recording: PathBuf,
+}
+
+struct Incoming {
+    key: String,
+    payload: Vec<u8>,
+    wall_ns: u64,
+}
+
+#[derive(Default, Clone)]
+struct NodeReport {
+    ready: bool,
+    finished: bool,
+    failed: bool,
+    status: Option<NodeStatus>,
+    pid: Option<u32>,
+}
+
+fn node_name(role: Role, area: usize) -> String {
+    format!("{}-{}", role.key_segment(), area)
+}
+
+/// Writes the per-node configuration files of a run; returns (plant, controller) paths per area.
+pub fn write_node_configs(
+    scenario: &Scenario,
+    controller: &ControllerConfig,
+    run_id: &str,
+    dir: &Path,
+) -> Result<Vec<(PathBuf, PathBuf)>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut out = Vec::new();
+    for (i, model) in scenario.system.model.areas.iter().enumerate() {
+        let plant = PlantNodeConfig {
+            run_id: run_id.to_string(),
+            area: i,
+            model: model.clone(),
+            step_s: scenario.step_s(),
+            nonlinear: scenario.file.nonlinear.clone(),
+            startup_timeout_s: 60.0,
+        };
+        let ctrl = ControllerNodeConfig {
+            run_id: run_id.to_string(),
+            area: i,
+            nominal: model.clone(),
+            controller: controller.clone(),
+            step_s: scenario.step_s(),
+            startup_timeout_s: 60.0,
+        };
+        let p = dir.join(format!("plant-{}.json", i + 1));
+        let c = dir.join(format!("controller-{}.json", i + 1));
+        std::fs::write(&p, serde_json::to_string_pretty(&plant)?)?;
+        std::fs::write(&c, serde_json::to_string_pretty(&ctrl)?)?;
+        out.push((p, c));
+    }
+    Ok(out)
+}
+
+pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutcome> {
+    let n = scenario.area_count();
+    let steps = scenario.steps;
+    let run_id = opts.run_id.clone().unwrap_or_else(|| {
+        let t = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_millis())
+            .unwrap_or(0);
+        format!("r{}-{}", std::process::id(), t)
+    });
+    let run = RunId::new(run_id.clone()).map_err(|e| anyhow::anyhow!("run id {run_id}: {e}"))?;
+    std::fs::create_dir_all(&opts.out)?;
+    let logs = opts.out.join("logs");
+    std::fs::create_dir_all(&logs)?;
+    let configs = write_node_configs(scenario, &opts.controller, &run_id, &opts.out.join("nodes"))?;
+
+    // The coordinator's own session listens where the nodes connect.
+    let mut zenoh = opts.zenoh.clone();
+    if zenoh.zenoh_config.is_none() && zenoh.listen.is_empty() {
+        zenoh.listen = vec![format!("tcp/127.0.0.1:{}", free_local_port()?)];
+    }
+    let session = transport::open_session(&zenoh).context("opening the coordinator's session")?;
+    let (tx, rx) = mpsc::channel::<Incoming>();
+    let all_key = keys::all(&run);
+    let _all = session
+        .declare_subscriber(all_key.clone())
+        .callback(move |sample| {
+            let _ = tx.send(Incoming {
+                key: sample.key_expr().as_str().to_string(),
+                payload: sample.payload().to_bytes().to_vec(),
+                wall_ns: transport::wall_ns(),
+            });
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to the run's keys: {e}"))?;
+    let (live_tx, live_rx) = mpsc::channel::<(String, bool)>();
+    let _alive = session
+        .liveliness()
+        .declare_subscriber(keys::all_alive(&run))
+        .history(true)
+        .callback(move |sample| {
+            let alive = sample.kind() == zenoh::sample::SampleKind::Put;
+            let _ = live_tx.send((sample.key_expr().as_str().to_string(), alive));
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("watching liveliness: {e}"))?;
+    let _token = transport::declare_token(&session, &keys::alive(&run, Role::Coordinator, 0))?;
+
+    let mut recorder = Recorder::create(
+        &opts.out.join("run.mcap"),
+        RunMetadata {
+            run_id: run_id.clone(),
+            scenario_name: scenario.name().to_string(),
+            scenario_toml: scenario.resolved_toml.clone(),
+            software_version: env!("CARGO_PKG_VERSION").to_string(),
+            mode: opts.mode.name().to_string(),
+            extra: BTreeMap::from([
+                (
+                    "controller".to_string(),
+                    opts.controller.kind.name().to_string(),
+                ),
+                ("areas".to_string(), n.to_string()),
+                ("steps".to_string(), steps.to_string()),
+            ]),
+        },
+    )?;
+
+    let mut children = Children::default();
+    let mut reports: BTreeMap<String, NodeReport> = BTreeMap::new();
+    let connect: Vec<String> = if opts.zenoh.zenoh_config.is_none() {
+        zenoh.listen.clone()
+    } else {
+        opts.zenoh.connect.clone()
+    };
+    let node_zenoh = ZenohArgs {
+        zenoh_config: None,
+        connect,
+        listen: vec![],
+    };
+    for (i, (plant_cfg, ctrl_cfg)) in configs.iter().enumerate() {
+        let area = i + 1;
+        for (role, bin, cfg) in [
+            (Role::Plant, "plant-node", plant_cfg),
+            (Role::Controller, "controller-node", ctrl_cfg),
+        ] {
+            let name = node_name(role, area);
+            let mut report = NodeReport::default();
+            if !opts.attach {
+                let mut args = vec![
+                    "--area".to_string(),
+                    area.to_string(),
+                    "--config".to_string(),
+                    cfg.display().to_string(),
+                ];
+                args.extend(node_zenoh.to_cli_args());
+                let pid = children.spawn(
+                    &name,
+                    role.key_segment(),
+                    area,
+                    &node_binary(opts.bin_dir.as_deref(), bin),
+                    &args,
+                    &logs.join(format!("{name}.log")),
+                )?;
+                report.pid = Some(pid);
+            }
+            reports.insert(name, report);
+        }
+    }
+    if opts.attach {
+        eprintln!(
+            "attach mode: start the nodes with their configs in {} and --connect {}",
+            opts.out.join("nodes").display(),
+            node_zenoh.connect.join(",")
+        );
+    }
+
+    let mut trace_states: Vec<Vec<Option<[f64; 7]>>> = vec![vec![None; steps as usize + 1]; n];
+    let mut trace_cmd: Vec<Vec<Option<f64>>> = vec![vec![None; steps as usize + 1]; n];
+    let mut channel_counts: BTreeMap<String, u64> = BTreeMap::new();
+    let mut last_step_seen = vec![None::<u64>; n];
+    let stall = Duration::from_secs_f64(opts.stall_timeout_s);
+    let mut last_progress = Instant::now();
+    let mut interrupted = false;
+    let mut failure: Option<String> = None;
+
+    let mut handle = |msg: Incoming,
+                      recorder: &mut Recorder,
+                      reports: &mut BTreeMap<String, NodeReport>,
+                      last_step_seen: &mut Vec<Option<u64>>|
+     -> Result<bool> {
+        recorder.record(&msg.key, &msg.payload, msg.wall_ns)?;
+        let Some((_, kind)) = keys::parse_key_with_run(&msg.key) else {
+            return Ok(false);
+        };
+        *channel_counts.entry(kind.to_string()).or_default() += 1;
+        match kind {
+            KeyKind::Measurement { area } => {
+                if let Ok(m) = proto::decode::<Measurement>(&msg.payload) {
+                    let i = area as usize - 1;
+                    let k = m.header.step as usize;
+                    if i < n && k <= steps as usize && m.header.area == area {
+                        trace_states[i][k] = Some(m.state);
+                        last_step_seen[i] =
+                            Some(last_step_seen[i].map_or(k as u64, |s| s.max(k as u64)));
+                        return Ok(true);
+                    }
+                }
+            }
+            KeyKind::Command { area } => {
+                if let Ok(c) = proto::decode::<GovernorCommand>(&msg.payload) {
+                    let i = area as usize - 1;
+                    let k = c.measurement_step as usize;
+                    if i < n && k <= steps as usize {
+                        trace_cmd[i][k] = Some(c.mu_pu);
+                    }
+                }
+            }
+            KeyKind::Status { role, index } => {
+                if let Ok(s) = proto::decode::<NodeStatus>(&msg.payload) {
+                    if role != Role::Coordinator {
+                        let r = reports.entry(node_name(role, index as usize)).or_default();
+                        match s.state {
+                            NodeState::Ready | NodeState::Running => r.ready = true,
+                            NodeState::Finished => r.finished = true,
+                            NodeState::Failed => r.failed = true,
+                            NodeState::Starting => {}
+                        }
+                        r.status = Some(s);
+                    }
+                }
+            }
+            _ => {}
+        }
+        Ok(false)
+    };
+
+    // 1. Wait for every node to be ready.
+    let ready_deadline = Instant::now() + Duration::from_secs(if opts.attach { 600 } else { 60 });
+    loop {
+        if transport::shutdown_requested() {
+            interrupted = true;
+            break;
+        }
+        if reports.values().all(|r| r.ready) {
+            break;
+        }
+        for (name, status) in children.poll() {
+            failure = Some(format!(
+                "{name} exited before the run started ({status}); see {}",
+                logs.display()
+            ));
+        }
+        if failure.is_some() {
+            break;
+        }
+        if Instant::now() > ready_deadline {
+            let missing: Vec<&String> = reports
+                .iter()
+                .filter(|(_, r)| !r.ready)
+                .map(|(k, _)| k)
+                .collect();
+            failure = Some(format!("nodes not ready in time: {missing:?}"));
+            break;
+        }
+        if let Ok(msg) = rx.recv_timeout(Duration::from_millis(50)) {
+            handle(msg, &mut recorder, &mut reports, &mut last_step_seen)?;
+        }
+    }
+
+    let mut clock = TypedPublisher::<RunControl>::declare(
+        &session,
+        &keys::clock(&run),
+        std::sync::Arc::new(Default::default()),
+    )?;
+    let speed = match opts.mode {
+        TimeMode::Lockstep => 0.0,
+        TimeMode::Realtime => opts.speed_factor,
+    };
+    let started = Instant::now();
+    if failure.is_none() && !interrupted {
+        // 2. Disturbances ahead of use, tagged with their steps, then Start.
+        let sent = std::sync::Arc::new(Default::default());
+        let mut seq = 0u64;
+        for i in 0..n {
+            let mut publisher = TypedPublisher::<DisturbanceBlock>::declare(
+                &session,
+                &keys::disturbance(&run, i as u16 + 1),
+                std::sync::Arc::clone(&sent),
+            )?;
+            let mut first = 0u64;
+            while first <= steps {
+                let last = (first + MAX_DISTURBANCE_SAMPLES as u64 - 1).min(steps);
+                let samples = (first..=last)
+                    .map(|k| {
+                        let d = scenario.disturbances.at_step(i, k);
+                        DisturbanceSample {
+                            load_pu: d.load_pu,
+                            pv_input_pu: d.pv_input_pu,
+                            wind_input_pu: d.wind_input_pu,
+                        }
+                    })
+                    .collect();
+                let block = DisturbanceBlock {
+                    header: Header::new(
+                        MessageKind::DisturbanceBlock,
+                        Role::Coordinator,
+                        i as u16 + 1,
+                        publisher.next_seq(),
+                        first,
+                        first as f64 * scenario.step_s(),
+                    ),
+                    first_step: first,
+                    samples,
+                };
+                publisher.put(&block)?;
+                seq += 1;
+                first = last + 1;
+            }
+        }
+        tracing::info!("published {seq} disturbance blocks");
+        clock.put(&RunControl {
+            header: Header::new(
+                MessageKind::RunControl,
+                Role::Coordinator,
+                0,
+                clock.next_seq(),
+                0,
+                0.0,
+            ),
+            command: RunCommand::Start {
+                end_step: steps,
+                step_s: scenario.step_s(),
+                speed_factor: speed,
+            },
+        })?;
+    }
+
+    // 3. Listen until every plant has reported its last step and every node has finished.
+    let progress = indicatif::ProgressBar::new(steps);
+    if !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        progress.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut done_at: Option<Instant> = None;
+    while failure.is_none() && !interrupted {
+        if transport::shutdown_requested() {
+            interrupted = true;
+            break;
+        }
+        match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(msg) => {
+                if handle(msg, &mut recorder, &mut reports, &mut last_step_seen)? {
+                    last_progress = Instant::now();
+                    let min = last_step_seen
+                        .iter()
+                        .map(|s| s.unwrap_or(0))
+                        .min()
+                        .unwrap_or(0);
+                    progress.set_position(min);
+                }
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => bail!("subscriber closed"),
+        }
+        while let Ok((key, alive)) = live_rx.try_recv() {
+            if !alive {
+                if let Some((_, KeyKind::Alive { role, index })) = keys::parse_key_with_run(&key) {
+                    let name = node_name(role, index as usize);
+                    let finished = reports.get(&name).is_some_and(|r| r.finished);
+                    if !finished && role != Role::Coordinator {
+                        failure = Some(format!(
+                            "{name} disappeared (liveliness lost) at {:.3} s of the run, last step {:?}",
+                            started.elapsed().as_secs_f64(),
+                            last_step_seen.get(index as usize - 1).copied().flatten()
+                        ));
+                    }
+                }
+            }
+        }
+        for (name, status) in children.poll() {
+            let finished = reports.get(&name).is_some_and(|r| r.finished);
+            if !finished || !status.success() {
+                failure.get_or_insert(format!(
+                    "{name} exited during the run ({status}); see {}",
+                    logs.display()
+                ));
+            }
+        }
+        let all_steps = last_step_seen.iter().all(|s| *s == Some(steps));
+        if all_steps && done_at.is_none() {
+            done_at = Some(Instant::now());
+        }
+        let all_finished = reports.values().all(|r| r.finished);
+        if all_steps
+            && (all_finished || done_at.is_some_and(|t| t.elapsed() > Duration::from_secs(3)))
+        {
+            // Drain what is still queued (final statuses) before stopping.
+            while let Ok(msg) = rx.recv_timeout(Duration::from_millis(100)) {
+                handle(msg, &mut recorder, &mut reports, &mut last_step_seen)?;
+            }
+            break;
+        }
+        if last_progress.elapsed() > stall {
+            failure = Some(format!(
+                "no progress for {:.0} s; last steps per area {:?}",
+                stall.as_secs_f64(),
+                last_step_seen
+            ));
+        }
+    }
+    progress.finish_and_clear();
+    let reason = if interrupted {
+        StopReason::Interrupted
+    } else if failure.is_some() {
+        StopReason::NodeFailed
+    } else {
+        StopReason::Completed
+    };
+    let _ = clock.put(&RunControl {
+        header: Header::new(
+            MessageKind::RunControl,
+            Role::Coordinator,
+            0,
+            clock.next_seq(),
+            steps,
+            0.0,
+        ),
+        command: RunCommand::Stop { reason },
+    });
+    children.stop_all(Duration::from_secs(5));
+    while let Ok(msg) = rx.try_recv() {
+        let _ = handle(msg, &mut recorder, &mut reports, &mut last_step_seen);
+    }
+    let record_stats = recorder.finish()?;
+    let wall = started.elapsed().as_secs_f64();
+
+    let nodes: Vec<serde_json::Value> = reports
+        .iter()
+        .map(|(name, r)| {
+            let proc = children.nodes.iter().find(|p| &p.name == name);
+            json!({
+                "name": name,
+                "role": name.split('-').next().unwrap_or(""),
+                "area": name.rsplit('-').next().and_then(|a| a.parse::<usize>().ok()),
+                "pid": r.pid,
+                "exit_status": proc.and_then(|p| p.exit).map(|s| s.code()),
+                "state": r.status.as_ref().map(|s| format!("{:?}", s.state)),
+                "counters": r.status.as_ref().map(|s| counters_json(&s.counters)),
+            })
+        })
+        .collect();
+    let plants: Vec<&NodeStatus> = reports
+        .iter()
+        .filter(|(k, _)| k.starts_with("plant"))
+        .filter_map(|(_, r)| r.status.as_ref())
+        .collect();
+    let max_of =
+        |f: &dyn Fn(&NodeStatus) -> f64| plants.iter().map(|s| f(s)).fold(0.0f64, f64::max);
+    let sum_of = |f: &dyn Fn(&NodeStatus) -> u64| {
+        reports
+            .values()
+            .filter_map(|r| r.status.as_ref())
+            .map(f)
+            .sum::<u64>()
+    };
+    let transport = json!({
+        "recorded_messages": record_stats.messages,
+        "recorded_undecodable": record_stats.undecodable,
+        "messages_per_channel": channel_counts,
+        "messages_sent": sum_of(&|s| s.counters.messages_sent),
+        "messages_received": sum_of(&|s| s.counters.messages_received),
+        "decode_errors": sum_of(&|s| s.counters.decode_errors),
+        "rejected": sum_of(&|s| s.counters.rejected),
+        "stale": sum_of(&|s| s.counters.stale),
+        "deadline_overruns": sum_of(&|s| s.counters.deadline_overruns),
+        "latency_measurement_to_command_s": {
+            "p50_max_over_areas": max_of(&|s| s.counters.latency_p50_s),
+            "p99_max_over_areas": max_of(&|s| s.counters.latency_p99_s),
+            "p999_max_over_areas": max_of(&|s| s.counters.latency_p999_s),
+        },
+        "jitter_p99_max_over_areas_s": max_of(&|s| s.counters.jitter_p99_s),
+        "wall_s": wall,
+        "control_steps_per_s": if wall > 0.0 { steps as f64 / wall } else { 0.0 },
+        "speed_factor": speed,
+    });
+
+    // Rebuild the time series (held values fill steps a realtime run did not deliver).
+    let mut areas = Vec::with_capacity(n);
+    for i in 0..n {
+        let mut a = AreaTrace::with_capacity(steps as usize + 1);
+        let mut last_x = [0.0; 7];
+        let mut last_mu = 0.0;
+        let limit = scenario.file.nonlinear.command_limit_pu;
+        let upto = last_step_seen[i].unwrap_or(0) as usize;
+        for k in 0..=upto {
+            if let Some(x) = trace_states[i][k] {
+                last_x = x;
+            }
+            if k < steps as usize {
+                if let Some(mu) = trace_cmd[i][k] {
+                    last_mu = match limit {
+                        Some(l) => mu.clamp(-l, l),
+                        None => mu,
+                    };
+                }
+            }
+            let d = scenario.disturbances.at_step(i, k as u64);
+            a.states.push(last_x);
+            a.command_pu.push(last_mu);
+            a.load_pu.push(d.load_pu);
+            a.pv_input_pu.push(d.pv_input_pu);
+            a.wind_input_pu.push(d.wind_input_pu);
+        }
+        areas.push(a);
+    }
+    let len = areas.iter().map(|a| a.states.len()).min().unwrap_or(0);
+    for a in &mut areas {
+        a.states.truncate(len);
+        a.command_pu.truncate(len);
+        a.load_pu.truncate(len);
+        a.pv_input_pu.truncate(len);
+        a.wind_input_pu.truncate(len);
+    }
+    let trace = RunTrace {
+        scenario: scenario.name().to_string(),
+        controller: opts.controller.kind.name().to_string(),
+        step_s: scenario.step_s(),
+        time_s: (0..len).map(|k| k as f64 * scenario.step_s()).collect(),
+        areas,
+    };
+    if let Some(f) = failure {
+        // Results so far are still written by the caller through the error path.
+        return Err(RunFailed {
+            message: f,
+            outcome: Box::new(RunOutcome {
+                trace,
+                nodes: serde_json::Value::Array(nodes),
+                transport,
+                interrupted,
+                recording: opts.out.join("run.mcap"),
+            }),
+        }
+        .into());
+    }
+    Ok(RunOutcome {
+        trace,
+        nodes: serde_json::Value::Array(nodes),
+        transport,
+        interrupted,
+        recording: opts.out.join("run.mcap"),
+    })
+}
+
+/// A run that ended early; carries what was recorded so the caller can still write it.
+#[derive(Debug)]
+pub struct RunFailed {
+    pub message: String,
+    pub outcome: Box<RunOutcome>,
+}
+
+impl std::fmt::Debug for RunOutcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RunOutcome")
+            .field("steps", &self.trace.len())
+            .field("interrupted", &self.interrupted)
+            .finish()
+    }
+}
+
+impl std::fmt::Display for RunFailed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.message)
+    }
+}
+
+impl std::error::Error for RunFailed {}
+
+fn counters_json(c: &proto::NodeCounters) -> serde_json::Value {
+    json!({
+        "messages_sent": c.messages_sent,
+        "messages_received": c.messages_received,
+        "decode_errors": c.decode_errors,
+        "rejected": c.rejected,
+        "stale": c.stale,
+        "deadline_overruns": c.deadline_overruns,
+        "fallbacks": c.fallbacks,
+        "last_step": c.last_step,
+        "jitter_p99_s": c.jitter_p99_s,
+        "latency_p50_s": c.latency_p50_s,
+        "latency_p99_s": c.latency_p99_s,
+        "latency_p999_s": c.latency_p999_s,
+    })
+}
