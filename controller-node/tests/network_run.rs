@@ -9,7 +9,6 @@ use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc::{self, Receiver};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use controller_node::runtime::ControllerNodeConfig;
@@ -495,4 +494,81 @@ fn garbage_and_nan_commands_are_counted_not_applied() {
     assert_eq!(ps.counters.decode_errors, d1 + d2);
     assert_eq!(ps.counters.rejected, r1 + r2);
     finish(&mut h, &mut plant, &mut ctl);
+}
+
+#[test]
+fn exit_paths_area_mismatch_startup_timeout_and_sigterm() {
+    let model = isolated_area();
+    let cc = controller_config();
+    let h = Harness::new("nettest-exits");
+    let mut plant_cfg = PlantNodeConfig {
+        run_id: h.run.to_string(),
+        area: 0,
+        model: model.clone(),
+        step_s: STEP_S,
+        nonlinear: Nonlinearities::default(),
+        startup_timeout_s: 1.0,
+    };
+    let pf = h.dir.join("plant.json");
+    std::fs::write(&pf, serde_json::to_string(&plant_cfg).unwrap()).unwrap();
+    let connect = format!("tcp/127.0.0.1:{}", h.port);
+    let run = |bin: PathBuf, area: &str, cfg: &Path| {
+        ChildGuard(
+            Some(
+                Command::new(bin)
+                    .args(["--area", area, "--config"])
+                    .arg(cfg)
+                    .args(["--connect", &connect])
+                    .stdin(Stdio::null())
+                    .spawn()
+                    .unwrap(),
+            ),
+            "node",
+        )
+    };
+    // --area must match the file.
+    let mut c = run(plant_bin(), "2", &pf);
+    assert_eq!(c.wait_exit(Duration::from_secs(10)), Some(1));
+    // No Start within startup_timeout_s: exit 2.
+    let mut c = run(plant_bin(), "1", &pf);
+    assert_eq!(c.wait_exit(Duration::from_secs(15)), Some(2));
+    // SIGTERM while waiting for Start: exit 130, with a last (Failed) status.
+    plant_cfg.startup_timeout_s = 30.0;
+    let ctl_cfg = ControllerNodeConfig {
+        run_id: h.run.to_string(),
+        area: 0,
+        nominal: model,
+        controller: cc,
+        step_s: STEP_S,
+        startup_timeout_s: 30.0,
+    };
+    let cf = h.dir.join("ctl.json");
+    std::fs::write(&cf, serde_json::to_string(&ctl_cfg).unwrap()).unwrap();
+    let mut c = run(controller_bin(), "1", &cf);
+    std::thread::sleep(Duration::from_millis(1500));
+    let pid = c.0.as_ref().unwrap().id() as i32;
+    unsafe {
+        libc::kill(pid, libc::SIGTERM);
+    }
+    assert_eq!(c.wait_exit(Duration::from_secs(10)), Some(130));
+}
+
+#[test]
+fn nodes_exit_when_the_coordinator_goes_away() {
+    let model = isolated_area();
+    let cc = controller_config();
+    let mut h = Harness::new("nettest-orphan");
+    let (mut plant, mut ctl) = h.spawn(&model, &cc);
+    h.wait_ready(Duration::from_secs(20));
+    h.publish_disturbance();
+    // Real time at 1x: 5 s of run, cut short by the coordinator leaving.
+    h.publish_clock(RunCommand::Start {
+        end_step: END_STEP,
+        step_s: STEP_S,
+        speed_factor: 1.0,
+    });
+    std::thread::sleep(Duration::from_millis(500));
+    h.session.close().wait().unwrap();
+    assert_eq!(plant.wait_exit(Duration::from_secs(10)), Some(3), "plant exit code");
+    assert_eq!(ctl.wait_exit(Duration::from_secs(10)), Some(3), "controller exit code");
 }

@@ -1,1 +1,143 @@
-//! End-to-end test helpers.
+//! Helpers for the end-to-end tests: locating the release binaries, running commands with a
+//! time bound, and guaranteeing that no child outlives a test.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// `target/release` (or whichever profile directory holds this test executable).
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    // target/<profile>/deps/<test> -> target/<profile>
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target profile directory")
+        .to_path_buf()
+}
+
+pub fn binary(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(
+        p.exists(),
+        "{} is missing: build the binaries first (`cargo build --release --workspace --bins`)",
+        p.display()
+    );
+    p
+}
+
+pub fn workspace() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+pub fn paper_scenario() -> PathBuf {
+    workspace().join("deploy/scenarios/paper.toml")
+}
+
+/// A fresh, empty temporary directory unique to this test.
+pub fn temp_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!(
+        "lfc-test-{tag}-{}-{}",
+        std::process::id(),
+        Instant::now().elapsed().as_nanos()
+    ));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A child that is killed (its whole process group) and reaped when dropped.
+pub struct Guard(pub Option<Child>);
+
+impl Guard {
+    pub fn spawn(cmd: &mut Command) -> Guard {
+        use std::os::unix::process::CommandExt;
+        cmd.process_group(0);
+        Guard(Some(cmd.spawn().expect("spawn")))
+    }
+
+    pub fn pid(&self) -> u32 {
+        self.0.as_ref().unwrap().id()
+    }
+
+    /// Waits up to `limit`; on timeout kills the group and panics.
+    pub fn wait_bounded(&mut self, limit: Duration) -> Output {
+        let deadline = Instant::now() + limit;
+        loop {
+            let child = self.0.as_mut().unwrap();
+            if child.try_wait().expect("try_wait").is_some() {
+                let child = self.0.take().unwrap();
+                return child.wait_with_output().expect("output");
+            }
+            if Instant::now() > deadline {
+                self.kill();
+                panic!("command did not finish within {limit:?}");
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    pub fn kill(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            // SAFETY: signalling the process group we created for this child.
+            unsafe {
+                libc::kill(-(c.id() as i32), libc::SIGKILL);
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// Runs `coordinator ARGS`, bounded in time; returns (status success, stdout, stderr).
+pub fn coordinator(args: &[&str], limit: Duration) -> (bool, String, String) {
+    let mut cmd = Command::new(binary("coordinator"));
+    cmd.args(args)
+        .current_dir(workspace())
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let mut g = Guard::spawn(&mut cmd);
+    let out = g.wait_bounded(limit);
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Processes whose command line mentions `needle` (scanned from /proc).
+pub fn processes_mentioning(needle: &str) -> Vec<(u32, String)> {
+    let mut out = Vec::new();
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return out;
+    };
+    for e in dir.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        if pid == std::process::id() {
+            continue;
+        }
+        if let Ok(raw) = std::fs::read(e.path().join("cmdline")) {
+            let cmdline = String::from_utf8_lossy(&raw).replace('\0', " ");
+            if cmdline.contains(needle) {
+                out.push((pid, cmdline));
+            }
+        }
+    }
+    out
+}
+
+pub fn rel_diff(a: f64, b: f64) -> f64 {
+    if a == b {
+        0.0
+    } else {
+        (a - b).abs() / a.abs().max(b.abs())
+    }
+}

@@ -1,0 +1,9 @@
+#!/usr/bin/env bash
+# The main job: builds, then runs the paper scenario distributed (4 plant + 4 controller
+# processes + this coordinator, lockstep over Zenoh), then the in-process comparison with PI.
+# Results: results/paper/ (CSV, JSON summary, MCAP recording, plots) and results/compare/.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+cargo build --release --workspace --bins
+./target/release/coordinator run deploy/scenarios/paper.toml --mode lockstep --out results/paper "$@"
+./target/release/coordinator compare deploy/scenarios/paper.toml --out results/compare

@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# The test command of README.md: builds the release binaries (the multi-process tests start
+# them) and runs every test of the workspace in release mode.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+cargo build --release --workspace --bins
+cargo test --release --workspace

@@ -1,0 +1,133 @@
+//! The distributed runtime end to end: nine processes over Zenoh on loopback.
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use lfc_tests::*;
+use serde_json::Value;
+
+fn indices(v: &Value) -> [f64; 4] {
+    let ix = &v["indices"];
+    ["ITAE", "IAE", "ITSE", "ISE"].map(|k| ix[k].as_f64().expect(k))
+}
+
+#[test]
+fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
+    let scenario = paper_scenario();
+    let scenario = scenario.to_str().unwrap();
+    let sim_dir = temp_dir("sim");
+    let (ok, sim_out, err) = coordinator(
+        &["simulate", scenario, "--json", "--no-plots", "--out", sim_dir.to_str().unwrap()],
+        Duration::from_secs(60),
+    );
+    assert!(ok, "simulate failed: {err}");
+    let sim: Value = serde_json::from_str(&sim_out).unwrap();
+
+    let mut csvs = Vec::new();
+    for run in 0..2 {
+        let dir = temp_dir(&format!("lockstep{run}"));
+        let (ok, out, err) = coordinator(
+            &["run", scenario, "--mode", "lockstep", "--json", "--no-plots", "--out", dir.to_str().unwrap()],
+            Duration::from_secs(400),
+        );
+        assert!(ok, "lockstep run failed: {err}");
+        let summary: Value = serde_json::from_str(&out).unwrap();
+        assert_eq!(summary["schema"], "lfc-summary/1");
+        assert_eq!(summary["mode"], "lockstep");
+        let nodes = summary["nodes"].as_array().unwrap();
+        assert_eq!(nodes.len(), 8, "{nodes:?}");
+        for n in nodes {
+            assert!(n["pid"].as_u64().is_some(), "node without pid: {n}");
+            assert_eq!(n["exit_status"], 0, "node did not exit cleanly: {n}");
+        }
+        for (a, b) in indices(&summary).iter().zip(indices(&sim)) {
+            assert!(rel_diff(*a, b) <= 1e-9, "lockstep {a} vs simulate {b}");
+        }
+        assert_eq!(summary["transport"]["decode_errors"], 0);
+        let recording = coordinator::record::read_recording(dir.join("run.mcap")).unwrap();
+        assert!(recording.finished);
+        assert!(recording.metadata.contains_key("lfc.scenario"));
+        csvs.push(std::fs::read(dir.join("gitsmc.csv")).unwrap());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    assert!(csvs[0] == csvs[1], "two lockstep runs gave different CSV bytes");
+    assert!(csvs[0] == std::fs::read(sim_dir.join("gitsmc.csv")).unwrap());
+}
+
+#[test]
+fn realtime_at_speed_twenty_is_stable_and_reports_timing() {
+    let dir = temp_dir("realtime");
+    let (ok, out, err) = coordinator(
+        &[
+            "run",
+            paper_scenario().to_str().unwrap(),
+            "--mode",
+            "realtime",
+            "--speed",
+            "20",
+            "--json",
+            "--no-plots",
+            "--out",
+            dir.to_str().unwrap(),
+        ],
+        Duration::from_secs(240),
+    );
+    assert!(ok, "realtime run failed: {err}");
+    let s: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(s["mode"], "realtime");
+    assert_eq!(s["stable"], true, "{}", s["areas"]);
+    let t = &s["transport"];
+    assert!(t["deadline_overruns"].as_u64().is_some());
+    let lat = &t["latency_measurement_to_command_s"];
+    let p50 = lat["p50_max_over_areas"].as_f64().unwrap();
+    let p99 = lat["p99_max_over_areas"].as_f64().unwrap();
+    assert!(p50 > 0.0 && p99 >= p50, "latency percentiles {lat}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn sigint_leaves_no_process_behind_and_a_readable_recording() {
+    let dir = temp_dir("sigint");
+    let mut cmd = Command::new(binary("coordinator"));
+    cmd.args([
+        "run",
+        paper_scenario().to_str().unwrap(),
+        "--mode",
+        "lockstep",
+        "--no-plots",
+        "--out",
+        dir.to_str().unwrap(),
+    ])
+    .stdin(Stdio::null())
+    .stdout(Stdio::null())
+    .stderr(Stdio::piped());
+    let mut run = Guard::spawn(&mut cmd);
+    // Wait (bounded) until the run is under way: the recording holds measurements.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mcap = dir.join("run.mcap");
+    loop {
+        let size = std::fs::metadata(&mcap).map(|m| m.len()).unwrap_or(0);
+        if size > 200_000 {
+            break;
+        }
+        assert!(Instant::now() < deadline, "the run never got going");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let needle = dir.to_str().unwrap().to_string();
+    assert!(!processes_mentioning(&needle).is_empty(), "no node processes seen");
+    // SAFETY: signalling the coordinator process we spawned.
+    unsafe {
+        libc::kill(run.pid() as i32, libc::SIGINT);
+    }
+    let out = run.wait_bounded(Duration::from_secs(30));
+    assert!(!out.status.success(), "an interrupted run must not report success");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("interrupted"), "{stderr}");
+    let left = processes_mentioning(&needle);
+    assert!(left.is_empty(), "processes left behind: {left:?}");
+    let rec = coordinator::record::read_recording(&mcap).unwrap();
+    assert!(rec.messages > 1000, "recording holds {} messages", rec.messages);
+    assert!(rec.topics.keys().any(|t| t.ends_with("/meas")));
+    assert!(dir.join("gitsmc.summary.json").exists(), "partial summary not written");
+    let _ = std::fs::remove_dir_all(&dir);
+}
