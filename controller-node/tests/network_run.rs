@@ -569,6 +569,14 @@ fn nodes_exit_when_the_coordinator_goes_away() {
     });
     std::thread::sleep(Duration::from_millis(500));
     h.session.close().wait().unwrap();
-    assert_eq!(plant.wait_exit(Duration::from_secs(10)), Some(3), "plant exit code");
-    assert_eq!(ctl.wait_exit(Duration::from_secs(10)), Some(3), "controller exit code");
+    assert_eq!(
+        plant.wait_exit(Duration::from_secs(10)),
+        Some(3),
+        "plant exit code"
+    );
+    assert_eq!(
+        ctl.wait_exit(Duration::from_secs(10)),
+        Some(3),
+        "controller exit code"
+    );
 }

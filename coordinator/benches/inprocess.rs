@@ -22,7 +22,8 @@ fn time_runs(s: &Scenario, kind: ControllerKind, runs: usize) -> f64 {
 }
 
 fn main() {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper.toml");
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper.toml");
     let s = Scenario::load(&path, &[]).expect("paper scenario");
     let runs = 15;
     let none = time_runs(&s, ControllerKind::None, runs);

@@ -421,7 +421,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                     progress.set_position(min);
                 }
             }
-            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            // Idle: push the open chunk to disk so a crash now loses nothing received.
+            Err(mpsc::RecvTimeoutError::Timeout) => recorder.flush()?,
             Err(mpsc::RecvTimeoutError::Disconnected) => bail!("subscriber closed"),
         }
         while let Ok((key, alive)) = live_rx.try_recv() {

@@ -29,11 +29,13 @@
 //! [`Recorder::record`]; a caller with idle periods should also call [`Recorder::flush`] from a
 //! timer. What a killed process leaves is a file without summary, footer and end magic whose
 //! data section ends at (or, if killed mid-write, inside) the last chunk. On such a file
-//! [`mcap::MessageStream`] yields every message of every complete chunk (and of a chunk cut
-//! mid-write, as far as it decompresses) and then one `Err` (`UnexpectedEof`, or `BadMagic`
-//! style errors with the default options) instead of ending cleanly; with
-//! `Options::IgnoreEndMagic` a file cut exactly at a record boundary ends without error.
-//! [`read_recording`] does exactly this and reports the error in
+//! [`mcap::MessageStream`] (default options) yields every message of every complete chunk (and
+//! of a chunk cut mid-write, as far as it decompresses) and then exactly one
+//! `Err(McapError::UnexpectedEof)` ("MCAP file ended in the middle of a record") instead of
+//! ending cleanly, so a reader must treat that error as the end of the data rather than abort.
+//! With `mcap::read::Options::IgnoreEndMagic` a file cut at a record boundary (the usual case
+//! after a flush) ends without error; one cut inside a record still ends with `UnexpectedEof`.
+//! [`read_recording`] reads unfinished files that way and reports any such error in
 //! [`RecordingSummary::read_error`]. At most the last flush interval of messages is lost.
 
 use std::collections::{BTreeMap, HashMap};
@@ -114,6 +116,9 @@ pub enum RecordError {
     Io(#[from] io::Error),
     #[error("JSON encoding failed: {0}")]
     Json(#[from] serde_json::Error),
+    /// Unreachable through the public API (`finish` consumes the recorder).
+    #[error("the recording is already finished")]
+    Finished,
 }
 
 /// Counters of a recording so far.
@@ -316,12 +321,7 @@ impl Recorder {
 
     fn writer_mut(&mut self) -> Result<&mut mcap::Writer<BufWriter<File>>, RecordError> {
         // Only `finish` (which consumes self) and Drop take the writer.
-        self.writer.as_mut().ok_or_else(|| {
-            RecordError::Io(io::Error::new(
-                io::ErrorKind::Other,
-                "recorder already finished",
-            ))
-        })
+        self.writer.as_mut().ok_or(RecordError::Finished)
     }
 
     /// The channel for `key_expr`: the decoded one for `Some(kind)`, the undecodable one for
@@ -385,7 +385,10 @@ impl Drop for Recorder {
     fn drop(&mut self) {
         if self.writer.is_some() {
             if let Err(err) = self.finish_inner() {
-                tracing::warn!(path = %self.path.display(), "finishing the recording failed: {err}");
+                tracing::warn!(
+                    path = %self.path.display(),
+                    "finishing the recording failed: {err}"
+                );
             }
         }
     }

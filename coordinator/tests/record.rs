@@ -372,6 +372,10 @@ fn an_unfinished_recording_still_yields_what_was_flushed() {
         }
         assert_eq!(ok, flushed.len());
         assert_eq!(errors.len(), 1, "{errors:?}");
+        eprintln!(
+            "unfinished file: MessageStream ended with {errors:?}, read_recording: {:?}",
+            read.read_error
+        );
         assert!(
             mcap::Summary::read(&buf).is_err() || matches!(mcap::Summary::read(&buf), Ok(None))
         );
@@ -383,6 +387,10 @@ fn an_unfinished_recording_still_yields_what_was_flushed() {
     std::fs::write(&cut, &buf[..buf.len() - 100]).unwrap();
     let read = read_recording(&cut).unwrap();
     assert!(!read.finished);
+    eprintln!(
+        "cut file: {} messages, {:?}",
+        read.messages, read.read_error
+    );
     assert!(read.read_error.is_some());
     assert!(read.messages > 0 && read.messages <= flushed.len() as u64);
     assert_eq!(read.metadata["lfc.run"]["mode"], "distributed");
