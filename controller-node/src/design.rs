@@ -10,8 +10,9 @@
 //! spectrum of the exact discrete closed loop ([`closed_loop_spectral_radius`]).
 
 use nalgebra::{DMatrix, SMatrix, SVector};
+use plant_node::model::INPUT_DIM;
 use plant_node::model::{state_index, AreaModel, STATE_DIM};
-use plant_node::stepper::{zoh_discretise, AreaStepper};
+use plant_node::stepper::{zoh_discretise, AreaStepper, ANGLE, PLANT_DIM};
 use serde::{Deserialize, Serialize};
 
 use crate::laws::LinearLaw;
@@ -128,34 +129,45 @@ fn dlqr(
 }
 
 /// Spectral radius of the exact discrete closed loop: every area stepped as the simulator steps
-/// it (own ZOH, neighbours' df held), every law as linearised. Below 1 means the linear closed
-/// loop is asymptotically stable, apart from the conserved sum of tie-line flows (eigenvalue 1,
-/// which is removed here).
+/// it (tie-line flow re-anchored to the angles, own ZOH, neighbours' df held), every law as
+/// linearised. Below 1 means the linear closed loop is asymptotically stable, apart from the
+/// common angle of all areas (eigenvalue 1: only angle differences are physical), which is
+/// removed here.
 pub fn closed_loop_spectral_radius(steppers: &[AreaStepper], laws: &[LinearLaw]) -> f64 {
+    const P: usize = PLANT_DIM;
     let n = steppers.len();
     let xi_sizes: Vec<usize> = laws.iter().map(|l| l.a.nrows()).collect();
     let total_xi: usize = xi_sizes.iter().sum();
-    let dim = STATE_DIM * n + total_xi;
+    let dim = P * n + total_xi;
     let mut m = DMatrix::<f64>::zeros(dim, dim);
-    let mut xi_offset = STATE_DIM * n;
+    let mut xi_offset = P * n;
     for (i, (stepper, law)) in steppers.iter().zip(laws).enumerate() {
         let (phi, gamma) = stepper.discretisation();
-        let row0 = STATE_DIM * i;
-        let g_mu = gamma.column(0).into_owned();
-        let g_cpl = gamma.column(4).into_owned();
-        // x_i(k+1) = Phi x_i + g_mu (C xi + D x_i) + g_cpl sum c_j df_j
-        m.view_mut((row0, row0), (STATE_DIM, STATE_DIM))
-            .copy_from(&(phi + g_mu * SMatrix::<f64, 1, STATE_DIM>::from_fn(|_, c| law.d[(0, c)])));
-        for nb in &stepper.model().neighbours {
-            for r in 0..STATE_DIM {
-                m[(row0 + r, STATE_DIM * nb.area + state_index::FREQUENCY)] +=
-                    g_cpl[r] * nb.coupling_per_s;
-            }
-        }
+        let row0 = P * i;
+        let neighbours = &stepper.model().neighbours;
         let nx = xi_sizes[i];
-        for r in 0..STATE_DIM {
+        for r in 0..P {
+            for c in 0..P {
+                if c == state_index::TIE_LINE && !neighbours.is_empty() {
+                    // The step starts from the anchored flow gamma angle_i - sum c_j angle_j.
+                    m[(row0 + r, row0 + ANGLE)] += phi[(r, c)] * stepper.own_coupling();
+                    for nb in neighbours {
+                        m[(row0 + r, P * nb.area + ANGLE)] -= phi[(r, c)] * nb.coupling_per_s;
+                    }
+                } else {
+                    m[(row0 + r, row0 + c)] += phi[(r, c)];
+                }
+            }
+            // mu = C xi + D x (the measured, not yet re-anchored, state).
+            for c in 0..STATE_DIM {
+                m[(row0 + r, row0 + c)] += gamma[(r, 0)] * law.d[(0, c)];
+            }
             for c in 0..nx {
-                m[(row0 + r, xi_offset + c)] += g_mu[r] * law.c[(0, c)];
+                m[(row0 + r, xi_offset + c)] += gamma[(r, 0)] * law.c[(0, c)];
+            }
+            for nb in neighbours {
+                m[(row0 + r, P * nb.area + state_index::FREQUENCY)] +=
+                    gamma[(r, INPUT_DIM - 1)] * nb.coupling_per_s;
             }
         }
         // xi(k+1) = A xi + B x_i
@@ -169,8 +181,10 @@ pub fn closed_loop_spectral_radius(steppers: &[AreaStepper], laws: &[LinearLaw])
         }
         xi_offset += nx;
     }
-    let mut moduli: Vec<f64> = m.complex_eigenvalues().iter().map(|l| l.norm()).collect();
-    // Remove the one eigenvalue at 1 of the conserved total tie-line flow.
+    let Some(eig) = plant_node::analysis::eigenvalues(&m) else {
+        return f64::NAN;
+    };
+    let mut moduli: Vec<f64> = eig.iter().map(|l| l.norm()).collect();
     if let Some(pos) = moduli
         .iter()
         .enumerate()

@@ -13,8 +13,9 @@ use std::time::{Duration, Instant};
 
 use controller_node::runtime::ControllerNodeConfig;
 use controller_node::{build_law, ControllerConfig};
-use plant_node::model::{state_index, AreaModel, AreaState};
+use plant_node::model::{state_index, AreaModel};
 use plant_node::runtime::PlantNodeConfig;
+use plant_node::stepper::PlantState;
 use plant_node::{AreaStepper, Nonlinearities, Preset, StepInput};
 use proto::{
     keys, DisturbanceBlock, DisturbanceSample, GovernorCommand, Header, Measurement, MessageKind,
@@ -93,10 +94,10 @@ fn isolated_area() -> AreaModel {
 fn reference(model: &AreaModel, cc: &ControllerConfig) -> Vec<[f64; 7]> {
     let stepper = AreaStepper::new(model.clone(), STEP_S, Nonlinearities::default()).unwrap();
     let mut law = build_law(cc, model, STEP_S).unwrap();
-    let mut x = AreaState::zeros();
-    let mut out = vec![std::array::from_fn(|i| x[i])];
+    let mut x = PlantState::default();
+    let mut out = vec![std::array::from_fn(|i| x.x[i])];
     for _ in 0..END_STEP {
-        let mu = stepper.applied_command(law.command(&x));
+        let mu = stepper.applied_command(law.command(&x.x));
         let coupling = stepper.model().neighbour_coupling(|_| unreachable!());
         x = stepper.step(
             &x,
@@ -106,9 +107,10 @@ fn reference(model: &AreaModel, cc: &ControllerConfig) -> Vec<[f64; 7]> {
                 pv_input_pu: 0.0,
                 wind_input_pu: 0.0,
                 neighbour_coupling: coupling,
+                neighbour_angle_coupling: coupling,
             },
         );
-        out.push(std::array::from_fn(|i| x[i]));
+        out.push(std::array::from_fn(|i| x.x[i]));
     }
     out
 }

@@ -52,6 +52,8 @@ pub struct RunOptions {
     pub out: PathBuf,
     /// Drive nodes started elsewhere (with configs from `out/nodes/`) instead of spawning them.
     pub attach: bool,
+    /// Nodes (e.g. "controller-1") that an outside process provides: not spawned, waited for.
+    pub external: Vec<String>,
     pub zenoh: ZenohArgs,
     pub bin_dir: Option<PathBuf>,
     pub run_id: Option<String>,
@@ -208,7 +210,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         ] {
             let name = node_name(role, area);
             let mut report = NodeReport::default();
-            if !opts.attach {
+            if !opts.attach && !opts.external.contains(&name) {
                 let mut args = vec![
                     "--area".to_string(),
                     area.to_string(),
@@ -229,7 +231,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             reports.insert(name, report);
         }
     }
-    if opts.attach {
+    if opts.attach || !opts.external.is_empty() {
         eprintln!(
             "attach mode: start the nodes with their configs in {} and --connect {}",
             opts.out.join("nodes").display(),
@@ -298,7 +300,12 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     };
 
     // 1. Wait for every node to be ready.
-    let ready_deadline = Instant::now() + Duration::from_secs(if opts.attach { 600 } else { 60 });
+    let ready_deadline = Instant::now()
+        + Duration::from_secs(if opts.attach || !opts.external.is_empty() {
+            600
+        } else {
+            60
+        });
     loop {
         if transport::shutdown_requested() {
             interrupted = true;
@@ -457,9 +464,16 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         if all_steps
             && (all_finished || done_at.is_some_and(|t| t.elapsed() > Duration::from_secs(3)))
         {
-            // Drain what is still queued (final statuses) before stopping.
-            while let Ok(msg) = rx.recv_timeout(Duration::from_millis(100)) {
-                handle(msg, &mut recorder, &mut reports, &mut last_step_seen)?;
+            // Drain what is still queued (final statuses) before stopping, for a bounded time:
+            // a node that keeps publishing must not keep the run open.
+            let drain_until = Instant::now() + Duration::from_millis(500);
+            while Instant::now() < drain_until {
+                match rx.recv_timeout(Duration::from_millis(50)) {
+                    Ok(msg) => {
+                        handle(msg, &mut recorder, &mut reports, &mut last_step_seen)?;
+                    }
+                    Err(_) => break,
+                }
             }
             break;
         }
@@ -491,7 +505,9 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         command: RunCommand::Stop { reason },
     });
     children.stop_all(Duration::from_secs(5));
-    while let Ok(msg) = rx.try_recv() {
+    let drain_until = Instant::now() + Duration::from_millis(500);
+    while Instant::now() < drain_until {
+        let Ok(msg) = rx.try_recv() else { break };
         let _ = handle(msg, &mut recorder, &mut reports, &mut last_step_seen);
     }
     let record_stats = recorder.finish()?;

@@ -61,6 +61,10 @@ enum Command {
         /// Drive nodes started by hand (configs are written to OUT/nodes/) instead of spawning.
         #[arg(long)]
         attach: bool,
+        /// A node an outside process provides (hardware-in-the-loop stand-in), e.g.
+        /// `--external controller-1`: not spawned, waited for (repeatable).
+        #[arg(long, value_name = "ROLE-AREA")]
+        external: Vec<String>,
         /// Directory of the plant-node and controller-node binaries (default: next to this one).
         #[arg(long)]
         bin_dir: Option<PathBuf>,
@@ -126,6 +130,7 @@ fn run(cli: Cli) -> Result<()> {
             out,
             json,
             attach,
+            external,
             bin_dir,
             run_id,
             stall_timeout_s,
@@ -152,6 +157,7 @@ fn run(cli: Cli) -> Result<()> {
                 controller: config_for(&scenario, kind),
                 out,
                 attach,
+                external,
                 zenoh,
                 bin_dir,
                 run_id,

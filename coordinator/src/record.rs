@@ -768,6 +768,7 @@ mod tests {
         let share = FrequencyShare {
             header,
             frequency_pu: 0.1,
+            angle_pu_s: 0.0,
         };
         assert!(decode_json(MessageKind::Measurement, &encode(&share)).is_err());
         assert!(decode_json(MessageKind::NodeStatus, &[]).is_err());

@@ -1,13 +1,15 @@
 //! The in-process simulator: every area and every controller in one loop, no network.
 //!
 //! Per step k: each controller turns its own area's x_i(k) into mu_i(k); each plant steps
-//! x_i(k) -> x_i(k+1) with mu_i(k), its disturbances d_i(k) and its neighbours' df_j(k). The
+//! x_i(k) -> x_i(k+1) with mu_i(k), its disturbances d_i(k) and its neighbours' df_j(k) and
+//! angle_j(k) (the tie-line flow is re-anchored to the angles at the start of the step). The
 //! networked lockstep runtime performs exactly these calls in the same order per area, so both
 //! produce the same numbers.
 
 use controller_node::design::closed_loop_spectral_radius;
 use controller_node::{build_law, ControlLaw, ControllerConfig};
-use plant_node::model::{state_index, AreaState};
+use plant_node::model::state_index;
+use plant_node::stepper::PlantState;
 use plant_node::{AreaStepper, StepInput};
 
 use crate::scenario::Scenario;
@@ -103,8 +105,8 @@ pub fn simulate_with(
     let n = steppers.len();
     let steps = scenario.steps as usize;
     let h = scenario.step_s();
-    let mut x: Vec<AreaState> = vec![AreaState::zeros(); n];
-    let mut next = x.clone();
+    let mut state: Vec<PlantState> = vec![PlantState::default(); n];
+    let mut next = state.clone();
     let mut areas: Vec<AreaTrace> = (0..n)
         .map(|_| AreaTrace::with_capacity(steps + 1))
         .collect();
@@ -115,7 +117,7 @@ pub fn simulate_with(
         for i in 0..n {
             let d = scenario.disturbances.at_step(i, k as u64);
             let rec = &mut areas[i];
-            rec.states.push(x[i].into());
+            rec.states.push(state[i].x.into());
             rec.load_pu.push(d.load_pu);
             rec.pv_input_pu.push(d.pv_input_pu);
             rec.wind_input_pu.push(d.wind_input_pu);
@@ -123,23 +125,23 @@ pub fn simulate_with(
                 rec.command_pu.push(mu[i]);
                 continue;
             }
-            mu[i] = steppers[i].applied_command(laws[i].command(&x[i]));
+            mu[i] = steppers[i].applied_command(laws[i].command(&state[i].x));
             rec.command_pu.push(mu[i]);
-            let coupling = steppers[i]
-                .model()
-                .neighbour_coupling(|j| x[j][state_index::FREQUENCY]);
+            let model = steppers[i].model();
             next[i] = steppers[i].step(
-                &x[i],
+                &state[i],
                 &StepInput {
                     command_pu: mu[i],
                     load_pu: d.load_pu,
                     pv_input_pu: d.pv_input_pu,
                     wind_input_pu: d.wind_input_pu,
-                    neighbour_coupling: coupling,
+                    neighbour_coupling: model
+                        .neighbour_coupling(|j| state[j].x[state_index::FREQUENCY]),
+                    neighbour_angle_coupling: model.neighbour_coupling(|j| state[j].angle_pu_s),
                 },
             );
         }
-        std::mem::swap(&mut x, &mut next);
+        std::mem::swap(&mut state, &mut next);
     }
     RunTrace {
         scenario: scenario.name().to_string(),

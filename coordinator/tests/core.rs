@@ -12,6 +12,7 @@ use coordinator::sim::{laws, linear_spectral_radius, simulate, steppers};
 use nalgebra::DVector;
 use plant_node::analysis::CoupledReference;
 use plant_node::model::{state_index, AreaModel, AreaState};
+use plant_node::stepper::PlantState;
 use plant_node::{AreaStepper, Nonlinearities, Preset, StepInput};
 
 fn paper() -> PathBuf {
@@ -64,7 +65,7 @@ fn primary_only_steady_state_matches_the_analytic_value() {
 }
 
 #[test]
-fn per_area_discretisation_converges_to_the_coupled_reference_at_first_order() {
+fn per_area_discretisation_converges_to_the_coupled_reference_at_second_order() {
     // Per-area exact ZOH with the neighbours' df held over a step, against the exact ZOH of the
     // whole coupled system at a 1000x finer step (mu = 0; K_E loop on).
     let sys = Preset::Ieee39FourArea.system();
@@ -77,18 +78,18 @@ fn per_area_discretisation_converges_to_the_coupled_reference_at_first_order() {
             .iter()
             .map(|m| AreaStepper::new(m.clone(), h, Nonlinearities::default()).unwrap())
             .collect();
-        let mut x = vec![AreaState::zeros(); 4];
+        let mut x = vec![PlantState::default(); 4];
         for _ in 0..(horizon_s / h).round() as usize {
-            let next: Vec<AreaState> = (0..4)
+            let next: Vec<PlantState> = (0..4)
                 .map(|i| {
-                    let c = st[i]
-                        .model()
-                        .neighbour_coupling(|j| x[j][state_index::FREQUENCY]);
+                    let m = st[i].model();
                     st[i].step(
                         &x[i],
                         &StepInput {
                             load_pu: load(i),
-                            neighbour_coupling: c,
+                            neighbour_coupling: m
+                                .neighbour_coupling(|j| x[j].x[state_index::FREQUENCY]),
+                            neighbour_angle_coupling: m.neighbour_coupling(|j| x[j].angle_pu_s),
                             ..Default::default()
                         },
                     )
@@ -96,7 +97,17 @@ fn per_area_discretisation_converges_to_the_coupled_reference_at_first_order() {
                 .collect();
             x = next;
         }
-        x
+        // The flow the next step would start from (both ends agree on it).
+        (0..4)
+            .map(|i| {
+                let mut s = x[i].x;
+                s[state_index::TIE_LINE] = st[i].anchored_tie_line(
+                    x[i].angle_pu_s,
+                    st[i].model().neighbour_coupling(|j| x[j].angle_pu_s),
+                );
+                s
+            })
+            .collect()
     };
     let fine_h = 1e-5;
     let reference = CoupledReference::new(&sys.model, fine_h);
@@ -119,9 +130,11 @@ fn per_area_discretisation_converges_to_the_coupled_reference_at_first_order() {
         "relative max error: h = 10 ms {e1:.3e}, h = 5 ms {e2:.3e}, ratio {:.2}",
         e1 / e2
     );
-    assert!(e1 < 5e-3, "relative error at the default step {e1}");
+    assert!(e1 < 1e-6, "relative error at the default step {e1}");
+    // Holding the neighbours' df is first order per step, but re-anchoring the flow to the
+    // shared angles cancels the leading term: the observed order is two.
     let order = (e1 / e2).log2();
-    assert!((0.8..1.3).contains(&order), "observed order {order}");
+    assert!((1.7..2.3).contains(&order), "observed order {order}");
 }
 
 #[test]
@@ -142,15 +155,15 @@ fn sliding_variable_reaches_zero_in_finite_time_on_a_nominal_isolated_area() {
     // An isolated area has no tie line: its flow is neither controllable nor worth weighting.
     config.design.q_tie_line = 0.0;
     let mut law = Gitsmc::new(&config, &model, h).unwrap();
-    let mut x = AreaState::zeros();
-    x[state_index::FREQUENCY] = 0.01;
-    x[state_index::MECHANICAL] = -0.02;
-    let theta0 = law.surface().dot(&x);
+    let mut x = PlantState::default();
+    x.x[state_index::FREQUENCY] = 0.01;
+    x.x[state_index::MECHANICAL] = -0.02;
+    let theta0 = law.surface().dot(&x.x);
     let t_reach = (1.0 + config.eta1 * theta0.abs() / config.eta2).ln() / config.eta1;
     let band = 3.0 * config.eta2 * h;
     let mut first_inside = None;
     for k in 0..((t_reach + 2.0) / h) as usize {
-        let mu = law.command(&x);
+        let mu = law.command(&x.x);
         let theta = law.diagnostic();
         let t = k as f64 * h;
         if theta.abs() <= band && first_inside.is_none() {

@@ -97,6 +97,7 @@ fn traffic(steps: u64) -> Vec<(String, Vec<u8>, u64)> {
                     sim,
                 ),
                 frequency_pu: meas.state[1],
+                angle_pu_s: 0.0,
             };
             out.push((key(&run, K::Frequency { area }), encode(&share), t + 1));
             let cmd = GovernorCommand::reply_to(&meas, Role::Controller, step, -0.5);

@@ -22,20 +22,30 @@ pub fn open_loop_matrix(system: &SystemModel) -> DMatrix<f64> {
     a
 }
 
-/// Largest real part of the eigenvalues of a square matrix.
+/// Eigenvalues of a square matrix, from a real Schur decomposition with a bounded number of
+/// iterations (nalgebra's unbounded default can loop forever on defective matrices); None when
+/// it does not converge.
+pub fn eigenvalues(a: &DMatrix<f64>) -> Option<Vec<nalgebra::Complex<f64>>> {
+    let scale = a.amax().max(1.0);
+    let schur = nalgebra::linalg::Schur::try_new(a.clone(), 1e-14 * scale, 100_000)?;
+    Some(schur.complex_eigenvalues().iter().copied().collect())
+}
+
+/// Largest real part of the eigenvalues of a square matrix (NaN if they cannot be computed).
 pub fn max_real_eigenvalue(a: &DMatrix<f64>) -> f64 {
-    a.clone()
-        .complex_eigenvalues()
-        .iter()
-        .map(|l| l.re)
-        .fold(f64::NEG_INFINITY, f64::max)
+    eigenvalues(a).map_or(f64::NAN, |e| {
+        e.iter().map(|l| l.re).fold(f64::NEG_INFINITY, f64::max)
+    })
 }
 
 /// Largest real part of the open-loop spectrum, ignoring the structural zero of the conserved
 /// sum of tie-line flows (sum_i dP_tie,i' = 0 for any symmetric topology).
 pub fn open_loop_growth_rate(system: &SystemModel) -> f64 {
     let a = open_loop_matrix(system);
-    let mut eig: Vec<f64> = a.complex_eigenvalues().iter().map(|l| l.re).collect();
+    let Some(eig) = eigenvalues(&a) else {
+        return f64::NAN;
+    };
+    let mut eig: Vec<f64> = eig.iter().map(|l| l.re).collect();
     eig.sort_by(|x, y| y.partial_cmp(x).unwrap());
     // Drop one eigenvalue closest to zero (the conserved mode).
     if let Some(pos) = eig

@@ -13,7 +13,7 @@
 //!   step, new seq): the controller answers a repeated step from its cache without advancing its
 //!   law, neighbours ignore a df they already hold.
 //! - Real time (`speed_factor > 0`): a tick every `step_s / speed_factor` wall seconds (sleep to
-//!   an absolute deadline, then spin the last 100 us); each tick steps with the latest command,
+//!   an absolute deadline, no spinning); each tick steps with the latest command,
 //!   the latest df of each neighbour and d(k) (or the last disturbance held, counted `stale`).
 
 use std::collections::BTreeMap;
@@ -31,8 +31,8 @@ use serde::{Deserialize, Serialize};
 use transport::{RxCounters, Samples, TypedPublisher, ZenohArgs};
 use zenoh::Session;
 
-use crate::model::{state_index, AreaModel, AreaState};
-use crate::stepper::{AreaStepper, Nonlinearities, StepInput};
+use crate::model::{state_index, AreaModel};
+use crate::stepper::{AreaStepper, Nonlinearities, PlantState, StepInput};
 
 fn default_startup_timeout_s() -> f64 {
     60.0
@@ -157,8 +157,10 @@ struct Plant {
     neighbour_areas: Vec<usize>,
     /// Per neighbour (same order): df by step.
     neighbour_df: Vec<Ring>,
-    /// Per neighbour: latest df received (step, value), for real time.
-    neighbour_latest: Vec<Option<(u64, f64)>>,
+    /// Per neighbour: angle by step.
+    neighbour_angle: Vec<Ring>,
+    /// Per neighbour: latest share received (step, df, angle), for real time.
+    neighbour_latest: Vec<Option<(u64, f64, f64)>>,
     commands: Ring,
     latest_command: Option<(u64, f64)>,
     disturbances: BTreeMap<u64, DisturbanceBlock>,
@@ -224,7 +226,8 @@ impl Plant {
         }
     }
 
-    fn publish_step(&mut self, x: &AreaState) -> anyhow::Result<()> {
+    fn publish_step(&mut self, state: &PlantState) -> anyhow::Result<()> {
+        let x = &state.x;
         let k = self.k;
         let sim_time_s = k as f64 * self.step_s;
         let meas = Measurement {
@@ -250,6 +253,7 @@ impl Plant {
                 sim_time_s,
             ),
             frequency_pu: x[state_index::FREQUENCY],
+            angle_pu_s: state.angle_pu_s,
         };
         self.pubs.freq.put(&share)?;
         self.published = Some(k);
@@ -292,8 +296,8 @@ impl Plant {
             }
             Event::Frequency(idx, share) => {
                 let step = share.header.step;
-                if self.neighbour_latest[idx].map_or(true, |(s, _)| step >= s) {
-                    self.neighbour_latest[idx] = Some((step, share.frequency_pu));
+                if self.neighbour_latest[idx].map_or(true, |(s, _, _)| step >= s) {
+                    self.neighbour_latest[idx] = Some((step, share.frequency_pu, share.angle_pu_s));
                 }
                 if step < self.k {
                     self.local_stale += 1;
@@ -305,6 +309,7 @@ impl Plant {
                     return Control::Continue;
                 }
                 self.neighbour_df[idx].insert(step, share.frequency_pu);
+                self.neighbour_angle[idx].insert(step, share.angle_pu_s);
             }
             Event::Disturbance(block) => {
                 self.disturbances.insert(block.first_step, block);
@@ -353,21 +358,23 @@ impl Plant {
     /// The step x(k) -> x(k+1), exactly the simulator's calls.
     fn advance(
         &self,
-        x: &AreaState,
+        state: &PlantState,
         mu: f64,
         d: &proto::DisturbanceSample,
         df_of: impl Fn(usize) -> f64,
-    ) -> AreaState {
+        angle_of: impl Fn(usize) -> f64,
+    ) -> PlantState {
         let command_pu = self.stepper.applied_command(mu);
-        let coupling = self.stepper.model().neighbour_coupling(df_of);
+        let model = self.stepper.model();
         self.stepper.step(
-            x,
+            state,
             &StepInput {
                 command_pu,
                 load_pu: d.load_pu,
                 pv_input_pu: d.pv_input_pu,
                 wind_input_pu: d.wind_input_pu,
-                neighbour_coupling: coupling,
+                neighbour_coupling: model.neighbour_coupling(df_of),
+                neighbour_angle_coupling: model.neighbour_coupling(angle_of),
             },
         )
     }
@@ -472,6 +479,7 @@ pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::
         stepper,
         neighbour_areas,
         neighbour_df: vec![Ring::new(); n],
+        neighbour_angle: vec![Ring::new(); n],
         neighbour_latest: vec![None; n],
         commands: Ring::new(),
         latest_command: None,
@@ -640,7 +648,7 @@ fn periodic_status(plant: &mut Plant, next_status: &mut Instant) {
 
 /// Lockstep: returns Some(Completed) after publishing x(end_step), or another outcome.
 fn lockstep(plant: &mut Plant, events: &Receiver<Event>, end_step: u64) -> anyhow::Result<Outcome> {
-    let mut x = AreaState::zeros();
+    let mut x = PlantState::default();
     plant.publish_step(&x)?;
     let mut next_status = Instant::now() + Duration::from_secs(1);
     while plant.k < end_step {
@@ -687,11 +695,21 @@ fn lockstep(plant: &mut Plant, events: &Receiver<Event>, end_step: u64) -> anyho
         };
         let next = {
             let p = &*plant;
-            p.advance(&x, mu, &d, |j| {
-                p.neighbour_df[p.neighbour_slot(j)]
-                    .get(k)
-                    .expect("checked above")
-            })
+            p.advance(
+                &x,
+                mu,
+                &d,
+                |j| {
+                    p.neighbour_df[p.neighbour_slot(j)]
+                        .get(k)
+                        .expect("checked above")
+                },
+                |j| {
+                    p.neighbour_angle[p.neighbour_slot(j)]
+                        .get(k)
+                        .expect("stored with the df")
+                },
+            )
         };
         x = next;
         plant.k = k + 1;
@@ -701,15 +719,13 @@ fn lockstep(plant: &mut Plant, events: &Receiver<Event>, end_step: u64) -> anyho
     Ok(Outcome::Completed)
 }
 
-/// Sleeps to `deadline - 100 us`, then spins.
+/// Sleeps to the deadline. No spinning: on this kind of VM thread sleep to an absolute deadline
+/// is as precise as sleep-then-spin (shared/notes/zenoh-facts.md), and four spinning plants at
+/// sub-millisecond periods would eat the CPU the controllers need.
 fn sleep_until(deadline: Instant) {
-    let spin = Duration::from_micros(100);
     let now = Instant::now();
-    if deadline > now + spin {
-        std::thread::sleep(deadline - now - spin);
-    }
-    while Instant::now() < deadline {
-        std::hint::spin_loop();
+    if deadline > now {
+        std::thread::sleep(deadline - now);
     }
 }
 
@@ -721,7 +737,7 @@ fn realtime(
     period_s: f64,
 ) -> anyhow::Result<Outcome> {
     let period = Duration::from_secs_f64(period_s);
-    let mut x = AreaState::zeros();
+    let mut x = PlantState::default();
     let t0 = Instant::now();
     plant.publish_step(&x)?;
     let first_step = plant.k;
@@ -785,7 +801,7 @@ fn realtime(
         if plant
             .neighbour_latest
             .iter()
-            .any(|l| !matches!(l, Some((s, _)) if *s == k))
+            .any(|l| !matches!(l, Some((s, _, _)) if *s == k))
         {
             fallback = true;
         }
@@ -794,11 +810,21 @@ fn realtime(
         }
         let next = {
             let p = &*plant;
-            p.advance(&x, held_mu, &held_d, |j| {
-                p.neighbour_latest[p.neighbour_slot(j)]
-                    .map(|(_, v)| v)
-                    .unwrap_or(0.0)
-            })
+            p.advance(
+                &x,
+                held_mu,
+                &held_d,
+                |j| {
+                    p.neighbour_latest[p.neighbour_slot(j)]
+                        .map(|(_, df, _)| df)
+                        .unwrap_or(0.0)
+                },
+                |j| {
+                    p.neighbour_latest[p.neighbour_slot(j)]
+                        .map(|(_, _, angle)| angle)
+                        .unwrap_or(0.0)
+                },
+            )
         };
         x = next;
         plant.k = k + 1;

@@ -1,18 +1,19 @@
 //! Discrete-time stepping of one area: the single code path of the in-process simulator and of
 //! the plant node.
 //!
-//! Scheme: with every nonlinearity off (the default) the area's linear dynamics are discretised
-//! exactly under a zero-order hold of its inputs (`Phi = e^{A' h}`, `Gamma = int_0^h e^{A' s} ds G`,
-//! from the matrix exponential of the augmented matrix `[[A', G], [0, 0]] h`). The inputs held over
-//! a step are the command, the three disturbances and the tie-line derivative
-//! `2 pi sum_j T_ij (df_i - df_j)` formed from the frequencies of *both* ends at the start of the
-//! step (so `A'` is `A` without its tie-line/frequency entry): a plant node knows nothing of its
-//! neighbours but their sampled df, and sampling both ends alike keeps the physical invariant
-//! `sum_i dP_tie,i = const` exact, which holding only the far end would break (and with it the
-//! steady-state frequency). The tie-line row is thus forward Euler; that sampling is the only
-//! discretisation error (first order in `h`), which the tests measure against a fine reference.
-//! With a nonlinearity on, the area is integrated by classical RK4 with `rk4_substeps` substeps
-//! per step, inputs held the same way.
+//! Scheme. Each area carries, besides its seven states, its angle deviation
+//! `angle_i = int df_i dt` (pu*s). At the start of every step the tie-line flow is re-anchored to
+//! the physical relation `dP_tie,i = sum_j 2 pi T_ij (angle_i - angle_j)` from the angles shared
+//! by the neighbours; both ends of a line then agree on its flow, and `sum_i dP_tie,i = 0` holds
+//! exactly at every step whatever the sampling (in realtime the neighbours' angles may be a few
+//! steps old: that is a bounded error, not a drift). Over the step, with every nonlinearity off
+//! (the default), the area's 8-state linear dynamics (seven states and the angle) are discretised
+//! exactly under a zero-order hold of the inputs (`Phi = e^{A h}`, `Gamma = int_0^h e^{A s} ds G`,
+//! from the matrix exponential of `[[A, G], [0, 0]] h`); the inputs held are the command, the three
+//! disturbances and the neighbours' frequency deviations at the start of the step (a plant node
+//! knows nothing else of its neighbours). That hold is the only discretisation error (first order
+//! in `h`); the tests measure it against a fine reference. With a nonlinearity on, the 8 states are
+//! integrated by classical RK4 with `rk4_substeps` substeps per step, inputs held the same way.
 
 use nalgebra::{DMatrix, SMatrix};
 use serde::{Deserialize, Serialize};
@@ -39,6 +40,23 @@ impl Nonlinearities {
     }
 }
 
+/// An area's dynamic state: the seven model states and the angle deviation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantState {
+    pub x: AreaState,
+    /// `int df dt` (pu*s); only differences between areas are physical.
+    pub angle_pu_s: f64,
+}
+
+impl Default for PlantState {
+    fn default() -> Self {
+        PlantState {
+            x: AreaState::zeros(),
+            angle_pu_s: 0.0,
+        }
+    }
+}
+
 /// Inputs held over one step.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StepInput {
@@ -48,6 +66,8 @@ pub struct StepInput {
     pub wind_input_pu: f64,
     /// `sum_j 2 pi T_ij df_j` over the neighbours, from their shared frequency deviations.
     pub neighbour_coupling: f64,
+    /// `sum_j 2 pi T_ij angle_j` over the neighbours, from their shared angles.
+    pub neighbour_angle_coupling: f64,
 }
 
 impl StepInput {
@@ -75,14 +95,19 @@ pub enum StepperError {
 pub struct AreaStepper {
     model: AreaModel,
     step_s: f64,
-    phi: SMatrix<f64, STATE_DIM, STATE_DIM>,
-    gamma: SMatrix<f64, STATE_DIM, INPUT_DIM>,
-    /// `A` without the tie-line row's own-frequency entry (that term is sampled like the far end).
-    held_a: SMatrix<f64, STATE_DIM, STATE_DIM>,
+    phi: SMatrix<f64, PLANT_DIM, PLANT_DIM>,
+    gamma: SMatrix<f64, PLANT_DIM, INPUT_DIM>,
+    a8: SMatrix<f64, PLANT_DIM, PLANT_DIM>,
+    g8: SMatrix<f64, PLANT_DIM, INPUT_DIM>,
+    /// `sum_j 2 pi T_ij` of this area (its own weight in the tie-line flow).
     own_coupling: f64,
-    input_matrix: SMatrix<f64, STATE_DIM, INPUT_DIM>,
     nonlinear: Nonlinearities,
 }
+
+/// Seven model states plus the angle.
+pub const PLANT_DIM: usize = STATE_DIM + 1;
+/// Index of the angle in the 8-state vector.
+pub const ANGLE: usize = STATE_DIM;
 
 impl AreaStepper {
     pub fn new(
@@ -98,22 +123,22 @@ impl AreaStepper {
         }
         let input_matrix = model.input_matrix();
         let own_coupling = model.a[(state_index::TIE_LINE, state_index::FREQUENCY)];
-        let mut held = model.a;
-        held[(state_index::TIE_LINE, state_index::FREQUENCY)] = 0.0;
-        let (phi, gamma) = zoh_discretise(&held, &input_matrix, step_s);
-        // Fold the sampled own frequency of the tie-line input into Phi.
-        let mut phi_folded = phi;
-        for r in 0..STATE_DIM {
-            phi_folded[(r, state_index::FREQUENCY)] -= gamma[(r, INPUT_DIM - 1)] * own_coupling;
-        }
+        let mut a8 = SMatrix::<f64, PLANT_DIM, PLANT_DIM>::zeros();
+        a8.fixed_view_mut::<STATE_DIM, STATE_DIM>(0, 0)
+            .copy_from(&model.a);
+        a8[(ANGLE, state_index::FREQUENCY)] = 1.0;
+        let mut g8 = SMatrix::<f64, PLANT_DIM, INPUT_DIM>::zeros();
+        g8.fixed_view_mut::<STATE_DIM, INPUT_DIM>(0, 0)
+            .copy_from(&input_matrix);
+        let (phi, gamma) = zoh_discretise(&a8, &g8, step_s);
         Ok(AreaStepper {
             model,
             step_s,
-            phi: phi_folded,
+            phi,
             gamma,
-            held_a: held,
+            a8,
+            g8,
             own_coupling,
-            input_matrix,
             nonlinear,
         })
     }
@@ -122,15 +147,20 @@ impl AreaStepper {
         &self.model
     }
 
-    /// `(Phi, Gamma)` of the linear step `x(k+1) = Phi x(k) + Gamma u(k)`; Gamma's columns follow
-    /// [`StepInput`]'s order (the last one multiplies the neighbours' coupling `sum_j c_j df_j`).
+    /// `(Phi, Gamma)` of the linear 8-state step `z(k+1) = Phi z~(k) + Gamma u(k)` where `z~` is the
+    /// state after re-anchoring its tie-line flow; Gamma's columns follow [`StepInput`]'s order.
     pub fn discretisation(
         &self,
     ) -> (
-        SMatrix<f64, STATE_DIM, STATE_DIM>,
-        SMatrix<f64, STATE_DIM, INPUT_DIM>,
+        SMatrix<f64, PLANT_DIM, PLANT_DIM>,
+        SMatrix<f64, PLANT_DIM, INPUT_DIM>,
     ) {
         (self.phi, self.gamma)
+    }
+
+    /// `sum_j 2 pi T_ij` of this area.
+    pub fn own_coupling(&self) -> f64 {
+        self.own_coupling
     }
 
     pub fn step_s(&self) -> f64 {
@@ -145,47 +175,64 @@ impl AreaStepper {
         }
     }
 
-    /// `x(k+1)` from `x(k)` and the inputs held over the step.
-    pub fn step(&self, x: &AreaState, input: &StepInput) -> AreaState {
-        let mut input = *input;
-        input.command_pu = self.applied_command(input.command_pu);
-        if self.nonlinear.has_state_nonlinearity() {
+    /// The tie-line flow both ends of this area's lines agree on, from the angles.
+    pub fn anchored_tie_line(&self, own_angle_pu_s: f64, neighbour_angle_coupling: f64) -> f64 {
+        self.own_coupling * own_angle_pu_s - neighbour_angle_coupling
+    }
+
+    /// `state(k+1)` from `state(k)` and the inputs held over the step.
+    pub fn step(&self, state: &PlantState, input: &StepInput) -> PlantState {
+        let mut z = SMatrix::<f64, PLANT_DIM, 1>::zeros();
+        z.fixed_view_mut::<STATE_DIM, 1>(0, 0).copy_from(&state.x);
+        z[ANGLE] = state.angle_pu_s;
+        if !self.model.neighbours.is_empty() {
+            z[state_index::TIE_LINE] =
+                self.anchored_tie_line(state.angle_pu_s, input.neighbour_angle_coupling);
+        }
+        let mut u = input.vector();
+        u[0] = self.applied_command(input.command_pu);
+        let next = if self.nonlinear.has_state_nonlinearity() {
             let n = self.nonlinear.rk4_substeps.unwrap_or(10).max(1);
             let h = self.step_s / n as f64;
-            let mut u = input.vector();
-            u[INPUT_DIM - 1] -= self.own_coupling * x[state_index::FREQUENCY];
-            let mut x = *x;
             for _ in 0..n {
-                let k1 = self.derivative(&x, &u);
-                let k2 = self.derivative(&(x + k1 * (h / 2.0)), &u);
-                let k3 = self.derivative(&(x + k2 * (h / 2.0)), &u);
-                let k4 = self.derivative(&(x + k3 * h), &u);
-                x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+                let k1 = self.derivative(&z, &u);
+                let k2 = self.derivative(&(z + k1 * (h / 2.0)), &u);
+                let k3 = self.derivative(&(z + k2 * (h / 2.0)), &u);
+                let k4 = self.derivative(&(z + k3 * h), &u);
+                z += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
             }
-            x
+            z
         } else {
-            self.phi * x + self.gamma * input.vector()
+            self.phi * z + self.gamma * u
+        };
+        PlantState {
+            x: next.fixed_view::<STATE_DIM, 1>(0, 0).into_owned(),
+            angle_pu_s: next[ANGLE],
         }
     }
 
     /// The (possibly nonlinear) right-hand side with the inputs `u`.
-    fn derivative(&self, x: &AreaState, u: &SMatrix<f64, INPUT_DIM, 1>) -> AreaState {
+    fn derivative(
+        &self,
+        z: &SMatrix<f64, PLANT_DIM, 1>,
+        u: &SMatrix<f64, INPUT_DIM, 1>,
+    ) -> SMatrix<f64, PLANT_DIM, 1> {
         use state_index::{FREQUENCY, GOVERNOR};
-        let mut dx = self.held_a * x + self.input_matrix * u;
+        let mut dz = self.a8 * z + self.g8 * u;
         if let Some(band) = self.nonlinear.governor_deadband_pu {
             // Replace the governor's view of df by its dead-banded value (no jump at the edges).
-            let df = x[FREQUENCY];
+            let df = z[FREQUENCY];
             let banded = if df.abs() <= band {
                 0.0
             } else {
                 df - band * df.signum()
             };
-            dx[GOVERNOR] += self.model.a[(GOVERNOR, FREQUENCY)] * (banded - df);
+            dz[GOVERNOR] += self.model.a[(GOVERNOR, FREQUENCY)] * (banded - df);
         }
         if let Some(limit) = self.nonlinear.governor_rate_limit_pu_per_s {
-            dx[GOVERNOR] = dx[GOVERNOR].clamp(-limit, limit);
+            dz[GOVERNOR] = dz[GOVERNOR].clamp(-limit, limit);
         }
-        dx
+        dz
     }
 }
 
@@ -246,13 +293,16 @@ mod tests {
             pv_input_pu: 0.25,
             wind_input_pu: 0.8,
             neighbour_coupling: 0.01,
+            neighbour_angle_coupling: 0.02,
         };
-        let (mut xa, mut xb) = (AreaState::zeros(), AreaState::zeros());
+        let (mut xa, mut xb) = (PlantState::default(), PlantState::default());
         for _ in 0..500 {
             xa = exact.step(&xa, &input);
             xb = rk4.step(&xb, &input);
         }
-        let err = (xa - xb).amax();
+        let err = (xa.x - xb.x)
+            .amax()
+            .max((xa.angle_pu_s - xb.angle_pu_s).abs());
         assert!(err < 1e-8, "RK4 (h/4) vs exact ZOH differ by {err}");
     }
 
@@ -269,10 +319,10 @@ mod tests {
             load_pu: 1.0,
             ..Default::default()
         };
-        let mut x = AreaState::zeros();
+        let mut x = PlantState::default();
         for _ in 0..100 {
             let next = s.step(&x, &input);
-            let slope = (next[state_index::GOVERNOR] - x[state_index::GOVERNOR]) / 0.1;
+            let slope = (next.x[state_index::GOVERNOR] - x.x[state_index::GOVERNOR]) / 0.1;
             assert!(slope.abs() <= 0.0017 + 1e-12, "slope {slope}");
             x = next;
         }

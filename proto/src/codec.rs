@@ -145,7 +145,7 @@ const STATE_FIELDS: [&str; STATE_LEN] = [
 
 impl WireMessage for FrequencyShare {
     const KIND: MessageKind = MessageKind::FrequencyShare;
-    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + F64_LEN;
+    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 2 * F64_LEN;
 
     fn header(&self) -> &Header {
         &self.header
@@ -153,7 +153,8 @@ impl WireMessage for FrequencyShare {
 
     fn validate(&self) -> Result<(), DecodeError> {
         validate_header(&self.header)?;
-        finite(self.frequency_pu, "frequency_pu")
+        finite(self.frequency_pu, "frequency_pu")?;
+        finite(self.angle_pu_s, "angle_pu_s")
     }
 }
 

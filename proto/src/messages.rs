@@ -151,12 +151,14 @@ impl Measurement {
 }
 
 /// Plant -> neighbouring plants: the frequency deviation df an area shares
-/// with its tie-line neighbours so each can integrate its tie-line flow.
-/// Key: `lfc/<run>/area/<i>/freq`.
+/// with its tie-line neighbours, and its integral (the area's angle deviation
+/// in pu*s, `int df dt`), from which both ends of a line compute the same
+/// tie-line flow `2 pi T_ij (angle_i - angle_j)`. Key: `lfc/<run>/area/<i>/freq`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FrequencyShare {
     pub header: Header,
     pub frequency_pu: f64,
+    pub angle_pu_s: f64,
 }
 
 /// Controller -> plant: the governor set-point computed from the measurement

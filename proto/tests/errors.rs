@@ -179,6 +179,16 @@ fn non_finite_names_the_field() {
     share.frequency_pu = f64::NAN;
     check(share, "frequency_pu");
 
+    let mut share = frequency_share();
+    share.angle_pu_s = f64::INFINITY;
+    check(share, "angle_pu_s");
+
+    // Both bad: the first field in wire order is named.
+    let mut share = frequency_share();
+    share.frequency_pu = f64::NAN;
+    share.angle_pu_s = f64::NAN;
+    check(share, "frequency_pu");
+
     for (sample, field) in [
         (
             DisturbanceSample {

@@ -136,6 +136,7 @@ fn mutated_encodings_never_panic() {
     mutate_and_decode(&encode(&common::doc_measurement()));
     mutate_and_decode(&encode(&common::doc_command()));
     mutate_and_decode(&encode(&common::frequency_share()));
+    mutate_and_decode(&encode(&common::doc_frequency_share()));
     mutate_and_decode(&encode(&common::disturbance_block()));
     mutate_and_decode(&encode(&common::run_start()));
     mutate_and_decode(&encode(&common::run_stop()));

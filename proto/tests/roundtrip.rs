@@ -33,6 +33,7 @@ fn every_message_round_trips() {
     assert_round_trip(&doc_measurement());
     assert_round_trip(&doc_command());
     assert_round_trip(&frequency_share());
+    assert_round_trip(&doc_frequency_share());
     assert_round_trip(&disturbance_block());
     assert_round_trip(&run_start());
     assert_round_trip(&run_stop());
@@ -90,6 +91,17 @@ fn hot_path_messages_are_small() {
     assert_eq!(GovernorCommand::MAX_ENCODED_LEN, 72);
 }
 
+// FrequencyShare: header + df + angle; 32 bytes for the documented example,
+// 30 to 50 bytes in general.
+#[test]
+fn frequency_share_sizes() {
+    assert_eq!(encode(&doc_frequency_share()).len(), 32);
+    let mut smallest = doc_frequency_share();
+    smallest.header = Header::new(MessageKind::FrequencyShare, Role::Plant, 0, 0, 0, 0.0);
+    assert_eq!(encode(&smallest).len(), 30);
+    assert_eq!(FrequencyShare::MAX_ENCODED_LEN, 50);
+}
+
 fn widest_header(kind: MessageKind) -> Header {
     Header {
         version: FORMAT_VERSION,
@@ -118,6 +130,7 @@ fn max_encoded_len_is_reached_by_widest_messages() {
     check(FrequencyShare {
         header: widest_header(MessageKind::FrequencyShare),
         frequency_pu: 1.0,
+        angle_pu_s: f64::MIN,
     });
     check(GovernorCommand {
         header: widest_header(MessageKind::GovernorCommand),

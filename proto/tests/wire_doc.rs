@@ -53,6 +53,7 @@ fn documented_examples_are_what_the_encoder_writes() {
     for (name, bytes) in [
         ("measurement", encode(&doc_measurement())),
         ("governor-command", encode(&doc_command())),
+        ("frequency-share", encode(&doc_frequency_share())),
     ] {
         assert_eq!(
             hex(&documented_example(&doc, name)),
@@ -88,6 +89,10 @@ fn python_examples_are_what_the_encoder_writes() {
     assert_eq!(
         python_constant(&source, "EXAMPLE_GOVERNOR_COMMAND_HEX"),
         hex(&encode(&doc_command()))
+    );
+    assert_eq!(
+        python_constant(&source, "EXAMPLE_FREQUENCY_SHARE_HEX"),
+        hex(&encode(&doc_frequency_share()))
     );
 }
 
@@ -152,6 +157,7 @@ fn all_cases() -> Vec<Case> {
     cases_from::<Measurement>(&mut cases, encode(&doc_measurement()));
     cases_from::<GovernorCommand>(&mut cases, encode(&doc_command()));
     cases_from::<FrequencyShare>(&mut cases, encode(&frequency_share()));
+    cases_from::<FrequencyShare>(&mut cases, encode(&doc_frequency_share()));
     cases_from::<DisturbanceBlock>(&mut cases, encode(&disturbance_block()));
     cases_from::<RunControl>(&mut cases, encode(&run_start()));
     cases_from::<RunControl>(&mut cases, encode(&run_stop()));
@@ -160,6 +166,12 @@ fn all_cases() -> Vec<Case> {
     // Payloads of one type offered to another decoder.
     cases.push(case::<GovernorCommand>(encode(&doc_measurement())));
     cases.push(case::<NodeStatus>(encode(&run_stop())));
+    cases.push(case::<Measurement>(encode(&doc_frequency_share())));
+    // A version-1 FrequencyShare without the angle (the layout before
+    // angle_pu_s was added) is refused, not misread.
+    let mut short_share = encode(&doc_frequency_share());
+    short_share.truncate(short_share.len() - 8);
+    cases.push(case::<FrequencyShare>(short_share));
 
     let mut too_many = disturbance_block();
     too_many.samples = vec![Default::default(); proto::MAX_DISTURBANCE_SAMPLES + 1];

@@ -146,6 +146,7 @@ class Measurement:
 class FrequencyShare:
     header: Header
     frequency_pu: float
+    angle_pu_s: float  # int df dt, pu*s
 
     KIND = MessageKind.FREQUENCY_SHARE
 
@@ -378,6 +379,7 @@ def encode(message: object) -> bytes:
             w.varint(message.sent_wall_ns, 64)
         case FrequencyShare():
             w.f64(message.frequency_pu)
+            w.f64(message.angle_pu_s)
         case GovernorCommand():
             w.f64(message.mu_pu)
             w.varint(message.measurement_step, 64)
@@ -446,7 +448,7 @@ def _read_body(r: _Reader, cls: type, header: Header) -> object:
         state = tuple(r.f64() for _ in range(STATE_LEN))
         return Measurement(header, state, r.varint(64))
     if cls is FrequencyShare:
-        return FrequencyShare(header, r.f64())
+        return FrequencyShare(header, r.f64(), r.f64())
     if cls is GovernorCommand:
         return GovernorCommand(header, r.f64(), r.varint(64), r.varint(64), r.varint(64))
     if cls is DisturbanceBlock:
@@ -478,7 +480,10 @@ def _validate(message: object) -> DecodeError | None:
         case Measurement():
             fields += [(v, f"state.{n}") for v, n in zip(message.state, STATE_NAMES)]
         case FrequencyShare():
-            fields.append((message.frequency_pu, "frequency_pu"))
+            fields += [
+                (message.frequency_pu, "frequency_pu"),
+                (message.angle_pu_s, "angle_pu_s"),
+            ]
         case GovernorCommand():
             fields.append((message.mu_pu, "mu_pu"))
         case DisturbanceBlock():
@@ -581,6 +586,9 @@ EXAMPLE_MEASUREMENT_HEX = (
 EXAMPLE_GOVERNOR_COMMAND_HEX = (
     "01030102ab02fa010000000000000440000000000000a8bffa01ac02959a97ece39fe7cb17"
 )
+EXAMPLE_FREQUENCY_SHARE_HEX = (
+    "01020002fa01fa01000000000000044000000000000050bf00000000000040bf"
+)
 
 EXAMPLE_MEASUREMENT = Measurement(
     header=Header(MessageKind.MEASUREMENT, Role.PLANT, 2, 300, 250, 2.5),
@@ -589,6 +597,11 @@ EXAMPLE_MEASUREMENT = Measurement(
 )
 EXAMPLE_GOVERNOR_COMMAND = GovernorCommand.reply_to(
     EXAMPLE_MEASUREMENT, Role.CONTROLLER, 299, -0.046875
+)
+EXAMPLE_FREQUENCY_SHARE = FrequencyShare(
+    header=Header(MessageKind.FREQUENCY_SHARE, Role.PLANT, 2, 250, 250, 2.5),
+    frequency_pu=-0.0009765625,
+    angle_pu_s=-0.00048828125,
 )
 
 
@@ -623,6 +636,11 @@ def _self_check() -> int:
     check(encode(meas) == meas_bytes, "Measurement re-encodes")
     check(encode(cmd) == cmd_bytes, "GovernorCommand re-encodes")
     check(decode_header(cmd_bytes) == cmd.header, "decode_header")
+    share_bytes = bytes.fromhex(EXAMPLE_FREQUENCY_SHARE_HEX)
+    check(len(share_bytes) == 32, "FrequencyShare example is 32 bytes")
+    share = decode(share_bytes, FrequencyShare)
+    check(share == EXAMPLE_FREQUENCY_SHARE, f"FrequencyShare decodes to {share}")
+    check(encode(share) == share_bytes, "FrequencyShare re-encodes")
 
     refuses(b"", Measurement, Empty)
     refuses(b"\x02" + meas_bytes[1:], Measurement, UnsupportedVersion)
@@ -630,6 +648,8 @@ def _self_check() -> int:
     refuses(meas_bytes[:-1], Measurement, Malformed)
     refuses(meas_bytes + b"\x00", Measurement, TrailingBytes)
     refuses(cmd_bytes[:16] + _F64.pack(math.nan) + cmd_bytes[24:], GovernorCommand, NonFinite)
+    refuses(share_bytes[:-8], FrequencyShare, Malformed)
+    refuses(share_bytes[:-8] + _F64.pack(math.inf), FrequencyShare, NonFinite)
 
     check(
         measurement_key("run-1", 2) == "lfc/run-1/area/2/meas"

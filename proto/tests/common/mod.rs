@@ -38,6 +38,17 @@ pub fn frequency_share() -> FrequencyShare {
     FrequencyShare {
         header: Header::new(MessageKind::FrequencyShare, Role::Plant, 1, 7, 6, 0.06),
         frequency_pu: -1.5e-3,
+        angle_pu_s: -4.2e-5,
+    }
+}
+
+/// The FrequencyShare of docs/wire-format.md: area 2's df and angle after
+/// step 250 (powers of two, like [`doc_measurement`]).
+pub fn doc_frequency_share() -> FrequencyShare {
+    FrequencyShare {
+        header: Header::new(MessageKind::FrequencyShare, Role::Plant, 2, 250, 250, 2.5),
+        frequency_pu: -0.0009765625,
+        angle_pu_s: -0.00048828125,
     }
 }
 

@@ -38,12 +38,13 @@ pub fn measurement() -> impl Strategy<Value = Measurement> {
 }
 
 pub fn frequency_share() -> impl Strategy<Value = FrequencyShare> {
-    (header(MessageKind::FrequencyShare), finite()).prop_map(|(header, frequency_pu)| {
-        FrequencyShare {
+    (header(MessageKind::FrequencyShare), finite(), finite()).prop_map(
+        |(header, frequency_pu, angle_pu_s)| FrequencyShare {
             header,
             frequency_pu,
-        }
-    })
+            angle_pu_s,
+        },
+    )
 }
 
 pub fn governor_command() -> impl Strategy<Value = GovernorCommand> {
