@@ -172,11 +172,17 @@ impl Default for ReportSection {
 pub struct RuntimeSection {
     /// Realtime pacing: 1.0 = wall clock, > 1 faster.
     pub speed_factor: f64,
+    /// In-process only: the plant applies the command computed this many steps earlier (a fixed
+    /// measurement-to-command delay in simulation time), to study delay tolerance.
+    pub command_delay_steps: u32,
 }
 
 impl Default for RuntimeSection {
     fn default() -> Self {
-        RuntimeSection { speed_factor: 1.0 }
+        RuntimeSection {
+            speed_factor: 1.0,
+            command_delay_steps: 0,
+        }
     }
 }
 

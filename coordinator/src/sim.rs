@@ -112,6 +112,10 @@ pub fn simulate_with(
         .collect();
     let mut time_s = Vec::with_capacity(steps + 1);
     let mut mu = vec![0.0; n];
+    let delay = scenario.file.runtime.command_delay_steps as usize;
+    // Commands in flight: the plant applies the one computed `delay` steps ago (0 before that).
+    let mut in_flight: Vec<std::collections::VecDeque<f64>> =
+        vec![std::iter::repeat(0.0).take(delay).collect(); n];
     for k in 0..=steps {
         time_s.push(k as f64 * h);
         for i in 0..n {
@@ -125,7 +129,14 @@ pub fn simulate_with(
                 rec.command_pu.push(mu[i]);
                 continue;
             }
-            mu[i] = steppers[i].applied_command(laws[i].command(&state[i].x));
+            let computed = laws[i].command(&state[i].x);
+            let applied = if delay == 0 {
+                computed
+            } else {
+                in_flight[i].push_back(computed);
+                in_flight[i].pop_front().unwrap_or(0.0)
+            };
+            mu[i] = steppers[i].applied_command(applied);
             rec.command_pu.push(mu[i]);
             let model = steppers[i].model();
             next[i] = steppers[i].step(

@@ -29,7 +29,12 @@ fn python_zenoh_missing() -> Option<String> {
         Ok(out) if out.status.success() => None,
         Ok(out) => Some(format!(
             "python3 cannot import zenoh (pip install eclipse-zenoh): {}",
-            String::from_utf8_lossy(&out.stderr).trim()
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .rev()
+                .find(|l| !l.trim().is_empty())
+                .unwrap_or("no message")
+                .trim()
         )),
         Err(e) => Some(format!("no python3: {e}")),
     }
