@@ -8,6 +8,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
+/// Zenoh runtime layout that hands work to the tx thread instead of waking other pools.
+pub const ZENOH_RUNTIME_HANDOVER: &str =
+    "(rx: (handover: tx), acc: (handover: tx), net: (handover: tx), app: (handover: tx))";
+
 /// One spawned node.
 pub struct NodeProcess {
     pub name: String,
@@ -38,6 +42,12 @@ impl Children {
         let out = std::fs::File::create(log)?;
         let err = out.try_clone()?;
         let mut cmd = Command::new(program);
+        if std::env::var_os("ZENOH_RUNTIME").is_none() {
+            // Fewer thread hand-offs per message (shared/notes/zenoh-facts.md): on this kind of
+            // VM it cut the realtime measurement-to-command p50 from about 18 ms to 2 ms at
+            // speed factor 20. An explicit ZENOH_RUNTIME in the environment wins.
+            cmd.env("ZENOH_RUNTIME", ZENOH_RUNTIME_HANDOVER);
+        }
         cmd.args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::from(out))

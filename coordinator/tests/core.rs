@@ -311,3 +311,24 @@ fn overrides_reach_nested_fields() {
     assert_eq!(s.file.disturbances.load[1].value_pu, 0.25);
     assert_eq!(s.file.runtime.speed_factor, 20.0);
 }
+
+#[test]
+fn gitsmc_is_delay_fragile_pi_is_not() {
+    // A characterisation of the shipped designs (docs/controller-design.md): one step (10 ms)
+    // of measurement-to-command delay destabilises GITSMC; the paper-style PI is still stable
+    // with 100 steps (1 s).
+    let g = load(&["runtime.command_delay_steps=1"]);
+    assert!(!is_stable(
+        &simulate(&g, &cfg(&g, ControllerKind::Gitsmc)).unwrap()
+    ));
+    let p = load(&["runtime.command_delay_steps=100"]);
+    let trace = simulate(&p, &cfg(&p, ControllerKind::Pi)).unwrap();
+    assert!(is_stable(&trace));
+    let undelayed = load(&[]);
+    let base = indices(&simulate(&undelayed, &cfg(&undelayed, ControllerKind::Pi)).unwrap());
+    let delayed = indices(&trace);
+    assert!(
+        delayed.ise > base.ise,
+        "a delay cannot improve this PI's ISE"
+    );
+}

@@ -73,12 +73,8 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
     assert!(csvs[0] == std::fs::read(sim_dir.join("gitsmc.csv")).unwrap());
 }
 
-#[test]
-fn realtime_at_speed_twenty_completes_and_reports_timing() {
-    // Stability at speed 20 is NOT asserted: on this 2-vCPU VM the realtime loop currently
-    // loses GITSMC (asymmetric sampling of neighbour frequencies breaks the tie-line
-    // conservation, and the round trip spans many 0.5 ms periods); see the issue note.
-    let dir = temp_dir("realtime");
+fn realtime_run(controller: &str, tag: &str) -> Value {
+    let dir = temp_dir(tag);
     let (ok, out, err) = coordinator(
         &[
             "run",
@@ -87,6 +83,8 @@ fn realtime_at_speed_twenty_completes_and_reports_timing() {
             "realtime",
             "--speed",
             "20",
+            "--controller",
+            controller,
             "--json",
             "--no-plots",
             "--out",
@@ -97,15 +95,33 @@ fn realtime_at_speed_twenty_completes_and_reports_timing() {
     assert!(ok, "realtime run failed: {err}");
     let s: Value = serde_json::from_str(&out).unwrap();
     assert_eq!(s["mode"], "realtime");
-    assert!(s["stable"].is_boolean());
     assert_eq!(s["nodes"].as_array().unwrap().len(), 8);
     let t = &s["transport"];
     assert!(t["deadline_overruns"].as_u64().is_some());
+    assert!(t["jitter_p99_max_over_areas_s"].as_f64().is_some());
     let lat = &t["latency_measurement_to_command_s"];
     let p50 = lat["p50_max_over_areas"].as_f64().unwrap();
     let p99 = lat["p99_max_over_areas"].as_f64().unwrap();
     assert!(p50 > 0.0 && p99 >= p50, "latency percentiles {lat}");
     let _ = std::fs::remove_dir_all(&dir);
+    s
+}
+
+#[test]
+fn realtime_at_speed_twenty_pi_stays_stable_and_timing_is_reported() {
+    // PI tolerates delays of a second (in-process: stable at 100 steps of command delay), so
+    // the VM's stalls (5..150 ms wall = 0.1..3 s simulated at speed 20) do not destabilise it.
+    let s = realtime_run("pi", "rt-pi");
+    assert_eq!(s["stable"], true, "{}", s["areas"]);
+}
+
+#[test]
+fn realtime_at_speed_twenty_gitsmc_completes_and_reports_timing() {
+    // GITSMC's stability is NOT asserted here: as designed it does not tolerate even one
+    // control period (10 ms) of command delay (core test `gitsmc_is_delay_fragile_pi_is_not`),
+    // and at speed 20 the round trip spans one to hundreds of periods. Reported, not hidden.
+    let s = realtime_run("gitsmc", "rt-gitsmc");
+    assert!(s["stable"].is_boolean());
 }
 
 #[test]
