@@ -31,11 +31,11 @@ pub struct SurfaceDesign {
 impl Default for SurfaceDesign {
     fn default() -> Self {
         SurfaceDesign {
-            q_tie_line: 1e5,
-            q_frequency: 1e5,
+            q_tie_line: 1e4,
+            q_frequency: 1e4,
             q_mechanical: 0.0,
-            q_ace_integral: 1e6,
-            r_governor: 1.0,
+            q_ace_integral: 1e5,
+            r_governor: 100.0,
         }
     }
 }

@@ -75,10 +75,13 @@ impl Default for GitsmcConfig {
             surface: SurfaceChoice::Designed,
             surface_row: None,
             design: SurfaceDesign::default(),
-            lambda1: 24.0,
-            lambda2: 24.0,
+            // The paper's lambda = 24 and a 10x stronger LQ design give 80x lower ISE but no
+            // delay margin at all; these defaults keep 0.14 s (docs/controller-design.md,
+            // deploy/scenarios/paper-aggressive.toml has the fast tuning).
+            lambda1: 5.0,
+            lambda2: 5.0,
             alpha: 1.7,
-            eta1: 10.0,
+            eta1: 1.0,
             eta2: 0.01,
             boundary_layer: 0.005,
         }

@@ -81,3 +81,71 @@ pub fn ise_optimal_pi(scenario: &Scenario, base: &ControllerConfig) -> Result<Pi
         ki_range,
     })
 }
+
+/// The largest fixed measurement-to-command delay (whole steps) at which a controller keeps the
+/// scenario stable, by bisection between a stable and an unstable delay.
+#[derive(Debug, Clone, Serialize)]
+pub struct DelayMargin {
+    pub controller: String,
+    /// Largest stable delay found, in steps and seconds (None when even zero delay is unstable).
+    pub stable_steps: Option<u32>,
+    pub stable_s: Option<f64>,
+    /// Smallest unstable delay found (None when every delay up to the search limit is stable).
+    pub unstable_steps: Option<u32>,
+    /// The search resolution: one step.
+    pub tolerance_s: f64,
+    pub evaluations: usize,
+}
+
+fn stable_with_delay(
+    scenario: &Scenario,
+    config: &ControllerConfig,
+    steps: u32,
+) -> Result<bool, SimError> {
+    let mut s = scenario.clone();
+    s.file.runtime.command_delay_steps = steps;
+    Ok(is_stable(&simulate(&s, config)?))
+}
+
+pub fn delay_margin(
+    scenario: &Scenario,
+    config: &ControllerConfig,
+    limit_steps: u32,
+) -> Result<DelayMargin, SimError> {
+    let h = scenario.step_s();
+    let mut evaluations = 1;
+    let result = |stable: Option<u32>, unstable: Option<u32>, evaluations| DelayMargin {
+        controller: config.kind.name().to_string(),
+        stable_steps: stable,
+        stable_s: stable.map(|d| d as f64 * h),
+        unstable_steps: unstable,
+        tolerance_s: h,
+        evaluations,
+    };
+    if !stable_with_delay(scenario, config, 0)? {
+        return Ok(result(None, Some(0), evaluations));
+    }
+    // Grow the bracket geometrically, then bisect.
+    let (mut lo, mut hi) = (0u32, 1u32);
+    loop {
+        evaluations += 1;
+        if !stable_with_delay(scenario, config, hi)? {
+            break;
+        }
+        lo = hi;
+        if hi >= limit_steps {
+            return Ok(result(Some(lo), None, evaluations));
+        }
+        hi = (hi * 2).min(limit_steps);
+    }
+    while hi - lo > 1 {
+        let mid = lo + (hi - lo) / 2;
+        evaluations += 1;
+        if stable_with_delay(scenario, config, mid)? {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Ok(result(Some(lo), Some(hi), evaluations))
+}

@@ -79,6 +79,18 @@ enum Command {
         #[command(flatten)]
         zenoh: transport::ZenohArgs,
     },
+    /// The largest fixed measurement-to-command delay at which a controller stays stable
+    /// (in-process, bisection to one step).
+    Margin {
+        scenario: PathBuf,
+        #[arg(long, value_delimiter = ',', default_value = "gitsmc,pi")]
+        controller: Vec<String>,
+        /// Search limit in seconds of delay.
+        #[arg(long, default_value_t = 5.0)]
+        max_delay_s: f64,
+        #[arg(long)]
+        json: bool,
+    },
     /// GITSMC vs the paper-style PI vs an ISE-optimal PI, as the paper's table.
     Compare {
         scenario: PathBuf,
@@ -122,6 +134,39 @@ fn run(cli: Cli) -> Result<()> {
             out,
             json,
         } => cmd_compare(&scenario, &cli.set, &out, json),
+        Command::Margin {
+            scenario,
+            controller,
+            max_delay_s,
+            json,
+        } => {
+            let scenario = load(&scenario, &cli.set)?;
+            let kinds = parse_kinds(&scenario, &controller)?;
+            let limit = (max_delay_s / scenario.step_s()).round().max(1.0) as u32;
+            let mut margins = Vec::new();
+            for kind in kinds {
+                let m = coordinator::compare::delay_margin(
+                    &scenario,
+                    &config_for(&scenario, kind),
+                    limit,
+                )?;
+                if !json {
+                    match (m.stable_s, m.unstable_steps) {
+                        (None, _) => println!("{:<8} unstable even without delay", m.controller),
+                        (Some(s), Some(u)) => println!(
+                            "{:<8} delay margin {:.3} s ({} steps stable, {} unstable; resolution {} s, {} runs)",
+                            m.controller, s, m.stable_steps.unwrap_or(0), u, m.tolerance_s, m.evaluations
+                        ),
+                        (Some(s), None) => println!("{:<8} stable up to the search limit {:.3} s", m.controller, s),
+                    }
+                }
+                margins.push(m);
+            }
+            if json {
+                println!("{}", serde_json::to_string(&margins)?);
+            }
+            Ok(())
+        }
         Command::Run {
             scenario,
             mode,

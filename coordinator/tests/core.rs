@@ -313,22 +313,35 @@ fn overrides_reach_nested_fields() {
 }
 
 #[test]
-fn gitsmc_is_delay_fragile_pi_is_not() {
-    // A characterisation of the shipped designs (docs/controller-design.md): one step (10 ms)
-    // of measurement-to-command delay destabilises GITSMC; the paper-style PI is still stable
-    // with 100 steps (1 s).
-    let g = load(&["runtime.command_delay_steps=1"]);
-    assert!(!is_stable(
-        &simulate(&g, &cfg(&g, ControllerKind::Gitsmc)).unwrap()
-    ));
-    let p = load(&["runtime.command_delay_steps=100"]);
-    let trace = simulate(&p, &cfg(&p, ControllerKind::Pi)).unwrap();
-    assert!(is_stable(&trace));
-    let undelayed = load(&[]);
-    let base = indices(&simulate(&undelayed, &cfg(&undelayed, ControllerKind::Pi)).unwrap());
-    let delayed = indices(&trace);
+fn delay_margins_match_direct_runs_and_trade_off_against_ise() {
+    // The shipped (balanced) GITSMC keeps a delay margin of a tenth of a second; the fast
+    // tuning (paper-aggressive.toml) and the ISE-optimal PI have less than two steps.
+    let s = load(&[]);
+    let c = cfg(&s, ControllerKind::Gitsmc);
+    let m = coordinator::compare::delay_margin(&s, &c, 200).unwrap();
+    let stable = m.stable_steps.expect("stable without delay");
+    let unstable = m.unstable_steps.expect("unstable at some delay");
+    assert_eq!(unstable, stable + 1);
+    assert!(stable as f64 * s.step_s() >= 0.1, "margin {stable} steps");
+    // Checked against direct runs just below and just above.
+    let below = load(&[&format!("runtime.command_delay_steps={stable}")]);
+    let above = load(&[&format!("runtime.command_delay_steps={unstable}")]);
+    assert!(is_stable(&simulate(&below, &c).unwrap()));
+    assert!(!is_stable(&simulate(&above, &c).unwrap()));
+
+    let aggressive = Scenario::load(
+        &PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../deploy/scenarios/paper-aggressive.toml"),
+        &[],
+    )
+    .unwrap();
+    let ca = cfg(&aggressive, ControllerKind::Gitsmc);
+    let ma = coordinator::compare::delay_margin(&aggressive, &ca, 200).unwrap();
+    assert!(ma.stable_steps.unwrap() < 2, "{ma:?}");
+    let fast = indices(&simulate(&aggressive, &ca).unwrap()).ise;
+    let balanced = indices(&simulate(&s, &c).unwrap()).ise;
     assert!(
-        delayed.ise > base.ise,
-        "a delay cannot improve this PI's ISE"
+        fast < balanced,
+        "the fast tuning buys its fragility with a lower ISE"
     );
 }

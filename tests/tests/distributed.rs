@@ -117,9 +117,9 @@ fn realtime_at_speed_twenty_pi_stays_stable_and_timing_is_reported() {
 
 #[test]
 fn realtime_at_speed_twenty_gitsmc_completes_and_reports_timing() {
-    // GITSMC's stability is NOT asserted here: as designed it does not tolerate even one
-    // control period (10 ms) of command delay (core test `gitsmc_is_delay_fragile_pi_is_not`),
-    // and at speed 20 the round trip spans one to hundreds of periods. Reported, not hidden.
+    // GITSMC's stability is NOT asserted here: its delay margin is 0.14 s of simulated time
+    // (core test `delay_margins_match_direct_runs_and_trade_off_against_ise`), and at speed 20
+    // the VM's stalls make the round trip up to seconds of simulated time. Reported, not hidden.
     let s = realtime_run("gitsmc", "rt-gitsmc");
     assert!(s["stable"].is_boolean());
 }
