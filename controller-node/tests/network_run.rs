@@ -432,7 +432,21 @@ fn garbage_and_nan_commands_are_counted_not_applied() {
     let (mut plant, mut ctl) = h.spawn(&model, &cc);
     h.wait_ready(Duration::from_secs(20));
     let cmd_key = keys::command(&h.run, 1);
-    let injector = h.session.declare_publisher(cmd_key).wait().unwrap();
+    let injector = h
+        .session
+        .declare_publisher(cmd_key)
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .wait()
+        .unwrap();
+    // A put before the route to the plant exists is dropped: wait (bounded) until it matches.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !injector.matching_status().wait().unwrap().matching() {
+        assert!(
+            Instant::now() < deadline,
+            "the plant never matched the injector"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
     let meas0 = Measurement {
         header: Header::new(MessageKind::Measurement, Role::Plant, 1, 0, 0, 0.0),
         state: [0.0; 7],
