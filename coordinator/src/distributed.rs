@@ -561,6 +561,9 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         "wall_s": wall,
         "control_steps_per_s": if wall > 0.0 { steps as f64 / wall } else { 0.0 },
         "speed_factor": speed,
+        // Realtime plants slip their schedule after an overrun instead of catching up, so the
+        // achieved ratio of simulated to wall time can be below the requested speed factor.
+        "effective_speed_factor": if wall > 0.0 { steps as f64 * scenario.step_s() / wall } else { 0.0 },
     });
 
     // Rebuild the time series (held values fill steps a realtime run did not deliver).

@@ -744,10 +744,9 @@ fn realtime(
     let mut next_status = Instant::now() + Duration::from_secs(1);
     let mut held_d: proto::DisturbanceSample = Default::default();
     let mut held_mu = 0.0;
-    let mut tick: u32 = 0;
+    let mut deadline = t0;
     while plant.k < end_step {
-        tick += 1;
-        let deadline = t0 + period * tick;
+        deadline += period;
         // Handle events until close to the deadline, then sleep/spin to it.
         loop {
             if transport::shutdown_requested() {
@@ -774,6 +773,11 @@ fn realtime(
         plant.jitter.record(late.as_secs_f64());
         if late > period {
             plant.overruns += 1;
+            // Slip instead of catching up: after a stall (this VM pauses every process for up
+            // to 150 ms) stepping the missed ticks back to back would leave the controller
+            // out of the loop for all of them. The schedule restarts from now; the lag is
+            // counted as an overrun and simulated time runs behind the wall clock.
+            deadline = started;
         }
         while let Ok(ev) = events.try_recv() {
             if let Control::Exit(o) = plant.handle(ev) {

@@ -6,6 +6,14 @@ use std::time::{Duration, Instant};
 use lfc_tests::*;
 use serde_json::Value;
 
+/// The runs of this file share two cores: run them one at a time so that a lockstep run's load
+/// does not become a realtime run's latency.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 fn indices(v: &Value) -> [f64; 4] {
     let ix = &v["indices"];
     ["ITAE", "IAE", "ITSE", "ISE"].map(|k| ix[k].as_f64().expect(k))
@@ -13,6 +21,7 @@ fn indices(v: &Value) -> [f64; 4] {
 
 #[test]
 fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
+    let _serial = serial();
     let scenario = paper_scenario();
     let scenario = scenario.to_str().unwrap();
     let sim_dir = temp_dir("sim");
@@ -74,6 +83,7 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
 }
 
 fn realtime_run(controller: &str, tag: &str) -> Value {
+    let _serial = serial();
     let dir = temp_dir(tag);
     let (ok, out, err) = coordinator(
         &[
@@ -116,16 +126,18 @@ fn realtime_at_speed_twenty_pi_stays_stable_and_timing_is_reported() {
 }
 
 #[test]
-fn realtime_at_speed_twenty_gitsmc_completes_and_reports_timing() {
-    // GITSMC's stability is NOT asserted here: its delay margin is 0.14 s of simulated time
-    // (core test `delay_margins_match_direct_runs_and_trade_off_against_ise`), and at speed 20
-    // the VM's stalls make the round trip up to seconds of simulated time. Reported, not hidden.
+fn realtime_at_speed_twenty_gitsmc_stays_stable_and_timing_is_reported() {
+    // GITSMC keeps a delay margin of 0.14 s simulated (14 periods); plants slip their schedule
+    // after a VM stall instead of catching up, so the loop delay stays a few periods.
     let s = realtime_run("gitsmc", "rt-gitsmc");
-    assert!(s["stable"].is_boolean());
+    assert_eq!(s["stable"], true, "{} {}", s["areas"], s["transport"]);
+    let eff = s["transport"]["effective_speed_factor"].as_f64().unwrap();
+    assert!(eff > 0.0 && eff <= 20.5, "effective speed factor {eff}");
 }
 
 #[test]
 fn sigint_leaves_no_process_behind_and_a_readable_recording() {
+    let _serial = serial();
     let dir = temp_dir("sigint");
     let mut cmd = Command::new(binary("coordinator"));
     cmd.args([
