@@ -195,3 +195,71 @@ fn sigint_leaves_no_process_behind_and_a_readable_recording() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_killed_plant_ends_the_run_naming_it_and_the_recording_stays_readable() {
+    let _serial = serial();
+    let dir = temp_dir("killplant");
+    let mut cmd = Command::new(binary("coordinator"));
+    cmd.args([
+        "run",
+        paper_scenario().to_str().unwrap(),
+        "--mode",
+        "lockstep",
+        "--no-plots",
+        "--out",
+        dir.to_str().unwrap(),
+    ])
+    .stdin(Stdio::null())
+    .stdout(Stdio::null())
+    .stderr(Stdio::piped());
+    let mut run = Guard::spawn(&mut cmd);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mcap = dir.join("run.mcap");
+    while std::fs::metadata(&mcap).map(|m| m.len()).unwrap_or(0) < 200_000 {
+        assert!(Instant::now() < deadline, "the run never got going");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let needle = dir.join("nodes/plant-2.json").display().to_string();
+    let victims: Vec<u32> = processes_mentioning(&needle)
+        .into_iter()
+        .filter(|(_, cmdline)| cmdline.contains("plant-node"))
+        .map(|(pid, _)| pid)
+        .collect();
+    assert_eq!(
+        victims.len(),
+        1,
+        "plant-2 not found exactly once: {victims:?}"
+    );
+    // SAFETY: killing the plant process this test's coordinator spawned.
+    unsafe {
+        libc::kill(victims[0] as i32, libc::SIGKILL);
+    }
+    let out = run.wait_bounded(Duration::from_secs(90));
+    assert!(!out.status.success(), "a run that lost a plant must fail");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("plant-2"),
+        "the failure must name the node: {stderr}"
+    );
+    let left = processes_mentioning(dir.to_str().unwrap());
+    assert!(left.is_empty(), "processes left behind: {left:?}");
+    let rec = coordinator::record::read_recording(&mcap).unwrap();
+    assert!(
+        rec.finished,
+        "the coordinator finishes the recording on this path"
+    );
+    assert!(rec.topics.keys().any(|t| t.ends_with("area/2/meas")));
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("gitsmc.summary.json")).unwrap())
+            .unwrap();
+    let plant2 = summary["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["name"] == "plant-2")
+        .unwrap()
+        .clone();
+    assert_ne!(plant2["exit_status"], 0, "{plant2}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
