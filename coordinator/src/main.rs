@@ -108,6 +108,10 @@ enum ModeArg {
 }
 
 fn main() {
+    if std::env::var_os("ZENOH_RUNTIME").is_none() {
+        // Same runtime layout as the spawned nodes (launch.rs); set before any thread exists.
+        std::env::set_var("ZENOH_RUNTIME", coordinator::launch::ZENOH_RUNTIME_HANDOVER);
+    }
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
