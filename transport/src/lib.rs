@@ -585,3 +585,62 @@ mod tests {
         assert_eq!(s.quantile(0.999), 999.0);
     }
 }
+
+/// The arguments every node binary takes: `--area I --config FILE` and the Zenoh options.
+#[derive(clap::Args, Debug, Clone)]
+pub struct NodeArgs {
+    /// Area number, 1-based (as on the wire).
+    #[arg(long)]
+    pub area: usize,
+    /// JSON node configuration written by the coordinator.
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+/// The body of a node binary: logging, signals, loading and checking the configuration, running
+/// the node, and turning its outcome into the process exit code.
+pub fn node_main<C, O: std::fmt::Debug>(
+    binary: &str,
+    log_target: &str,
+    args: &NodeArgs,
+    load: impl FnOnce(&std::path::Path) -> anyhow::Result<C>,
+    config_area: impl FnOnce(&C) -> usize,
+    run: impl FnOnce(&C, &ZenohArgs) -> anyhow::Result<O>,
+    exit_code: impl FnOnce(&O) -> i32,
+) -> std::process::ExitCode {
+    use std::process::ExitCode;
+    init_tracing(log_target);
+    install_signal_handlers();
+    let config = match load(&args.config) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("{binary}: {e:#}");
+            return ExitCode::from(1);
+        }
+    };
+    let index = config_area(&config);
+    if args.area != index + 1 {
+        eprintln!(
+            "{binary}: --area {} does not match the config file {} (area index {index} = area {})",
+            args.area,
+            args.config.display(),
+            index + 1
+        );
+        return ExitCode::from(1);
+    }
+    match run(&config, &args.zenoh) {
+        Ok(outcome) => {
+            let code = exit_code(&outcome);
+            if code != 0 {
+                eprintln!("{binary} area {}: {outcome:?}", args.area);
+            }
+            ExitCode::from(code as u8)
+        }
+        Err(e) => {
+            eprintln!("{binary} area {}: {e:#}", args.area);
+            ExitCode::from(1)
+        }
+    }
+}
