@@ -438,9 +438,20 @@ fn cmd_run(
         );
         print!("{}", index_table(&[&summary]));
         print!("{}", area_table(&summary));
+        let t = &outcome.transport;
+        let lat = &t["latency_measurement_to_command_s"];
         println!(
-            "\ntransport: {}",
-            serde_json::to_string_pretty(&outcome.transport)?
+            "\ntransport: {} messages recorded, {:.0} control steps/s, {} deadline overruns, \
+             measurement-to-command p50 {:.3} ms p99 {:.3} ms, {} decode errors, {} rejected \
+             (all figures in {}.summary.json)",
+            t["recorded_messages"],
+            t["control_steps_per_s"].as_f64().unwrap_or(0.0),
+            t["deadline_overruns"],
+            lat["p50_max_over_areas"].as_f64().unwrap_or(0.0) * 1e3,
+            lat["p99_max_over_areas"].as_f64().unwrap_or(0.0) * 1e3,
+            t["decode_errors"],
+            t["rejected"],
+            summary.controller
         );
         println!(
             "results in {} (recording {})",

@@ -345,3 +345,41 @@ fn delay_margins_match_direct_runs_and_trade_off_against_ise() {
         "the fast tuning buys its fragility with a lower ISE"
     );
 }
+
+#[test]
+fn sampled_agc_holds_the_command_over_each_cycle_and_still_regulates() {
+    // AGC practice: a 2 s cycle on the sampled ACE, sample and hold in between.
+    let s = load(&["controller.sample_period_s=2.0"]);
+    let trace = simulate(&s, &cfg(&s, ControllerKind::Pi)).unwrap();
+    assert!(is_stable(&trace));
+    let every = (2.0 / s.step_s()).round() as usize;
+    for area in &trace.areas {
+        let mu = &area.command_pu[..area.command_pu.len() - 1];
+        for (block, chunk) in mu.chunks(every).enumerate() {
+            assert!(
+                chunk.iter().all(|m| *m == chunk[0]),
+                "command changed inside AGC cycle {block}"
+            );
+        }
+        // And it does change from cycle to cycle once disturbances act.
+        assert!(mu.chunks(every).any(|c| c[0] != mu[0]));
+    }
+}
+
+#[test]
+fn the_noisy_paper_variant_runs_and_differs_from_the_clean_one() {
+    let noisy = Scenario::load(
+        &PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper-noisy.toml"),
+        &[],
+    )
+    .unwrap();
+    assert!(noisy.file.disturbances.noise.enabled);
+    let clean = load(&[]);
+    let n = simulate(&noisy, &cfg(&noisy, ControllerKind::Gitsmc)).unwrap();
+    let c = simulate(&clean, &cfg(&clean, ControllerKind::Gitsmc)).unwrap();
+    assert!(is_stable(&n));
+    assert_ne!(n.areas[0].load_pu, c.areas[0].load_pu);
+    // Zero-mean noise: the mean load over the run stays close to the clean schedule's.
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    assert!((mean(&n.areas[0].load_pu) - mean(&c.areas[0].load_pu)).abs() < 2e-3);
+}
