@@ -87,7 +87,9 @@ pub fn design_surface(
         design.q_mechanical,
         design.q_ace_integral,
     ));
-    if !(design.r_governor > 0.0) || q.iter().any(|v| *v < 0.0 || !v.is_finite()) {
+    // NaN weights must be refused too, hence the explicit finiteness checks.
+    let r_ok = design.r_governor.is_finite() && design.r_governor > 0.0;
+    if !r_ok || q.iter().any(|v| *v < 0.0 || !v.is_finite()) {
         return Err(DesignError::RiccatiDiverged);
     }
     let h = period_s.min(0.01);

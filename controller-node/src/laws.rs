@@ -414,7 +414,7 @@ struct SampleAndHold {
 
 impl ControlLaw for SampleAndHold {
     fn command(&mut self, x: &AreaState) -> f64 {
-        if self.count % self.every == 0 {
+        if self.count.is_multiple_of(self.every) {
             self.held = self.inner.command(x);
         }
         self.count += 1;

@@ -115,7 +115,7 @@ pub fn simulate_with(
     let delay = scenario.file.runtime.command_delay_steps as usize;
     // Commands in flight: the plant applies the one computed `delay` steps ago (0 before that).
     let mut in_flight: Vec<std::collections::VecDeque<f64>> =
-        vec![std::iter::repeat(0.0).take(delay).collect(); n];
+        vec![std::iter::repeat_n(0.0, delay).collect(); n];
     for k in 0..=steps {
         time_s.push(k as f64 * h);
         for i in 0..n {

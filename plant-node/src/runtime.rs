@@ -285,7 +285,7 @@ impl Plant {
                         .record((recv_ns - cmd.measurement_sent_wall_ns) as f64 * 1e-9);
                 }
                 // Late (real time: the plant moved on) still becomes the held command.
-                if self.latest_command.map_or(true, |(s, _)| step >= s) {
+                if self.latest_command.is_none_or(|(s, _)| step >= s) {
                     self.latest_command = Some((step, cmd.mu_pu));
                 }
                 if step < self.k {
@@ -296,7 +296,7 @@ impl Plant {
             }
             Event::Frequency(idx, share) => {
                 let step = share.header.step;
-                if self.neighbour_latest[idx].map_or(true, |(s, _, _)| step >= s) {
+                if self.neighbour_latest[idx].is_none_or(|(s, _, _)| step >= s) {
                     self.neighbour_latest[idx] = Some((step, share.frequency_pu, share.angle_pu_s));
                 }
                 if step < self.k {
