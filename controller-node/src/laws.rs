@@ -116,6 +116,8 @@ pub struct ControllerConfig {
     pub sample_period_s: Option<f64>,
     /// Optional controller-side output limit |mu| <= limit (PI integrates conditionally).
     pub command_limit_pu: Option<f64>,
+    /// Seeded Bernoulli loss of the measurements reaching the controller (off by default).
+    pub measurement_loss: crate::impairment::MeasurementLoss,
 }
 
 impl Default for ControllerConfig {
@@ -126,6 +128,7 @@ impl Default for ControllerConfig {
             pi: PiConfig::default(),
             sample_period_s: None,
             command_limit_pu: None,
+            measurement_loss: Default::default(),
         }
     }
 }
@@ -144,6 +147,15 @@ pub struct LinearLaw {
 pub trait ControlLaw: Send {
     /// The command for this control period's measurement; advances the law's memory by one period.
     fn command(&mut self, measurement: &AreaState) -> f64;
+    /// The command for the measurement of `step`; wrappers that depend on the step (seeded
+    /// measurement loss) override it, everything else is step-independent.
+    fn command_at(&mut self, _step: u64, measurement: &AreaState) -> f64 {
+        self.command(measurement)
+    }
+    /// Measurements this law replaced by a held sample (seeded loss).
+    fn dropped_measurements(&self) -> u64 {
+        0
+    }
     /// A scalar diagnostic (the sliding variable for GITSMC, the ACE integral for PI).
     fn diagnostic(&self) -> f64 {
         0.0
@@ -154,8 +166,27 @@ pub trait ControlLaw: Send {
     }
 }
 
-/// Builds the law of `config` for an area with nominal model `nominal`, run every `control_period_s`.
+/// Builds the law of `config` for area `area` (0-based) with nominal model `nominal`, run every
+/// `control_period_s`.
 pub fn build_law(
+    config: &ControllerConfig,
+    nominal: &AreaModel,
+    control_period_s: f64,
+    area: usize,
+) -> Result<Box<dyn ControlLaw>, DesignError> {
+    let law = build_plain_law(config, nominal, control_period_s)?;
+    Ok(if config.measurement_loss.is_active() {
+        Box::new(crate::impairment::LossyMeasurements::new(
+            law,
+            config.measurement_loss.clone(),
+            area,
+        ))
+    } else {
+        law
+    })
+}
+
+fn build_plain_law(
     config: &ControllerConfig,
     nominal: &AreaModel,
     control_period_s: f64,
@@ -398,6 +429,11 @@ struct Limited {
 impl ControlLaw for Limited {
     fn command(&mut self, x: &AreaState) -> f64 {
         self.inner.command(x).clamp(-self.limit, self.limit)
+    }
+    fn command_at(&mut self, step: u64, x: &AreaState) -> f64 {
+        self.inner
+            .command_at(step, x)
+            .clamp(-self.limit, self.limit)
     }
     fn diagnostic(&self) -> f64 {
         self.inner.diagnostic()

@@ -6,6 +6,7 @@
 //! [`design`] chooses the GITSMC surface and checks the closed loop's spectrum.
 
 pub mod design;
+pub mod impairment;
 pub mod laws;
 pub mod runtime;
 

@@ -100,7 +100,8 @@ impl Controller {
             rejected: self.rx.rejected() + self.local_rejected,
             stale: self.rx.stale() + self.local_stale,
             deadline_overruns: 0,
-            fallbacks: 0,
+            // The controller's fallbacks: measurements replaced by the held sample (seeded loss).
+            fallbacks: self.law.dropped_measurements(),
             last_step: self.last.map(|(s, _)| s).unwrap_or(0),
             jitter_p99_s: 0.0,
             latency_p50_s: p50,
@@ -153,7 +154,7 @@ impl Controller {
             _ => {
                 let x = AreaState::from(meas.state);
                 let t = Instant::now();
-                let mu = self.law.command(&x);
+                let mu = self.law.command_at(step, &x);
                 self.compute.record(t.elapsed().as_secs_f64());
                 mu
             }
@@ -227,8 +228,13 @@ pub fn run_with_session(
     let run = RunId::new(config.run_id.clone())
         .map_err(|e| anyhow::anyhow!("run id {:?}: {e}", config.run_id))?;
     let wire = config.wire_area()?;
-    let law = build_law(&config.controller, &config.nominal, config.step_s)
-        .map_err(|e| anyhow::anyhow!("area {wire}: controller design failed: {e}"))?;
+    let law = build_law(
+        &config.controller,
+        &config.nominal,
+        config.step_s,
+        config.area,
+    )
+    .map_err(|e| anyhow::anyhow!("area {wire}: controller design failed: {e}"))?;
 
     let (tx, events) = mpsc::channel::<Event>();
     let rx = RxCounters::new();

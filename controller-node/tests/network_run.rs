@@ -93,7 +93,7 @@ fn isolated_area() -> AreaModel {
 /// The in-process reference: the simulator's loop for one area.
 fn reference(model: &AreaModel, cc: &ControllerConfig) -> Vec<[f64; 7]> {
     let stepper = AreaStepper::new(model.clone(), STEP_S, Nonlinearities::default()).unwrap();
-    let mut law = build_law(cc, model, STEP_S).unwrap();
+    let mut law = build_law(cc, model, STEP_S, 0).unwrap();
     let mut x = PlantState::default();
     let mut out = vec![std::array::from_fn(|i| x.x[i])];
     for _ in 0..END_STEP {

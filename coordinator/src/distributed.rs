@@ -609,6 +609,14 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         step_s: scenario.step_s(),
         time_s: (0..len).map(|k| k as f64 * scenario.step_s()).collect(),
         areas,
+        measurement_dropped: (1..=n)
+            .map(|a| {
+                reports
+                    .get(&node_name(Role::Controller, a))
+                    .and_then(|r| r.status.as_ref())
+                    .map_or(0, |s| s.counters.fallbacks)
+            })
+            .collect(),
     };
     if let Some(f) = failure {
         // Results so far are still written by the caller through the error path.

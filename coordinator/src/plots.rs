@@ -667,6 +667,7 @@ mod tests {
             step_s,
             time_s,
             areas,
+            measurement_dropped: vec![],
         }
     }
 

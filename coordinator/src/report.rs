@@ -35,6 +35,9 @@ pub struct Summary {
     pub linear_spectral_radius: Option<f64>,
     pub integration: &'static str,
     pub version: &'static str,
+    /// Seeded impairments and what they did (present when one is configured).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub impairments: Option<serde_json::Value>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub nodes: Option<serde_json::Value>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -84,9 +87,30 @@ pub fn summarize(
         linear_spectral_radius,
         integration: INTEGRATION,
         version: env!("CARGO_PKG_VERSION"),
+        impairments: impairments(scenario, trace),
         nodes: None,
         transport: None,
     }
+}
+
+fn impairments(scenario: &Scenario, trace: &RunTrace) -> Option<serde_json::Value> {
+    let loss = &scenario.file.controller.measurement_loss;
+    if !loss.is_active() {
+        return None;
+    }
+    // Every area's controller sees one measurement per step it answers (steps 0..N-1).
+    let samples = trace.len().saturating_sub(1) as u64;
+    let dropped: u64 = trace.measurement_dropped.iter().sum();
+    let offered = samples * trace.areas.len() as u64;
+    Some(serde_json::json!({
+        "measurement_loss": {
+            "probability": loss.probability,
+            "seed": loss.seed,
+            "dropped_per_area": trace.measurement_dropped,
+            "samples_per_area": samples,
+            "drop_fraction": if offered > 0 { dropped as f64 / offered as f64 } else { 0.0 },
+        }
+    }))
 }
 
 /// The CSV header of a run with `areas` areas.

@@ -518,6 +518,13 @@ fn validate(f: &ScenarioFile) -> Vec<(String, String)> {
             false,
         );
     }
+    range(
+        "controller.measurement_loss.probability",
+        f.controller.measurement_loss.probability,
+        0.0,
+        0.999,
+        false,
+    );
     if let Some(l) = f.controller.command_limit_pu {
         range("controller.command_limit_pu", l, 0.0, 1e3, true);
     }

@@ -63,7 +63,7 @@ pub fn laws(
         .iter()
         .enumerate()
         .map(|(i, m)| {
-            build_law(config, m, scenario.step_s()).map_err(|source| SimError::Design {
+            build_law(config, m, scenario.step_s(), i).map_err(|source| SimError::Design {
                 area: i + 1,
                 source,
             })
@@ -129,7 +129,7 @@ pub fn simulate_with(
                 rec.command_pu.push(mu[i]);
                 continue;
             }
-            let computed = laws[i].command(&state[i].x);
+            let computed = laws[i].command_at(k as u64, &state[i].x);
             let applied = if delay == 0 {
                 computed
             } else {
@@ -160,5 +160,6 @@ pub fn simulate_with(
         step_s: h,
         time_s,
         areas,
+        measurement_dropped: laws.iter().map(|l| l.dropped_measurements()).collect(),
     }
 }

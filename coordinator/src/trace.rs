@@ -43,6 +43,8 @@ pub struct RunTrace {
     pub step_s: f64,
     pub time_s: Vec<f64>,
     pub areas: Vec<AreaTrace>,
+    /// Per area: measurements the controller replaced by its held sample (seeded loss).
+    pub measurement_dropped: Vec<u64>,
 }
 
 impl RunTrace {

@@ -263,3 +263,51 @@ fn a_killed_plant_ends_the_run_naming_it_and_the_recording_stays_readable() {
     assert_ne!(plant2["exit_status"], 0, "{plant2}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn lockstep_with_twenty_percent_measurement_loss_counts_drops_and_reproduces() {
+    let _serial = serial();
+    let scenario = paper_scenario();
+    let scenario = scenario.to_str().unwrap();
+    let loss = [
+        "--set",
+        "controller.measurement_loss.probability=0.2",
+        "--set",
+        "controller.measurement_loss.seed=7",
+    ];
+    let run_dir = temp_dir("loss-run");
+    let mut args = vec![
+        "run",
+        scenario,
+        "--mode",
+        "lockstep",
+        "--json",
+        "--no-plots",
+    ];
+    args.extend(["--out", run_dir.to_str().unwrap()]);
+    args.extend(loss);
+    let (ok, out, err) = coordinator(&args, Duration::from_secs(400));
+    assert!(ok, "lossy lockstep run failed: {err}");
+    let s: Value = serde_json::from_str(&out).unwrap();
+    let m = &s["impairments"]["measurement_loss"];
+    let fraction = m["drop_fraction"].as_f64().unwrap();
+    assert!((fraction - 0.2).abs() <= 0.03, "drop fraction {fraction}");
+    let per_area = m["dropped_per_area"].as_array().unwrap();
+    assert_eq!(per_area.len(), 4);
+    assert!(per_area.iter().all(|d| d.as_u64().unwrap() > 0));
+    // The same seed gives the same result: in-process twice and distributed, byte for byte.
+    let csv = std::fs::read(run_dir.join("gitsmc.csv")).unwrap();
+    for tag in ["loss-sim-a", "loss-sim-b"] {
+        let dir = temp_dir(tag);
+        let mut args = vec!["simulate", scenario, "--json", "--no-plots"];
+        args.extend(["--out", dir.to_str().unwrap()]);
+        args.extend(loss);
+        let (ok, out, err) = coordinator(&args, Duration::from_secs(60));
+        assert!(ok, "{err}");
+        let sim: Value = serde_json::from_str(&out).unwrap();
+        assert_eq!(sim["impairments"], s["impairments"]);
+        assert!(std::fs::read(dir.join("gitsmc.csv")).unwrap() == csv);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    let _ = std::fs::remove_dir_all(&run_dir);
+}
