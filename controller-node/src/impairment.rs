@@ -1,4 +1,5 @@
-//! Seeded, deterministic measurement loss at the controller's input.
+//! Seeded, deterministic measurement loss at the controller's input, and the counter-based
+//! random numbers (also used for the disturbance noise) it is built on.
 //!
 //! Whether area i's measurement of step k is lost is a pure function of (seed, area, step), so
 //! the in-process simulator and a lockstep controller node drop exactly the same samples and a
@@ -39,10 +40,16 @@ pub fn splitmix64(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// 53 random bits into the open interval (0, 1).
+pub fn unit_open(bits: u64) -> f64 {
+    ((bits >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+}
+
 /// A uniform number in (0, 1) determined by its four coordinates.
 pub fn unit_interval(seed: u64, a: u64, b: u64, index: u64) -> f64 {
-    let bits = splitmix64(seed ^ splitmix64(a ^ splitmix64(b ^ splitmix64(index))));
-    ((bits >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    unit_open(splitmix64(
+        seed ^ splitmix64(a ^ splitmix64(b ^ splitmix64(index))),
+    ))
 }
 
 /// Wraps a law: lost measurements are replaced by the last one received.

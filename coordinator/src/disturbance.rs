@@ -5,6 +5,8 @@
 //! seed, area, channel and sample index), so any step's value can be computed on its own, by any
 //! process, in any order: the coordinator's blocks and the simulator see identical numbers.
 
+use controller_node::impairment::{splitmix64, unit_open};
+
 use crate::scenario::{DisturbanceSection, NoiseSection, StepEvent};
 
 /// Values held over one step: load, PV input, wind input (pu).
@@ -106,18 +108,6 @@ fn step_of(ev: &StepEvent) -> Step {
         until_s: ev.until_s.unwrap_or(f64::INFINITY),
         value_pu: ev.value_pu,
     }
-}
-
-fn splitmix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-fn unit_open(bits: u64) -> f64 {
-    // 53 random bits into (0, 1).
-    ((bits >> 11) as f64 + 0.5) / (1u64 << 53) as f64
 }
 
 /// A standard normal sample determined by its coordinates (Box-Muller on two hashed uniforms).
