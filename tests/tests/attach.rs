@@ -1,0 +1,118 @@
+//! `coordinator run --attach`: the coordinator spawns nothing and drives nodes started by hand
+//! (here by the test) from the configuration files it writes.
+
+use std::net::TcpListener;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use lfc_tests::*;
+use serde_json::Value;
+
+fn json_file(path: &Path) -> Option<Value> {
+    serde_json::from_slice(&std::fs::read(path).ok()?).ok()
+}
+
+#[test]
+fn attached_nodes_started_by_hand_give_the_simulated_result() {
+    let port = TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let dir = temp_dir("attach");
+    let scenario = paper_scenario();
+    let scenario = scenario.to_str().unwrap();
+    let run_id = format!("attach{}", std::process::id());
+    let mut coord = Guard::spawn(
+        Command::new(binary("coordinator"))
+            .args([
+                "run",
+                scenario,
+                "--mode",
+                "lockstep",
+                "--attach",
+                "--json",
+                "--no-plots",
+            ])
+            .args(["--listen", &endpoint, "--run-id", &run_id])
+            .args([
+                "--set",
+                "time.duration_s=30",
+                "--out",
+                dir.to_str().unwrap(),
+            ])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    );
+    // The configs are written before the coordinator waits for the nodes.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let configs: Vec<(String, &str, usize)> = (1..=4)
+        .flat_map(|a| {
+            [
+                (format!("nodes/plant-{a}.json"), "plant-node", a),
+                (format!("nodes/controller-{a}.json"), "controller-node", a),
+            ]
+        })
+        .collect();
+    while !configs
+        .iter()
+        .all(|(f, _, _)| json_file(&dir.join(f)).is_some())
+    {
+        assert!(Instant::now() < deadline, "node configs never appeared");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut nodes: Vec<Guard> = configs
+        .iter()
+        .map(|(file, bin, area)| {
+            Guard::spawn(
+                Command::new(binary(bin))
+                    .args(["--area", &area.to_string()])
+                    .args(["--config", dir.join(file).to_str().unwrap()])
+                    .args(["--connect", &endpoint])
+                    .stdin(Stdio::null())
+                    .stdout(Stdio::null())
+                    .stderr(Stdio::null()),
+            )
+        })
+        .collect();
+    let out = coord.wait_bounded(Duration::from_secs(180));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "attached run failed: {stderr}");
+    let summary: Value = serde_json::from_slice(&out.stdout).unwrap();
+    for n in summary["nodes"].as_array().unwrap() {
+        assert!(n["pid"].is_null(), "an attached run spawns nothing: {n}");
+        assert_eq!(n["state"], "Finished", "{n}");
+    }
+    for node in &mut nodes {
+        let status = node.wait_bounded(Duration::from_secs(30)).status;
+        assert!(status.success(), "a hand-started node failed: {status}");
+    }
+    let sim_dir = temp_dir("attach-sim");
+    let (ok, sim_out, err) = coordinator(
+        &[
+            "simulate",
+            scenario,
+            "--json",
+            "--no-plots",
+            "--set",
+            "time.duration_s=30",
+        ]
+        .into_iter()
+        .chain(["--out", sim_dir.to_str().unwrap()])
+        .collect::<Vec<_>>(),
+        Duration::from_secs(60),
+    );
+    assert!(ok, "{err}");
+    assert!(
+        std::fs::read(dir.join("gitsmc.csv")).unwrap()
+            == std::fs::read(sim_dir.join("gitsmc.csv")).unwrap(),
+        "attached lockstep differs from simulate"
+    );
+    let sim: Value = serde_json::from_str(&sim_out).unwrap();
+    assert_eq!(summary["indices"], sim["indices"]);
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&sim_dir);
+}
