@@ -93,31 +93,34 @@ impl Children {
         ended
     }
 
-    /// Waits up to `grace` for every child to exit on its own, then terminates the rest.
+    /// Polls until every child has exited or `limit` has passed; true when all have exited.
+    fn wait_all_exited(&mut self, limit: Duration) -> bool {
+        let deadline = Instant::now() + limit;
+        loop {
+            self.poll();
+            if self.nodes.iter().all(|n| n.exit.is_some()) {
+                return true;
+            }
+            if Instant::now() >= deadline {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Waits up to `grace` for every child to exit on its own, then SIGTERM, then SIGKILL.
     pub fn stop_all(&mut self, grace: Duration) {
-        let deadline = Instant::now() + grace;
-        while Instant::now() < deadline {
-            self.poll();
-            if self.nodes.iter().all(|n| n.exit.is_some()) {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
+        if self.wait_all_exited(grace) {
+            return;
         }
-        for n in &mut self.nodes {
-            if n.exit.is_none() {
-                // SAFETY: plain kill(2) on a child we own and have not reaped.
-                unsafe {
-                    libc::kill(n.child.id() as libc::pid_t, libc::SIGTERM);
-                }
+        for n in self.nodes.iter().filter(|n| n.exit.is_none()) {
+            // SAFETY: plain kill(2) on a child we own and have not reaped.
+            unsafe {
+                libc::kill(n.child.id() as libc::pid_t, libc::SIGTERM);
             }
         }
-        let deadline = Instant::now() + Duration::from_secs(2);
-        while Instant::now() < deadline {
-            self.poll();
-            if self.nodes.iter().all(|n| n.exit.is_some()) {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
+        if self.wait_all_exited(Duration::from_secs(2)) {
+            return;
         }
         for n in &mut self.nodes {
             if n.exit.is_none() {
