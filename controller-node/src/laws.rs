@@ -116,8 +116,6 @@ pub struct ControllerConfig {
     pub sample_period_s: Option<f64>,
     /// Optional controller-side output limit |mu| <= limit (PI integrates conditionally).
     pub command_limit_pu: Option<f64>,
-    /// Seeded Bernoulli loss of the measurements reaching the controller (off by default).
-    pub measurement_loss: crate::impairment::MeasurementLoss,
 }
 
 impl Default for ControllerConfig {
@@ -128,7 +126,6 @@ impl Default for ControllerConfig {
             pi: PiConfig::default(),
             sample_period_s: None,
             command_limit_pu: None,
-            measurement_loss: Default::default(),
         }
     }
 }
@@ -147,15 +144,20 @@ pub struct LinearLaw {
 pub trait ControlLaw: Send {
     /// The command for this control period's measurement; advances the law's memory by one period.
     fn command(&mut self, measurement: &AreaState) -> f64;
-    /// The command for the measurement of `step`; wrappers that depend on the step (seeded
-    /// measurement loss) override it, everything else is step-independent.
+    /// The command for the measurement of `step`; laws that depend on the step override it,
+    /// everything else is step-independent.
     fn command_at(&mut self, _step: u64, measurement: &AreaState) -> f64 {
         self.command(measurement)
     }
-    /// Measurements this law replaced by a held sample (seeded loss).
-    fn dropped_measurements(&self) -> u64 {
-        0
-    }
+    /// While frozen, the law's integrators do not advance (the runtime freezes them on stale
+    /// measurements so that missing data does not wind them up).
+    fn set_frozen(&mut self, _frozen: bool) {}
+    /// Joining a run in progress: sets the law's memory so that it starts from `x` without a
+    /// bump. PI: its integrator makes the first command equal `applied_command_pu` (what the
+    /// plant applies now). GITSMC: its integral makes Theta = 0 (on the sliding surface, no
+    /// reaching phase); its first command is then the equivalent control, which need not equal
+    /// the applied command.
+    fn align_to(&mut self, _x: &AreaState, _applied_command_pu: f64) {}
     /// A scalar diagnostic (the sliding variable for GITSMC, the ACE integral for PI).
     fn diagnostic(&self) -> f64 {
         0.0
@@ -172,24 +174,7 @@ pub fn build_law(
     config: &ControllerConfig,
     nominal: &AreaModel,
     control_period_s: f64,
-    area: usize,
-) -> Result<Box<dyn ControlLaw>, DesignError> {
-    let law = build_plain_law(config, nominal, control_period_s)?;
-    Ok(if config.measurement_loss.is_active() {
-        Box::new(crate::impairment::LossyMeasurements::new(
-            law,
-            config.measurement_loss.clone(),
-            area,
-        ))
-    } else {
-        law
-    })
-}
-
-fn build_plain_law(
-    config: &ControllerConfig,
-    nominal: &AreaModel,
-    control_period_s: f64,
+    _area: usize,
 ) -> Result<Box<dyn ControlLaw>, DesignError> {
     let period = match config.sample_period_s {
         Some(p) => p,
@@ -248,6 +233,7 @@ pub struct Pi {
     period_s: f64,
     limit: Option<f64>,
     integral: f64,
+    frozen: bool,
 }
 
 impl Pi {
@@ -259,6 +245,7 @@ impl Pi {
             period_s,
             limit,
             integral: 0.0,
+            frozen: false,
         }
     }
 }
@@ -273,10 +260,19 @@ impl ControlLaw for Pi {
         };
         // Integrate only while the output is not saturated in the direction the error pushes.
         let saturated = mu != raw && (raw - mu).signum() == (-ace).signum();
-        if !saturated {
+        if !saturated && !self.frozen {
             self.integral += self.period_s * ace;
         }
         mu
+    }
+    fn set_frozen(&mut self, frozen: bool) {
+        self.frozen = frozen;
+    }
+    fn align_to(&mut self, x: &AreaState, applied_command_pu: f64) {
+        let ace = self.beta * x[state_index::FREQUENCY] + x[state_index::TIE_LINE];
+        if self.ki != 0.0 {
+            self.integral = -(applied_command_pu + self.kp * ace) / self.ki;
+        }
     }
     fn diagnostic(&self) -> f64 {
         self.integral
@@ -314,6 +310,7 @@ pub struct Gitsmc {
     period_s: f64,
     integral: f64,
     theta: f64,
+    frozen: bool,
 }
 
 impl Gitsmc {
@@ -340,6 +337,7 @@ impl Gitsmc {
             period_s,
             integral: 0.0,
             theta: 0.0,
+            frozen: false,
         })
     }
 
@@ -369,9 +367,17 @@ impl ControlLaw for Gitsmc {
         let integrand = self.lambda1 * s + self.lambda2 * terminal;
         let equivalent = self.row_a.dot(x) + integrand;
         let reaching = self.eta1 * theta + self.eta2 * self.switching(theta);
-        self.integral += self.period_s * integrand;
+        if !self.frozen {
+            self.integral += self.period_s * integrand;
+        }
         self.theta = theta;
         -self.inv_row_b * (equivalent + reaching)
+    }
+    fn set_frozen(&mut self, frozen: bool) {
+        self.frozen = frozen;
+    }
+    fn align_to(&mut self, x: &AreaState, _applied_command_pu: f64) {
+        self.integral = -self.row.dot(x);
     }
     fn diagnostic(&self) -> f64 {
         self.theta
@@ -438,6 +444,12 @@ impl ControlLaw for Limited {
     fn diagnostic(&self) -> f64 {
         self.inner.diagnostic()
     }
+    fn set_frozen(&mut self, frozen: bool) {
+        self.inner.set_frozen(frozen)
+    }
+    fn align_to(&mut self, x: &AreaState, applied_command_pu: f64) {
+        self.inner.align_to(x, applied_command_pu)
+    }
 }
 
 /// Runs the inner law every `every` control periods and holds its output in between.
@@ -458,5 +470,12 @@ impl ControlLaw for SampleAndHold {
     }
     fn diagnostic(&self) -> f64 {
         self.inner.diagnostic()
+    }
+    fn set_frozen(&mut self, frozen: bool) {
+        self.inner.set_frozen(frozen)
+    }
+    fn align_to(&mut self, x: &AreaState, applied_command_pu: f64) {
+        self.inner.align_to(x, applied_command_pu);
+        self.held = applied_command_pu;
     }
 }

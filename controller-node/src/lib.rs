@@ -7,6 +7,7 @@
 
 pub mod design;
 pub mod impairment;
+pub mod input;
 pub mod laws;
 pub mod runtime;
 

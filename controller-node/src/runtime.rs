@@ -3,10 +3,17 @@
 //! Subscribes to its own area's measurement key and the clock only (plus the liveliness tokens
 //! of the coordinator, for orphan protection, and of its own plant, to report `Ready` once the
 //! direct link to it exists). Event-driven in both modes: on `Measurement(k)` with
-//! `k < end_step`, `mu = law.command(&x)` and `GovernorCommand::reply_to` is published. A
-//! measurement of a step already answered (a lockstep plant re-publishing after a stall) is
-//! answered from the cache, without advancing the law. Compute time is measured and reported
-//! as the `latency_*` percentiles of the controller's `NodeStatus`.
+//! `k < end_step` the measurement enters the emulated measurement channel and
+//! `ControllerCore::command_for_step(k)` (the same call the simulator makes: stale detection,
+//! hold or extrapolation, integrator freeze) gives mu, published with `GovernorCommand::reply_to`.
+//! Channel ticks are steps in lockstep and wall nanoseconds in real time. A measurement of a
+//! step already answered (a lockstep plant re-publishing after a stall) is answered from the
+//! cache, without advancing the law. Compute time is reported as the `latency_*` percentiles.
+//!
+//! A controller started while a run is in progress (restarted after a crash) fetches the
+//! `Start` it missed from the coordinator's queryable on the clock key, aligns its law to the
+//! first measurement it gets (bumpless for PI, on the sliding surface for GITSMC) and answers
+//! from there; its command seq starts from its wall clock so the plant accepts the new process.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
@@ -23,7 +30,10 @@ use serde::{Deserialize, Serialize};
 use transport::{RxCounters, Samples, TypedPublisher, ZenohArgs};
 use zenoh::Session;
 
-use crate::laws::{build_law, ControlLaw, ControllerConfig};
+use crate::input::ControllerCore;
+use crate::laws::{build_law, ControllerConfig};
+use proto::{ChannelCounters, ChannelKind, CHANNEL_KINDS};
+use transport::channel::{AreaChannels, Resilience};
 
 pub use plant_node::runtime::{Outcome, FINISH_GRACE, STATUS_PERIOD};
 
@@ -43,6 +53,12 @@ pub struct ControllerNodeConfig {
     pub step_s: f64,
     #[serde(default = "default_startup_timeout_s")]
     pub startup_timeout_s: f64,
+    /// Emulated impairments of the channels this area receives (the controller uses
+    /// `measurement`).
+    #[serde(default)]
+    pub channels: AreaChannels,
+    #[serde(default)]
+    pub resilience: Resilience,
 }
 
 impl ControllerNodeConfig {
@@ -67,7 +83,11 @@ enum Event {
 struct Controller {
     wire: u16,
     step_s: f64,
-    law: Box<dyn ControlLaw>,
+    core: ControllerCore,
+    /// Real time: channel ticks are wall nanoseconds since this instant.
+    realtime_t0: Option<Instant>,
+    /// Joined a run in progress: align the law to the first measurement.
+    align_on_first: bool,
     cmd: TypedPublisher<GovernorCommand>,
     status: TypedPublisher<NodeStatus>,
     rx: Arc<RxCounters>,
@@ -100,13 +120,20 @@ impl Controller {
             rejected: self.rx.rejected() + self.local_rejected,
             stale: self.rx.stale() + self.local_stale,
             deadline_overruns: 0,
-            // The controller's fallbacks: measurements replaced by the held sample (seeded loss).
-            fallbacks: self.law.dropped_measurements(),
+            // The controller's fallbacks: steps answered with a stale (held or extrapolated)
+            // measurement.
+            fallbacks: self.core.stale_counters().stale_steps,
             last_step: self.last.map(|(s, _)| s).unwrap_or(0),
             jitter_p99_s: 0.0,
             latency_p50_s: p50,
             latency_p99_s: p99,
             latency_p999_s: p999,
+            fallback_episodes: self.core.stale_counters().stale_spells,
+            channels: {
+                let mut c = [ChannelCounters::default(); CHANNEL_KINDS];
+                c[ChannelKind::Measurement.index()] = self.core.channel_counters();
+                c
+            },
         }
     }
 
@@ -153,8 +180,22 @@ impl Controller {
             }
             _ => {
                 let x = AreaState::from(meas.state);
+                if self.align_on_first {
+                    self.align_on_first = false;
+                    self.core.align_to(&x, meas.applied_command_pu);
+                    tracing::info!(
+                        "area {}: joined the run at step {step}; law aligned to the applied command {:.6} pu",
+                        self.wire,
+                        meas.applied_command_pu
+                    );
+                }
+                let tick = match self.realtime_t0 {
+                    Some(t0) => t0.elapsed().as_nanos() as u64,
+                    None => step,
+                };
                 let t = Instant::now();
-                let mu = self.law.command_at(step, &x);
+                self.core.offer(step, tick, x);
+                let mu = self.core.command_for_step(step, tick);
                 self.compute.record(t.elapsed().as_secs_f64());
                 mu
             }
@@ -235,6 +276,15 @@ pub fn run_with_session(
         config.area,
     )
     .map_err(|e| anyhow::anyhow!("area {wire}: controller design failed: {e}"))?;
+    // Rebuilt for the run's time mode at Start.
+    let core = ControllerCore::new(
+        law,
+        config.channels.measurement.clone(),
+        config.resilience.clone(),
+        config.area,
+        config.step_s,
+        1.0 / config.step_s,
+    );
 
     let (tx, events) = mpsc::channel::<Event>();
     let rx = RxCounters::new();
@@ -270,7 +320,9 @@ pub fn run_with_session(
         )?,
     ];
     drop(tx);
-    let cmd = TypedPublisher::declare(session, &keys::command(&run, wire), sent.clone())?;
+    let mut cmd = TypedPublisher::declare(session, &keys::command(&run, wire), sent.clone())?;
+    // Microseconds of wall clock: increasing across a restart of this process.
+    cmd.start_seq_at(transport::wall_ns() / 1000);
     let status = TypedPublisher::declare(
         session,
         &keys::status(&run, Role::Controller, wire),
@@ -281,7 +333,9 @@ pub fn run_with_session(
     let mut ctl = Controller {
         wire,
         step_s: config.step_s,
-        law,
+        core,
+        realtime_t0: None,
+        align_on_first: false,
         cmd,
         status,
         rx,
@@ -294,7 +348,7 @@ pub fn run_with_session(
         plant_alive: false,
         run_started: false,
     };
-    let result = run_controller(&mut ctl, &events, config);
+    let result = run_controller(&mut ctl, &events, config, session, &run);
     let state = match &result {
         Ok(o) if o.exit_code() == 0 => NodeState::Finished,
         _ => NodeState::Failed,
@@ -310,12 +364,31 @@ fn run_controller(
     ctl: &mut Controller,
     events: &Receiver<Event>,
     config: &ControllerNodeConfig,
+    session: &Session,
+    run: &RunId,
 ) -> anyhow::Result<Outcome> {
     let startup_deadline =
         Instant::now() + Duration::from_secs_f64(config.startup_timeout_s.max(0.0));
     let mut next_status = Instant::now();
+    let mut next_fetch = Instant::now() + Duration::from_millis(500);
     let mut pending = Vec::new();
     loop {
+        // A run already in progress answers on the clock key's queryable.
+        if Instant::now() >= next_fetch && !pending.is_empty() {
+            next_fetch = Instant::now() + Duration::from_millis(500);
+            if let Some(rc) = transport::fetch_latest::<RunControl>(
+                session,
+                &keys::clock(run),
+                Duration::from_millis(300),
+            ) {
+                if matches!(rc.command, RunCommand::Start { .. }) {
+                    ctl.align_on_first = pending.iter().all(|m: &Measurement| m.header.step > rc.header.step);
+                    if begin_run(ctl, &rc, config)? {
+                        break;
+                    }
+                }
+            }
+        }
         if transport::shutdown_requested() {
             return Ok(Outcome::Interrupted);
         }
@@ -338,24 +411,10 @@ fn run_controller(
             next_status = now + STATUS_PERIOD;
         }
         match events.recv_timeout(Duration::from_millis(50)) {
-            Ok(Event::Clock(RunControl {
-                header,
-                command:
-                    RunCommand::Start {
-                        end_step, step_s, ..
-                    },
-            })) => {
-                if step_s != config.step_s {
-                    bail!(
-                        "Start has step_s {step_s} but this controller was configured with {}",
-                        config.step_s
-                    );
+            Ok(Event::Clock(rc)) if matches!(rc.command, RunCommand::Start { .. }) => {
+                if begin_run(ctl, &rc, config)? {
+                    break;
                 }
-                ctl.window = Some((header.step, end_step));
-                ctl.compute = Samples::with_capacity((end_step - header.step) as usize + 16);
-                ctl.run_started = true;
-                tracing::info!("area {}: Start steps {}..{end_step}", ctl.wire, header.step);
-                break;
             }
             Ok(ev) => {
                 if let Control::Exit(o) = ctl.handle(ev, &mut pending)? {
@@ -367,6 +426,13 @@ fn run_controller(
         }
     }
     ctl.publish_status(NodeState::Running);
+    if ctl.align_on_first {
+        // Only the newest measurement matters to a late joiner.
+        pending.sort_by_key(|m| m.header.step);
+        let newest = pending.pop();
+        pending.clear();
+        pending.extend(newest);
+    }
     let mut done = false;
     for m in std::mem::take(&mut pending) {
         match ctl.answer(&m)? {
@@ -434,4 +500,54 @@ fn run_controller(
             Err(RecvTimeoutError::Disconnected) => return Ok(Outcome::Completed),
         }
     }
+}
+
+/// Takes `Start`: checks it, sets the window, rebuilds the measurement channel for the run's
+/// time mode. Returns true when the run begins.
+fn begin_run(
+    ctl: &mut Controller,
+    rc: &RunControl,
+    config: &ControllerNodeConfig,
+) -> anyhow::Result<bool> {
+    let RunCommand::Start {
+        end_step,
+        step_s,
+        speed_factor,
+    } = rc.command
+    else {
+        return Ok(false);
+    };
+    if step_s != config.step_s {
+        bail!(
+            "Start has step_s {step_s} but this controller was configured with {}",
+            config.step_s
+        );
+    }
+    let first = rc.header.step;
+    ctl.window = Some((first, end_step));
+    ctl.compute = Samples::with_capacity((end_step - first) as usize + 16);
+    ctl.run_started = true;
+    let law = build_law(
+        &config.controller,
+        &config.nominal,
+        config.step_s,
+        config.area,
+    )
+    .map_err(|e| anyhow::anyhow!("area {}: controller design failed: {e}", ctl.wire))?;
+    let ticks_per_s = if speed_factor > 0.0 {
+        ctl.realtime_t0 = Some(Instant::now());
+        1e9 * speed_factor
+    } else {
+        1.0 / config.step_s
+    };
+    ctl.core = ControllerCore::new(
+        law,
+        config.channels.measurement.clone(),
+        config.resilience.clone(),
+        config.area,
+        config.step_s,
+        ticks_per_s,
+    );
+    tracing::info!("area {}: Start steps {first}..{end_step}", ctl.wire);
+    Ok(true)
 }

@@ -18,8 +18,9 @@ use controller_node::ControllerConfig;
 use plant_node::runtime::PlantNodeConfig;
 use proto::keys::{self, KeyKind, RunId};
 use proto::{
-    DisturbanceBlock, DisturbanceSample, GovernorCommand, Header, Measurement, MessageKind,
-    NodeState, NodeStatus, Role, RunCommand, RunControl, StopReason, MAX_DISTURBANCE_SAMPLES,
+    ChannelKind, CommandStatus, DisturbanceBlock, DisturbanceSample, Header, Measurement,
+    MessageKind, NodeState, NodeStatus, Role, RunCommand, RunControl, StopReason,
+    MAX_DISTURBANCE_SAMPLES,
 };
 use serde_json::json;
 use transport::{TypedPublisher, ZenohArgs};
@@ -28,7 +29,7 @@ use zenoh::Wait;
 use crate::launch::{free_local_port, node_binary, Children};
 use crate::record::{Recorder, RunMetadata};
 use crate::scenario::Scenario;
-use crate::trace::{AreaTrace, RunTrace};
+use crate::trace::{AreaNetwork, AreaTrace, RunTrace};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TimeMode {
@@ -105,6 +106,8 @@ pub fn write_node_configs(
             step_s: scenario.step_s(),
             nonlinear: scenario.file.nonlinear.clone(),
             startup_timeout_s: 60.0,
+            channels: scenario.file.impairments.for_area(i),
+            resilience: scenario.file.resilience.clone(),
         };
         let ctrl = ControllerNodeConfig {
             run_id: run_id.to_string(),
@@ -113,6 +116,8 @@ pub fn write_node_configs(
             controller: controller.clone(),
             step_s: scenario.step_s(),
             startup_timeout_s: 60.0,
+            channels: scenario.file.impairments.for_area(i),
+            resilience: scenario.file.resilience.clone(),
         };
         let p = dir.join(format!("plant-{}.json", i + 1));
         let c = dir.join(format!("controller-{}.json", i + 1));
@@ -240,7 +245,9 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     }
 
     let mut trace_states: Vec<Vec<Option<[f64; 7]>>> = vec![vec![None; steps as usize + 1]; n];
-    let mut trace_cmd: Vec<Vec<Option<f64>>> = vec![vec![None; steps as usize + 1]; n];
+    // What each plant applied over step k (from its measurement of step k + 1).
+    let mut trace_applied: Vec<Vec<Option<(f64, CommandStatus)>>> =
+        vec![vec![None; steps as usize + 1]; n];
     let mut channel_counts: BTreeMap<String, u64> = BTreeMap::new();
     let mut last_step_seen = vec![None::<u64>; n];
     let stall = Duration::from_secs_f64(opts.stall_timeout_s);
@@ -265,18 +272,12 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                     let k = m.header.step as usize;
                     if i < n && k <= steps as usize && m.header.area == area {
                         trace_states[i][k] = Some(m.state);
+                        if k > 0 {
+                            trace_applied[i][k - 1] = Some((m.applied_command_pu, m.command_status));
+                        }
                         last_step_seen[i] =
                             Some(last_step_seen[i].map_or(k as u64, |s| s.max(k as u64)));
                         return Ok(true);
-                    }
-                }
-            }
-            KeyKind::Command { area } => {
-                if let Ok(c) = proto::decode::<GovernorCommand>(&msg.payload) {
-                    let i = area as usize - 1;
-                    let k = c.measurement_step as usize;
-                    if i < n && k <= steps as usize {
-                        trace_cmd[i][k] = Some(c.mu_pu);
                     }
                 }
             }
@@ -342,6 +343,9 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         &keys::clock(&run),
         std::sync::Arc::new(Default::default()),
     )?;
+    // A node that joins late (a restarted controller) fetches the Start from here.
+    let start_served = std::sync::Arc::new(std::sync::Mutex::new(None::<Vec<u8>>));
+    let _start_queryable = transport::serve_latest(&session, &keys::clock(&run), start_served.clone())?;
     let speed = match opts.mode {
         TimeMode::Lockstep => 0.0,
         TimeMode::Realtime => opts.speed_factor,
@@ -388,7 +392,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             }
         }
         tracing::info!("published {seq} disturbance blocks");
-        clock.put(&RunControl {
+        let start = RunControl {
             header: Header::new(
                 MessageKind::RunControl,
                 Role::Coordinator,
@@ -402,7 +406,9 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                 step_s: scenario.step_s(),
                 speed_factor: speed,
             },
-        })?;
+        };
+        *start_served.lock().unwrap_or_else(|p| p.into_inner()) = Some(proto::encode(&start));
+        clock.put(&start)?;
     }
 
     // 3. Listen until every plant has reported its last step and every node has finished.
@@ -572,18 +578,14 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         let mut a = AreaTrace::with_capacity(steps as usize + 1);
         let mut last_x = [0.0; 7];
         let mut last_mu = 0.0;
-        let limit = scenario.file.nonlinear.command_limit_pu;
         let upto = last_step_seen[i].unwrap_or(0) as usize;
         for k in 0..=upto {
             if let Some(x) = trace_states[i][k] {
                 last_x = x;
             }
             if k < steps as usize {
-                if let Some(mu) = trace_cmd[i][k] {
-                    last_mu = match limit {
-                        Some(l) => mu.clamp(-l, l),
-                        None => mu,
-                    };
+                if let Some((mu, _)) = trace_applied[i][k] {
+                    last_mu = mu;
                 }
             }
             let d = scenario.disturbances.at_step(i, k as u64);
@@ -609,12 +611,28 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         step_s: scenario.step_s(),
         time_s: (0..len).map(|k| k as f64 * scenario.step_s()).collect(),
         areas,
-        measurement_dropped: (1..=n)
+        network: (1..=n)
             .map(|a| {
-                reports
-                    .get(&node_name(Role::Controller, a))
-                    .and_then(|r| r.status.as_ref())
-                    .map_or(0, |s| s.counters.fallbacks)
+                let counters = |role| {
+                    reports
+                        .get(&node_name(role, a))
+                        .and_then(|r| r.status.as_ref())
+                        .map(|s| s.counters)
+                        .unwrap_or_default()
+                };
+                let plant = counters(Role::Plant);
+                let ctl = counters(Role::Controller);
+                let mut channels = plant.channels;
+                channels[ChannelKind::Measurement.index()] =
+                    ctl.channels[ChannelKind::Measurement.index()];
+                AreaNetwork {
+                    channels,
+                    fallback_steps: plant.fallbacks,
+                    fallback_episodes: fallback_episodes(&trace_applied[a - 1]),
+                    stale_steps: ctl.fallbacks,
+                    stale_spells: ctl.fallback_episodes,
+                    steps_without_data: 0,
+                }
             })
             .collect(),
     };
@@ -680,4 +698,23 @@ fn counters_json(c: &proto::NodeCounters) -> serde_json::Value {
         "latency_p99_s": c.latency_p99_s,
         "latency_p999_s": c.latency_p999_s,
     })
+}
+
+/// Spells of `CommandStatus::Fallback` in the plant's per-step reports: (first, end exclusive).
+fn fallback_episodes(applied: &[Option<(f64, CommandStatus)>]) -> Vec<(u64, Option<u64>)> {
+    let mut out: Vec<(u64, Option<u64>)> = Vec::new();
+    let mut open = false;
+    for (k, a) in applied.iter().enumerate() {
+        let Some((_, status)) = a else { continue };
+        let fallback = *status == CommandStatus::Fallback;
+        if fallback && !open {
+            out.push((k as u64, None));
+        } else if !fallback && open {
+            if let Some(last) = out.last_mut() {
+                last.1 = Some(k as u64);
+            }
+        }
+        open = fallback;
+    }
+    out
 }

@@ -94,23 +94,62 @@ pub fn summarize(
 }
 
 fn impairments(scenario: &Scenario, trace: &RunTrace) -> Option<serde_json::Value> {
-    let loss = &scenario.file.controller.measurement_loss;
-    if !loss.is_active() {
+    let imp = &scenario.file.impairments;
+    let areas = trace.areas.len();
+    let any_fallback = trace.network.iter().any(|a| a.fallback_steps > 0 || a.stale_steps > 0);
+    if imp.is_transparent(areas) && !any_fallback {
         return None;
     }
-    // Every area's controller sees one measurement per step it answers (steps 0..N-1).
-    let samples = trace.len().saturating_sub(1) as u64;
-    let dropped: u64 = trace.measurement_dropped.iter().sum();
-    let offered = samples * trace.areas.len() as u64;
-    Some(serde_json::json!({
-        "measurement_loss": {
-            "probability": loss.probability,
-            "seed": loss.seed,
-            "dropped_per_area": trace.measurement_dropped,
-            "samples_per_area": samples,
-            "drop_fraction": if offered > 0 { dropped as f64 / offered as f64 } else { 0.0 },
+    let channel = |kind: proto::ChannelKind| {
+        let per_area: Vec<&proto::ChannelCounters> =
+            trace.network.iter().map(|a| &a.channels[kind.index()]).collect();
+        let mut total = proto::ChannelCounters::default();
+        for c in &per_area {
+            transport::channel::add_counters(&mut total, c);
         }
+        serde_json::json!({
+            "spec_all_areas": match kind {
+                proto::ChannelKind::Measurement => &imp.measurement,
+                proto::ChannelKind::Command => &imp.command,
+                proto::ChannelKind::Frequency => &imp.frequency,
+            },
+            "total": counters_json(&total),
+            "per_area": per_area.iter().map(|c| counters_json(c)).collect::<Vec<_>>(),
+            "drop_fraction": if total.offered > 0 { total.dropped as f64 / total.offered as f64 } else { 0.0 },
+        })
+    };
+    Some(serde_json::json!({
+        "measurement": channel(proto::ChannelKind::Measurement),
+        "command": channel(proto::ChannelKind::Command),
+        "frequency": channel(proto::ChannelKind::Frequency),
+        "per_area_overrides": imp.area.keys().collect::<Vec<_>>(),
+        "resilience": scenario.file.resilience,
+        "fallbacks": trace.network.iter().enumerate().map(|(i, a)| serde_json::json!({
+            "area": i + 1,
+            "fallback_steps": a.fallback_steps,
+            "episodes": a.fallback_episodes.iter().map(|(s, e)| serde_json::json!({
+                "start_s": *s as f64 * trace.step_s,
+                "end_s": e.map(|e| e as f64 * trace.step_s),
+            })).collect::<Vec<_>>(),
+            "controller_stale_steps": a.stale_steps,
+            "controller_stale_spells": a.stale_spells,
+            "controller_steps_without_data": a.steps_without_data,
+        })).collect::<Vec<_>>(),
     }))
+}
+
+/// One channel's counters as JSON (field names as in the wire format).
+pub fn counters_json(c: &proto::ChannelCounters) -> serde_json::Value {
+    serde_json::json!({
+        "offered": c.offered,
+        "dropped": c.dropped,
+        "duplicated": c.duplicated,
+        "delayed": c.delayed,
+        "delivered": c.delivered,
+        "discarded_duplicate": c.discarded_duplicate,
+        "discarded_out_of_order": c.discarded_out_of_order,
+        "applied_late": c.applied_late,
+    })
 }
 
 /// The CSV header of a run with `areas` areas.

@@ -172,17 +172,11 @@ impl Default for ReportSection {
 pub struct RuntimeSection {
     /// Realtime pacing: 1.0 = wall clock, > 1 faster.
     pub speed_factor: f64,
-    /// In-process only: the plant applies the command computed this many steps earlier (a fixed
-    /// measurement-to-command delay in simulation time), to study delay tolerance.
-    pub command_delay_steps: u32,
 }
 
 impl Default for RuntimeSection {
     fn default() -> Self {
-        RuntimeSection {
-            speed_factor: 1.0,
-            command_delay_steps: 0,
-        }
+        RuntimeSection { speed_factor: 1.0 }
     }
 }
 
@@ -206,6 +200,12 @@ pub struct ScenarioFile {
     pub report: ReportSection,
     #[serde(default)]
     pub runtime: RuntimeSection,
+    /// Emulated network impairments per channel (all areas, or per receiving area).
+    #[serde(default)]
+    pub impairments: transport::channel::Impairments,
+    /// What nodes do when data does not arrive.
+    #[serde(default)]
+    pub resilience: transport::channel::Resilience,
 }
 
 /// A scenario ready to run.
@@ -315,6 +315,17 @@ impl Scenario {
                         message: format!("must be an area number in 1..={n} or \"all\""),
                     });
                 }
+            }
+        }
+        for key in parsed.impairments.area.keys() {
+            if key.parse::<usize>().is_ok_and(|a| a > n) {
+                let field = format!("impairments.area.{key}");
+                return Err(ScenarioError {
+                    file: file.into(),
+                    line: line_of_field(&resolved, &field),
+                    field,
+                    message: format!("must be an area number in 1..={n}"),
+                });
             }
         }
         let disturbances = DisturbanceSchedule::new(&parsed.disturbances, n, parsed.time.step_s);
@@ -518,13 +529,6 @@ fn validate(f: &ScenarioFile) -> Vec<(String, String)> {
             false,
         );
     }
-    range(
-        "controller.measurement_loss.probability",
-        f.controller.measurement_loss.probability,
-        0.0,
-        0.999,
-        false,
-    );
     if let Some(l) = f.controller.command_limit_pu {
         range("controller.command_limit_pu", l, 0.0, 1e3, true);
     }
@@ -615,6 +619,39 @@ fn validate(f: &ScenarioFile) -> Vec<(String, String)> {
         1.0,
         false,
     );
+    let mut channel_problems: Vec<(String, String)> = Vec::new();
+    let imp = &f.impairments;
+    let mut specs: Vec<(String, &transport::channel::ChannelSpec)> = vec![
+        ("impairments.measurement".into(), &imp.measurement),
+        ("impairments.command".into(), &imp.command),
+        ("impairments.frequency".into(), &imp.frequency),
+    ];
+    for (key, a) in &imp.area {
+        if !key.parse::<usize>().is_ok_and(|n| n >= 1) {
+            channel_problems.push((
+                format!("impairments.area.{key}"),
+                format!("`{key}` is not an area: use a 1-based area number"),
+            ));
+        }
+        for (name, spec) in [
+            ("measurement", &a.measurement),
+            ("command", &a.command),
+            ("frequency", &a.frequency),
+        ] {
+            if let Some(spec) = spec {
+                specs.push((format!("impairments.area.{key}.{name}"), spec));
+            }
+        }
+    }
+    for (prefix, spec) in specs {
+        if let Err(e) = spec.validate() {
+            channel_problems.push((format!("{prefix}.{}", e.field), e.message));
+        }
+    }
+    if let Err(e) = f.resilience.validate() {
+        channel_problems.push((format!("resilience.{}", e.field), e.message));
+    }
+    out.extend(channel_problems);
     out
 }
 

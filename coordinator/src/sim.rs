@@ -2,18 +2,23 @@
 //!
 //! Per step k: each controller turns its own area's x_i(k) into mu_i(k); each plant steps
 //! x_i(k) -> x_i(k+1) with mu_i(k), its disturbances d_i(k) and its neighbours' df_j(k) and
-//! angle_j(k) (the tie-line flow is re-anchored to the angles at the start of the step). The
-//! networked lockstep runtime performs exactly these calls in the same order per area, so both
-//! produce the same numbers.
+//! angle_j(k) (the tie-line flow is re-anchored to the angles at the start of the step). Every
+//! value crosses the same emulated channel the nodes use (`ControllerCore`, `CommandInput`,
+//! `NeighbourInputs`: delay, loss, duplication, reordering, hold, timeout), with ticks = steps.
+//! The networked lockstep runtime performs exactly these calls in the same order per area, so
+//! both produce the same numbers.
 
 use controller_node::design::closed_loop_spectral_radius;
+use controller_node::input::ControllerCore;
 use controller_node::{build_law, ControlLaw, ControllerConfig};
+use plant_node::inputs::{CommandInput, NeighbourInputs};
 use plant_node::model::state_index;
+use proto::ChannelKind;
 use plant_node::stepper::PlantState;
 use plant_node::{AreaStepper, StepInput};
 
 use crate::scenario::Scenario;
-use crate::trace::{AreaTrace, RunTrace};
+use crate::trace::{AreaNetwork, AreaTrace, RunTrace};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
@@ -99,12 +104,14 @@ pub fn simulate(scenario: &Scenario, config: &ControllerConfig) -> Result<RunTra
 pub fn simulate_with(
     scenario: &Scenario,
     steppers: &[AreaStepper],
-    laws: &mut [Box<dyn ControlLaw>],
+    laws: &mut Vec<Box<dyn ControlLaw>>,
     controller: &str,
 ) -> RunTrace {
     let n = steppers.len();
     let steps = scenario.steps as usize;
     let h = scenario.step_s();
+    let ticks_per_s = 1.0 / h;
+    let resilience = &scenario.file.resilience;
     let mut state: Vec<PlantState> = vec![PlantState::default(); n];
     let mut next = state.clone();
     let mut areas: Vec<AreaTrace> = (0..n)
@@ -112,14 +119,35 @@ pub fn simulate_with(
         .collect();
     let mut time_s = Vec::with_capacity(steps + 1);
     let mut mu = vec![0.0; n];
-    let delay = scenario.file.runtime.command_delay_steps as usize;
-    // Commands in flight: the plant applies the one computed `delay` steps ago (0 before that).
-    let mut in_flight: Vec<std::collections::VecDeque<f64>> =
-        vec![std::iter::repeat_n(0.0, delay).collect(); n];
+    // The same channel and fallback code the nodes run, with ticks = steps.
+    let mut controllers: Vec<ControllerCore> = std::mem::take(laws)
+        .into_iter()
+        .enumerate()
+        .map(|(i, law)| {
+            let channels = scenario.file.impairments.for_area(i);
+            ControllerCore::new(law, channels.measurement, resilience.clone(), i, h, ticks_per_s)
+        })
+        .collect();
+    let mut commands: Vec<CommandInput> = (0..n)
+        .map(|i| {
+            let channels = scenario.file.impairments.for_area(i);
+            CommandInput::new(channels.command, resilience.command_timeout_s, i, ticks_per_s, 0)
+        })
+        .collect();
+    let mut neighbours: Vec<NeighbourInputs> = steppers
+        .iter()
+        .enumerate()
+        .map(|(i, st)| {
+            let channels = scenario.file.impairments.for_area(i);
+            let ids: Vec<usize> = st.model().neighbours.iter().map(|nb| nb.area).collect();
+            NeighbourInputs::new(&channels.frequency, i, &ids, ticks_per_s)
+        })
+        .collect();
     for k in 0..=steps {
+        let tick = k as u64;
         time_s.push(k as f64 * h);
         for i in 0..n {
-            let d = scenario.disturbances.at_step(i, k as u64);
+            let d = scenario.disturbances.at_step(i, tick);
             let rec = &mut areas[i];
             rec.states.push(state[i].x.into());
             rec.load_pu.push(d.load_pu);
@@ -129,16 +157,25 @@ pub fn simulate_with(
                 rec.command_pu.push(mu[i]);
                 continue;
             }
-            let computed = laws[i].command_at(k as u64, &state[i].x);
-            let applied = if delay == 0 {
-                computed
-            } else {
-                in_flight[i].push_back(computed);
-                in_flight[i].pop_front().unwrap_or(0.0)
-            };
+            controllers[i].offer(tick, tick, state[i].x);
+            let sent = controllers[i].command_for_step(tick, tick);
+            commands[i].offer(tick, tick, sent);
+            let (applied, _status) = commands[i].command_for_step(tick, tick);
             mu[i] = steppers[i].applied_command(applied);
             rec.command_pu.push(mu[i]);
             let model = steppers[i].model();
+            for nb in &model.neighbours {
+                let j = nb.area;
+                neighbours[i].offer(
+                    j,
+                    tick,
+                    tick,
+                    state[j].x[state_index::FREQUENCY],
+                    state[j].angle_pu_s,
+                );
+            }
+            neighbours[i].poll(tick);
+            let inputs = &neighbours[i];
             next[i] = steppers[i].step(
                 &state[i],
                 &StepInput {
@@ -146,20 +183,41 @@ pub fn simulate_with(
                     load_pu: d.load_pu,
                     pv_input_pu: d.pv_input_pu,
                     wind_input_pu: d.wind_input_pu,
-                    neighbour_coupling: model
-                        .neighbour_coupling(|j| state[j].x[state_index::FREQUENCY]),
-                    neighbour_angle_coupling: model.neighbour_coupling(|j| state[j].angle_pu_s),
+                    neighbour_coupling: model.neighbour_coupling(|j| inputs.df(j)),
+                    neighbour_angle_coupling: model.neighbour_coupling(|j| inputs.angle(j)),
                 },
             );
         }
         std::mem::swap(&mut state, &mut next);
     }
+    let network = (0..n)
+        .map(|i| {
+            let stale = controllers[i].stale_counters();
+            let mut channels = [proto::ChannelCounters::default(); proto::CHANNEL_KINDS];
+            channels[ChannelKind::Measurement.index()] = controllers[i].channel_counters();
+            channels[ChannelKind::Command.index()] = commands[i].counters();
+            channels[ChannelKind::Frequency.index()] = neighbours[i].counters();
+            AreaNetwork {
+                channels,
+                fallback_steps: commands[i].fallback_steps(),
+                fallback_episodes: commands[i]
+                    .episodes()
+                    .iter()
+                    .map(|e| (e.start_step, e.end_step))
+                    .collect(),
+                stale_steps: stale.stale_steps,
+                stale_spells: stale.stale_spells,
+                steps_without_data: stale.steps_without_data,
+            }
+        })
+        .collect();
+    *laws = controllers.into_iter().map(|c| c.into_law()).collect();
     RunTrace {
         scenario: scenario.name().to_string(),
         controller: controller.to_string(),
         step_s: h,
         time_s,
         areas,
-        measurement_dropped: laws.iter().map(|l| l.dropped_measurements()).collect(),
+        network,
     }
 }

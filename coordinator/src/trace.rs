@@ -43,8 +43,24 @@ pub struct RunTrace {
     pub step_s: f64,
     pub time_s: Vec<f64>,
     pub areas: Vec<AreaTrace>,
-    /// Per area: measurements the controller replaced by its held sample (seeded loss).
-    pub measurement_dropped: Vec<u64>,
+    /// Per area: what the channels and the nodes' fallbacks did (empty when not known).
+    pub network: Vec<AreaNetwork>,
+}
+
+/// One area's channel counters and fallbacks over a run.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct AreaNetwork {
+    /// Received channels, indexed by `proto::ChannelKind` (frequency summed over neighbours).
+    pub channels: [proto::ChannelCounters; proto::CHANNEL_KINDS],
+    /// Plant: steps stepped with the mu = 0 fallback after a command timeout.
+    pub fallback_steps: u64,
+    /// Plant: (first step, end step exclusive or None while it lasted to the end).
+    pub fallback_episodes: Vec<(u64, Option<u64>)>,
+    /// Controller: steps answered with a stale measurement (held or extrapolated).
+    pub stale_steps: u64,
+    pub stale_spells: u64,
+    /// Controller: steps answered before any measurement had arrived.
+    pub steps_without_data: u64,
 }
 
 impl RunTrace {

@@ -10,6 +10,7 @@
 //! - [`analysis`]: the interconnected linear system, its spectrum, a coupled exact reference.
 
 pub mod analysis;
+pub mod inputs;
 pub mod model;
 pub mod presets;
 pub mod runtime;

@@ -31,8 +31,11 @@ use serde::{Deserialize, Serialize};
 use transport::{RxCounters, Samples, TypedPublisher, ZenohArgs};
 use zenoh::Session;
 
+use crate::inputs::{CommandInput, NeighbourInputs};
 use crate::model::{state_index, AreaModel};
 use crate::stepper::{AreaStepper, Nonlinearities, PlantState, StepInput};
+use proto::{ChannelCounters, ChannelKind, CommandStatus, CHANNEL_KINDS};
+use transport::channel::{AreaChannels, Resilience};
 
 fn default_startup_timeout_s() -> f64 {
     60.0
@@ -58,6 +61,12 @@ pub struct PlantNodeConfig {
     pub nonlinear: Nonlinearities,
     #[serde(default = "default_startup_timeout_s")]
     pub startup_timeout_s: f64,
+    /// Emulated impairments of the channels this area receives (the plant uses `command` and
+    /// `frequency`).
+    #[serde(default)]
+    pub channels: AreaChannels,
+    #[serde(default)]
+    pub resilience: Resilience,
 }
 
 impl PlantNodeConfig {
@@ -155,20 +164,32 @@ struct Plant {
     stepper: AreaStepper,
     /// Neighbour model indices (0-based), in model order.
     neighbour_areas: Vec<usize>,
-    /// Per neighbour (same order): df by step.
+    /// Lockstep: per neighbour (same order), df by step as it arrived from the network.
     neighbour_df: Vec<Ring>,
-    /// Per neighbour: angle by step.
+    /// Lockstep: per neighbour, angle by step.
     neighbour_angle: Vec<Ring>,
-    /// Per neighbour: latest share received (step, df, angle), for real time.
-    neighbour_latest: Vec<Option<(u64, f64, f64)>>,
+    /// Lockstep: commands by measurement step as they arrived from the network.
     commands: Ring,
-    latest_command: Option<(u64, f64)>,
+    /// Commands accepted per measurement step (for `max_commands_per_step`).
+    commands_per_step: Ring,
+    /// The command channel (emulated impairment, hold, timeout, fallback).
+    command_input: CommandInput,
+    /// The neighbours' frequency channels.
+    neighbour_inputs: NeighbourInputs,
+    /// Real time: channel ticks are wall nanoseconds since this instant.
+    realtime_t0: Option<(Instant, f64)>,
+    /// The command applied over the last step and where it came from (echoed in `meas`).
+    last_applied: (f64, CommandStatus),
+    resilience: Resilience,
+    channels: AreaChannels,
+    rejected_sender: u64,
+    rejected_bound: u64,
+    rejected_rate: u64,
     disturbances: BTreeMap<u64, DisturbanceBlock>,
     rx: Arc<RxCounters>,
     sent: Arc<AtomicU64>,
     local_rejected: u64,
     local_stale: u64,
-    fallbacks: u64,
     overruns: u64,
     latency: Samples,
     jitter: Samples,
@@ -197,13 +218,61 @@ impl Plant {
             rejected: self.rx.rejected() + self.local_rejected,
             stale: self.rx.stale() + self.local_stale,
             deadline_overruns: self.overruns,
-            fallbacks: self.fallbacks,
+            fallbacks: self.command_input.fallback_steps(),
             last_step: self.k,
             jitter_p99_s: self.jitter.quantile(0.99),
             latency_p50_s: p50,
             latency_p99_s: p99,
             latency_p999_s: p999,
+            fallback_episodes: self.command_input.episodes().len() as u64,
+            channels: {
+                let mut c = [ChannelCounters::default(); CHANNEL_KINDS];
+                c[ChannelKind::Command.index()] = self.command_input.counters();
+                c[ChannelKind::Frequency.index()] = self.neighbour_inputs.counters();
+                c
+            },
         }
+    }
+
+    /// The channels' clock now: steps in lockstep (the current step), wall ns in real time.
+    fn tick_now(&self) -> u64 {
+        match self.realtime_t0 {
+            Some((t0, _)) => t0.elapsed().as_nanos() as u64,
+            None => self.k,
+        }
+    }
+
+    /// (Re)builds the input channels for the run's time mode; `None` = lockstep.
+    fn start_channels(&mut self, first_step: u64, realtime: Option<(Instant, f64)>) {
+        self.realtime_t0 = realtime;
+        let ticks_per_s = match realtime {
+            Some((_, speed_factor)) => 1e9 * speed_factor,
+            None => 1.0 / self.step_s,
+        };
+        let area = self.wire as usize - 1;
+        let start_tick = match realtime {
+            Some(_) => 0,
+            None => first_step,
+        };
+        self.command_input = CommandInput::new(
+            self.channels.command.clone(),
+            self.resilience.command_timeout_s,
+            area,
+            ticks_per_s,
+            start_tick,
+        );
+        self.neighbour_inputs = NeighbourInputs::new(
+            &self.channels.frequency,
+            area,
+            &self.neighbour_areas,
+            ticks_per_s,
+        );
+    }
+
+    fn controller_alive(&self) -> bool {
+        self.peers_alive
+            .iter()
+            .any(|(r, i, alive)| *r == Role::Controller && *i == self.wire && *alive)
     }
 
     fn publish_status(&mut self, state: NodeState) {
@@ -241,6 +310,8 @@ impl Plant {
             ),
             state: std::array::from_fn(|i| x[i]),
             sent_wall_ns: transport::wall_ns(),
+            applied_command_pu: self.last_applied.0,
+            command_status: self.last_applied.1,
         };
         self.pubs.meas.put(&meas)?;
         let share = FrequencyShare {
@@ -267,7 +338,14 @@ impl Plant {
     fn handle(&mut self, event: Event) -> Control {
         match event {
             Event::Command(cmd, recv_ns) => {
-                if !matches!(cmd.header.role, Role::Controller | Role::External) {
+                // Defence in depth (the transport already refused bad encodings, other wire
+                // versions, headers not matching the key and non-increasing seq): only this
+                // area's controller, only answers to measurements actually sent, only values
+                // within the bound, at most a few per step.
+                let sender_ok = matches!(cmd.header.role, Role::Controller | Role::External)
+                    && cmd.header.area == self.wire;
+                if !sender_ok {
+                    self.rejected_sender += 1;
                     self.local_rejected += 1;
                     return Control::Continue;
                 }
@@ -280,15 +358,32 @@ impl Plant {
                         return Control::Continue;
                     }
                 }
+                if cmd.mu_pu.abs() > self.resilience.command_bound_pu {
+                    self.rejected_bound += 1;
+                    self.local_rejected += 1;
+                    return Control::Continue;
+                }
+                let seen = self.commands_per_step.get(step).unwrap_or(0.0);
+                if seen >= self.resilience.max_commands_per_step as f64 {
+                    self.rejected_rate += 1;
+                    self.local_rejected += 1;
+                    return Control::Continue;
+                }
+                self.commands_per_step.insert(step, seen + 1.0);
                 if cmd.measurement_sent_wall_ns > 0 && recv_ns >= cmd.measurement_sent_wall_ns {
                     self.latency
                         .record((recv_ns - cmd.measurement_sent_wall_ns) as f64 * 1e-9);
                 }
-                // Late (real time: the plant moved on) still becomes the held command.
-                if self.latest_command.is_none_or(|(s, _)| step >= s) {
-                    self.latest_command = Some((step, cmd.mu_pu));
+                if self.realtime_t0.is_some() {
+                    // Real time: into the channel at its arrival time; the channel decides when
+                    // (and whether) it applies, never twice, never backwards.
+                    let tick = self.tick_now();
+                    self.command_input.offer(step, tick, cmd.mu_pu);
+                    return Control::Continue;
                 }
-                if step < self.k {
+                if step < self.k || self.commands.get(step).is_some() {
+                    // Lockstep: a late or repeated answer (the controller re-answers a
+                    // re-published measurement from its cache).
                     self.local_stale += 1;
                     return Control::Continue;
                 }
@@ -296,8 +391,17 @@ impl Plant {
             }
             Event::Frequency(idx, share) => {
                 let step = share.header.step;
-                if self.neighbour_latest[idx].is_none_or(|(s, _, _)| step >= s) {
-                    self.neighbour_latest[idx] = Some((step, share.frequency_pu, share.angle_pu_s));
+                if self.realtime_t0.is_some() {
+                    let tick = self.tick_now();
+                    let j = self.neighbour_areas[idx];
+                    self.neighbour_inputs.offer(
+                        j,
+                        step,
+                        tick,
+                        share.frequency_pu,
+                        share.angle_pu_s,
+                    );
+                    return Control::Continue;
                 }
                 if step < self.k {
                     self.local_stale += 1;
@@ -379,12 +483,6 @@ impl Plant {
         )
     }
 
-    fn neighbour_slot(&self, area: usize) -> usize {
-        self.neighbour_areas
-            .iter()
-            .position(|a| *a == area)
-            .expect("neighbour_coupling only asks for neighbours")
-    }
 }
 
 /// Opens a session from `args`, runs the plant, closes the session.
@@ -480,15 +578,33 @@ pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::
         neighbour_areas,
         neighbour_df: vec![Ring::new(); n],
         neighbour_angle: vec![Ring::new(); n],
-        neighbour_latest: vec![None; n],
         commands: Ring::new(),
-        latest_command: None,
+        commands_per_step: Ring::new(),
+        command_input: CommandInput::new(
+            config.channels.command.clone(),
+            config.resilience.command_timeout_s,
+            config.area,
+            1.0 / config.step_s,
+            0,
+        ),
+        neighbour_inputs: NeighbourInputs::new(
+            &config.channels.frequency,
+            config.area,
+            &config.model.neighbours.iter().map(|nb| nb.area).collect::<Vec<_>>(),
+            1.0 / config.step_s,
+        ),
+        realtime_t0: None,
+        last_applied: (0.0, CommandStatus::Fresh),
+        resilience: config.resilience.clone(),
+        channels: config.channels.clone(),
+        rejected_sender: 0,
+        rejected_bound: 0,
+        rejected_rate: 0,
         disturbances: BTreeMap::new(),
         rx,
         sent,
         local_rejected: 0,
         local_stale: 0,
-        fallbacks: 0,
         overruns: 0,
         latency: Samples::with_capacity(0),
         jitter: Samples::with_capacity(0),
@@ -591,9 +707,10 @@ fn run_plant(
     plant.publish_status(NodeState::Running);
 
     let outcome = if speed_factor == 0.0 {
+        plant.start_channels(first_step, None);
         lockstep(plant, events, end_step)?
     } else {
-        realtime(plant, events, end_step, step_s / speed_factor)?
+        realtime(plant, events, end_step, step_s, speed_factor)?
     };
     if outcome != Outcome::Completed {
         return Ok(outcome);
@@ -614,6 +731,18 @@ fn run_plant(
         c.latency_p50_s * 1e6,
         c.latency_p99_s * 1e6,
         c.jitter_p99_s * 1e6
+    );
+    tracing::info!(
+        "area {}: command fallbacks {} steps in {:?}; refused commands: sender {}, bound {}, rate {}; \
+         command channel {:?}; frequency channels {:?}",
+        plant.wire,
+        c.fallbacks,
+        plant.command_input.episodes(),
+        plant.rejected_sender,
+        plant.rejected_bound,
+        plant.rejected_rate,
+        plant.command_input.counters(),
+        plant.neighbour_inputs.counters()
     );
     plant.publish_status(NodeState::Finished);
     // Wait for Stop (or the coordinator leaving, or the grace period).
@@ -654,11 +783,16 @@ fn lockstep(plant: &mut Plant, events: &Receiver<Event>, end_step: u64) -> anyho
     while plant.k < end_step {
         let k = plant.k;
         let mut waiting_since = Instant::now();
-        // Wait for every input of step k.
-        let (mu, d) = loop {
-            if let (Some(mu), Some(d)) = (plant.commands.get(k), plant.disturbance_for(k)) {
-                if plant.neighbour_df.iter().all(|r| r.get(k).is_some()) {
-                    break (mu, d);
+        // Wait for every input of step k: the command answering x(k) (unless the controller is
+        // gone: then the plant holds and times out as in real time), d(k) and each neighbour's
+        // share of step k.
+        let (sent_mu, d) = loop {
+            let command = plant.commands.get(k);
+            if let Some(d) = plant.disturbance_for(k) {
+                if (command.is_some() || !plant.controller_alive())
+                    && plant.neighbour_df.iter().all(|r| r.get(k).is_some())
+                {
+                    break (command, d);
                 }
             }
             if transport::shutdown_requested() {
@@ -693,30 +827,38 @@ fn lockstep(plant: &mut Plant, events: &Receiver<Event>, end_step: u64) -> anyho
                 Err(RecvTimeoutError::Disconnected) => bail!("event channel closed"),
             }
         };
-        let next = {
-            let p = &*plant;
-            p.advance(
-                &x,
-                mu,
-                &d,
-                |j| {
-                    p.neighbour_df[p.neighbour_slot(j)]
-                        .get(k)
-                        .expect("checked above")
-                },
-                |j| {
-                    p.neighbour_angle[p.neighbour_slot(j)]
-                        .get(k)
-                        .expect("stored with the df")
-                },
-            )
-        };
-        x = next;
+        // Through the channels, in the simulator's order: command, then the neighbours.
+        if let Some(mu) = sent_mu {
+            plant.command_input.offer(k, k, mu);
+        }
+        let (mu, status) = plant.command_input.command_for_step(k, k);
+        for idx in 0..plant.neighbour_areas.len() {
+            let j = plant.neighbour_areas[idx];
+            let df = plant.neighbour_df[idx].get(k).expect("checked above");
+            let angle = plant.neighbour_angle[idx].get(k).expect("stored with the df");
+            plant.neighbour_inputs.offer(j, k, k, df, angle);
+        }
+        plant.neighbour_inputs.poll(k);
+        x = step_with_inputs(plant, &x, mu, status, &d);
         plant.k = k + 1;
         plant.publish_step(&x)?;
         periodic_status(plant, &mut next_status);
     }
     Ok(Outcome::Completed)
+}
+
+/// x(k) -> x(k+1) with the command and the neighbours' shares the channels have delivered.
+fn step_with_inputs(
+    plant: &mut Plant,
+    x: &PlantState,
+    mu: f64,
+    status: CommandStatus,
+    d: &proto::DisturbanceSample,
+) -> PlantState {
+    let inputs = &plant.neighbour_inputs;
+    let next = plant.advance(x, mu, d, |j| inputs.df(j), |j| inputs.angle(j));
+    plant.last_applied = (plant.stepper.applied_command(mu), status);
+    next
 }
 
 /// Sleeps to the deadline. No spinning: on this kind of VM thread sleep to an absolute deadline
@@ -734,16 +876,18 @@ fn realtime(
     plant: &mut Plant,
     events: &Receiver<Event>,
     end_step: u64,
-    period_s: f64,
+    step_s: f64,
+    speed_factor: f64,
 ) -> anyhow::Result<Outcome> {
+    let period_s = step_s / speed_factor;
     let period = Duration::from_secs_f64(period_s);
     let mut x = PlantState::default();
     let t0 = Instant::now();
+    plant.start_channels(plant.k, Some((t0, speed_factor)));
     plant.publish_step(&x)?;
     let first_step = plant.k;
     let mut next_status = Instant::now() + Duration::from_secs(1);
     let mut held_d: proto::DisturbanceSample = Default::default();
-    let mut held_mu = 0.0;
     let mut deadline = t0;
     while plant.k < end_step {
         deadline += period;
@@ -785,52 +929,14 @@ fn realtime(
             }
         }
         let k = plant.k;
-        let mut fallback = false;
-        match plant.latest_command {
-            Some((s, mu)) => {
-                held_mu = mu;
-                if s != k {
-                    fallback = true;
-                }
-            }
-            None => fallback = true,
-        }
         match plant.disturbance_for(k) {
             Some(d) => held_d = d,
-            None => {
-                plant.local_stale += 1;
-                fallback = true;
-            }
+            None => plant.local_stale += 1,
         }
-        if plant
-            .neighbour_latest
-            .iter()
-            .any(|l| !matches!(l, Some((s, _, _)) if *s == k))
-        {
-            fallback = true;
-        }
-        if fallback {
-            plant.fallbacks += 1;
-        }
-        let next = {
-            let p = &*plant;
-            p.advance(
-                &x,
-                held_mu,
-                &held_d,
-                |j| {
-                    p.neighbour_latest[p.neighbour_slot(j)]
-                        .map(|(_, df, _)| df)
-                        .unwrap_or(0.0)
-                },
-                |j| {
-                    p.neighbour_latest[p.neighbour_slot(j)]
-                        .map(|(_, _, angle)| angle)
-                        .unwrap_or(0.0)
-                },
-            )
-        };
-        x = next;
+        let tick = plant.tick_now();
+        let (mu, status) = plant.command_input.command_for_step(k, tick);
+        plant.neighbour_inputs.poll(tick);
+        x = step_with_inputs(plant, &x, mu, status, &held_d);
         plant.k = k + 1;
         plant.publish_step(&x)?;
         periodic_status(plant, &mut next_status);

@@ -13,10 +13,16 @@
 //! `std::error::Error` impls and nothing else.
 //!
 //! ```
-//! use proto::{decode, encode, Header, Measurement, MessageKind, Role};
+//! use proto::{decode, encode, CommandStatus, Header, Measurement, MessageKind, Role};
 //!
 //! let header = Header::new(MessageKind::Measurement, Role::Plant, 2, 300, 250, 2.5);
-//! let meas = Measurement { header, state: [0.0; 7], sent_wall_ns: 42 };
+//! let meas = Measurement {
+//!     header,
+//!     state: [0.0; 7],
+//!     sent_wall_ns: 42,
+//!     applied_command_pu: -0.05,
+//!     command_status: CommandStatus::Held,
+//! };
 //! let bytes = encode(&meas);
 //! assert_eq!(decode::<Measurement>(&bytes), Ok(meas));
 //! ```
@@ -38,7 +44,8 @@ pub use codec::{
 pub use header::{Header, MessageKind, Role, FORMAT_VERSION};
 pub use keys::{parse_key, validate_run_id, InvalidRunId, KeyKind, RunId};
 pub use messages::{
-    state_index, AreaState, DisturbanceBlock, DisturbanceSample, FrequencyShare, GovernorCommand,
-    Measurement, NodeCounters, NodeState, NodeStatus, RunCommand, RunControl, StopReason,
-    MAX_DISTURBANCE_SAMPLES, STATE_LEN,
+    state_index, AreaState, ChannelCounters, ChannelKind, CommandStatus, DisturbanceBlock,
+    DisturbanceSample, FrequencyShare, GovernorCommand, Measurement, NodeCounters, NodeState,
+    NodeStatus, RunCommand, RunControl, StopReason, CHANNEL_KINDS, MAX_DISTURBANCE_SAMPLES,
+    STATE_LEN,
 };

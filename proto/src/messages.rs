@@ -114,6 +114,24 @@ pub struct Measurement {
     /// compared against the same clock when echoed back in a
     /// [`GovernorCommand`], so the nodes need no clock synchronisation.
     pub sent_wall_ns: u64,
+    /// The governor command mu the plant applied over the step that ended in this state (after
+    /// its own limits; 0 for the first measurement of a run). Lets a recording show what the
+    /// plant did, not what the controller sent, when the network drops or delays commands.
+    pub applied_command_pu: f64,
+    /// Where `applied_command_pu` came from.
+    pub command_status: CommandStatus,
+}
+
+/// How the plant obtained the command it applied over a step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum CommandStatus {
+    /// A command that arrived for this step (or, under a delay, the newest one delivered).
+    #[default]
+    Fresh,
+    /// No new command: the last one held, within the plant's command timeout.
+    Held,
+    /// Command timeout: mu = 0 (primary response and the area's own dE loop only).
+    Fallback,
 }
 
 impl Measurement {
@@ -336,4 +354,63 @@ pub struct NodeCounters {
     pub latency_p50_s: f64,
     pub latency_p99_s: f64,
     pub latency_p999_s: f64,
+    /// Separate spells of `fallbacks` (plant: command-timeout episodes; controller: stale spells).
+    pub fallback_episodes: u64,
+    /// What this node's receiving channels did, indexed by [`ChannelKind`] (summed over links).
+    pub channels: [ChannelCounters; CHANNEL_KINDS],
+}
+
+/// The data channels that can be impaired, in the order of [`NodeCounters::channels`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum ChannelKind {
+    /// plant i -> controller i (`area/<i>/meas`)
+    Measurement,
+    /// controller i -> plant i (`area/<i>/cmd`)
+    Command,
+    /// plant j -> plant i (`area/<j>/freq`, tie-line neighbours)
+    Frequency,
+}
+
+/// Number of [`ChannelKind`]s.
+pub const CHANNEL_KINDS: usize = 3;
+
+impl ChannelKind {
+    pub const ALL: [ChannelKind; CHANNEL_KINDS] = [
+        ChannelKind::Measurement,
+        ChannelKind::Command,
+        ChannelKind::Frequency,
+    ];
+
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ChannelKind::Measurement => "measurement",
+            ChannelKind::Command => "command",
+            ChannelKind::Frequency => "frequency",
+        }
+    }
+}
+
+/// Counters of one receiving channel (the emulated impairment and the sequence rules).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ChannelCounters {
+    /// Messages that entered the channel.
+    pub offered: u64,
+    /// Lost by the loss model.
+    pub dropped: u64,
+    /// Extra copies made by the duplication model.
+    pub duplicated: u64,
+    /// Copies held back by a delay of at least one tick (a step in lockstep).
+    pub delayed: u64,
+    /// Copies released to the node.
+    pub delivered: u64,
+    /// Released copies of a message already applied (never applied twice).
+    pub discarded_duplicate: u64,
+    /// Released copies older than one already applied (never applied backwards).
+    pub discarded_out_of_order: u64,
+    /// Applied messages that were not the newest the sender had sent by then (age >= 1 tick).
+    pub applied_late: u64,
 }

@@ -11,6 +11,8 @@
 //! - [`watch_liveliness`]: liveliness token appear/disappear events into the same kind of channel.
 //! - Small helpers the node runtimes share: [`wall_ns`], [`install_signal_handlers`],
 //!   [`init_tracing`], [`Samples`] (percentiles without allocation per sample).
+//! - [`channel`]: the emulated channel impairments (delay, jitter, loss, duplication,
+//!   reordering) and the never-twice, never-backwards rule; pure, also used in-process.
 
 use std::marker::PhantomData;
 use std::path::PathBuf;
@@ -27,6 +29,8 @@ use zenoh::sample::SampleKind;
 use zenoh::{Config, Session, Wait};
 
 pub use zenoh;
+
+pub mod channel;
 
 /// Largest |command| (pu) a receiver accepts; anything larger is counted as `rejected`.
 pub const MAX_ABS_COMMAND_PU: f64 = 1e3;
@@ -250,6 +254,13 @@ impl<T: WireMessage> TypedPublisher<T> {
         })
     }
 
+    /// Starts the seq counter at `seq`: a process that may be restarted mid-run (a controller)
+    /// starts from its wall clock so that its seq keeps increasing across restarts and the
+    /// receivers' never-backwards rule accepts the new process.
+    pub fn start_seq_at(&mut self, seq: u64) {
+        self.next_seq = seq;
+    }
+
     /// The seq the next message should carry; [`TypedPublisher::put`] advances it.
     pub fn next_seq(&self) -> u64 {
         self.next_seq
@@ -424,6 +435,49 @@ fn accepts(kind: &KeyKind, header: &proto::Header) -> bool {
 }
 
 /// Declares a liveliness token (keep it alive; dropping it undeclares it).
+/// Answers queries on `key` with the bytes in `latest` (nothing while it is `None`): lets a
+/// node that joins a run late (a restarted controller) fetch the `Start` it missed.
+pub fn serve_latest(
+    session: &Session,
+    key: &str,
+    latest: Arc<Mutex<Option<Vec<u8>>>>,
+) -> Result<zenoh::query::Queryable<()>, TransportError> {
+    let reply_key = key.to_string();
+    session
+        .declare_queryable(key.to_string())
+        .callback(move |query| {
+            let bytes = latest.lock().unwrap_or_else(|p| p.into_inner()).clone();
+            if let Some(bytes) = bytes {
+                if let Err(e) = query.reply(reply_key.clone(), bytes).wait() {
+                    tracing::debug!("{reply_key}: reply failed: {e}");
+                }
+            }
+        })
+        .wait()
+        .map_err(|e| TransportError::Declare {
+            what: "queryable",
+            key: key.to_string(),
+            message: e.to_string(),
+        })
+}
+
+/// Queries `key` once and returns the first reply that decodes, is accepted for the key and is
+/// plausible (None when nobody answers within `timeout`).
+pub fn fetch_latest<T: WireMessage + 'static>(session: &Session, key: &str, timeout: Duration) -> Option<T> {
+    let kind = proto::parse_key(key)?;
+    let replies = session.get(key.to_string()).timeout(timeout).wait().ok()?;
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result() {
+            if let Ok(m) = proto::decode::<T>(&sample.payload().to_bytes()) {
+                if accepts(&kind, m.header()) && plausible(&m) {
+                    return Some(m);
+                }
+            }
+        }
+    }
+    None
+}
+
 pub fn declare_token(session: &Session, key: &str) -> Result<LivelinessToken, TransportError> {
     session
         .liveliness()

@@ -1,0 +1,242 @@
+//! The plant's side of its input channels: the governor command (emulated impairment, hold,
+//! command timeout and the mu = 0 fallback) and the neighbours' frequency shares.
+//!
+//! Pure and synchronous: `coordinator simulate` and the plant node call these with the same
+//! arguments in the same order, so both apply the same commands and couplings.
+
+use proto::{ChannelCounters, ChannelKind, CommandStatus};
+use transport::channel::{add_counters, link_id, Channel, ChannelSpec};
+
+/// A spell of command timeout: mu = 0 applied from `start_step` until `end_step` (exclusive;
+/// None while it lasts).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FallbackEpisode {
+    pub start_step: u64,
+    pub end_step: Option<u64>,
+}
+
+/// The command channel with hold and timeout.
+#[derive(Debug, Clone)]
+pub struct CommandInput {
+    channel: Channel<f64>,
+    timeout_ticks: u64,
+    /// Tick of the last newly applied command (the run's start counts as one, of mu = 0).
+    last_fresh_tick: u64,
+    fallback_steps: u64,
+    episodes: Vec<FallbackEpisode>,
+}
+
+impl CommandInput {
+    /// `area` 0-based; `ticks_per_s` as for [`Channel::new`]; `start_tick` the run's start.
+    pub fn new(
+        spec: ChannelSpec,
+        command_timeout_s: f64,
+        area: usize,
+        ticks_per_s: f64,
+        start_tick: u64,
+    ) -> Self {
+        CommandInput {
+            channel: Channel::new(spec, ChannelKind::Command, link_id(area, area), ticks_per_s),
+            timeout_ticks: (command_timeout_s * ticks_per_s - 1e-9).ceil().max(0.0) as u64,
+            last_fresh_tick: start_tick,
+            fallback_steps: 0,
+            episodes: Vec::new(),
+        }
+    }
+
+    /// A command answering the measurement of `measurement_step` arrived.
+    pub fn offer(&mut self, measurement_step: u64, now_tick: u64, mu_pu: f64) {
+        self.channel.offer(measurement_step, now_tick, mu_pu);
+    }
+
+    /// The command to apply over step `step` and where it came from.
+    pub fn command_for_step(&mut self, step: u64, now_tick: u64) -> (f64, CommandStatus) {
+        let fresh = self.channel.poll(now_tick).is_some();
+        if fresh {
+            self.last_fresh_tick = now_tick;
+        }
+        let timed_out = now_tick.saturating_sub(self.last_fresh_tick) > self.timeout_ticks;
+        let in_episode = self.episodes.last().is_some_and(|e| e.end_step.is_none());
+        if timed_out {
+            self.fallback_steps += 1;
+            if !in_episode {
+                self.episodes.push(FallbackEpisode {
+                    start_step: step,
+                    end_step: None,
+                });
+            }
+            return (0.0, CommandStatus::Fallback);
+        }
+        if in_episode {
+            if let Some(e) = self.episodes.last_mut() {
+                e.end_step = Some(step);
+            }
+        }
+        let mu = self.channel.latest().map_or(0.0, |(_, mu)| mu);
+        let status = if fresh {
+            CommandStatus::Fresh
+        } else {
+            CommandStatus::Held
+        };
+        (mu, status)
+    }
+
+    pub fn fallback_steps(&self) -> u64 {
+        self.fallback_steps
+    }
+
+    pub fn episodes(&self) -> &[FallbackEpisode] {
+        &self.episodes
+    }
+
+    pub fn counters(&self) -> ChannelCounters {
+        self.channel.counters()
+    }
+}
+
+/// The frequency shares of every tie-line neighbour, each behind its own channel.
+#[derive(Debug, Clone)]
+pub struct NeighbourInputs {
+    /// (neighbour area, channel of (df, angle)), in model order.
+    links: Vec<(usize, Channel<(f64, f64)>)>,
+}
+
+impl NeighbourInputs {
+    pub fn new(spec: &ChannelSpec, area: usize, neighbours: &[usize], ticks_per_s: f64) -> Self {
+        NeighbourInputs {
+            links: neighbours
+                .iter()
+                .map(|&j| {
+                    (
+                        j,
+                        Channel::new(
+                            spec.clone(),
+                            ChannelKind::Frequency,
+                            link_id(area, j),
+                            ticks_per_s,
+                        ),
+                    )
+                })
+                .collect(),
+        }
+    }
+
+    fn slot(&self, neighbour: usize) -> usize {
+        self.links
+            .iter()
+            .position(|(j, _)| *j == neighbour)
+            .expect("only tie-line neighbours share frequencies")
+    }
+
+    /// Neighbour `neighbour`'s share of `step` arrived.
+    pub fn offer(&mut self, neighbour: usize, step: u64, now_tick: u64, df: f64, angle: f64) {
+        let s = self.slot(neighbour);
+        self.links[s].1.offer(step, now_tick, (df, angle));
+    }
+
+    /// Releases what is due; afterwards [`Self::df`] and [`Self::angle`] give the newest values.
+    pub fn poll(&mut self, now_tick: u64) {
+        for (_, ch) in &mut self.links {
+            ch.poll(now_tick);
+        }
+    }
+
+    /// Step of the newest share applied from every neighbour (None if any has none yet).
+    pub fn oldest_applied_step(&self) -> Option<u64> {
+        self.links
+            .iter()
+            .map(|(_, ch)| ch.latest().map(|(s, _)| s))
+            .min()
+            .flatten()
+    }
+
+    pub fn df(&self, neighbour: usize) -> f64 {
+        self.links[self.slot(neighbour)]
+            .1
+            .latest()
+            .map_or(0.0, |(_, v)| v.0)
+    }
+
+    pub fn angle(&self, neighbour: usize) -> f64 {
+        self.links[self.slot(neighbour)]
+            .1
+            .latest()
+            .map_or(0.0, |(_, v)| v.1)
+    }
+
+    pub fn counters(&self) -> ChannelCounters {
+        let mut total = ChannelCounters::default();
+        for (_, ch) in &self.links {
+            add_counters(&mut total, &ch.counters());
+        }
+        total
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn command_is_held_then_falls_back_and_recovers() {
+        // 10 ms steps, 50 ms timeout; commands stop after step 9 and resume at step 30.
+        let mut input = CommandInput::new(ChannelSpec::default(), 0.05, 0, 100.0, 0);
+        let mut statuses = Vec::new();
+        for k in 0..40u64 {
+            if !(10..30).contains(&k) {
+                input.offer(k, k, 0.25);
+            }
+            statuses.push(input.command_for_step(k, k));
+        }
+        assert_eq!(statuses[9], (0.25, CommandStatus::Fresh));
+        assert_eq!(statuses[14], (0.25, CommandStatus::Held));
+        assert_eq!(statuses[15], (0.0, CommandStatus::Fallback));
+        assert_eq!(statuses[29], (0.0, CommandStatus::Fallback));
+        assert_eq!(statuses[30], (0.25, CommandStatus::Fresh));
+        assert_eq!(input.fallback_steps(), 15);
+        assert_eq!(
+            input.episodes(),
+            &[FallbackEpisode {
+                start_step: 15,
+                end_step: Some(30)
+            }]
+        );
+    }
+
+    #[test]
+    fn a_constant_delay_is_not_a_timeout() {
+        let spec = ChannelSpec {
+            delay_s: 0.2,
+            ..Default::default()
+        };
+        let mut input = CommandInput::new(spec, 0.05, 0, 100.0, 0);
+        let mut fallbacks_after_first = 0;
+        for k in 0..100u64 {
+            input.offer(k, k, k as f64);
+            let (mu, status) = input.command_for_step(k, k);
+            if k >= 20 {
+                assert_eq!(mu, (k - 20) as f64);
+                if status == CommandStatus::Fallback {
+                    fallbacks_after_first += 1;
+                }
+            }
+        }
+        assert_eq!(fallbacks_after_first, 0);
+        // The first 20 steps have no command; after the 50 ms timeout they are a fallback.
+        assert_eq!(input.fallback_steps(), 20 - 6);
+    }
+
+    #[test]
+    fn neighbour_shares_default_to_zero_and_follow_the_newest() {
+        let mut n = NeighbourInputs::new(&ChannelSpec::default(), 0, &[1, 2], 100.0);
+        n.poll(0);
+        assert_eq!((n.df(1), n.angle(2)), (0.0, 0.0));
+        assert_eq!(n.oldest_applied_step(), None);
+        n.offer(1, 0, 0, 0.5, 0.1);
+        n.offer(2, 0, 0, -0.5, 0.2);
+        n.poll(0);
+        assert_eq!((n.df(1), n.df(2), n.angle(2)), (0.5, -0.5, 0.2));
+        assert_eq!(n.oldest_applied_step(), Some(0));
+        assert_eq!(n.counters().offered, 2);
+    }
+}
