@@ -11,7 +11,10 @@
 //!   message type (`lfc.Measurement`, ...). Each message is the postcard payload decoded with
 //!   [`proto::parse_key`] and the typed [`proto::decode`], written as JSON: a `header` object
 //!   (kind and role as names, plus `kind_id`/`role_id`), `header_matches_key`, and the message's
-//!   own fields (a [`proto::Measurement`] also gets its states by name under `states`).
+//!   own fields (a [`proto::Measurement`] also gets its states by name under `states`, its
+//!   `command_status` as a name, `Fresh`/`Held`/`Fallback`, plus `command_status_id`; a
+//!   [`proto::NodeStatus`] gets `counters.channels` as an object keyed by channel name,
+//!   `measurement`/`command`/`frequency` ([`proto::ChannelKind::name`]), instead of an array).
 //! - Payloads that do not decode (or keys outside the `lfc/<run>/...` scheme) go to
 //!   `<key>/_undecodable` as `{"error", "bytes_hex", "len"}` (plus `header` when at least the
 //!   header decoded). They are counted in [`RecordStats::undecodable`]; nothing panics.
@@ -49,9 +52,9 @@ use mcap::read::Options as ReadOptions;
 use mcap::records::{MessageHeader, Metadata, Record};
 use mcap::{Compression, WriteOptions};
 use proto::{
-    decode, decode_header, parse_key, state_index, DecodeError, DisturbanceBlock, FrequencyShare,
-    GovernorCommand, Header, KeyKind, Measurement, MessageKind, NodeStatus, RunCommand, RunControl,
-    WireMessage, FORMAT_VERSION,
+    decode, decode_header, parse_key, state_index, ChannelKind, DecodeError, DisturbanceBlock,
+    FrequencyShare, GovernorCommand, Header, KeyKind, Measurement, MessageKind, NodeStatus,
+    RunCommand, RunControl, WireMessage, FORMAT_VERSION,
 };
 use serde_json::{json, Map, Value};
 
@@ -410,6 +413,11 @@ pub struct RecordingSummary {
     /// The error that ended the streaming read early, if any: for an unfinished file, usually
     /// `UnexpectedEof` where the writer was cut off. Everything before it was counted.
     pub read_error: Option<String>,
+    /// `wire_format_version` of the `lfc.run` metadata: the layout of the recorded payloads and
+    /// so which fields their JSON has (version 1 recordings have no `applied_command_pu`,
+    /// `command_status`, `fallback_episodes` or `channels`). `None` when the record is missing
+    /// or the value is not a number.
+    pub wire_format_version: Option<u16>,
 }
 
 /// Reads a recording back with mcap's streaming readers (whole file in memory). Works on
@@ -456,6 +464,11 @@ pub fn read_recording(path: impl AsRef<Path>) -> Result<RecordingSummary, Record
             Err(_) => break,
         }
     }
+    summary.wire_format_version = summary
+        .metadata
+        .get(RUN_METADATA_NAME)
+        .and_then(|run| run.get("wire_format_version"))
+        .and_then(|v| v.parse().ok());
 
     let messages = mcap::MessageStream::new_with_options(&buf, options).map_err(|source| {
         RecordError::NotMcap {
@@ -548,6 +561,14 @@ fn decode_json(
                 .map(|(name, value)| (name.to_string(), value.into()))
                 .collect();
             body.insert("states".into(), Value::Object(states));
+            body.insert(
+                "command_status".into(),
+                format!("{:?}", message.command_status).into(),
+            );
+            body.insert(
+                "command_status_id".into(),
+                (message.command_status as u8).into(),
+            );
             (header, body)
         }
         MessageKind::FrequencyShare => {
@@ -585,7 +606,18 @@ fn decode_json(
             (header, body)
         }
         MessageKind::NodeStatus => {
-            let (header, _, body) = typed::<NodeStatus>(payload)?;
+            let (header, message, mut body) = typed::<NodeStatus>(payload)?;
+            // By name rather than by position, so a plot can address
+            // counters.channels.command.dropped.
+            let mut channels = Map::new();
+            for kind in ChannelKind::ALL {
+                let counters = serde_json::to_value(message.counters.channels[kind.index()])
+                    .map_err(JsonError::Json)?;
+                channels.insert(kind.name().to_string(), counters);
+            }
+            if let Some(Value::Object(counters)) = body.get_mut("counters") {
+                counters.insert("channels".into(), Value::Object(channels));
+            }
             (header, body)
         }
     })
@@ -662,6 +694,9 @@ fn schema_for(kind: MessageKind) -> Value {
                 "additionalProperties": true,
             },
             "sent_wall_ns": {"type": "integer"},
+            "applied_command_pu": {"type": "number"},
+            "command_status": {"type": "string", "enum": ["Fresh", "Held", "Fallback"]},
+            "command_status_id": {"type": "integer"},
         }),
         MessageKind::FrequencyShare => numbers(&["frequency_pu"]),
         MessageKind::GovernorCommand => merge(
@@ -707,12 +742,18 @@ fn schema_for(kind: MessageKind) -> Value {
                         "fallbacks",
                         "last_step",
                     ]),
-                    numbers(&[
-                        "jitter_p99_s",
-                        "latency_p50_s",
-                        "latency_p99_s",
-                        "latency_p999_s",
-                    ]),
+                    merge(
+                        numbers(&[
+                            "jitter_p99_s",
+                            "latency_p50_s",
+                            "latency_p99_s",
+                            "latency_p999_s",
+                        ]),
+                        json!({
+                            "fallback_episodes": {"type": "integer"},
+                            "channels": channels_schema(),
+                        }),
+                    ),
                 ),
                 "additionalProperties": true,
             },
@@ -720,6 +761,37 @@ fn schema_for(kind: MessageKind) -> Value {
     };
     object_schema(&format!("lfc.{}", kind.name()), merge(common, own))
 }
+
+/// `counters.channels` of a NodeStatus: one object of [`CHANNEL_COUNTER_NAMES`] per channel.
+fn channels_schema() -> Value {
+    let one = json!({
+        "type": "object",
+        "properties": integers(&CHANNEL_COUNTER_NAMES),
+        "additionalProperties": true,
+    });
+    json!({
+        "type": "object",
+        "properties": Value::Object(
+            ChannelKind::ALL
+                .iter()
+                .map(|kind| (kind.name().to_string(), one.clone()))
+                .collect(),
+        ),
+        "additionalProperties": true,
+    })
+}
+
+/// The fields of [`proto::ChannelCounters`], as serde names them.
+const CHANNEL_COUNTER_NAMES: [&str; 8] = [
+    "offered",
+    "dropped",
+    "duplicated",
+    "delayed",
+    "delivered",
+    "discarded_duplicate",
+    "discarded_out_of_order",
+    "applied_late",
+];
 
 fn undecodable_schema() -> Value {
     object_schema(
@@ -736,7 +808,7 @@ fn undecodable_schema() -> Value {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use proto::{encode, Role};
+    use proto::{encode, ChannelCounters, CommandStatus, NodeCounters, NodeState, Role};
 
     #[test]
     fn hex_is_lowercase_pairs() {
@@ -750,6 +822,8 @@ mod tests {
             header,
             state: [0.0, -0.25, 0.0, 0.0, 0.0, 0.0, 0.5],
             sent_wall_ns: 11,
+            applied_command_pu: -0.125,
+            command_status: CommandStatus::Fallback,
         };
         let (h, body) =
             decode_json(MessageKind::Measurement, &encode(&meas)).unwrap_or_else(|e| panic!("{e}"));
@@ -757,6 +831,9 @@ mod tests {
         assert_eq!(body["states"]["frequency_pu"], json!(-0.25));
         assert_eq!(body["states"]["wind_pu"], json!(0.5));
         assert_eq!(body["sent_wall_ns"], json!(11));
+        assert_eq!(body["applied_command_pu"], json!(-0.125));
+        assert_eq!(body["command_status"], json!("Fallback"));
+        assert_eq!(body["command_status_id"], json!(2));
         assert!(body.get("header").is_none());
         assert_eq!(header_json(&h)["kind"], json!("Measurement"));
         assert_eq!(header_json(&h)["role"], json!("plant"));
@@ -772,6 +849,57 @@ mod tests {
         };
         assert!(decode_json(MessageKind::Measurement, &encode(&share)).is_err());
         assert!(decode_json(MessageKind::NodeStatus, &[]).is_err());
+    }
+
+    #[test]
+    fn node_status_json_names_the_channels() {
+        let mut counters = NodeCounters {
+            fallback_episodes: 4,
+            ..NodeCounters::default()
+        };
+        for kind in ChannelKind::ALL {
+            let i = kind.index() as u64;
+            counters.channels[kind.index()] = ChannelCounters {
+                offered: 100 + i,
+                dropped: 10 + i,
+                applied_late: 1 + i,
+                ..ChannelCounters::default()
+            };
+        }
+        let status = NodeStatus {
+            header: Header::new(MessageKind::NodeStatus, Role::Plant, 1, 3, 50, 0.5),
+            state: NodeState::Running,
+            counters,
+        };
+        let (_, body) = decode_json(MessageKind::NodeStatus, &encode(&status))
+            .unwrap_or_else(|e| panic!("{e}"));
+        let c = &body["counters"];
+        assert_eq!(c["fallback_episodes"], json!(4));
+        let channels = c["channels"].as_object().unwrap();
+        let names: Vec<&str> = channels.keys().map(String::as_str).collect();
+        assert_eq!(names.len(), 3);
+        for (name, i) in [("measurement", 0), ("command", 1), ("frequency", 2)] {
+            assert_eq!(channels[name]["offered"], json!(100 + i), "{name}");
+            assert_eq!(channels[name]["dropped"], json!(10 + i), "{name}");
+            assert_eq!(channels[name]["applied_late"], json!(1 + i), "{name}");
+            for field in CHANNEL_COUNTER_NAMES {
+                assert!(channels[name][field].is_u64(), "{name}.{field}");
+            }
+            assert_eq!(channels[name].as_object().unwrap().len(), 8);
+        }
+        // The schema describes the same names.
+        let schema = schema_for(MessageKind::NodeStatus);
+        let props = &schema["properties"]["counters"]["properties"];
+        assert_eq!(props["fallback_episodes"]["type"], json!("integer"));
+        for name in ["measurement", "command", "frequency"] {
+            for field in CHANNEL_COUNTER_NAMES {
+                assert_eq!(
+                    props["channels"]["properties"][name]["properties"][field]["type"],
+                    json!("integer"),
+                    "{name}.{field}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -7,9 +7,9 @@ use std::time::Duration;
 
 use coordinator::record::{read_recording, Recorder, RecorderOptions, RunMetadata};
 use proto::{
-    encode, DisturbanceBlock, DisturbanceSample, FrequencyShare, GovernorCommand, Header,
-    Measurement, MessageKind, NodeCounters, NodeState, NodeStatus, Role, RunCommand, RunControl,
-    RunId, StopReason,
+    encode, ChannelCounters, ChannelKind, CommandStatus, DisturbanceBlock, DisturbanceSample,
+    FrequencyShare, GovernorCommand, Header, Measurement, MessageKind, NodeCounters, NodeState,
+    NodeStatus, Role, RunCommand, RunControl, RunId, StopReason, FORMAT_VERSION,
 };
 
 fn temp_path(name: &str) -> PathBuf {
@@ -85,6 +85,14 @@ fn traffic(steps: u64) -> Vec<(String, Vec<u8>, u64)> {
                     0.0625,
                 ],
                 sent_wall_ns: t,
+                // What the plant applied over step `step`: nothing before the first command,
+                // then the last command, held every 7th step and a timeout every 13th.
+                applied_command_pu: if step == 0 { 0.0 } else { -0.5 },
+                command_status: match step {
+                    s if s % 13 == 12 => CommandStatus::Fallback,
+                    s if s % 7 == 6 => CommandStatus::Held,
+                    _ => CommandStatus::Fresh,
+                },
             };
             out.push((key(&run, K::Measurement { area }), encode(&meas), t));
             let share = FrequencyShare {
@@ -112,6 +120,8 @@ fn traffic(steps: u64) -> Vec<(String, Vec<u8>, u64)> {
                         messages_sent: step,
                         last_step: step,
                         latency_p99_s: 0.002,
+                        fallback_episodes: step / 13,
+                        channels: channels(role, step),
                         ..NodeCounters::default()
                     },
                 };
@@ -131,6 +141,27 @@ fn traffic(steps: u64) -> Vec<(String, Vec<u8>, u64)> {
         t0 + steps * 10_000_000 + 5_000,
     ));
     out
+}
+
+/// Channel counters of a node at `step`: a plant receives commands and frequencies, a
+/// controller measurements.
+fn channels(role: Role, step: u64) -> [ChannelCounters; proto::CHANNEL_KINDS] {
+    let mut c = [ChannelCounters::default(); proto::CHANNEL_KINDS];
+    let receiving: &[ChannelKind] = match role {
+        Role::Plant => &[ChannelKind::Command, ChannelKind::Frequency],
+        _ => &[ChannelKind::Measurement],
+    };
+    for kind in receiving {
+        c[kind.index()] = ChannelCounters {
+            offered: step + 1,
+            dropped: step / 13,
+            duplicated: kind.index() as u64,
+            delivered: step + 1 - step / 13,
+            applied_late: step / 7,
+            ..ChannelCounters::default()
+        };
+    }
+    c
 }
 
 #[test]
@@ -178,6 +209,8 @@ fn records_every_kind_and_reads_back_with_the_official_reader() {
     // The official streaming reader: every message, no error.
     let mut counts: BTreeMap<String, u64> = BTreeMap::new();
     let mut first_meas = None;
+    let mut meas_statuses = Vec::new();
+    let mut last_plant_status = None;
     let mut undecodable_meas = Vec::new();
     for message in mcap::MessageStream::new(&buf).unwrap() {
         let message = message.unwrap();
@@ -192,8 +225,18 @@ fn records_every_kind_and_reads_back_with_the_official_reader() {
         assert_eq!(message.publish_time, message.log_time);
         *counts.entry(message.channel.topic.clone()).or_insert(0) += 1;
         let json: serde_json::Value = serde_json::from_slice(&message.data).unwrap();
-        if message.channel.topic == meas_key && first_meas.is_none() {
-            first_meas = Some((message.sequence, message.log_time, json));
+        if message.channel.topic == meas_key {
+            meas_statuses.push((
+                json["header"]["step"].as_u64().unwrap(),
+                json["applied_command_pu"].clone(),
+                json["command_status"].clone(),
+                json["command_status_id"].clone(),
+            ));
+            if first_meas.is_none() {
+                first_meas = Some((message.sequence, message.log_time, json));
+            }
+        } else if message.channel.topic == "lfc/rec-test/status/plant/0" {
+            last_plant_status = Some(json);
         } else if message.channel.topic == format!("{meas_key}/_undecodable") {
             undecodable_meas.push(json);
         }
@@ -210,13 +253,62 @@ fn records_every_kind_and_reads_back_with_the_official_reader() {
     assert_eq!(json["header"]["area"], 0);
     assert_eq!(json["header"]["seq"], 0);
     assert_eq!(json["header"]["step"], 0);
-    assert_eq!(json["header"]["version"], 1);
+    assert_eq!(json["header"]["version"], FORMAT_VERSION);
+    assert_eq!(json["header"]["version"], 2);
     assert_eq!(json["header_matches_key"], true);
     assert_eq!(json["state"].as_array().unwrap().len(), 7);
     assert_eq!(json["states"]["mechanical_pu"], 0.0);
     assert_eq!(json["states"]["ace_integral_pu"], 0.5);
     assert_eq!(json["states"]["wind_pu"], 0.0625);
     assert_eq!(json["sent_wall_ns"], 1_700_000_000_000_001_000u64);
+    assert_eq!(json["applied_command_pu"], 0.0);
+    assert_eq!(json["command_status"], "Fresh");
+    assert_eq!(json["command_status_id"], 0);
+
+    // Every measurement's applied command and its status, by name and id.
+    assert_eq!(meas_statuses.len(), 50);
+    for (step, applied, status, id) in &meas_statuses {
+        let expected = if *step == 0 { 0.0 } else { -0.5 };
+        assert_eq!(applied.as_f64(), Some(expected), "step {step}");
+        let (name, index) = match step {
+            s if s % 13 == 12 => ("Fallback", 2),
+            s if s % 7 == 6 => ("Held", 1),
+            _ => ("Fresh", 0),
+        };
+        assert_eq!(status, name, "step {step}");
+        assert_eq!(id, index, "step {step}");
+    }
+
+    // The plant's last NodeStatus (step 40): its channels by name, zero where it receives
+    // nothing.
+    let status = last_plant_status.expect("plant statuses recorded");
+    assert_eq!(status["header"]["step"], 40);
+    let counters = &status["counters"];
+    assert_eq!(counters["fallback_episodes"], 40 / 13);
+    assert_eq!(counters["last_step"], 40);
+    let channels = counters["channels"].as_object().unwrap();
+    let mut names: Vec<&str> = channels.keys().map(String::as_str).collect();
+    names.sort_unstable();
+    assert_eq!(names, ["command", "frequency", "measurement"]);
+    assert_eq!(channels["command"]["offered"], 41);
+    assert_eq!(channels["command"]["dropped"], 3);
+    assert_eq!(channels["command"]["delivered"], 38);
+    assert_eq!(channels["command"]["applied_late"], 5);
+    assert_eq!(channels["command"]["duplicated"], 1);
+    assert_eq!(channels["frequency"]["duplicated"], 2);
+    assert_eq!(channels["frequency"]["discarded_out_of_order"], 0);
+    for field in [
+        "offered",
+        "dropped",
+        "duplicated",
+        "delayed",
+        "delivered",
+        "discarded_duplicate",
+        "discarded_out_of_order",
+        "applied_late",
+    ] {
+        assert_eq!(channels["measurement"][field], 0, "measurement.{field}");
+    }
 
     // Garbage on the meas key: the error is explained and the bytes kept.
     assert_eq!(undecodable_meas.len(), 2);
@@ -267,6 +359,7 @@ fn records_every_kind_and_reads_back_with_the_official_reader() {
     assert_eq!(read.topics, expected);
     assert_eq!(read.messages, stats.messages);
     assert_eq!(read.metadata, metadata);
+    assert_eq!(read.wire_format_version, Some(FORMAT_VERSION));
 
     python_reads(&path, stats.messages);
     std::fs::remove_file(&path).ok();

@@ -9,7 +9,7 @@ use serde::Serialize;
 use crate::header::{Header, MessageKind, FORMAT_VERSION};
 use crate::messages::{
     DisturbanceBlock, FrequencyShare, GovernorCommand, Measurement, NodeStatus, RunCommand,
-    RunControl, MAX_DISTURBANCE_SAMPLES, STATE_LEN,
+    RunControl, CHANNEL_KINDS, MAX_DISTURBANCE_SAMPLES, STATE_LEN,
 };
 
 /// Why a payload was refused. Produced by [`decode`], never by a panic.
@@ -98,6 +98,10 @@ const F64_LEN: usize = 8;
 const VERSION_LEN: usize = 1;
 const _: () = assert!(FORMAT_VERSION < 0x80);
 const HEADER_MAX_LEN: usize = VERSION_LEN + 1 + 1 + U16_MAX_LEN + 2 * U64_MAX_LEN + F64_LEN;
+/// Fields of one [`crate::ChannelCounters`], all `u64`.
+const CHANNEL_COUNTERS: usize = 8;
+const _: () =
+    assert!(core::mem::size_of::<crate::messages::ChannelCounters>() == CHANNEL_COUNTERS * 8);
 /// Derived enums carry their variant index as a u32 varint; ours have fewer
 /// than 128 variants, so it is one byte.
 const VARIANT_LEN: usize = 1;
@@ -116,18 +120,24 @@ fn validate_header(header: &Header) -> Result<(), DecodeError> {
 
 impl WireMessage for Measurement {
     const KIND: MessageKind = MessageKind::Measurement;
-    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + STATE_LEN * F64_LEN + U64_MAX_LEN;
+    // state, sent_wall_ns, applied_command_pu, command_status.
+    const MAX_ENCODED_LEN: usize =
+        HEADER_MAX_LEN + STATE_LEN * F64_LEN + U64_MAX_LEN + F64_LEN + VARIANT_LEN;
 
     fn header(&self) -> &Header {
         &self.header
     }
 
+    /// Every state and `applied_command_pu` finite, in wire order. Like `mu_pu` of a
+    /// [`GovernorCommand`], `applied_command_pu` gets no range check here: the magnitude bound
+    /// on commands is a receiver's plausibility check (`transport::plausible`), not a decode
+    /// error. `command_status` needs none: an unknown variant does not parse (`Malformed`).
     fn validate(&self) -> Result<(), DecodeError> {
         validate_header(&self.header)?;
         for (value, field) in self.state.iter().zip(STATE_FIELDS) {
             finite(*value, field)?;
         }
-        Ok(())
+        finite(self.applied_command_pu, "applied_command_pu")
     }
 }
 
@@ -225,12 +235,22 @@ impl WireMessage for RunControl {
 
 impl WireMessage for NodeStatus {
     const KIND: MessageKind = MessageKind::NodeStatus;
-    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + VARIANT_LEN + 8 * U64_MAX_LEN + 4 * F64_LEN;
+    // state, 8 counters, 4 latencies, fallback_episodes, then 8 counters per channel.
+    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN
+        + VARIANT_LEN
+        + 8 * U64_MAX_LEN
+        + 4 * F64_LEN
+        + U64_MAX_LEN
+        + CHANNEL_KINDS * CHANNEL_COUNTERS * U64_MAX_LEN;
 
     fn header(&self) -> &Header {
         &self.header
     }
 
+    /// The four latency/jitter floats finite. The integer counters (`fallback_episodes` and
+    /// every [`crate::ChannelCounters`] field included) are cumulative counts for which any
+    /// `u64` is a possible value, and they are read at different moments of a running node, so
+    /// no relation between them (e.g. `delivered <= offered + duplicated`) is checked either.
     fn validate(&self) -> Result<(), DecodeError> {
         validate_header(&self.header)?;
         let c = &self.counters;

@@ -5,9 +5,9 @@ mod common;
 
 use common::*;
 use proto::{
-    decode, encode, DecodeError, DisturbanceBlock, DisturbanceSample, FrequencyShare,
-    GovernorCommand, Measurement, MessageKind, NodeStatus, RunCommand, RunControl,
-    MAX_DISTURBANCE_SAMPLES,
+    decode, encode, CommandStatus, DecodeError, DisturbanceBlock, DisturbanceSample,
+    FrequencyShare, GovernorCommand, Measurement, MessageKind, NodeStatus, RunCommand, RunControl,
+    FORMAT_VERSION, MAX_DISTURBANCE_SAMPLES,
 };
 
 #[test]
@@ -18,9 +18,14 @@ fn empty() {
 
 #[test]
 fn unsupported_version_even_if_the_rest_does_not_parse() {
+    assert_eq!(FORMAT_VERSION, 2);
     assert_eq!(
-        decode::<Measurement>(&[2]),
-        Err(DecodeError::UnsupportedVersion { got: 2 })
+        decode::<Measurement>(&[1]),
+        Err(DecodeError::UnsupportedVersion { got: 1 })
+    );
+    assert_eq!(
+        decode::<Measurement>(&[3]),
+        Err(DecodeError::UnsupportedVersion { got: 3 })
     );
     assert_eq!(
         decode::<Measurement>(&[0, 0xff, 0xff]),
@@ -31,12 +36,44 @@ fn unsupported_version_even_if_the_rest_does_not_parse() {
         decode::<NodeStatus>(&[0xac, 0x02]),
         Err(DecodeError::UnsupportedVersion { got: 300 })
     );
-    let mut v2 = doc_measurement();
-    v2.header.version = 2;
+    let mut v3 = doc_measurement();
+    v3.header.version = 3;
     assert_eq!(
-        decode::<Measurement>(&encode(&v2)),
-        Err(DecodeError::UnsupportedVersion { got: 2 })
+        decode::<Measurement>(&encode(&v3)),
+        Err(DecodeError::UnsupportedVersion { got: 3 })
     );
+}
+
+/// What a version-1 peer sends is refused with the version error, never misread or reported
+/// as malformed (a v1 Measurement is 9 bytes shorter, a v1 NodeStatus 25 or more).
+#[test]
+fn version_1_peers_are_refused_with_the_version_error() {
+    let v1_meas = unhex(V1_MEASUREMENT_HEX);
+    assert_eq!(v1_meas.len(), 81);
+    assert_eq!(
+        decode::<Measurement>(&v1_meas),
+        Err(DecodeError::UnsupportedVersion { got: 1 })
+    );
+    // Even on a key of another type: the version is checked before the kind.
+    assert_eq!(
+        decode::<GovernorCommand>(&v1_meas),
+        Err(DecodeError::UnsupportedVersion { got: 1 })
+    );
+    let v1_status = unhex(V1_NODE_STATUS_HEX);
+    assert_eq!(
+        decode::<NodeStatus>(&v1_status),
+        Err(DecodeError::UnsupportedVersion { got: 1 })
+    );
+    // The same bytes relabelled as version 2 do not parse: the layouts differ.
+    for (bytes, what) in [(v1_meas, "Measurement"), (v1_status, "NodeStatus")] {
+        let mut relabelled = bytes.clone();
+        relabelled[0] = FORMAT_VERSION as u8;
+        let result = match what {
+            "Measurement" => decode::<Measurement>(&relabelled).map(|_| ()),
+            _ => decode::<NodeStatus>(&relabelled).map(|_| ()),
+        };
+        assert_eq!(result, Err(DecodeError::Malformed), "{what}");
+    }
 }
 
 #[test]
@@ -58,7 +95,7 @@ fn wrong_kind() {
     );
     // An unknown kind, with nothing parseable after it.
     assert_eq!(
-        decode::<RunControl>(&[1, 99]),
+        decode::<RunControl>(&[FORMAT_VERSION as u8, 99]),
         Err(DecodeError::WrongKind {
             expected: MessageKind::RunControl,
             got: 99
@@ -74,7 +111,7 @@ fn malformed() {
             "version varint wider than u16",
             vec![0xff, 0xff, 0xff, 0x01],
         ),
-        ("version alone", vec![1]),
+        ("version alone", vec![FORMAT_VERSION as u8]),
         (
             "header only, no body",
             encode(&doc_measurement())[..21].to_vec(),
@@ -89,11 +126,25 @@ fn malformed() {
             bytes
         }),
         ("seq varint of 11 bytes", {
-            let mut bytes = vec![1, 1, 0, 2];
+            let mut bytes = vec![FORMAT_VERSION as u8, 1, 0, 2];
             bytes.extend([0xff; 10]);
             bytes.push(0x01);
             bytes.extend(&encode(&doc_measurement())[6..]);
             bytes
+        }),
+        ("command_status 3 (CommandStatus has three variants)", {
+            let mut bytes = encode(&doc_measurement());
+            assert_eq!(bytes.last(), Some(&1), "Held is variant 1");
+            *bytes.last_mut().unwrap() = 3;
+            bytes
+        }),
+        ("no command_status", {
+            let bytes = encode(&doc_measurement());
+            bytes[..bytes.len() - 1].to_vec()
+        }),
+        ("applied_command_pu cut short", {
+            let bytes = encode(&doc_measurement());
+            bytes[..bytes.len() - 5].to_vec()
         }),
     ];
     for (what, bytes) in cases {
@@ -101,6 +152,16 @@ fn malformed() {
             decode::<Measurement>(&bytes),
             Err(DecodeError::Malformed),
             "{what}"
+        );
+    }
+
+    // A NodeStatus cut inside its channel counters.
+    let status = encode(&node_status());
+    for cut in [1, 2, 10, 40] {
+        assert_eq!(
+            decode::<NodeStatus>(&status[..status.len() - cut]),
+            Err(DecodeError::Malformed),
+            "NodeStatus without its last {cut} bytes"
         );
     }
 
@@ -170,6 +231,27 @@ fn non_finite_names_the_field() {
     let mut meas = doc_measurement();
     meas.header.sim_time_s = f64::INFINITY;
     check(meas, "header.sim_time_s");
+
+    for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+        let mut meas = doc_measurement();
+        meas.applied_command_pu = bad;
+        check(meas, "applied_command_pu");
+        // Whatever the status says.
+        meas.command_status = CommandStatus::Fallback;
+        check(meas, "applied_command_pu");
+    }
+    // A bad state comes first in wire order.
+    let mut meas = doc_measurement();
+    meas.applied_command_pu = f64::NAN;
+    meas.state[6] = f64::NAN;
+    check(meas, "state.wind_pu");
+    // Finite values of any size are the decoder's business no further (the magnitude bound on
+    // commands is a receiver's plausibility check, as for mu_pu).
+    for big in [f64::MAX, -f64::MAX, 1e3, -1e300, f64::MIN_POSITIVE, -0.0] {
+        let mut meas = doc_measurement();
+        meas.applied_command_pu = big;
+        assert_eq!(decode::<Measurement>(&encode(&meas)), Ok(meas));
+    }
 
     let mut cmd = doc_command();
     cmd.mu_pu = f64::NEG_INFINITY;

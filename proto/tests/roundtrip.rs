@@ -6,10 +6,10 @@ use common::*;
 use proto::keys::{self, InvalidRunId, MAX_RUN_ID_LEN};
 use proto::{
     decode, decode_header, encode, encode_to_slice, parse_key, state_index, AreaState,
-    BufferTooSmall, DecodeError, DisturbanceBlock, DisturbanceSample, FrequencyShare,
-    GovernorCommand, Header, KeyKind, Measurement, MessageKind, NodeCounters, NodeState,
-    NodeStatus, Role, RunCommand, RunControl, RunId, WireMessage, FORMAT_VERSION,
-    MAX_DISTURBANCE_SAMPLES,
+    BufferTooSmall, ChannelCounters, ChannelKind, CommandStatus, DecodeError, DisturbanceBlock,
+    DisturbanceSample, FrequencyShare, GovernorCommand, Header, KeyKind, Measurement, MessageKind,
+    NodeCounters, NodeState, NodeStatus, Role, RunCommand, RunControl, RunId, WireMessage,
+    CHANNEL_KINDS, FORMAT_VERSION, MAX_DISTURBANCE_SAMPLES,
 };
 
 fn assert_round_trip<T: WireMessage + PartialEq + std::fmt::Debug>(message: &T) {
@@ -38,6 +38,7 @@ fn every_message_round_trips() {
     assert_round_trip(&run_start());
     assert_round_trip(&run_stop());
     assert_round_trip(&node_status());
+    assert_round_trip(&doc_node_status());
 }
 
 #[test]
@@ -66,6 +67,70 @@ fn every_enum_value_round_trips() {
         stop.command = RunCommand::Stop { reason };
         assert_round_trip(&stop);
     }
+    // CommandStatus is the last byte of a Measurement: its variant index.
+    for (status, index) in [
+        (CommandStatus::Fresh, 0),
+        (CommandStatus::Held, 1),
+        (CommandStatus::Fallback, 2),
+    ] {
+        let mut meas = doc_measurement();
+        meas.command_status = status;
+        assert_round_trip(&meas);
+        assert_eq!(encode(&meas).last(), Some(&index), "{status:?}");
+    }
+    assert_eq!(CommandStatus::default(), CommandStatus::Fresh);
+}
+
+/// `NodeCounters::channels` is indexed by `ChannelKind` in declaration order, and the wire
+/// carries the channels in that order, each as its 8 counters in declaration order, after
+/// `fallback_episodes`.
+#[test]
+fn channel_counters_sit_at_the_end_in_channel_kind_order() {
+    assert_eq!(ChannelKind::ALL.len(), CHANNEL_KINDS);
+    let names: Vec<&str> = ChannelKind::ALL.iter().map(|k| k.name()).collect();
+    assert_eq!(names, ["measurement", "command", "frequency"]);
+    for (i, kind) in ChannelKind::ALL.into_iter().enumerate() {
+        assert_eq!(kind.index(), i);
+    }
+
+    // All-zero counters but one: its varint is the only non-zero byte after the latencies.
+    let mut status = node_status();
+    status.counters = NodeCounters::default();
+    let zero = encode(&status);
+    // header 15 bytes, state 1, 8 counters, 4 f64, fallback_episodes 1, 3 * 8 counters.
+    assert_eq!(zero.len(), 15 + 1 + 8 + 32 + 1 + 24);
+    let tail = 15 + 1 + 8 + 32;
+    assert!(zero[tail..].iter().all(|b| *b == 0));
+
+    status.counters.fallback_episodes = 5;
+    let bytes = encode(&status);
+    assert_eq!(bytes[tail], 5, "fallback_episodes follows latency_p999_s");
+
+    let set: [(fn(&mut ChannelCounters), usize); 8] = [
+        (|c| c.offered = 9, 0),
+        (|c| c.dropped = 9, 1),
+        (|c| c.duplicated = 9, 2),
+        (|c| c.delayed = 9, 3),
+        (|c| c.delivered = 9, 4),
+        (|c| c.discarded_duplicate = 9, 5),
+        (|c| c.discarded_out_of_order = 9, 6),
+        (|c| c.applied_late = 9, 7),
+    ];
+    for kind in ChannelKind::ALL {
+        for (setter, field) in set {
+            let mut status = node_status();
+            status.counters = NodeCounters::default();
+            setter(&mut status.counters.channels[kind.index()]);
+            let bytes = encode(&status);
+            let at = tail + 1 + 8 * kind.index() + field;
+            assert_eq!(bytes[at], 9, "{} field {field}", kind.name());
+            assert_eq!(
+                bytes.iter().filter(|b| **b != 0).count(),
+                zero.iter().filter(|b| **b != 0).count() + 1
+            );
+            assert_round_trip(&status);
+        }
+    }
 }
 
 #[test]
@@ -77,18 +142,35 @@ fn empty_and_full_disturbance_blocks_round_trip() {
     assert_round_trip(&block);
 }
 
-// Measurement: 81 bytes, GovernorCommand: 37 bytes for the documented
-// examples (realistic seq/step/timestamps); worst cases 100 and 72 bytes.
+// Measurement: 90 bytes, GovernorCommand: 37 bytes for the documented
+// examples (realistic seq/step/timestamps); worst cases 109 and 72 bytes.
 #[test]
 fn hot_path_messages_are_small() {
     let meas = encode(&doc_measurement()).len();
     let cmd = encode(&doc_command()).len();
     println!("encoded sizes: Measurement {meas} B, GovernorCommand {cmd} B");
-    assert_eq!(meas, 81);
+    assert_eq!(meas, 90);
     assert_eq!(cmd, 37);
-    assert!(meas < 100 && cmd < 100);
-    assert_eq!(Measurement::MAX_ENCODED_LEN, 100);
+    assert!(meas < 110 && cmd < 110);
+    assert_eq!(Measurement::MAX_ENCODED_LEN, 109);
     assert_eq!(GovernorCommand::MAX_ENCODED_LEN, 72);
+    let mut smallest = doc_measurement();
+    smallest.header = Header::new(MessageKind::Measurement, Role::Plant, 0, 0, 0, 0.0);
+    smallest.sent_wall_ns = 0;
+    assert_eq!(encode(&smallest).len(), 80);
+}
+
+// NodeStatus: 80 to 397 bytes (docs/wire-format.md); the documented example is 88.
+#[test]
+fn node_status_sizes() {
+    let smallest = NodeStatus {
+        header: Header::new(MessageKind::NodeStatus, Role::Plant, 0, 0, 0, 0.0),
+        state: NodeState::Starting,
+        counters: NodeCounters::default(),
+    };
+    assert_eq!(encode(&smallest).len(), 80);
+    assert_eq!(NodeStatus::MAX_ENCODED_LEN, 397);
+    assert_eq!(encode(&doc_node_status()).len(), 88);
 }
 
 // FrequencyShare: header + df + angle; 32 bytes for the documented example,
@@ -126,6 +208,8 @@ fn max_encoded_len_is_reached_by_widest_messages() {
         header: widest_header(MessageKind::Measurement),
         state: [f64::MIN; 7],
         sent_wall_ns: u64::MAX,
+        applied_command_pu: f64::MIN,
+        command_status: CommandStatus::Fallback,
     });
     check(FrequencyShare {
         header: widest_header(MessageKind::FrequencyShare),
@@ -164,6 +248,17 @@ fn max_encoded_len_is_reached_by_widest_messages() {
             deadline_overruns: u64::MAX,
             fallbacks: u64::MAX,
             last_step: u64::MAX,
+            fallback_episodes: u64::MAX,
+            channels: [ChannelCounters {
+                offered: u64::MAX,
+                dropped: u64::MAX,
+                duplicated: u64::MAX,
+                delayed: u64::MAX,
+                delivered: u64::MAX,
+                discarded_duplicate: u64::MAX,
+                discarded_out_of_order: u64::MAX,
+                applied_late: u64::MAX,
+            }; CHANNEL_KINDS],
             ..NodeCounters::default()
         },
     });
@@ -250,15 +345,34 @@ fn decode_header_reads_any_kind() {
         Ok(node_status().header)
     );
     assert_eq!(decode_header(&[]), Err(DecodeError::Empty));
+    for old_or_new in [1, 3] {
+        assert_eq!(
+            decode_header(&[old_or_new]),
+            Err(DecodeError::UnsupportedVersion {
+                got: old_or_new.into()
+            })
+        );
+    }
+    // A version-1 peer's payloads, whatever their kind.
     assert_eq!(
-        decode_header(&[2]),
-        Err(DecodeError::UnsupportedVersion { got: 2 })
+        decode_header(&unhex(V1_MEASUREMENT_HEX)),
+        Err(DecodeError::UnsupportedVersion { got: 1 })
+    );
+    assert_eq!(
+        decode_header(&unhex(V1_NODE_STATUS_HEX)),
+        Err(DecodeError::UnsupportedVersion { got: 1 })
     );
     // Kind 9 is no MessageKind.
     assert_eq!(
-        decode_header(&[1, 9, 0, 0, 0, 0]),
+        decode_header(&[FORMAT_VERSION as u8, 9, 0, 0, 0, 0]),
         Err(DecodeError::Malformed)
     );
+    // The header of every kind, including the new fields' messages.
+    assert_eq!(
+        decode_header(&encode(&doc_measurement())),
+        Ok(doc_measurement().header)
+    );
+    assert_eq!(FORMAT_VERSION, 2);
 }
 
 fn run() -> RunId {

@@ -13,8 +13,8 @@ use common::*;
 use proptest::strategy::{Strategy, ValueTree};
 use proptest::test_runner::TestRunner;
 use proto::{
-    decode, encode, DecodeError, DisturbanceBlock, FrequencyShare, GovernorCommand, Measurement,
-    MessageKind, NodeStatus, RunControl, WireMessage, FORMAT_VERSION,
+    decode, encode, CommandStatus, DecodeError, DisturbanceBlock, FrequencyShare, GovernorCommand,
+    Measurement, MessageKind, NodeStatus, RunControl, WireMessage, FORMAT_VERSION,
 };
 
 fn workspace_root() -> PathBuf {
@@ -54,6 +54,7 @@ fn documented_examples_are_what_the_encoder_writes() {
         ("measurement", encode(&doc_measurement())),
         ("governor-command", encode(&doc_command())),
         ("frequency-share", encode(&doc_frequency_share())),
+        ("node-status", encode(&doc_node_status())),
     ] {
         assert_eq!(
             hex(&documented_example(&doc, name)),
@@ -67,6 +68,17 @@ fn documented_examples_are_what_the_encoder_writes() {
         );
     }
     assert!(doc.contains(&format!("version {FORMAT_VERSION}")));
+    // The section on the previous version keeps its example, which must be what a version-1
+    // peer sends, and which this version refuses.
+    let v1 = documented_example(&doc, "measurement-v1");
+    assert_eq!(
+        hex(&v1),
+        V1_MEASUREMENT_HEX.replace(char::is_whitespace, "")
+    );
+    assert_eq!(
+        decode::<Measurement>(&v1),
+        Err(DecodeError::UnsupportedVersion { got: 1 })
+    );
 }
 
 /// The string literal pieces of `NAME = ( "..." "..." )` in the Python file.
@@ -93,6 +105,14 @@ fn python_examples_are_what_the_encoder_writes() {
     assert_eq!(
         python_constant(&source, "EXAMPLE_FREQUENCY_SHARE_HEX"),
         hex(&encode(&doc_frequency_share()))
+    );
+    assert_eq!(
+        python_constant(&source, "EXAMPLE_NODE_STATUS_HEX"),
+        hex(&encode(&doc_node_status()))
+    );
+    assert_eq!(
+        python_constant(&source, "V1_MEASUREMENT_HEX"),
+        hex(&unhex(V1_MEASUREMENT_HEX))
     );
 }
 
@@ -162,6 +182,30 @@ fn all_cases() -> Vec<Case> {
     cases_from::<RunControl>(&mut cases, encode(&run_start()));
     cases_from::<RunControl>(&mut cases, encode(&run_stop()));
     cases_from::<NodeStatus>(&mut cases, encode(&node_status()));
+    cases_from::<NodeStatus>(&mut cases, encode(&doc_node_status()));
+    for command_status in [CommandStatus::Fresh, CommandStatus::Fallback] {
+        let meas = Measurement {
+            command_status,
+            ..doc_measurement()
+        };
+        cases_from::<Measurement>(&mut cases, encode(&meas));
+    }
+    // Version-1 peers: refused by version, whatever key they arrive on.
+    cases.push(case::<Measurement>(unhex(V1_MEASUREMENT_HEX)));
+    cases.push(case::<GovernorCommand>(unhex(V1_MEASUREMENT_HEX)));
+    cases.push(case::<NodeStatus>(unhex(V1_NODE_STATUS_HEX)));
+    // The v1 bytes relabelled as the current version: too short, not misread.
+    for (v1, decoder) in [
+        (V1_MEASUREMENT_HEX, MessageKind::Measurement),
+        (V1_NODE_STATUS_HEX, MessageKind::NodeStatus),
+    ] {
+        let mut bytes = unhex(v1);
+        bytes[0] = FORMAT_VERSION as u8;
+        cases.push(match decoder {
+            MessageKind::Measurement => case::<Measurement>(bytes),
+            _ => case::<NodeStatus>(bytes),
+        });
+    }
 
     // Payloads of one type offered to another decoder.
     cases.push(case::<GovernorCommand>(encode(&doc_measurement())));

@@ -39,6 +39,7 @@ within startup_timeout_s, 3 the coordinator went away during the run,
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -238,6 +239,10 @@ class Controller:
         self.counters = Counters()
         self.local_rejected = 0
         self.local_stale = 0
+        # The measurement channel as transport::channel::Channel counts it, for a channel
+        # without emulated impairment (this controller emulates none): every measurement is
+        # delivered at once, repeats and older steps are discarded, none is applied late.
+        self.meas_channel = wire.ChannelCounters()
         self.compute_s: list[float] = []
         self.last: tuple[int, float] | None = None  # (step, mu) last answered
         self.window: tuple[int, int] | None = None  # [first_step, end_step)
@@ -303,6 +308,13 @@ class Controller:
                 latency_p50_s=quantile(ordered, 0.5),
                 latency_p99_s=quantile(ordered, 0.99),
                 latency_p999_s=quantile(ordered, 0.999),
+                fallback_episodes=0,  # no stale-measurement handling, so no fallback spells
+                channels=[
+                    dataclasses.replace(self.meas_channel)
+                    if kind == wire.ChannelKind.MEASUREMENT
+                    else wire.ChannelCounters()
+                    for kind in wire.ChannelKind
+                ],
             )
 
     def publish_status(self, state: wire.NodeState) -> None:
@@ -346,9 +358,13 @@ class Controller:
             return False
         if step >= end_step:
             return True  # x(end_step) is published for the record only
+        self.meas_channel.offered += 1
+        self.meas_channel.delivered += 1
         if self.last is not None and self.last[0] == step:
+            self.meas_channel.discarded_duplicate += 1
             mu = self.last[1]  # re-published measurement: same answer, law not advanced
         elif self.last is not None and step < self.last[0]:
+            self.meas_channel.discarded_out_of_order += 1
             self.local_stale += 1
             return False
         else:

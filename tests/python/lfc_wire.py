@@ -1,4 +1,4 @@
-"""LFC testbed wire format, version 1, in plain Python 3.11 (no dependencies).
+"""LFC testbed wire format, version 2, in plain Python 3.11 (no dependencies).
 
 Encodes and decodes the messages exactly as docs/wire-format.md describes
 them (postcard as produced by the Rust `proto` crate), with the same checks
@@ -19,7 +19,7 @@ import sys
 from dataclasses import dataclass, field
 from enum import IntEnum
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 STATE_LEN = 7
 MAX_DISTURBANCE_SAMPLES = 4096
 
@@ -63,6 +63,30 @@ class NodeState(IntEnum):
     RUNNING = 2
     FINISHED = 3
     FAILED = 4
+
+
+class CommandStatus(IntEnum):
+    """How the plant obtained the command it applied over a step (Measurement)."""
+
+    FRESH = 0  # a command that arrived for this step (or the newest one delivered)
+    HELD = 1  # no new command: the last one held, within the command timeout
+    FALLBACK = 2  # command timeout: mu = 0
+
+
+class ChannelKind(IntEnum):
+    """Index into NodeCounters.channels."""
+
+    MEASUREMENT = 0  # plant i -> controller i (area/<i>/meas)
+    COMMAND = 1  # controller i -> plant i (area/<i>/cmd)
+    FREQUENCY = 2  # plant j -> plant i (area/<j>/freq)
+
+    @property
+    def channel_name(self) -> str:
+        """proto::ChannelKind::name: "measurement", "command", "frequency"."""
+        return self.name.lower()
+
+
+CHANNEL_KINDS = len(ChannelKind)
 
 
 # --- errors: one class per Rust DecodeError variant -------------------------
@@ -132,6 +156,10 @@ class Measurement:
     header: Header
     state: tuple[float, ...]  # STATE_LEN values, order of STATE_NAMES
     sent_wall_ns: int
+    # The mu the plant applied over the step that ended in `state` (0 for the first
+    # measurement of a run), and where it came from.
+    applied_command_pu: float
+    command_status: CommandStatus
 
     KIND = MessageKind.MEASUREMENT
 
@@ -228,6 +256,34 @@ COUNTER_NAMES = (
     "last_step",
 )
 LATENCY_NAMES = ("jitter_p99_s", "latency_p50_s", "latency_p99_s", "latency_p999_s")
+CHANNEL_COUNTER_NAMES = (
+    "offered",
+    "dropped",
+    "duplicated",
+    "delayed",
+    "delivered",
+    "discarded_duplicate",
+    "discarded_out_of_order",
+    "applied_late",
+)
+
+
+@dataclass
+class ChannelCounters:
+    """One receiving channel: the emulated impairment and the sequence rules."""
+
+    offered: int = 0
+    dropped: int = 0
+    duplicated: int = 0
+    delayed: int = 0
+    delivered: int = 0
+    discarded_duplicate: int = 0
+    discarded_out_of_order: int = 0
+    applied_late: int = 0
+
+
+def _no_channels() -> list[ChannelCounters]:
+    return [ChannelCounters() for _ in ChannelKind]
 
 
 @dataclass
@@ -244,6 +300,9 @@ class NodeCounters:
     latency_p50_s: float = 0.0
     latency_p99_s: float = 0.0
     latency_p999_s: float = 0.0
+    fallback_episodes: int = 0
+    # CHANNEL_KINDS entries, indexed by ChannelKind.
+    channels: list[ChannelCounters] = field(default_factory=_no_channels)
 
 
 @dataclass
@@ -377,6 +436,8 @@ def encode(message: object) -> bytes:
             for value in message.state:
                 w.f64(value)
             w.varint(message.sent_wall_ns, 64)
+            w.f64(message.applied_command_pu)
+            w.varint(int(CommandStatus(message.command_status)), 32)
         case FrequencyShare():
             w.f64(message.frequency_pu)
             w.f64(message.angle_pu_s)
@@ -406,6 +467,12 @@ def encode(message: object) -> bytes:
                 w.varint(getattr(message.counters, name), 64)
             for name in LATENCY_NAMES:
                 w.f64(getattr(message.counters, name))
+            w.varint(message.counters.fallback_episodes, 64)
+            if len(message.counters.channels) != CHANNEL_KINDS:
+                raise ValueError(f"counters.channels needs {CHANNEL_KINDS} entries")
+            for channel in message.counters.channels:
+                for name in CHANNEL_COUNTER_NAMES:
+                    w.varint(getattr(channel, name), 64)
         case _:
             raise TypeError(f"cannot encode {message!r}")
     return bytes(w.out)
@@ -446,7 +513,10 @@ def _read_header(r: _Reader) -> Header:
 def _read_body(r: _Reader, cls: type, header: Header) -> object:
     if cls is Measurement:
         state = tuple(r.f64() for _ in range(STATE_LEN))
-        return Measurement(header, state, r.varint(64))
+        sent_wall_ns = r.varint(64)
+        applied_command_pu = r.f64()
+        command_status = CommandStatus(r.variant(len(CommandStatus)))
+        return Measurement(header, state, sent_wall_ns, applied_command_pu, command_status)
     if cls is FrequencyShare:
         return FrequencyShare(header, r.f64(), r.f64())
     if cls is GovernorCommand:
@@ -469,7 +539,12 @@ def _read_body(r: _Reader, cls: type, header: Header) -> object:
         state = NodeState(r.variant(len(NodeState)))
         counts = [r.varint(64) for _ in COUNTER_NAMES]
         latencies = [r.f64() for _ in LATENCY_NAMES]
-        return NodeStatus(header, state, NodeCounters(*counts, *latencies))
+        fallback_episodes = r.varint(64)
+        channels = [
+            ChannelCounters(*(r.varint(64) for _ in CHANNEL_COUNTER_NAMES)) for _ in ChannelKind
+        ]
+        counters = NodeCounters(*counts, *latencies, fallback_episodes, channels)
+        return NodeStatus(header, state, counters)
     raise TypeError(f"not a wire message type: {cls!r}")
 
 
@@ -479,6 +554,7 @@ def _validate(message: object) -> DecodeError | None:
     match message:
         case Measurement():
             fields += [(v, f"state.{n}") for v, n in zip(message.state, STATE_NAMES)]
+            fields.append((message.applied_command_pu, "applied_command_pu"))
         case FrequencyShare():
             fields += [
                 (message.frequency_pu, "frequency_pu"),
@@ -579,21 +655,34 @@ def alive_key(run: str, role: Role, index: int) -> str:
 # The worked examples of docs/wire-format.md; a Rust test checks that these
 # strings are what the Rust encoder produces.
 EXAMPLE_MEASUREMENT_HEX = (
+    "02010002ac02fa01000000000000044000000000000080bf00000000000050bf"
+    "000000000000903f00000000000060bf000000000000983f000000000000c03f"
+    "000000000000b0bf959a97ece39fe7cb17000000000000a4bf01"
+)
+EXAMPLE_GOVERNOR_COMMAND_HEX = (
+    "02030102ab02fa010000000000000440000000000000a8bffa01ac02959a97ece39fe7cb17"
+)
+EXAMPLE_FREQUENCY_SHARE_HEX = (
+    "02020002fa01fa01000000000000044000000000000050bf00000000000040bf"
+)
+EXAMPLE_NODE_STATUS_HEX = (
+    "02060002299003000000000000104003b309ac0c000103000690030000000000"
+    "000000000000000000803f000000000000903f000000000000a03f0200000000"
+    "0000000090030c04148803040113a006000000a006000000"
+)
+# The Measurement example of version 1, as a version-1 plant sends it: refused by version.
+V1_MEASUREMENT_HEX = (
     "01010002ac02fa01000000000000044000000000000080bf00000000000050bf"
     "000000000000903f00000000000060bf000000000000983f000000000000c03f"
     "000000000000b0bf959a97ece39fe7cb17"
-)
-EXAMPLE_GOVERNOR_COMMAND_HEX = (
-    "01030102ab02fa010000000000000440000000000000a8bffa01ac02959a97ece39fe7cb17"
-)
-EXAMPLE_FREQUENCY_SHARE_HEX = (
-    "01020002fa01fa01000000000000044000000000000050bf00000000000040bf"
 )
 
 EXAMPLE_MEASUREMENT = Measurement(
     header=Header(MessageKind.MEASUREMENT, Role.PLANT, 2, 300, 250, 2.5),
     state=(-0.0078125, -0.0009765625, 0.015625, -0.001953125, 0.0234375, 0.125, -0.0625),
     sent_wall_ns=1_700_000_000_123_456_789,
+    applied_command_pu=-0.0390625,
+    command_status=CommandStatus.HELD,
 )
 EXAMPLE_GOVERNOR_COMMAND = GovernorCommand.reply_to(
     EXAMPLE_MEASUREMENT, Role.CONTROLLER, 299, -0.046875
@@ -602,6 +691,27 @@ EXAMPLE_FREQUENCY_SHARE = FrequencyShare(
     header=Header(MessageKind.FREQUENCY_SHARE, Role.PLANT, 2, 250, 250, 2.5),
     frequency_pu=-0.0009765625,
     angle_pu_s=-0.00048828125,
+)
+EXAMPLE_NODE_STATUS = NodeStatus(
+    header=Header(MessageKind.NODE_STATUS, Role.PLANT, 2, 41, 400, 4.0),
+    state=NodeState.FINISHED,
+    counters=NodeCounters(
+        messages_sent=1203,
+        messages_received=1580,
+        rejected=1,
+        stale=3,
+        fallbacks=6,
+        last_step=400,
+        latency_p50_s=0.0078125,
+        latency_p99_s=0.015625,
+        latency_p999_s=0.03125,
+        fallback_episodes=2,
+        channels=[
+            ChannelCounters(),  # a plant receives no measurements
+            ChannelCounters(400, 12, 4, 20, 392, 4, 1, 19),
+            ChannelCounters(offered=800, delivered=800),
+        ],
+    ),
 )
 
 
@@ -626,11 +736,12 @@ def _self_check() -> int:
 
     meas_bytes = bytes.fromhex(EXAMPLE_MEASUREMENT_HEX)
     cmd_bytes = bytes.fromhex(EXAMPLE_GOVERNOR_COMMAND_HEX)
-    check(len(meas_bytes) == 81, "Measurement example is 81 bytes")
+    check(len(meas_bytes) == 90, "Measurement example is 90 bytes")
     check(len(cmd_bytes) == 37, "GovernorCommand example is 37 bytes")
     meas = decode(meas_bytes, Measurement)
     check(meas == EXAMPLE_MEASUREMENT, f"Measurement decodes to {meas}")
     check(meas.frequency_pu == -0.0009765625, "state accessor")
+    check(meas.command_status is CommandStatus.HELD, "command_status is a CommandStatus")
     cmd = decode(cmd_bytes, GovernorCommand)
     check(cmd == EXAMPLE_GOVERNOR_COMMAND, f"GovernorCommand decodes to {cmd}")
     check(encode(meas) == meas_bytes, "Measurement re-encodes")
@@ -641,9 +752,25 @@ def _self_check() -> int:
     share = decode(share_bytes, FrequencyShare)
     check(share == EXAMPLE_FREQUENCY_SHARE, f"FrequencyShare decodes to {share}")
     check(encode(share) == share_bytes, "FrequencyShare re-encodes")
+    status_bytes = bytes.fromhex(EXAMPLE_NODE_STATUS_HEX)
+    check(len(status_bytes) == 88, "NodeStatus example is 88 bytes")
+    status = decode(status_bytes, NodeStatus)
+    check(status == EXAMPLE_NODE_STATUS, f"NodeStatus decodes to {status}")
+    check(encode(status) == status_bytes, "NodeStatus re-encodes")
+    check(
+        status.counters.channels[ChannelKind.COMMAND].dropped == 12
+        and ChannelKind.FREQUENCY.channel_name == "frequency",
+        "channels indexed by ChannelKind",
+    )
 
     refuses(b"", Measurement, Empty)
-    refuses(b"\x02" + meas_bytes[1:], Measurement, UnsupportedVersion)
+    refuses(b"\x03" + meas_bytes[1:], Measurement, UnsupportedVersion)
+    v1_bytes = bytes.fromhex(V1_MEASUREMENT_HEX)
+    refuses(v1_bytes, Measurement, UnsupportedVersion)  # a version-1 plant
+    refuses(b"\x02" + v1_bytes[1:], Measurement, Malformed)  # v1 layout, relabelled
+    refuses(meas_bytes[:-1] + b"\x03", Measurement, Malformed)  # no CommandStatus 3
+    refuses(meas_bytes[:-9] + _F64.pack(math.nan) + meas_bytes[-1:], Measurement, NonFinite)
+    refuses(status_bytes[:-1], NodeStatus, Malformed)
     refuses(meas_bytes, GovernorCommand, WrongKind)
     refuses(meas_bytes[:-1], Measurement, Malformed)
     refuses(meas_bytes + b"\x00", Measurement, TrailingBytes)

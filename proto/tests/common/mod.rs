@@ -6,8 +6,9 @@
 pub mod strategies;
 
 use proto::{
-    DisturbanceBlock, DisturbanceSample, FrequencyShare, GovernorCommand, Header, Measurement,
-    MessageKind, NodeCounters, NodeState, NodeStatus, Role, RunCommand, RunControl, StopReason,
+    ChannelCounters, ChannelKind, CommandStatus, DisturbanceBlock, DisturbanceSample,
+    FrequencyShare, GovernorCommand, Header, Measurement, MessageKind, NodeCounters, NodeState,
+    NodeStatus, Role, RunCommand, RunControl, StopReason, CHANNEL_KINDS,
 };
 
 /// The Measurement of docs/wire-format.md. Values are powers of two (or
@@ -25,6 +26,9 @@ pub fn doc_measurement() -> Measurement {
             -0.0625,
         ],
         sent_wall_ns: 1_700_000_000_123_456_789,
+        // The previous command, held: none arrived for step 250 in time.
+        applied_command_pu: -0.0390625,
+        command_status: CommandStatus::Held,
     }
 }
 
@@ -117,6 +121,70 @@ pub fn node_status() -> NodeStatus {
             latency_p50_s: 3.0e-4,
             latency_p99_s: 9.0e-4,
             latency_p999_s: 2.5e-3,
+            fallback_episodes: 2,
+            channels: node_status_channels(),
+        },
+    }
+}
+
+/// Channel counters with a different value in every field of every channel, so a field or
+/// channel out of place shows in a comparison. Index with [`ChannelKind::index`].
+pub fn node_status_channels() -> [ChannelCounters; CHANNEL_KINDS] {
+    let mut channels = [ChannelCounters::default(); CHANNEL_KINDS];
+    for kind in ChannelKind::ALL {
+        let base = 1000 * (kind.index() as u64 + 1);
+        channels[kind.index()] = ChannelCounters {
+            offered: base + 1,
+            dropped: base + 2,
+            duplicated: base + 3,
+            delayed: base + 4,
+            delivered: base + 5,
+            discarded_duplicate: base + 6,
+            discarded_out_of_order: base + 7,
+            applied_late: base + 8,
+        };
+    }
+    channels
+}
+
+/// The NodeStatus of docs/wire-format.md: a plant's final status of a short impaired run
+/// (small counters, so every varint is one or two bytes and the dump stays readable).
+pub fn doc_node_status() -> NodeStatus {
+    NodeStatus {
+        header: Header::new(MessageKind::NodeStatus, Role::Plant, 2, 41, 400, 4.0),
+        state: NodeState::Finished,
+        counters: NodeCounters {
+            messages_sent: 1203,
+            messages_received: 1580,
+            decode_errors: 0,
+            rejected: 1,
+            stale: 3,
+            deadline_overruns: 0,
+            fallbacks: 6,
+            last_step: 400,
+            jitter_p99_s: 0.0,
+            latency_p50_s: 0.0078125,
+            latency_p99_s: 0.015625,
+            latency_p999_s: 0.03125,
+            fallback_episodes: 2,
+            channels: [
+                ChannelCounters::default(), // a plant receives no measurements
+                ChannelCounters {
+                    offered: 400,
+                    dropped: 12,
+                    duplicated: 4,
+                    delayed: 20,
+                    delivered: 392,
+                    discarded_duplicate: 4,
+                    discarded_out_of_order: 1,
+                    applied_late: 19,
+                },
+                ChannelCounters {
+                    offered: 800,
+                    delivered: 800,
+                    ..ChannelCounters::default()
+                },
+            ],
         },
     }
 }
@@ -124,4 +192,24 @@ pub fn node_status() -> NodeStatus {
 /// Lowercase hex without separators.
 pub fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// The Measurement example of version 1 of docs/wire-format.md (before `applied_command_pu`
+/// and `command_status`), as a version-1 plant sends it.
+pub const V1_MEASUREMENT_HEX: &str = "01010002ac02fa01000000000000044000000000000080bf\
+    00000000000050bf000000000000903f00000000000060bf000000000000983f000000000000c03f\
+    000000000000b0bf959a97ece39fe7cb17";
+
+/// [`node_status`] as a version-1 node sends it (12 counters, no `fallback_episodes`, no
+/// channels), encoded by the version-1 `lfc_wire.py`.
+pub const V1_NODE_STATUS_HEX: &str = "010601020c88270000000000004940028827892701020304058727\
+    691d554d10751f3f613255302aa9333f92cb7f48bf7d4d3f7b14ae47e17a643f";
+
+/// Bytes of a hex string (whitespace allowed).
+pub fn unhex(text: &str) -> Vec<u8> {
+    let digits: Vec<u8> = text.bytes().filter(|b| !b.is_ascii_whitespace()).collect();
+    digits
+        .chunks(2)
+        .map(|pair| u8::from_str_radix(std::str::from_utf8(pair).unwrap(), 16).unwrap())
+        .collect()
 }

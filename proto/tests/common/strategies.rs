@@ -2,9 +2,9 @@
 
 use proptest::prelude::*;
 use proto::{
-    DisturbanceBlock, DisturbanceSample, FrequencyShare, GovernorCommand, Header, KeyKind,
-    Measurement, MessageKind, NodeCounters, NodeState, NodeStatus, Role, RunCommand, RunControl,
-    StopReason,
+    ChannelCounters, CommandStatus, DisturbanceBlock, DisturbanceSample, FrequencyShare,
+    GovernorCommand, Header, KeyKind, Measurement, MessageKind, NodeCounters, NodeState,
+    NodeStatus, Role, RunCommand, RunControl, StopReason,
 };
 
 pub fn finite() -> impl Strategy<Value = f64> {
@@ -24,17 +24,31 @@ pub fn header(kind: MessageKind) -> impl Strategy<Value = Header> {
     )
 }
 
+pub fn command_status() -> impl Strategy<Value = CommandStatus> {
+    prop::sample::select(vec![
+        CommandStatus::Fresh,
+        CommandStatus::Held,
+        CommandStatus::Fallback,
+    ])
+}
+
 pub fn measurement() -> impl Strategy<Value = Measurement> {
     (
         header(MessageKind::Measurement),
         prop::array::uniform7(finite()),
         any::<u64>(),
+        finite(),
+        command_status(),
     )
-        .prop_map(|(header, state, sent_wall_ns)| Measurement {
-            header,
-            state,
-            sent_wall_ns,
-        })
+        .prop_map(
+            |(header, state, sent_wall_ns, applied_command_pu, command_status)| Measurement {
+                header,
+                state,
+                sent_wall_ns,
+                applied_command_pu,
+                command_status,
+            },
+        )
 }
 
 pub fn frequency_share() -> impl Strategy<Value = FrequencyShare> {
@@ -122,8 +136,10 @@ pub fn node_status() -> impl Strategy<Value = NodeStatus> {
     let counters = (
         prop::array::uniform8(any::<u64>()),
         prop::array::uniform4(finite()),
+        any::<u64>(),
+        prop::array::uniform3(channel_counters()),
     )
-        .prop_map(|(c, f)| NodeCounters {
+        .prop_map(|(c, f, fallback_episodes, channels)| NodeCounters {
             messages_sent: c[0],
             messages_received: c[1],
             decode_errors: c[2],
@@ -136,6 +152,8 @@ pub fn node_status() -> impl Strategy<Value = NodeStatus> {
             latency_p50_s: f[1],
             latency_p99_s: f[2],
             latency_p999_s: f[3],
+            fallback_episodes,
+            channels,
         });
     (header(MessageKind::NodeStatus), state, counters).prop_map(|(header, state, counters)| {
         NodeStatus {
@@ -143,6 +161,24 @@ pub fn node_status() -> impl Strategy<Value = NodeStatus> {
             state,
             counters,
         }
+    })
+}
+
+/// Mostly small counts (one- and two-byte varints, as in a real run), sometimes any `u64`.
+fn counter() -> impl Strategy<Value = u64> {
+    prop_oneof![3 => 0u64..20_000, 1 => any::<u64>()]
+}
+
+pub fn channel_counters() -> impl Strategy<Value = ChannelCounters> {
+    prop::array::uniform8(counter()).prop_map(|c| ChannelCounters {
+        offered: c[0],
+        dropped: c[1],
+        duplicated: c[2],
+        delayed: c[3],
+        delivered: c[4],
+        discarded_duplicate: c[5],
+        discarded_out_of_order: c[6],
+        applied_late: c[7],
     })
 }
 
