@@ -11,6 +11,7 @@
 //! - [`distributed`]: `run`, the scenario as node processes over Zenoh (lockstep or realtime);
 //!   [`launch`] starts and always stops the children; [`record`] writes the MCAP recording.
 
+pub mod bench;
 pub mod compare;
 pub mod distributed;
 pub mod disturbance;

@@ -91,6 +91,10 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Every speed figure of issue 6 beside its baseline, in one invocation (results/bench/).
+    Bench(coordinator::bench::BenchArgs),
+    /// The scenario's exact discrete-time hybrid model as JSON, for peer tools (scripts/peers/).
+    ExportModel(coordinator::bench::ExportArgs),
     /// GITSMC vs the paper-style PI vs an ISE-optimal PI, as the paper's table.
     Compare {
         scenario: PathBuf,
@@ -126,6 +130,8 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Bench(a) => coordinator::bench::cmd_bench(&a, &cli.set),
+        Command::ExportModel(a) => coordinator::bench::cmd_export(&a, &cli.set),
         Command::Simulate {
             scenario,
             controller,

@@ -38,7 +38,14 @@ pub enum Preset {
     PaperAppendixB,
     /// Two identical areas with typical textbook values.
     TwoAreaTextbook,
+    /// Generated benchmark grid `sparse-random-<N>`: N areas, a random spanning tree plus N/2
+    /// random extra lines (average degree about 3, seed fixed), parameters drawn within +-10 %
+    /// of the ieee39-4area rows (see [`sparse_random_system`]).
+    SparseRandom(usize),
 }
+
+/// Name prefix of the generated [`Preset::SparseRandom`] grids (`sparse-random-64`, ...).
+pub const SPARSE_RANDOM_PREFIX: &str = "sparse-random-";
 
 pub const PRESET_NAMES: [&str; 3] = ["ieee39-4area", "paper-appendix-b", "two-area-textbook"];
 
@@ -48,7 +55,11 @@ impl Preset {
             "ieee39-4area" => Some(Preset::Ieee39FourArea),
             "paper-appendix-b" => Some(Preset::PaperAppendixB),
             "two-area-textbook" => Some(Preset::TwoAreaTextbook),
-            _ => None,
+            other => other
+                .strip_prefix(SPARSE_RANDOM_PREFIX)
+                .and_then(|n| n.parse::<usize>().ok())
+                .filter(|&n| (2..=100_000).contains(&n))
+                .map(Preset::SparseRandom),
         }
     }
 
@@ -57,6 +68,7 @@ impl Preset {
             Preset::Ieee39FourArea => PRESET_NAMES[0],
             Preset::PaperAppendixB => PRESET_NAMES[1],
             Preset::TwoAreaTextbook => PRESET_NAMES[2],
+            Preset::SparseRandom(n) => sparse_random_name(n),
         }
     }
 
@@ -66,6 +78,7 @@ impl Preset {
             Preset::Ieee39FourArea => Some(ieee39_params()),
             Preset::TwoAreaTextbook => Some(two_area_params()),
             Preset::PaperAppendixB => None,
+            Preset::SparseRandom(n) => Some(sparse_random_params(n)),
         }
     }
 
@@ -73,6 +86,7 @@ impl Preset {
         match self {
             Preset::Ieee39FourArea | Preset::PaperAppendixB => ieee39_tie_lines(),
             Preset::TwoAreaTextbook => vec![line(0, 1, 0.0707)],
+            Preset::SparseRandom(n) => sparse_random_tie_lines(n),
         }
     }
 
@@ -210,6 +224,99 @@ fn appendix_b_system() -> PlantSystem {
     }
 }
 
+/// `sparse-random-<n>` as a `&'static str` (one small leak per distinct `n`, cached).
+fn sparse_random_name(n: usize) -> &'static str {
+    use std::collections::HashMap;
+    use std::sync::{Mutex, OnceLock};
+    static NAMES: OnceLock<Mutex<HashMap<usize, &'static str>>> = OnceLock::new();
+    let mut names = NAMES
+        .get_or_init(Default::default)
+        .lock()
+        .unwrap_or_else(|p| p.into_inner());
+    names
+        .entry(n)
+        .or_insert_with(|| Box::leak(format!("{SPARSE_RANDOM_PREFIX}{n}").into_boxed_str()))
+}
+
+/// Seed of the generated grids: fixed, so `sparse-random-<n>` is the same grid everywhere.
+const SPARSE_RANDOM_SEED: u64 = 0x5EED_1F_C0;
+
+/// A tiny deterministic generator (splitmix64), so the grid does not depend on a crate version.
+struct SplitMix(u64);
+
+impl SplitMix {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [0, 1).
+    fn unit(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// Uniform in [lo, hi).
+    fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.unit()
+    }
+    fn below(&mut self, n: usize) -> usize {
+        (self.next_u64() % n as u64) as usize
+    }
+}
+
+/// Area parameters of `sparse-random-<n>`: area i starts from ieee39-4area row `i mod 4` and
+/// scales H, R, T_t and T_g by independent factors in [0.9, 1.1); beta stays D + 1/R.
+fn sparse_random_params(n: usize) -> Vec<AreaParams> {
+    let base = ieee39_params();
+    let mut rng = SplitMix(SPARSE_RANDOM_SEED ^ 0xA11A);
+    (0..n)
+        .map(|i| {
+            let mut p = base[i % base.len()].clone();
+            p.inertia_h_s *= rng.range(0.9, 1.1);
+            p.droop_r_pu *= rng.range(0.9, 1.1);
+            p.turbine_time_s *= rng.range(0.9, 1.1);
+            p.governor_time_s *= rng.range(0.9, 1.1);
+            p.bias_beta_pu = p.damping_d_pu + 1.0 / p.droop_r_pu;
+            p
+        })
+        .collect()
+}
+
+/// Tie lines of `sparse-random-<n>`: a random spanning tree (area i >= 1 joins a uniformly drawn
+/// earlier area) plus `n / 2` extra lines between distinct, not yet connected areas, so the
+/// average degree is about 3. T_ij is drawn in [0.3, 1.33), the span of Table 1's values.
+fn sparse_random_tie_lines(n: usize) -> Vec<TieLine> {
+    use std::collections::HashSet;
+    let mut rng = SplitMix(SPARSE_RANDOM_SEED ^ n as u64);
+    let mut seen: HashSet<(usize, usize)> = HashSet::new();
+    let mut lines = Vec::with_capacity(n + n / 2);
+    let mut add = |a: usize, b: usize, rng: &mut SplitMix, lines: &mut Vec<TieLine>| {
+        let key = (a.min(b), a.max(b));
+        if a != b && seen.insert(key) {
+            lines.push(line(key.0, key.1, rng.range(0.3, 1.33)));
+            true
+        } else {
+            false
+        }
+    };
+    for i in 1..n {
+        let j = rng.below(i);
+        add(i, j, &mut rng, &mut lines);
+    }
+    let extra = n / 2;
+    let mut added = 0;
+    let mut attempts = 0;
+    while added < extra && attempts < 100 * n {
+        attempts += 1;
+        let (a, b) = (rng.below(n), rng.below(n));
+        if add(a, b, &mut rng, &mut lines) {
+            added += 1;
+        }
+    }
+    lines
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -246,5 +353,28 @@ mod tests {
             }
         }
         assert!(Preset::from_name("nope").is_none());
+    }
+
+    #[test]
+    fn sparse_random_is_connected_sparse_and_reproducible() {
+        let p = Preset::from_name("sparse-random-64").unwrap();
+        assert_eq!(p, Preset::SparseRandom(64));
+        assert_eq!(p.name(), "sparse-random-64");
+        assert!(Preset::from_name("sparse-random-1").is_none());
+        assert!(Preset::from_name("sparse-random-x").is_none());
+        let sys = p.system();
+        assert_eq!(sys.model.area_count(), 64);
+        assert_eq!(sys, Preset::SparseRandom(64).system());
+        let degree = 2.0 * sys.tie_lines.len() as f64 / 64.0;
+        assert!((2.5..=3.5).contains(&degree), "average degree {degree}");
+        // Connected: a flood fill from area 0 reaches every area.
+        let mut reached = vec![false; 64];
+        let mut stack = vec![0usize];
+        while let Some(a) = stack.pop() {
+            if !std::mem::replace(&mut reached[a], true) {
+                stack.extend(sys.model.areas[a].neighbours.iter().map(|n| n.area));
+            }
+        }
+        assert!(reached.iter().all(|&r| r));
     }
 }

@@ -1,0 +1,1155 @@
+//! `coordinator export-model` and `coordinator bench` (issue 6): the model as data for peer
+//! tools, and one invocation that measures every speed figure beside its baseline.
+//!
+//! - [`export_model`]: per area the continuous-time `A` (7x7), `B`, `E`, the neighbours with
+//!   `2 pi T_ij`, the step, the disturbance schedule as change points per step, and both laws'
+//!   parameters (PI gains; the GITSMC surface row and everything `Gitsmc::command` uses), plus
+//!   the indices of our own `simulate` for the agreement check. Before writing, the export
+//!   replays the scenario from the exported numbers alone (its own loop, below) and refuses if
+//!   that replay does not reproduce `simulate`'s indices: a scenario with a feature the export
+//!   does not describe (nonlinearities, delays, loss, sampled AGC ...) is refused, not
+//!   misdescribed.
+//! - [`cmd_bench`]: in-process paper scenario (GITSMC, PI) against the scipy/numpy peers
+//!   (`scripts/peers/scipy_baseline.py`, same invocation), in-process scaling on
+//!   `sparse-random-<N>` grids, the bare Zenoh ping-pong (`lfc-pingpong`), lockstep steps/s for
+//!   4 and 16 areas as a fraction of 1/RTT, realtime at 100 Hz and 1 kHz beside a bare
+//!   sleep-to-deadline loop run at the same time, peak RSS and CPU of every node process (polled
+//!   from /proc). Writes `results/bench/bench.json` and prints a table with pass/fail per target.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use controller_node::laws::Gitsmc;
+use controller_node::{ControllerConfig, ControllerKind};
+use plant_node::model::{signed_power, state_index, STATE_DIM};
+use serde_json::{json, Value};
+
+use crate::indices::{indices, Indices};
+use crate::scenario::Scenario;
+use crate::sim::{laws, simulate, simulate_with, steppers};
+
+/// Arguments of `coordinator export-model`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ExportArgs {
+    pub scenario: PathBuf,
+    /// Output JSON file.
+    #[arg(long, default_value = "results/bench/model.json")]
+    pub out: PathBuf,
+}
+
+/// Arguments of `coordinator bench`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct BenchArgs {
+    /// The paper scenario (other parts derive from it with overrides).
+    #[arg(default_value = "deploy/scenarios/paper.toml")]
+    pub scenario: PathBuf,
+    #[arg(long, default_value = "results/bench")]
+    pub out: PathBuf,
+    /// Shorter runs everywhere (about 3 minutes instead of about 10).
+    #[arg(long)]
+    pub quick: bool,
+    /// Skip the Python peers.
+    #[arg(long)]
+    pub no_python: bool,
+    /// Skip the distributed parts (ping-pong, lockstep, realtime).
+    #[arg(long)]
+    pub no_network: bool,
+    /// Python interpreter used to start the peer script (it makes its own venv if needed).
+    #[arg(long, default_value = "python3")]
+    pub python: String,
+    /// Directory of the coordinator, node and lfc-pingpong binaries (default: next to this one).
+    #[arg(long)]
+    pub bin_dir: Option<PathBuf>,
+}
+
+fn config_for(scenario: &Scenario, kind: ControllerKind) -> ControllerConfig {
+    let mut c = scenario.file.controller.clone();
+    c.kind = kind;
+    c
+}
+
+fn mat_rows<const R: usize, const C: usize>(m: &nalgebra::SMatrix<f64, R, C>) -> Vec<Vec<f64>> {
+    (0..R)
+        .map(|r| (0..C).map(|c| m[(r, c)]).collect())
+        .collect()
+}
+
+fn indices_json(i: &Indices) -> Value {
+    json!({"ISE": i.ise, "IAE": i.iae, "ITSE": i.itse, "ITAE": i.itae})
+}
+
+/// Parameters of one area's law, as exported.
+#[derive(Debug, Clone)]
+enum LawParams {
+    Pi {
+        kp: f64,
+        ki: f64,
+        beta: f64,
+        period_s: f64,
+    },
+    Gitsmc {
+        row: [f64; STATE_DIM],
+        row_a: [f64; STATE_DIM],
+        inv_row_b: f64,
+        lambda1: f64,
+        lambda2: f64,
+        alpha: f64,
+        eta1: f64,
+        eta2: f64,
+        boundary_layer: f64,
+        period_s: f64,
+    },
+}
+
+impl LawParams {
+    fn to_json(&self) -> Value {
+        match self {
+            LawParams::Pi {
+                kp,
+                ki,
+                beta,
+                period_s,
+            } => json!({"kp": kp, "ki": ki, "beta": beta, "period_s": period_s}),
+            LawParams::Gitsmc {
+                row,
+                row_a,
+                inv_row_b,
+                lambda1,
+                lambda2,
+                alpha,
+                eta1,
+                eta2,
+                boundary_layer,
+                period_s,
+            } => json!({
+                "row": row, "row_a": row_a, "inv_row_b": inv_row_b, "lambda1": lambda1,
+                "lambda2": lambda2, "alpha": alpha, "eta1": eta1, "eta2": eta2,
+                "boundary_layer": boundary_layer, "period_s": period_s,
+            }),
+        }
+    }
+}
+
+/// A law from exported parameters alone: the reference the Python peers re-implement.
+struct ReplayLaw {
+    p: LawParams,
+    integral: f64,
+}
+
+impl ReplayLaw {
+    fn command(&mut self, x: &[f64; STATE_DIM]) -> f64 {
+        match &self.p {
+            LawParams::Pi {
+                kp,
+                ki,
+                beta,
+                period_s,
+            } => {
+                let ace = beta * x[state_index::FREQUENCY] + x[state_index::TIE_LINE];
+                let mu = -(kp * ace + ki * self.integral);
+                self.integral += period_s * ace;
+                mu
+            }
+            LawParams::Gitsmc {
+                row,
+                row_a,
+                inv_row_b,
+                lambda1,
+                lambda2,
+                alpha,
+                eta1,
+                eta2,
+                boundary_layer,
+                period_s,
+            } => {
+                let dot =
+                    |r: &[f64; STATE_DIM]| -> f64 { (0..STATE_DIM).map(|k| r[k] * x[k]).sum() };
+                let s = dot(row);
+                let terminal: f64 = (0..STATE_DIM)
+                    .filter(|&k| row[k] != 0.0)
+                    .map(|k| row[k] * signed_power(x[k], *alpha))
+                    .sum();
+                let theta = s + self.integral;
+                let integrand = lambda1 * s + lambda2 * terminal;
+                let equivalent = dot(row_a) + integrand;
+                let sw = if *boundary_layer > 0.0 {
+                    (theta / boundary_layer).clamp(-1.0, 1.0)
+                } else if theta == 0.0 {
+                    0.0
+                } else {
+                    theta.signum()
+                };
+                let reaching = eta1 * theta + eta2 * sw;
+                self.integral += period_s * integrand;
+                -inv_row_b * (equivalent + reaching)
+            }
+        }
+    }
+}
+
+fn law_params(scenario: &Scenario, kind: ControllerKind) -> Result<Vec<LawParams>> {
+    let cfg = config_for(scenario, kind);
+    let h = scenario.step_s();
+    scenario
+        .system
+        .model
+        .areas
+        .iter()
+        .map(|m| {
+            Ok(match kind {
+                ControllerKind::Pi => LawParams::Pi {
+                    kp: cfg.pi.kp,
+                    ki: cfg.pi.ki,
+                    beta: m.bias_beta_pu,
+                    period_s: h,
+                },
+                ControllerKind::Gitsmc => {
+                    let g = Gitsmc::new(&cfg.gitsmc, m, h)?;
+                    let row = *g.surface();
+                    let row_a = m.a.transpose() * row;
+                    let row_b = row.dot(&m.b);
+                    LawParams::Gitsmc {
+                        row: row.into(),
+                        row_a: row_a.into(),
+                        inv_row_b: 1.0 / row_b,
+                        lambda1: cfg.gitsmc.lambda1,
+                        lambda2: cfg.gitsmc.lambda2,
+                        alpha: cfg.gitsmc.alpha,
+                        eta1: cfg.gitsmc.eta1,
+                        eta2: cfg.gitsmc.eta2,
+                        boundary_layer: cfg.gitsmc.boundary_layer,
+                        period_s: h,
+                    }
+                }
+                ControllerKind::None => bail!("no export for controller none"),
+            })
+        })
+        .collect()
+}
+
+/// Disturbances as change points: per area `[[k, load, pv_in, wind_in], ...]`, the values
+/// held from step `k` until the next change point.
+fn disturbance_changes(scenario: &Scenario) -> Vec<Vec<[f64; 4]>> {
+    (0..scenario.area_count())
+        .map(|i| {
+            let mut out: Vec<[f64; 4]> = Vec::new();
+            for k in 0..=scenario.steps {
+                let d = scenario.disturbances.at_step(i, k);
+                let v = [k as f64, d.load_pu, d.pv_input_pu, d.wind_input_pu];
+                if out.last().is_none_or(|l| l[1..] != v[1..]) {
+                    out.push(v);
+                }
+            }
+            out
+        })
+        .collect()
+}
+
+/// The exported hybrid system replayed from the exported numbers (the stepper's own `Phi`,
+/// `Gamma`); returns the four indices.
+fn replay(scenario: &Scenario, params: &[LawParams]) -> Result<Indices> {
+    let st = steppers(scenario)?;
+    let n = st.len();
+    let h = scenario.step_s();
+    let changes = disturbance_changes(scenario);
+    let mut cursor = vec![0usize; n];
+    let mut laws: Vec<ReplayLaw> = params
+        .iter()
+        .map(|p| ReplayLaw {
+            p: p.clone(),
+            integral: 0.0,
+        })
+        .collect();
+    let mut z = vec![[0.0f64; 8]; n];
+    let steps = scenario.steps as usize;
+    let mut abs_sum = vec![0.0; steps + 1];
+    let mut sq_sum = vec![0.0; steps + 1];
+    for k in 0..=steps {
+        for i in 0..n {
+            let (f, p) = (z[i][state_index::FREQUENCY], z[i][state_index::TIE_LINE]);
+            abs_sum[k] += f.abs() + p.abs();
+            sq_sum[k] += f * f + p * p;
+        }
+        if k == steps {
+            break;
+        }
+        let old = z.clone();
+        for i in 0..n {
+            while cursor[i] + 1 < changes[i].len() && changes[i][cursor[i] + 1][0] as usize <= k {
+                cursor[i] += 1;
+            }
+            let d = changes[i][cursor[i]];
+            let mut x = [0.0; STATE_DIM];
+            x.copy_from_slice(&old[i][..STATE_DIM]);
+            let mu = laws[i].command(&x);
+            let model = st[i].model();
+            let coupling: f64 = model
+                .neighbours
+                .iter()
+                .map(|nb| nb.coupling_per_s * old[nb.area][state_index::FREQUENCY])
+                .sum();
+            let angle_coupling: f64 = model
+                .neighbours
+                .iter()
+                .map(|nb| nb.coupling_per_s * old[nb.area][7])
+                .sum();
+            let mut zi = old[i];
+            if !model.neighbours.is_empty() {
+                zi[state_index::TIE_LINE] = st[i].own_coupling() * zi[7] - angle_coupling;
+            }
+            let u = [mu, d[1], d[2], d[3], coupling];
+            let (phi, gamma) = st[i].discretisation();
+            for r in 0..8 {
+                let mut acc = 0.0;
+                for c in 0..8 {
+                    acc += phi[(r, c)] * zi[c];
+                }
+                for c in 0..5 {
+                    acc += gamma[(r, c)] * u[c];
+                }
+                z[i][r] = acc;
+            }
+        }
+    }
+    let t: Vec<f64> = (0..=steps).map(|k| k as f64 * h).collect();
+    let w = |y: &[f64]| -> Vec<f64> { y.iter().zip(&t).map(|(y, t)| y * t).collect() };
+    use crate::indices::trapezoid;
+    Ok(Indices {
+        itae: trapezoid(&t, &w(&abs_sum)),
+        iae: trapezoid(&t, &abs_sum),
+        itse: trapezoid(&t, &w(&sq_sum)),
+        ise: trapezoid(&t, &sq_sum),
+    })
+}
+
+fn max_rel(a: &Indices, b: &Indices) -> f64 {
+    [
+        (a.ise, b.ise),
+        (a.iae, b.iae),
+        (a.itse, b.itse),
+        (a.itae, b.itae),
+    ]
+    .iter()
+    .map(|(x, y)| (x - y).abs() / y.abs().max(1e-300))
+    .fold(0.0, f64::max)
+}
+
+/// The exported model of `scenario` as JSON (schema `lfc-model/1`), self-checked.
+pub fn export_model(scenario: &Scenario) -> Result<Value> {
+    let st = steppers(scenario)?;
+    let mut areas = Vec::new();
+    for s in &st {
+        let m = s.model();
+        let (phi, gamma) = s.discretisation();
+        areas.push(json!({
+            "a": mat_rows(&m.a),
+            "b": m.b.as_slice(),
+            "e": mat_rows(&m.e),
+            "bias_beta_pu": m.bias_beta_pu,
+            "own_coupling_per_s": s.own_coupling(),
+            "neighbours": m.neighbours.iter().map(|n| json!({"area": n.area, "coupling_per_s": n.coupling_per_s})).collect::<Vec<_>>(),
+            "phi8": mat_rows(&phi),
+            "gamma8": mat_rows(&gamma),
+        }));
+    }
+    let mut controllers = serde_json::Map::new();
+    for kind in [ControllerKind::Gitsmc, ControllerKind::Pi] {
+        let params = law_params(scenario, kind)?;
+        let started = Instant::now();
+        let trace = simulate(scenario, &config_for(scenario, kind))?;
+        let wall = started.elapsed().as_secs_f64();
+        let ours = indices(&trace);
+        let replayed = replay(scenario, &params)?;
+        let rel = max_rel(&replayed, &ours);
+        if rel > 1e-9 {
+            bail!(
+                "{}: the exported model does not reproduce simulate (indices differ by {rel:.2e} \
+                 relative); the scenario uses a feature the export does not describe \
+                 (nonlinearities, delay, loss, sampled AGC, limits, impairments)",
+                kind.name()
+            );
+        }
+        controllers.insert(
+            kind.name().to_string(),
+            json!({
+                "kind": kind.name(),
+                "areas": params.iter().map(|p| p.to_json()).collect::<Vec<_>>(),
+                "reference_indices": indices_json(&ours),
+                "reference_wall_s": wall,
+                "replay_max_rel_diff": rel,
+            }),
+        );
+    }
+    Ok(json!({
+        "schema": "lfc-model/1",
+        "scenario": scenario.name(),
+        "step_s": scenario.step_s(),
+        "steps": scenario.steps,
+        "state_names": state_index::NAMES,
+        "input_names": ["command", "load", "pv_input", "wind_input", "neighbour_coupling"],
+        "description": "Per area x' = A x + B mu + E d - e_tie * sum_j c_j df_j (c_j = 2 pi T_ij, \
+            areas 0-based), plus the angle' = df. Each step k: record x(k); each law maps its own \
+            x(k) to mu(k); re-anchor the tie-line flow x[0] := own_coupling*angle_i - sum_j \
+            c_j angle_j (k) (areas with neighbours); integrate the 8 states over [kh, (k+1)h] with \
+            mu(k), d(k) and sum_j c_j df_j(k) held (ZOH). phi8/gamma8 are our exact ZOH of \
+            [[A, 0], [e_freq^T, 0]] and [B E -e_tie]. Indices: trapezoid over k=0..steps of \
+            sum_i |df_i|+|tie_i| (IAE), squares (ISE), times t (ITAE, ITSE).",
+        "areas": areas,
+        "disturbance_changes": disturbance_changes(scenario),
+        "controllers": controllers,
+    }))
+}
+
+/// `coordinator export-model`.
+pub fn cmd_export(args: &ExportArgs, set: &[String]) -> Result<()> {
+    let scenario = Scenario::load(&args.scenario, set).map_err(anyhow::Error::new)?;
+    let model = export_model(&scenario)?;
+    if let Some(dir) = args.out.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    std::fs::write(&args.out, serde_json::to_string(&model)?)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    println!(
+        "model of {} ({} areas, {} steps) written to {}",
+        scenario.name(),
+        scenario.area_count(),
+        scenario.steps,
+        args.out.display()
+    );
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------------
+// bench
+
+fn best_time<F: FnMut()>(runs: usize, mut f: F) -> f64 {
+    let mut best = f64::INFINITY;
+    for _ in 0..runs.max(1) {
+        let t = Instant::now();
+        f();
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    best
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    v[v.len() / 2]
+}
+
+/// Least-squares slope of log t against log n.
+pub fn loglog_slope(points: &[(f64, f64)]) -> f64 {
+    let xs: Vec<f64> = points.iter().map(|p| p.0.ln()).collect();
+    let ys: Vec<f64> = points.iter().map(|p| p.1.ln()).collect();
+    let n = xs.len() as f64;
+    let (mx, my) = (xs.iter().sum::<f64>() / n, ys.iter().sum::<f64>() / n);
+    let sxy: f64 = xs.iter().zip(&ys).map(|(x, y)| (x - mx) * (y - my)).sum();
+    let sxx: f64 = xs.iter().map(|x| (x - mx) * (x - mx)).sum();
+    sxy / sxx
+}
+
+fn bin_dir(args: &BenchArgs) -> PathBuf {
+    args.bin_dir.clone().unwrap_or_else(|| {
+        std::env::current_exe()
+            .ok()
+            .and_then(|p| p.parent().map(Path::to_path_buf))
+            .unwrap_or_else(|| PathBuf::from("target/release"))
+    })
+}
+
+/// Per-process figures polled from /proc while a child runs.
+#[derive(Debug, Clone, Default)]
+struct ProcFigures {
+    name: String,
+    vm_hwm_kb: u64,
+    cpu_ticks: u64,
+}
+
+fn read_proc(pid: u32) -> Option<(u32, String, u64, u64)> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let close = stat.rfind(')')?;
+    let name = stat[stat.find('(')? + 1..close].to_string();
+    let fields: Vec<&str> = stat[close + 2..].split_whitespace().collect();
+    // After the comm: state(0) ppid(1) ... utime(11) stime(12).
+    let ppid = fields.get(1)?.parse().ok()?;
+    let ticks = fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?;
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let hwm = status
+        .lines()
+        .find(|l| l.starts_with("VmHWM:"))
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0);
+    Some((ppid, name, ticks, hwm))
+}
+
+/// Runs `cmd`, polling its direct children's VmHWM and CPU every 50 ms; returns stdout and the
+/// figures per child pid (last values seen before each exited).
+fn run_polled(mut cmd: Command) -> Result<(String, Vec<ProcFigures>, f64)> {
+    let started = Instant::now();
+    let stdout_path = std::env::temp_dir().join(format!("lfc-bench-{}.out", std::process::id()));
+    let file = std::fs::File::create(&stdout_path)?;
+    let mut child = cmd
+        .stdout(Stdio::from(file))
+        .stderr(Stdio::inherit())
+        .spawn()
+        .context("spawning the coordinator")?;
+    let root = child.id();
+    let mut figures: BTreeMap<u32, ProcFigures> = BTreeMap::new();
+    loop {
+        if let Ok(dir) = std::fs::read_dir("/proc") {
+            for entry in dir.flatten() {
+                let Some(pid) = entry
+                    .file_name()
+                    .to_str()
+                    .and_then(|s| s.parse::<u32>().ok())
+                else {
+                    continue;
+                };
+                if let Some((ppid, name, ticks, hwm)) = read_proc(pid) {
+                    if ppid == root {
+                        let f = figures.entry(pid).or_default();
+                        f.name = name;
+                        f.cpu_ticks = f.cpu_ticks.max(ticks);
+                        f.vm_hwm_kb = f.vm_hwm_kb.max(hwm);
+                    }
+                }
+            }
+        }
+        if child.try_wait()?.is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let wall = started.elapsed().as_secs_f64();
+    let out = std::fs::read_to_string(&stdout_path).unwrap_or_default();
+    let _ = std::fs::remove_file(&stdout_path);
+    Ok((out, figures.into_values().collect(), wall))
+}
+
+fn clk_tck() -> f64 {
+    // SAFETY: sysconf has no preconditions.
+    let t = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    if t > 0 {
+        t as f64
+    } else {
+        100.0
+    }
+}
+
+struct DistRun {
+    summary: Value,
+    procs: Vec<ProcFigures>,
+}
+
+fn run_distributed_child(
+    args: &BenchArgs,
+    mode: &str,
+    speed: Option<f64>,
+    sets: &[String],
+    out: &Path,
+) -> Result<DistRun> {
+    let exe = bin_dir(args).join("coordinator");
+    let mut cmd = Command::new(&exe);
+    cmd.arg("run")
+        .arg(&args.scenario)
+        .args(["--mode", mode, "--json", "--no-plots", "--out"])
+        .arg(out);
+    if let Some(s) = speed {
+        cmd.arg("--speed").arg(s.to_string());
+    }
+    for s in sets {
+        cmd.arg("--set").arg(s);
+    }
+    let (stdout, procs, _wall) = run_polled(cmd)?;
+    let line = stdout
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('{'))
+        .with_context(|| format!("{} run {mode}: no JSON summary on stdout", exe.display()))?;
+    Ok(DistRun {
+        summary: serde_json::from_str(line)?,
+        procs,
+    })
+}
+
+fn proc_json(procs: &[ProcFigures], areas: usize, sim_s: f64) -> Value {
+    let tck = clk_tck();
+    let nodes: Vec<&ProcFigures> = procs
+        .iter()
+        .filter(|p| p.name.starts_with("plant-node") || p.name.starts_with("controller-nod"))
+        .collect();
+    let max_hwm = nodes.iter().map(|p| p.vm_hwm_kb).max().unwrap_or(0);
+    let by_role = |prefix: &str| -> (u64, f64) {
+        let sel: Vec<&&ProcFigures> = nodes
+            .iter()
+            .filter(|p| p.name.starts_with(prefix))
+            .collect();
+        (
+            sel.iter().map(|p| p.vm_hwm_kb).max().unwrap_or(0),
+            sel.iter().map(|p| p.cpu_ticks as f64 / tck).sum(),
+        )
+    };
+    let (plant_hwm, plant_cpu) = by_role("plant-node");
+    let (ctrl_hwm, ctrl_cpu) = by_role("controller-nod");
+    let total_cpu = plant_cpu + ctrl_cpu;
+    json!({
+        "node_processes_seen": nodes.len(),
+        "peak_rss_max_node_mb": max_hwm as f64 / 1024.0,
+        "peak_rss_max_plant_mb": plant_hwm as f64 / 1024.0,
+        "peak_rss_max_controller_mb": ctrl_hwm as f64 / 1024.0,
+        "cpu_s_plants": plant_cpu,
+        "cpu_s_controllers": ctrl_cpu,
+        "cpu_s_per_area_per_sim_s": if areas > 0 && sim_s > 0.0 { total_cpu / (areas as f64 * sim_s) } else { 0.0 },
+        "per_process": procs.iter().map(|p| json!({"name": p.name, "vm_hwm_mb": p.vm_hwm_kb as f64 / 1024.0, "cpu_s": p.cpu_ticks as f64 / tck})).collect::<Vec<_>>(),
+    })
+}
+
+/// A bare sleep-to-deadline loop with the plant's overrun rule (late by more than one period
+/// counts, the schedule then slips), `threads` of them at once, `periods` each.
+fn bare_sleep_loops(period: Duration, periods: u64, threads: usize) -> Value {
+    let handles: Vec<_> = (0..threads)
+        .map(|_| {
+            std::thread::spawn(move || {
+                let mut deadline = Instant::now() + period;
+                let mut overruns = 0u64;
+                let mut late = Vec::with_capacity(periods as usize);
+                for _ in 0..periods {
+                    let now = Instant::now();
+                    if deadline > now {
+                        std::thread::sleep(deadline - now);
+                    }
+                    let started = Instant::now();
+                    let l = started.saturating_duration_since(deadline);
+                    late.push(l.as_secs_f64());
+                    if l > period {
+                        overruns += 1;
+                        deadline = started;
+                    }
+                    deadline += period;
+                }
+                (overruns, late)
+            })
+        })
+        .collect();
+    let mut overruns = 0;
+    let mut late_all = Vec::new();
+    for h in handles {
+        let (o, l) = h.join().expect("bare loop thread");
+        overruns += o;
+        late_all.extend(l);
+    }
+    late_all.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let q = |p: f64| late_all[((late_all.len() - 1) as f64 * p) as usize];
+    json!({
+        "period_s": period.as_secs_f64(),
+        "threads": threads,
+        "periods_per_thread": periods,
+        "overruns": overruns,
+        "overruns_per_10k_periods": overruns as f64 * 1e4 / (periods as f64 * threads as f64),
+        "lateness_p50_s": q(0.5),
+        "lateness_p99_s": q(0.99),
+        "lateness_p999_s": q(0.999),
+    })
+}
+
+fn f(v: &Value, path: &[&str]) -> f64 {
+    let mut cur = v;
+    for p in path {
+        cur = &cur[*p];
+    }
+    cur.as_f64().unwrap_or(f64::NAN)
+}
+
+struct Target {
+    name: String,
+    value: String,
+    pass: Option<bool>,
+}
+
+fn target(name: &str, value: String, pass: Option<bool>) -> Target {
+    Target {
+        name: name.to_string(),
+        value,
+        pass,
+    }
+}
+
+/// `coordinator bench`.
+pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
+    let started = Instant::now();
+    std::fs::create_dir_all(&args.out)?;
+    let scenario = Scenario::load(&args.scenario, set).map_err(anyhow::Error::new)?;
+    let quick = args.quick;
+    let mut report = serde_json::Map::new();
+    let mut targets: Vec<Target> = Vec::new();
+    report.insert("schema".into(), json!("lfc-bench/1"));
+    report.insert("quick".into(), json!(quick));
+    report.insert("scenario".into(), json!(scenario.name()));
+
+    // 1. In-process paper scenario.
+    let runs = if quick { 5 } else { 15 };
+    eprintln!("[bench] in-process paper scenario, best of {runs}");
+    let mut inproc = serde_json::Map::new();
+    for kind in [
+        ControllerKind::Gitsmc,
+        ControllerKind::Pi,
+        ControllerKind::None,
+    ] {
+        let cfg = config_for(&scenario, kind);
+        let t = best_time(runs, || {
+            std::hint::black_box(simulate(&scenario, &cfg).expect("simulate"));
+        });
+        inproc.insert(format!("{}_s", kind.name()), json!(t));
+    }
+    let (g_s, p_s) = (
+        inproc["gitsmc_s"].as_f64().unwrap(),
+        inproc["pi_s"].as_f64().unwrap(),
+    );
+
+    // 2. Peers.
+    let model_path = args.out.join("model.json");
+    let model = export_model(&scenario)?;
+    std::fs::write(&model_path, serde_json::to_string(&model)?)?;
+    let peers = if args.no_python {
+        eprintln!("[bench] python peers skipped (--no-python)");
+        None
+    } else {
+        eprintln!("[bench] python peers (scipy RK45, LSODA, numpy expm loop): a few minutes");
+        let peers_out = args.out.join("peers.json");
+        let script =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/peers/scipy_baseline.py");
+        let mut cmd = Command::new(&args.python);
+        cmd.arg(&script)
+            .arg("--model")
+            .arg(&model_path)
+            .arg("--out")
+            .arg(&peers_out);
+        if quick {
+            cmd.arg("--quick");
+        }
+        match cmd.status() {
+            Ok(s) if s.success() => Some(serde_json::from_str::<Value>(&std::fs::read_to_string(
+                &peers_out,
+            )?)?),
+            Ok(s) => {
+                eprintln!("[bench] python peers failed ({s}); skipped");
+                None
+            }
+            Err(e) => {
+                eprintln!(
+                    "[bench] cannot start {} ({e}); python peers skipped",
+                    args.python
+                );
+                None
+            }
+        }
+    };
+    let mut ratios = serde_json::Map::new();
+    if let Some(p) = &peers {
+        for ctrl in ["gitsmc", "pi"] {
+            let ours = if ctrl == "gitsmc" { g_s } else { p_s };
+            for method in ["RK45", "LSODA", "numpy_expm"] {
+                let t = f(p, &["runs", ctrl, method, "wall_s"]);
+                if t.is_finite() {
+                    ratios.insert(format!("{ctrl}_{method}_over_ours"), json!(t / ours));
+                }
+            }
+        }
+        let rk = f(p, &["runs", "gitsmc", "RK45", "wall_s"]);
+        let rk_agree = f(p, &["runs", "gitsmc", "RK45", "max_rel_diff"]);
+        targets.push(target(
+            "GITSMC in-process >= 100x faster than scipy RK45 (indices agree 1e-4)",
+            format!(
+                "{:.0}x (ours {:.1} ms, RK45 {:.1} s, agreement {:.1e})",
+                rk / g_s,
+                g_s * 1e3,
+                rk,
+                rk_agree
+            ),
+            Some(rk / g_s >= 100.0 && rk_agree <= 1e-4),
+        ));
+        let ls = f(p, &["runs", "pi", "LSODA", "wall_s"]);
+        let ls_agree = f(p, &["runs", "pi", "LSODA", "max_rel_diff"]);
+        targets.push(target(
+            "PI in-process no slower than scipy LSODA (indices agree 1e-4)",
+            format!(
+                "{:.0}x faster (ours {:.1} ms, LSODA {:.1} s, agreement {:.1e})",
+                ls / p_s,
+                p_s * 1e3,
+                ls,
+                ls_agree
+            ),
+            Some(ls >= p_s && ls_agree <= 1e-4),
+        ));
+    } else {
+        targets.push(target(
+            "GITSMC >= 100x faster than scipy RK45",
+            "not measured (no python peers)".into(),
+            None,
+        ));
+        targets.push(target(
+            "PI no slower than scipy LSODA",
+            "not measured (no python peers)".into(),
+            None,
+        ));
+    }
+    report.insert(
+        "inprocess".into(),
+        json!({"best_of": runs, "times": inproc, "peers": peers, "peer_over_ours": ratios}),
+    );
+
+    // 3. Scaling.
+    let scale_duration = if quick { 5.0 } else { 10.0 };
+    let sizes = [4usize, 16, 64, 256, 1024];
+    eprintln!("[bench] scaling on sparse-random-N, {scale_duration} s simulated");
+    let mut scaling = Vec::new();
+    let mut fit_points = Vec::new();
+    for &n in &sizes {
+        let mut sets: Vec<String> = set.to_vec();
+        sets.push(format!("system.preset=\"sparse-random-{n}\""));
+        sets.push(format!("time.duration_s={scale_duration}"));
+        let s = Scenario::load(&args.scenario, &sets).map_err(anyhow::Error::new)?;
+        let cfg = config_for(&s, ControllerKind::Gitsmc);
+        let setup_t = Instant::now();
+        let st = steppers(&s)?;
+        let _ = laws(&s, &cfg)?;
+        let setup = setup_t.elapsed().as_secs_f64();
+        let reps = if n <= 64 {
+            7
+        } else if n <= 256 {
+            5
+        } else {
+            3
+        };
+        let mut stable = true;
+        let mut loop_times = Vec::new();
+        for _ in 0..reps {
+            let mut l = laws(&s, &cfg)?;
+            let t = Instant::now();
+            let trace = simulate_with(&s, &st, &mut l, "gitsmc");
+            loop_times.push(t.elapsed().as_secs_f64());
+            stable = crate::indices::is_stable(&trace);
+        }
+        let best = loop_times.iter().cloned().fold(f64::INFINITY, f64::min);
+        let area_steps = n as f64 * s.steps as f64;
+        if n >= 64 {
+            fit_points.push((n as f64, best));
+        }
+        scaling.push(json!({
+            "areas": n, "tie_lines": s.system.tie_lines.len(), "steps": s.steps,
+            "setup_s": setup, "loop_best_s": best, "loop_median_s": median(loop_times),
+            "ns_per_area_step": best / area_steps * 1e9, "stable": stable,
+        }));
+    }
+    let exponent = loglog_slope(&fit_points);
+    let exponent_2pt =
+        (fit_points.last().unwrap().1 / fit_points[0].1).ln() / (1024f64 / 64.0).ln();
+    targets.push(target(
+        "scaling exponent 64..1024 areas <= 1.1",
+        format!("{exponent:.3} (least squares over 64, 256, 1024; two-point 64->1024 {exponent_2pt:.3})"),
+        Some(exponent <= 1.1),
+    ));
+    report.insert(
+        "scaling".into(),
+        json!({"simulated_s": scale_duration, "controller": "gitsmc", "runs": scaling,
+               "exponent_64_1024_lsq": exponent, "exponent_64_1024_two_point": exponent_2pt}),
+    );
+
+    // 4. Network: ping-pong, lockstep, realtime, cost.
+    if args.no_network {
+        eprintln!("[bench] network parts skipped (--no-network)");
+    } else {
+        bench_network(args, &scenario, quick, &mut report, &mut targets)?;
+    }
+
+    report.insert("wall_s".into(), json!(started.elapsed().as_secs_f64()));
+    report.insert(
+        "targets".into(),
+        Value::Array(
+            targets
+                .iter()
+                .map(|t| json!({"target": t.name, "measured": t.value, "pass": t.pass}))
+                .collect(),
+        ),
+    );
+    let path = args.out.join("bench.json");
+    std::fs::write(
+        &path,
+        serde_json::to_string_pretty(&Value::Object(report.clone()))?,
+    )?;
+    print_table(&Value::Object(report), &targets);
+    println!(
+        "\nwritten: {} ({:.0} s)",
+        path.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn bench_network(
+    args: &BenchArgs,
+    scenario: &Scenario,
+    quick: bool,
+    report: &mut serde_json::Map<String, Value>,
+    targets: &mut Vec<Target>,
+) -> Result<()> {
+    // Ping-pong.
+    let count = if quick { 5000 } else { 20000 };
+    eprintln!("[bench] bare zenoh ping-pong, {count} round trips");
+    let pp = Command::new(bin_dir(args).join("lfc-pingpong"))
+        .args(["--count", &count.to_string(), "--json"])
+        .stderr(Stdio::inherit())
+        .output()
+        .context("running lfc-pingpong")?;
+    if !pp.status.success() {
+        bail!("lfc-pingpong failed: {}", pp.status);
+    }
+    let pingpong: Value = serde_json::from_slice(&pp.stdout).context("lfc-pingpong JSON")?;
+    let rtt_p50 = f(&pingpong, &["rtt_p50_s"]);
+    let rtt_p99 = f(&pingpong, &["rtt_p99_s"]);
+    let inv_rtt = 1.0 / rtt_p50;
+    report.insert("pingpong".into(), pingpong.clone());
+
+    // Lockstep 4 (paper) and 16 areas.
+    let mut lockstep = Vec::new();
+    let mut cost = serde_json::Map::new();
+    for (areas, preset, duration) in [
+        (4usize, None, if quick { 100.0 } else { 400.0 }),
+        (
+            16,
+            Some("sparse-random-16"),
+            if quick { 20.0 } else { 60.0 },
+        ),
+    ] {
+        let mut sets: Vec<String> = vec![format!("time.duration_s={duration}")];
+        if let Some(p) = preset {
+            sets.push(format!("system.preset=\"{p}\""));
+        }
+        eprintln!("[bench] lockstep {areas} areas, {duration} s simulated");
+        let out = args.out.join(format!("lockstep-{areas}"));
+        let run = run_distributed_child(args, "lockstep", None, &sets, &out)?;
+        let t = &run.summary["transport"];
+        let sps = f(t, &["control_steps_per_s"]);
+        let procs = proc_json(&run.procs, areas, duration);
+        lockstep.push(json!({
+            "areas": areas, "simulated_s": duration, "control_steps_per_s": sps,
+            "fraction_of_inv_rtt_p50": sps / inv_rtt,
+            "latency_measurement_to_command_s": t["latency_measurement_to_command_s"],
+            "wall_s": t["wall_s"], "cost": procs,
+        }));
+        if areas == 4 {
+            targets.push(target(
+                "lockstep 4 areas >= 5,000 control steps/s",
+                format!("{sps:.0} steps/s"),
+                Some(sps >= 5000.0),
+            ));
+            targets.push(target(
+                "lockstep 4 areas >= 50 % of bare ping-pong 1/RTT",
+                format!(
+                    "{:.0} % of 1/RTT p50 = {inv_rtt:.0}/s",
+                    100.0 * sps / inv_rtt
+                ),
+                Some(sps >= 0.5 * inv_rtt),
+            ));
+            let mb = procs["peak_rss_max_node_mb"].as_f64().unwrap_or(f64::NAN);
+            targets.push(target(
+                "each node process < 30 MB resident (lockstep 4 areas)",
+                format!(
+                    "largest VmHWM {mb:.1} MB over {} node processes",
+                    procs["node_processes_seen"]
+                ),
+                Some(mb < 30.0 && procs["node_processes_seen"].as_u64().unwrap_or(0) > 0),
+            ));
+            cost.insert("lockstep_4".into(), procs.clone());
+        } else {
+            cost.insert(format!("lockstep_{areas}"), procs.clone());
+        }
+    }
+    report.insert("lockstep".into(), Value::Array(lockstep));
+
+    // Realtime at 100 Hz (speed 1) and 1 kHz (speed 10), a bare sleep loop alongside.
+    let areas = scenario.area_count();
+    let mut realtime = Vec::new();
+    for (hz, speed, sim_s) in [
+        (100.0, 1.0, if quick { 20.0 } else { 60.0 }),
+        (1000.0, 10.0, if quick { 50.0 } else { 100.0 }),
+    ] {
+        eprintln!(
+            "[bench] realtime {hz} Hz ({sim_s} s simulated at speed {speed}) + bare sleep loop"
+        );
+        let period = Duration::from_secs_f64(scenario.step_s() / speed);
+        let periods = (sim_s / scenario.step_s()).round() as u64;
+        // The bare loop runs during the realtime run, so both see the same VM stalls.
+        let bare = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(1500)); // past the node start-up
+            bare_sleep_loops(period, periods, 4)
+        });
+        let out = args.out.join(format!("realtime-{}hz", hz as u64));
+        let run = run_distributed_child(
+            args,
+            "realtime",
+            Some(speed),
+            &[format!("time.duration_s={sim_s}")],
+            &out,
+        )?;
+        let bare = bare.join().expect("bare loop");
+        let t = &run.summary["transport"];
+        let overruns = f(t, &["deadline_overruns"]);
+        let per10k = overruns * 1e4 / (periods as f64 * areas as f64);
+        let bare10k = f(&bare, &["overruns_per_10k_periods"]);
+        let lat = &t["latency_measurement_to_command_s"];
+        let p99 = f(lat, &["p99_max_over_areas"]);
+        let entry = json!({
+            "control_hz": hz, "speed_factor": speed, "simulated_s": sim_s, "periods_per_area": periods,
+            "overruns": overruns, "overruns_per_10k_periods": per10k,
+            "bare_sleep_loop": bare,
+            "overruns_ratio_to_bare": per10k / bare10k.max(1e-9),
+            "latency_measurement_to_command_s": lat,
+            "latency_p99_ratio_to_pingpong_p99": p99 / rtt_p99,
+            "effective_speed_factor": t["effective_speed_factor"],
+            "ise": run.summary["indices"]["ISE"],
+            "cost": proc_json(&run.procs, areas, sim_s),
+        });
+        let label = if hz < 500.0 { "100 Hz" } else { "1 kHz" };
+        let ov_pass = per10k <= 2.0 * bare10k;
+        targets.push(target(
+            &format!("realtime {label}: overruns/10k <= 2x bare sleep loop"),
+            format!("{per10k:.1} vs bare {bare10k:.1} per 10k periods"),
+            Some(ov_pass),
+        ));
+        targets.push(target(
+            &format!("realtime {label}: p99 meas->cmd latency <= 2x ping-pong p99 RTT"),
+            format!(
+                "{:.3} ms vs ping-pong p99 {:.3} ms ({:.2}x)",
+                p99 * 1e3,
+                rtt_p99 * 1e3,
+                p99 / rtt_p99
+            ),
+            Some(p99 <= 2.0 * rtt_p99),
+        ));
+        if hz < 500.0 {
+            cost.insert("realtime_100hz".into(), entry["cost"].clone());
+        }
+        realtime.push(entry);
+    }
+    report.insert("realtime".into(), Value::Array(realtime));
+    report.insert("cost".into(), Value::Object(cost));
+    Ok(())
+}
+
+fn print_table(r: &Value, targets: &[Target]) {
+    println!("\n== in-process, paper scenario ({} steps) ==", 40000);
+    let t = &r["inprocess"]["times"];
+    println!(
+        "ours: GITSMC {:.2} ms  PI {:.2} ms  none {:.2} ms (best of {})",
+        f(t, &["gitsmc_s"]) * 1e3,
+        f(t, &["pi_s"]) * 1e3,
+        f(t, &["none_s"]) * 1e3,
+        r["inprocess"]["best_of"]
+    );
+    if let Some(runs) = r["inprocess"]["peers"]["runs"].as_object() {
+        println!(
+            "{:<8} {:<11} {:>10} {:>12} {:>12}",
+            "law", "peer", "wall s", "x ours", "max rel diff"
+        );
+        for (ctrl, methods) in runs {
+            let ours = f(t, &[&format!("{ctrl}_s")]);
+            if let Some(m) = methods.as_object() {
+                for (name, v) in m {
+                    println!(
+                        "{:<8} {:<11} {:>10.3} {:>12.0} {:>12.1e}",
+                        ctrl,
+                        name,
+                        f(v, &["wall_s"]),
+                        f(v, &["wall_s"]) / ours,
+                        f(v, &["max_rel_diff"])
+                    );
+                }
+            }
+        }
+    }
+    println!("\n== scaling (GITSMC, sparse-random-N) ==");
+    if let Some(runs) = r["scaling"]["runs"].as_array() {
+        for s in runs {
+            println!(
+                "N={:<5} lines {:<5} loop {:>9.2} ms  {:>7.1} ns/area-step  stable {}",
+                s["areas"],
+                s["tie_lines"],
+                f(s, &["loop_best_s"]) * 1e3,
+                f(s, &["ns_per_area_step"]),
+                s["stable"]
+            );
+        }
+        println!(
+            "exponent 64..1024: {:.3}",
+            f(&r["scaling"], &["exponent_64_1024_lsq"])
+        );
+    }
+    if r["pingpong"].is_object() {
+        let p = &r["pingpong"];
+        println!(
+            "\n== bare zenoh ping-pong ({} B payload) ==\nRTT p50 {:.1} us  p99 {:.1} us  p99.9 {:.1} us  1/RTT(p50) {:.0}/s",
+            p["payload_bytes"],
+            f(p, &["rtt_p50_s"]) * 1e6,
+            f(p, &["rtt_p99_s"]) * 1e6,
+            f(p, &["rtt_p999_s"]) * 1e6,
+            1.0 / f(p, &["rtt_p50_s"])
+        );
+    }
+    if let Some(ls) = r["lockstep"].as_array() {
+        println!("\n== lockstep ==");
+        for l in ls {
+            println!(
+                "{} areas: {:.0} steps/s = {:.0} % of 1/RTT; peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
+                l["areas"],
+                f(l, &["control_steps_per_s"]),
+                100.0 * f(l, &["fraction_of_inv_rtt_p50"]),
+                f(&l["cost"], &["peak_rss_max_node_mb"]),
+                f(&l["cost"], &["cpu_s_per_area_per_sim_s"])
+            );
+        }
+    }
+    if let Some(rt) = r["realtime"].as_array() {
+        println!("\n== realtime ==");
+        for e in rt {
+            let lat = &e["latency_measurement_to_command_s"];
+            println!(
+                "{} Hz: overruns/10k {:.1} (bare {:.1}); meas->cmd p50 {:.3} p99 {:.3} p99.9 {:.3} ms; p99/pingpong p99 {:.2}",
+                e["control_hz"],
+                f(e, &["overruns_per_10k_periods"]),
+                f(&e["bare_sleep_loop"], &["overruns_per_10k_periods"]),
+                f(lat, &["p50_max_over_areas"]) * 1e3,
+                f(lat, &["p99_max_over_areas"]) * 1e3,
+                f(lat, &["p999_max_over_areas"]) * 1e3,
+                f(e, &["latency_p99_ratio_to_pingpong_p99"])
+            );
+        }
+    }
+    println!("\n== targets ==");
+    for t in targets {
+        let mark = match t.pass {
+            Some(true) => "PASS",
+            Some(false) => "FAIL",
+            None => "n/a ",
+        };
+        println!("[{mark}] {}: {}", t.name, t.value);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn loglog_slope_recovers_a_power_law() {
+        let pts: Vec<(f64, f64)> = [64.0, 256.0, 1024.0]
+            .iter()
+            .map(|&n: &f64| (n, 3e-6 * n.powf(1.25)))
+            .collect();
+        assert!((loglog_slope(&pts) - 1.25).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,241 @@
+//! Bare Zenoh ping-pong: the transport's own round-trip time on this machine, with the project's
+//! configuration, message types and code path, and nothing of the LFC runtime.
+//!
+//! `lfc-pingpong [--count N] [--json]` listens on a free loopback port, spawns itself as the
+//! ponger (`--pong --connect ...`, with the same `ZENOH_RUNTIME` handover layout the coordinator
+//! gives every node), then publishes `Measurement`s on `lfc/pingpong/area/1/meas` with a
+//! [`transport::TypedPublisher`] and waits for each `GovernorCommand` answer on `.../cmd`
+//! received through [`transport::subscribe`] (callback -> mpsc channel), exactly the
+//! plant -> controller -> plant path of one lockstep step. Reports RTT p50/p99/p99.9 and 1/RTT.
+
+use std::process::{Command, Stdio};
+use std::sync::atomic::AtomicU64;
+use std::sync::mpsc::{channel, RecvTimeoutError};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use proto::{GovernorCommand, Header, Measurement, MessageKind, Role, RunId};
+use transport::{open_session, subscribe, RxCounters, Samples, TypedPublisher, ZenohArgs};
+
+/// Same layout as `coordinator::launch::ZENOH_RUNTIME_HANDOVER` (kept in sync by hand: the
+/// transport crate cannot depend on the coordinator).
+const ZENOH_RUNTIME_HANDOVER: &str =
+    "(rx: (handover: tx), acc: (handover: tx), net: (handover: tx), app: (handover: tx))";
+
+#[derive(Parser)]
+#[command(
+    name = "lfc-pingpong",
+    about = "Bare Zenoh ping-pong with the project's configuration"
+)]
+struct Args {
+    /// Measured round trips (after 1,000 warm-up round trips).
+    #[arg(long, default_value_t = 20_000)]
+    count: usize,
+    /// Print one JSON object instead of a line of text.
+    #[arg(long)]
+    json: bool,
+    /// Run as the ponger (spawned by the pinger).
+    #[arg(long, hide = true)]
+    pong: bool,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+fn main() {
+    if std::env::var_os("ZENOH_RUNTIME").is_none() {
+        std::env::set_var("ZENOH_RUNTIME", ZENOH_RUNTIME_HANDOVER);
+    }
+    let args = Args::parse();
+    let result = if args.pong { pong(&args) } else { ping(&args) };
+    if let Err(e) = result {
+        eprintln!("lfc-pingpong: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run_id() -> RunId {
+    RunId::new("pingpong").expect("valid run id")
+}
+
+fn measurement(seq: u64, step: u64) -> Measurement {
+    Measurement {
+        header: Header::new(
+            MessageKind::Measurement,
+            Role::Plant,
+            1,
+            seq,
+            step,
+            step as f64 * 0.01,
+        ),
+        // Typical magnitudes, so the varints and floats have the sizes of a real run.
+        state: [1.2e-3, -3.4e-4, 0.25, -1.1e-2, 0.31, 0.2, 0.7],
+        sent_wall_ns: transport::wall_ns(),
+        applied_command_pu: 0.123,
+        command_status: Default::default(),
+    }
+}
+
+fn pong(args: &Args) -> Result<()> {
+    // SAFETY: prctl(PR_SET_PDEATHSIG) only sets a flag of this process.
+    unsafe {
+        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+    }
+    let session = open_session(&args.zenoh)?;
+    let run = run_id();
+    let (tx, rx) = channel::<Measurement>();
+    let _sub = subscribe::<Measurement, _, _>(
+        &session,
+        &proto::keys::measurement(&run, 1),
+        RxCounters::new(),
+        tx,
+        Some,
+    )?;
+    let mut publisher = TypedPublisher::<GovernorCommand>::declare(
+        &session,
+        &proto::keys::command(&run, 1),
+        Arc::new(AtomicU64::new(0)),
+    )?;
+    loop {
+        match rx.recv_timeout(Duration::from_secs(30)) {
+            Ok(m) => {
+                let reply =
+                    GovernorCommand::reply_to(&m, Role::Controller, publisher.next_seq(), 0.0);
+                publisher.put(&reply)?;
+            }
+            Err(RecvTimeoutError::Timeout) => return Ok(()),
+            Err(RecvTimeoutError::Disconnected) => bail!("subscriber channel closed"),
+        }
+    }
+}
+
+fn ping(args: &Args) -> Result<()> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut zargs = args.zenoh.clone();
+    if zargs.listen.is_empty() && zargs.zenoh_config.is_none() {
+        zargs.listen = vec![endpoint.clone()];
+    }
+    let session = open_session(&zargs)?;
+    let run = run_id();
+    let mut publisher = TypedPublisher::<Measurement>::declare(
+        &session,
+        &proto::keys::measurement(&run, 1),
+        Arc::new(AtomicU64::new(0)),
+    )?;
+    let (tx, rx) = channel::<GovernorCommand>();
+    let _sub = subscribe::<GovernorCommand, _, _>(
+        &session,
+        &proto::keys::command(&run, 1),
+        RxCounters::new(),
+        tx,
+        Some,
+    )?;
+    let mut child = Command::new(std::env::current_exe()?)
+        .args(["--pong", "--connect", &endpoint])
+        .env("ZENOH_RUNTIME", ZENOH_RUNTIME_HANDOVER)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .spawn()
+        .context("spawning the ponger")?;
+    let result = measure(args, &mut publisher, &rx);
+    let _ = child.kill();
+    let _ = child.wait();
+    let (samples, warmup_s) = result?;
+    let (p50, p99, p999) = samples.percentiles();
+    let payload = proto::encode(&measurement(0, 0)).len();
+    let reply = proto::encode(&GovernorCommand::reply_to(
+        &measurement(0, 0),
+        Role::Controller,
+        0,
+        0.0,
+    ))
+    .len();
+    let out = serde_json::json!({
+        "schema": "lfc-pingpong/1",
+        "round_trips": samples.len(),
+        "payload_bytes": payload,
+        "reply_bytes": reply,
+        "rtt_p50_s": p50,
+        "rtt_p99_s": p99,
+        "rtt_p999_s": p999,
+        "rtt_max_s": samples.max(),
+        "inv_rtt_p50_per_s": 1.0 / p50,
+        "connect_and_warmup_s": warmup_s,
+        "zenoh": "transport::open_session defaults (peer, scouting off, tcp 127.0.0.1), ZENOH_RUNTIME handover, TypedPublisher (reliable, Block, express) and transport::subscribe, two processes",
+    });
+    if args.json {
+        println!("{out}");
+    } else {
+        println!(
+            "{} round trips, {payload} B measurement / {reply} B command: RTT p50 {:.1} us p99 {:.1} us p99.9 {:.1} us max {:.1} us; 1/RTT(p50) = {:.0} /s",
+            samples.len(),
+            p50 * 1e6,
+            p99 * 1e6,
+            p999 * 1e6,
+            samples.max() * 1e6,
+            1.0 / p50
+        );
+    }
+    Ok(())
+}
+
+/// One round trip: publish measurement `step`, wait for the command echoing it.
+fn round_trip(
+    publisher: &mut TypedPublisher<Measurement>,
+    rx: &std::sync::mpsc::Receiver<GovernorCommand>,
+    step: u64,
+    timeout: Duration,
+) -> Result<Option<Duration>> {
+    let seq = publisher.next_seq();
+    let t0 = Instant::now();
+    publisher.put(&measurement(seq, step))?;
+    let deadline = t0 + timeout;
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match rx.recv_timeout(left) {
+            Ok(c) if c.measurement_step == step => return Ok(Some(t0.elapsed())),
+            Ok(_) => continue,
+            Err(RecvTimeoutError::Timeout) => return Ok(None),
+            Err(RecvTimeoutError::Disconnected) => bail!("reply channel closed"),
+        }
+    }
+}
+
+fn measure(
+    args: &Args,
+    publisher: &mut TypedPublisher<Measurement>,
+    rx: &std::sync::mpsc::Receiver<GovernorCommand>,
+) -> Result<(Samples, f64)> {
+    let started = Instant::now();
+    transport::wait_for_matching(publisher, Duration::from_secs(30))?;
+    // The ponger's command publisher may be matched a little later: ping until one answer.
+    let mut step = 0u64;
+    loop {
+        if started.elapsed() > Duration::from_secs(30) {
+            bail!("no answer from the ponger within 30 s");
+        }
+        let got = round_trip(publisher, rx, step, Duration::from_millis(100))?;
+        step += 1;
+        if got.is_some() {
+            break;
+        }
+    }
+    for _ in 0..1000 {
+        round_trip(publisher, rx, step, Duration::from_secs(5))?
+            .context("warm-up round trip lost")?;
+        step += 1;
+    }
+    let warmup_s = started.elapsed().as_secs_f64();
+    let mut samples = Samples::with_capacity(args.count);
+    for _ in 0..args.count {
+        let rtt =
+            round_trip(publisher, rx, step, Duration::from_secs(5))?.context("round trip lost")?;
+        samples.record(rtt.as_secs_f64());
+        step += 1;
+    }
+    Ok((samples, warmup_s))
+}
