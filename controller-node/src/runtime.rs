@@ -382,7 +382,9 @@ fn run_controller(
                 Duration::from_millis(300),
             ) {
                 if matches!(rc.command, RunCommand::Start { .. }) {
-                    ctl.align_on_first = pending.iter().all(|m: &Measurement| m.header.step > rc.header.step);
+                    ctl.align_on_first = pending
+                        .iter()
+                        .all(|m: &Measurement| m.header.step > rc.header.step);
                     if begin_run(ctl, &rc, config)? {
                         break;
                     }
@@ -536,7 +538,7 @@ fn begin_run(
     .map_err(|e| anyhow::anyhow!("area {}: controller design failed: {e}", ctl.wire))?;
     let ticks_per_s = if speed_factor > 0.0 {
         ctl.realtime_t0 = Some(Instant::now());
-        1e9 * speed_factor
+        1e9 / speed_factor
     } else {
         1.0 / config.step_s
     };

@@ -273,7 +273,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                     if i < n && k <= steps as usize && m.header.area == area {
                         trace_states[i][k] = Some(m.state);
                         if k > 0 {
-                            trace_applied[i][k - 1] = Some((m.applied_command_pu, m.command_status));
+                            trace_applied[i][k - 1] =
+                                Some((m.applied_command_pu, m.command_status));
                         }
                         last_step_seen[i] =
                             Some(last_step_seen[i].map_or(k as u64, |s| s.max(k as u64)));
@@ -345,7 +346,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     )?;
     // A node that joins late (a restarted controller) fetches the Start from here.
     let start_served = std::sync::Arc::new(std::sync::Mutex::new(None::<Vec<u8>>));
-    let _start_queryable = transport::serve_latest(&session, &keys::clock(&run), start_served.clone())?;
+    let _start_queryable =
+        transport::serve_latest(&session, &keys::clock(&run), start_served.clone())?;
     let speed = match opts.mode {
         TimeMode::Lockstep => 0.0,
         TimeMode::Realtime => opts.speed_factor,
@@ -417,6 +419,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         progress.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
     let mut done_at: Option<Instant> = None;
+    // Controllers lost and rejoined during the run (the run goes on without them).
+    let mut node_events: Vec<serde_json::Value> = Vec::new();
     while failure.is_none() && !interrupted {
         if transport::shutdown_requested() {
             interrupted = true;
@@ -439,22 +443,42 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             Err(mpsc::RecvTimeoutError::Disconnected) => bail!("subscriber closed"),
         }
         while let Ok((key, alive)) = live_rx.try_recv() {
-            if !alive {
-                if let Some((_, KeyKind::Alive { role, index })) = keys::parse_key_with_run(&key) {
-                    let name = node_name(role, index as usize);
-                    let finished = reports.get(&name).is_some_and(|r| r.finished);
-                    if !finished && role != Role::Coordinator {
-                        failure = Some(format!(
-                            "{name} disappeared (liveliness lost) at {:.3} s of the run, last step {:?}",
-                            started.elapsed().as_secs_f64(),
-                            last_step_seen.get(index as usize - 1).copied().flatten()
-                        ));
-                    }
+            if let Some((_, KeyKind::Alive { role, index })) = keys::parse_key_with_run(&key) {
+                let name = node_name(role, index as usize);
+                let finished = reports.get(&name).is_some_and(|r| r.finished);
+                let last_step = last_step_seen.get(index as usize - 1).copied().flatten();
+                let at_s = started.elapsed().as_secs_f64();
+                if role == Role::Controller && !finished {
+                    // The plant falls back on its own (command timeout); the run goes on and a
+                    // restarted controller rejoins.
+                    tracing::warn!(
+                        "{name} {} at {at_s:.3} s of the run (plant at step {last_step:?})",
+                        if alive { "(re)joined" } else { "disappeared" }
+                    );
+                    node_events.push(json!({
+                        "node": name,
+                        "event": if alive { "joined" } else { "lost" },
+                        "wall_s": at_s,
+                        "plant_step": last_step,
+                    }));
+                } else if !alive && !finished && role != Role::Coordinator {
+                    failure = Some(format!(
+                        "{name} disappeared (liveliness lost) at {at_s:.3} s of the run, last step {last_step:?}"
+                    ));
                 }
             }
         }
         for (name, status) in children.poll() {
             let finished = reports.get(&name).is_some_and(|r| r.finished);
+            if name.starts_with("controller-") && !finished {
+                node_events.push(json!({
+                    "node": name,
+                    "event": "exited",
+                    "status": status.to_string(),
+                    "wall_s": started.elapsed().as_secs_f64(),
+                }));
+                continue;
+            }
             if !finished || !status.success() {
                 failure.get_or_insert(format!(
                     "{name} exited during the run ({status}); see {}",
@@ -566,6 +590,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         "jitter_p99_max_over_areas_s": max_of(&|s| s.counters.jitter_p99_s),
         "wall_s": wall,
         "control_steps_per_s": if wall > 0.0 { steps as f64 / wall } else { 0.0 },
+        "node_events": node_events,
         "speed_factor": speed,
         // Realtime plants slip their schedule after an overrun instead of catching up, so the
         // achieved ratio of simulated to wall time can be below the requested speed factor.

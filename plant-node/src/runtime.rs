@@ -246,7 +246,7 @@ impl Plant {
     fn start_channels(&mut self, first_step: u64, realtime: Option<(Instant, f64)>) {
         self.realtime_t0 = realtime;
         let ticks_per_s = match realtime {
-            Some((_, speed_factor)) => 1e9 * speed_factor,
+            Some((_, speed_factor)) => 1e9 / speed_factor,
             None => 1.0 / self.step_s,
         };
         let area = self.wire as usize - 1;
@@ -482,7 +482,6 @@ impl Plant {
             },
         )
     }
-
 }
 
 /// Opens a session from `args`, runs the plant, closes the session.
@@ -590,7 +589,12 @@ pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::
         neighbour_inputs: NeighbourInputs::new(
             &config.channels.frequency,
             config.area,
-            &config.model.neighbours.iter().map(|nb| nb.area).collect::<Vec<_>>(),
+            &config
+                .model
+                .neighbours
+                .iter()
+                .map(|nb| nb.area)
+                .collect::<Vec<_>>(),
             1.0 / config.step_s,
         ),
         realtime_t0: None,
@@ -835,7 +839,9 @@ fn lockstep(plant: &mut Plant, events: &Receiver<Event>, end_step: u64) -> anyho
         for idx in 0..plant.neighbour_areas.len() {
             let j = plant.neighbour_areas[idx];
             let df = plant.neighbour_df[idx].get(k).expect("checked above");
-            let angle = plant.neighbour_angle[idx].get(k).expect("stored with the df");
+            let angle = plant.neighbour_angle[idx]
+                .get(k)
+                .expect("stored with the df");
             plant.neighbour_inputs.offer(j, k, k, df, angle);
         }
         plant.neighbour_inputs.poll(k);
@@ -857,6 +863,21 @@ fn step_with_inputs(
 ) -> PlantState {
     let inputs = &plant.neighbour_inputs;
     let next = plant.advance(x, mu, d, |j| inputs.df(j), |j| inputs.angle(j));
+    let was_fallback = plant.last_applied.1 == CommandStatus::Fallback;
+    if status == CommandStatus::Fallback && !was_fallback {
+        tracing::warn!(
+            "area {}: command timeout at step {} ({} s without a new command): mu = 0 fallback",
+            plant.wire,
+            plant.k,
+            plant.resilience.command_timeout_s
+        );
+    } else if status != CommandStatus::Fallback && was_fallback {
+        tracing::warn!(
+            "area {}: commands again at step {}: fallback ended",
+            plant.wire,
+            plant.k
+        );
+    }
     plant.last_applied = (plant.stepper.applied_command(mu), status);
     next
 }

@@ -271,9 +271,9 @@ fn lockstep_with_twenty_percent_measurement_loss_counts_drops_and_reproduces() {
     let scenario = scenario.to_str().unwrap();
     let loss = [
         "--set",
-        "controller.measurement_loss.probability=0.2",
+        "impairments.measurement.loss_probability=0.2",
         "--set",
-        "controller.measurement_loss.seed=7",
+        "impairments.measurement.seed=7",
     ];
     let run_dir = temp_dir("loss-run");
     let mut args = vec![
@@ -289,12 +289,22 @@ fn lockstep_with_twenty_percent_measurement_loss_counts_drops_and_reproduces() {
     let (ok, out, err) = coordinator(&args, Duration::from_secs(400));
     assert!(ok, "lossy lockstep run failed: {err}");
     let s: Value = serde_json::from_str(&out).unwrap();
-    let m = &s["impairments"]["measurement_loss"];
+    let m = &s["impairments"]["measurement"];
     let fraction = m["drop_fraction"].as_f64().unwrap();
     assert!((fraction - 0.2).abs() <= 0.03, "drop fraction {fraction}");
-    let per_area = m["dropped_per_area"].as_array().unwrap();
+    // Every step's measurement of every area entered the channel once.
+    assert_eq!(m["total"]["offered"].as_u64().unwrap(), 4 * 40_000, "{m}");
+    let per_area = m["per_area"].as_array().unwrap();
     assert_eq!(per_area.len(), 4);
-    assert!(per_area.iter().all(|d| d.as_u64().unwrap() > 0));
+    assert!(per_area.iter().all(|d| d["dropped"].as_u64().unwrap() > 0));
+    // The controllers reported the stale steps the loss caused.
+    let stale: u64 = s["impairments"]["fallbacks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a["controller_stale_steps"].as_u64().unwrap())
+        .sum();
+    assert_eq!(stale, m["total"]["dropped"].as_u64().unwrap());
     // The same seed gives the same result: in-process twice and distributed, byte for byte.
     let csv = std::fs::read(run_dir.join("gitsmc.csv")).unwrap();
     for tag in ["loss-sim-a", "loss-sim-b"] {
@@ -310,4 +320,82 @@ fn lockstep_with_twenty_percent_measurement_loss_counts_drops_and_reproduces() {
         let _ = std::fs::remove_dir_all(&dir);
     }
     let _ = std::fs::remove_dir_all(&run_dir);
+}
+
+#[test]
+fn lockstep_with_every_impairment_equals_simulate_counters_included() {
+    let _serial = serial();
+    let scenario = paper_scenario();
+    let scenario = scenario.to_str().unwrap();
+    let sets = [
+        "time.duration_s=60",
+        "impairments.measurement.loss=gilbert-elliott",
+        "impairments.measurement.ge_good_to_bad=0.05",
+        "impairments.measurement.ge_bad_to_good=0.3",
+        "impairments.command.delay_s=0.03",
+        "impairments.command.jitter=normal",
+        "impairments.command.jitter_s=0.02",
+        "impairments.command.duplicate_probability=0.1",
+        "impairments.command.reorder_probability=0.1",
+        "impairments.frequency.delay_s=0.01",
+        "impairments.area.3.command.loss_probability=0.3",
+        "resilience.stale_policy=extrapolate",
+        "resilience.freeze_integrators_when_stale=true",
+    ];
+    let mut overrides = Vec::new();
+    for s in sets {
+        overrides.extend(["--set", s]);
+    }
+    let mut results = Vec::new();
+    for mode in ["simulate", "lockstep"] {
+        let dir = temp_dir(&format!("impaired-{mode}"));
+        let mut args = if mode == "simulate" {
+            vec!["simulate", scenario]
+        } else {
+            vec!["run", scenario, "--mode", "lockstep"]
+        };
+        args.extend(["--json", "--no-plots", "--out", dir.to_str().unwrap()]);
+        args.extend(overrides.iter().copied());
+        let (ok, out, err) = coordinator(&args, Duration::from_secs(120));
+        assert!(ok, "{mode}: {err}");
+        let s: Value = serde_json::from_str(&out).unwrap();
+        let csv = std::fs::read(dir.join("gitsmc.csv")).unwrap();
+        results.push((s, csv));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    let (sim, sim_csv) = &results[0];
+    let (net, net_csv) = &results[1];
+    assert!(
+        sim_csv == net_csv,
+        "the impaired lockstep run differs from simulate"
+    );
+    for ch in ["measurement", "command", "frequency"] {
+        assert_eq!(
+            sim["impairments"][ch]["total"], net["impairments"][ch]["total"],
+            "{ch}"
+        );
+    }
+    let cmd = &net["impairments"]["command"]["total"];
+    for field in [
+        "dropped",
+        "duplicated",
+        "delayed",
+        "discarded_duplicate",
+        "discarded_out_of_order",
+    ] {
+        assert!(cmd[field].as_u64().unwrap() > 0, "command {field}: {cmd}");
+    }
+    // Area 3 alone loses commands.
+    let per_area = net["impairments"]["command"]["per_area"]
+        .as_array()
+        .unwrap();
+    assert!(per_area[2]["dropped"].as_u64().unwrap() > 1000);
+    assert_eq!(per_area[0]["dropped"].as_u64().unwrap(), 0);
+    assert!(
+        net["impairments"]["measurement"]["total"]["dropped"]
+            .as_u64()
+            .unwrap()
+            > 0
+    );
+    assert!(indices(net).iter().all(|v| v.is_finite()));
 }

@@ -230,10 +230,7 @@ impl Impairments {
         let own = self.area.get(&(area + 1).to_string());
         let pick = |all: &ChannelSpec, one: Option<&ChannelSpec>| one.unwrap_or(all).clone();
         AreaChannels {
-            measurement: pick(
-                &self.measurement,
-                own.and_then(|o| o.measurement.as_ref()),
-            ),
+            measurement: pick(&self.measurement, own.and_then(|o| o.measurement.as_ref())),
             command: pick(&self.command, own.and_then(|o| o.command.as_ref())),
             frequency: pick(&self.frequency, own.and_then(|o| o.frequency.as_ref())),
         }
@@ -296,16 +293,25 @@ impl Default for Resilience {
 
 impl Resilience {
     pub fn validate(&self) -> Result<(), SpecError> {
-        if !(self.command_bound_pu.is_finite() && self.command_bound_pu > 0.0 && self.command_bound_pu <= 1e3) {
+        if !(self.command_bound_pu.is_finite()
+            && self.command_bound_pu > 0.0
+            && self.command_bound_pu <= 1e3)
+        {
             return Err(SpecError {
                 field: "command_bound_pu",
-                message: format!("{} is outside the allowed range 0 < pu <= 1000", self.command_bound_pu),
+                message: format!(
+                    "{} is outside the allowed range 0 < pu <= 1000",
+                    self.command_bound_pu
+                ),
             });
         }
         if !(1..=1000).contains(&self.max_commands_per_step) {
             return Err(SpecError {
                 field: "max_commands_per_step",
-                message: format!("{} is outside the allowed range 1..=1000", self.max_commands_per_step),
+                message: format!(
+                    "{} is outside the allowed range 1..=1000",
+                    self.max_commands_per_step
+                ),
             });
         }
         for (field, v) in [
@@ -468,7 +474,8 @@ pub struct Channel<T> {
 }
 
 impl<T: Copy> Channel<T> {
-    /// `ticks_per_s`: 1 / step_s for step ticks, 1e9 * speed_factor for wall nanoseconds.
+    /// `ticks_per_s`: ticks per simulated second: 1 / step_s for step ticks, 1e9 / speed_factor
+    /// for wall nanoseconds (a simulated second lasts 1 / speed_factor wall seconds).
     pub fn new(spec: ChannelSpec, kind: ChannelKind, link: u64, ticks_per_s: f64) -> Self {
         Channel {
             model: LinkModel::new(spec, kind, link),
@@ -603,7 +610,10 @@ mod tests {
         let (ch, seen) = run(ChannelSpec::default(), 100);
         assert!(seen.iter().enumerate().all(|(k, s)| *s == Some(k as u64)));
         let c = ch.counters();
-        assert_eq!((c.offered, c.delivered, c.dropped, c.delayed), (100, 100, 0, 0));
+        assert_eq!(
+            (c.offered, c.delivered, c.dropped, c.delayed),
+            (100, 100, 0, 0)
+        );
     }
 
     #[test]
@@ -681,10 +691,15 @@ mod tests {
             ..Default::default()
         };
         let mut model = LinkModel::new(spec, ChannelKind::Frequency, 1);
-        let d: Vec<f64> = (0..50_000).map(|i| model.fate(i).copies[0].unwrap()).collect();
+        let d: Vec<f64> = (0..50_000)
+            .map(|i| model.fate(i).copies[0].unwrap())
+            .collect();
         let mean = d.iter().sum::<f64>() / d.len() as f64;
         let sd = (d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / d.len() as f64).sqrt();
-        assert!((mean - 1.0).abs() < 0.005 && (sd - 0.1).abs() < 0.005, "{mean} {sd}");
+        assert!(
+            (mean - 1.0).abs() < 0.005 && (sd - 0.1).abs() < 0.005,
+            "{mean} {sd}"
+        );
     }
 
     #[test]

@@ -340,6 +340,9 @@ pub fn plausible<T: WireMessage + 'static>(message: &T) -> bool {
     if let Some(cmd) = any.downcast_ref::<proto::GovernorCommand>() {
         return cmd.mu_pu.abs() <= MAX_ABS_COMMAND_PU;
     }
+    if let Some(m) = any.downcast_ref::<proto::Measurement>() {
+        return m.applied_command_pu.abs() <= MAX_ABS_COMMAND_PU;
+    }
     if let Some(rc) = any.downcast_ref::<proto::RunControl>() {
         if let proto::RunCommand::Start {
             end_step,
@@ -463,7 +466,11 @@ pub fn serve_latest(
 
 /// Queries `key` once and returns the first reply that decodes, is accepted for the key and is
 /// plausible (None when nobody answers within `timeout`).
-pub fn fetch_latest<T: WireMessage + 'static>(session: &Session, key: &str, timeout: Duration) -> Option<T> {
+pub fn fetch_latest<T: WireMessage + 'static>(
+    session: &Session,
+    key: &str,
+    timeout: Duration,
+) -> Option<T> {
     let kind = proto::parse_key(key)?;
     let replies = session.get(key.to_string()).timeout(timeout).wait().ok()?;
     while let Ok(reply) = replies.recv() {

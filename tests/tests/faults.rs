@@ -1,0 +1,294 @@
+//! Fault tests: a controller killed and restarted mid-run, malformed payloads on every key,
+//! and a stand-in controller that only ever sends NaN, infinite and out-of-range commands.
+//! Each asserts the counters, the fallback and a readable recording afterwards.
+
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use lfc_tests::{
+    binary, file_contains, free_port, paper_scenario, processes_mentioning, temp_dir, wait_for,
+    workspace, Guard,
+};
+use serde_json::Value;
+
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// Starts `coordinator run` in real time with a known run id and listen port.
+fn start_run(tag: &str, extra: &[&str]) -> (Guard, std::path::PathBuf, String, u16) {
+    let dir = temp_dir(tag);
+    let run_id = format!("{tag}-{}", std::process::id());
+    let port = free_port();
+    let listen = format!("tcp/127.0.0.1:{port}");
+    let mut cmd = Command::new(binary("coordinator"));
+    cmd.current_dir(workspace())
+        .args([
+            "run",
+            paper_scenario().to_str().unwrap(),
+            "--mode",
+            "realtime",
+        ])
+        .args([
+            "--json",
+            "--no-plots",
+            "--run-id",
+            &run_id,
+            "--listen",
+            &listen,
+        ])
+        .args(["--out", dir.to_str().unwrap()])
+        .args(extra)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    (Guard::spawn(&mut cmd), dir, run_id, port)
+}
+
+fn summary(out: &std::process::Output) -> Value {
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(&stdout).unwrap_or_else(|e| {
+        panic!(
+            "no JSON summary ({e}); stderr:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    })
+}
+
+fn node<'a>(s: &'a Value, name: &str) -> &'a Value {
+    s["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["name"] == name)
+        .unwrap_or_else(|| panic!("no node {name} in {}", s["nodes"]))
+}
+
+fn csv_column(path: &std::path::Path, column: &str) -> Vec<f64> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let c = header.iter().position(|h| *h == column).unwrap();
+    lines
+        .map(|l| l.split(',').nth(c).unwrap().parse().unwrap())
+        .collect()
+}
+
+#[test]
+fn a_killed_controller_is_replaced_by_the_fallback_and_a_restarted_one_rejoins_bumplessly() {
+    let _serial = serial();
+    let (mut coordinator, dir, _run, _port) = start_run(
+        "restart",
+        &[
+            "--controller",
+            "pi",
+            "--speed",
+            "4",
+            "--set",
+            "time.duration_s=100",
+        ],
+    );
+    let plant_log = dir.join("logs").join("plant-2.log");
+    assert!(
+        wait_for(Duration::from_secs(90), || file_contains(
+            &plant_log,
+            "Start steps"
+        )),
+        "the run did not start"
+    );
+    // This run's controller-2 only (other tests may run nodes of the same name).
+    let config = dir.join("nodes").join("controller-2.json");
+    let (pid, cmdline) = processes_mentioning(config.to_str().unwrap())
+        .into_iter()
+        .find(|(_, c)| c.contains("controller-node"))
+        .expect("controller-2 is running");
+    let args: Vec<String> = std::fs::read(format!("/proc/{pid}/cmdline"))
+        .map(|raw| {
+            raw.split(|b| *b == 0)
+                .filter(|a| !a.is_empty())
+                .map(|a| String::from_utf8_lossy(a).into_owned())
+                .collect()
+        })
+        .unwrap_or_else(|_| cmdline.split(' ').map(String::from).collect());
+    // SAFETY: killing the controller process we just found.
+    unsafe {
+        libc::kill(pid as i32, libc::SIGKILL);
+    }
+    assert!(
+        wait_for(Duration::from_secs(60), || file_contains(
+            &plant_log,
+            "mu = 0 fallback"
+        )),
+        "plant-2 never fell back after its controller was killed"
+    );
+    let restarted_log =
+        std::fs::File::create(dir.join("logs").join("controller-2.restarted.log")).unwrap();
+    let mut restarted = Guard::spawn(
+        Command::new(&args[0])
+            .args(&args[1..])
+            .stdin(Stdio::null())
+            .stdout(Stdio::from(restarted_log.try_clone().unwrap()))
+            .stderr(Stdio::from(restarted_log)),
+    );
+    assert!(
+        wait_for(Duration::from_secs(60), || file_contains(
+            &plant_log,
+            "fallback ended"
+        )),
+        "plant-2 never left the fallback after the controller restarted"
+    );
+    let out = coordinator.wait_bounded(Duration::from_secs(180));
+    restarted.wait_bounded(Duration::from_secs(30));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = summary(&out);
+
+    // The coordinator saw the controller go and come back; the run went on.
+    let events = s["transport"]["node_events"].as_array().unwrap();
+    let of_c2: Vec<&str> = events
+        .iter()
+        .filter(|e| e["node"] == "controller-2")
+        .map(|e| e["event"].as_str().unwrap())
+        .collect();
+    assert!(
+        of_c2.contains(&"lost") && of_c2.contains(&"joined"),
+        "{events:?}"
+    );
+
+    // Exactly area 2 fell back, in one episode that ended.
+    let fallbacks = s["impairments"]["fallbacks"].as_array().unwrap();
+    for (i, f) in fallbacks.iter().enumerate() {
+        let steps = f["fallback_steps"].as_u64().unwrap();
+        if i == 1 {
+            assert!(steps > 0, "{f}");
+            let episodes = f["episodes"].as_array().unwrap();
+            assert_eq!(episodes.len(), 1, "{f}");
+            assert!(
+                episodes[0]["end_s"].as_f64().unwrap() > episodes[0]["start_s"].as_f64().unwrap()
+            );
+        } else {
+            assert_eq!(steps, 0, "area {} fell back: {f}", i + 1);
+        }
+    }
+    assert_eq!(
+        node(&s, "plant-2")["counters"]["fallbacks"]
+            .as_u64()
+            .unwrap(),
+        fallbacks[1]["fallback_steps"].as_u64().unwrap()
+    );
+
+    // Bumpless: the first command after the fallback continues from mu = 0.
+    let mu = csv_column(&dir.join("pi.csv"), "a2_command_pu");
+    let end = (fallbacks[1]["episodes"][0]["end_s"].as_f64().unwrap() / 0.01).round() as usize;
+    assert!(mu[end - 1] == 0.0, "mu before the rejoin {}", mu[end - 1]);
+    assert!(mu[end].abs() < 2e-3, "bump at the rejoin: {}", mu[end]);
+    // The area is regulated again at the end.
+    let df = csv_column(&dir.join("pi.csv"), "a2_frequency_pu");
+    assert!(df.iter().all(|v| v.is_finite()));
+    assert!(
+        df.last().unwrap().abs() < 5e-3,
+        "area 2 df at the end {}",
+        df.last().unwrap()
+    );
+
+    let rec = coordinator::record::read_recording(dir.join("run.mcap")).unwrap();
+    assert!(rec.finished && rec.messages > 10_000);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn malformed_payloads_on_every_key_and_invalid_commands_are_counted_never_applied() {
+    let _serial = serial();
+    // Controller 1 is the injector posing as it (only NaN / inf / out-of-range commands); every
+    // key of the run also receives garbage, other versions, truncations and NaN values.
+    let (mut coordinator, dir, run_id, port) = start_run(
+        "inject",
+        &[
+            "--speed",
+            "5",
+            "--set",
+            "time.duration_s=40",
+            "--external",
+            "controller-1",
+        ],
+    );
+    let connect = format!("tcp/127.0.0.1:{port}");
+    let mut injector = Guard::spawn(
+        Command::new(binary("lfc-inject"))
+            .args([
+                "--run-id",
+                &run_id,
+                "--connect",
+                &connect,
+                "--rate-hz",
+                "400",
+            ])
+            .args(["--duration-s", "120", "--pose-as-controller", "1"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null()),
+    );
+    let out = coordinator.wait_bounded(Duration::from_secs(180));
+    // SAFETY: stopping the injector we started; it prints its counts on SIGTERM.
+    unsafe {
+        libc::kill(injector.pid() as i32, libc::SIGTERM);
+    }
+    let inj = injector.wait_bounded(Duration::from_secs(20));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = summary(&out);
+    let inj: Value = serde_json::from_str(String::from_utf8_lossy(&inj.stdout).trim()).unwrap();
+    assert!(inj["puts"].as_u64().unwrap() > 1000, "{inj}");
+    assert!(inj["invalid_answers"].as_u64().unwrap() > 100, "{inj}");
+
+    // Every receiving node counted malformed input and none of it stopped it.
+    for area in 1..=4 {
+        let p = &node(&s, &format!("plant-{area}"))["counters"];
+        assert!(
+            p["decode_errors"].as_u64().unwrap() > 0,
+            "plant-{area}: {p}"
+        );
+        assert!(p["rejected"].as_u64().unwrap() > 0, "plant-{area}: {p}");
+        if area > 1 {
+            let c = &node(&s, &format!("controller-{area}"))["counters"];
+            assert!(
+                c["decode_errors"].as_u64().unwrap() > 0,
+                "controller-{area}: {c}"
+            );
+        }
+    }
+    // Area 1 never applied one of the invalid commands: it fell back after the timeout and
+    // stayed there; the other areas kept regulating.
+    let fallbacks = s["impairments"]["fallbacks"].as_array().unwrap();
+    let f1 = &fallbacks[0];
+    let episodes = f1["episodes"].as_array().unwrap();
+    assert_eq!(episodes.len(), 1, "{f1}");
+    assert!(episodes[0]["start_s"].as_f64().unwrap() <= 0.6, "{f1}");
+    assert!(episodes[0]["end_s"].is_null(), "{f1}");
+    for f in &fallbacks[1..] {
+        assert_eq!(f["fallback_steps"].as_u64().unwrap(), 0, "{f}");
+    }
+    let name = s["controller"].as_str().unwrap();
+    let csv = dir.join(format!("{name}.csv"));
+    let mu1 = csv_column(&csv, "a1_command_pu");
+    assert!(mu1.iter().all(|v| *v == 0.0), "area 1 applied a command");
+    for area in 1..=4 {
+        let df = csv_column(&csv, &format!("a{area}_frequency_pu"));
+        assert!(
+            df.iter().all(|v| v.is_finite() && v.abs() < 0.1),
+            "area {area}"
+        );
+    }
+    let rec = coordinator::record::read_recording(dir.join("run.mcap")).unwrap();
+    assert!(rec.finished, "recording not finished");
+    assert!(rec.topics.keys().any(|t| t.ends_with("area/1/cmd")));
+    let _ = std::fs::remove_dir_all(&dir);
+}
