@@ -146,14 +146,20 @@ mod tests {
         }
     }
 
-    fn core(spec: ChannelSpec, resilience: Resilience) -> (ControllerCore, std::sync::Arc<std::sync::Mutex<Vec<f64>>>) {
+    fn core(
+        spec: ChannelSpec,
+        resilience: Resilience,
+    ) -> (ControllerCore, std::sync::Arc<std::sync::Mutex<Vec<f64>>>) {
         let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
         let law = Box::new(Probe {
             seen: seen.clone(),
             integrated: 0,
             frozen: false,
         });
-        (ControllerCore::new(law, spec, resilience, 0, 0.01, 100.0), seen)
+        (
+            ControllerCore::new(law, spec, resilience, 0, 0.01, 100.0),
+            seen,
+        )
     }
 
     fn ramp(k: u64) -> AreaState {
@@ -191,7 +197,9 @@ mod tests {
             assert!(s.stale_steps > 40, "{s:?}");
             match policy {
                 // A ramp is extrapolated exactly once two samples are in.
-                StalePolicy::Extrapolate => assert!(exact >= seen.len() - 2, "{exact}/{}", seen.len()),
+                StalePolicy::Extrapolate => {
+                    assert!(exact >= seen.len() - 2, "{exact}/{}", seen.len())
+                }
                 StalePolicy::Hold => assert!(exact as u64 <= seen.len() as u64 - s.stale_steps + 1),
             }
         }

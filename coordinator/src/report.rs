@@ -96,13 +96,19 @@ pub fn summarize(
 fn impairments(scenario: &Scenario, trace: &RunTrace) -> Option<serde_json::Value> {
     let imp = &scenario.file.impairments;
     let areas = trace.areas.len();
-    let any_fallback = trace.network.iter().any(|a| a.fallback_steps > 0 || a.stale_steps > 0);
+    let any_fallback = trace
+        .network
+        .iter()
+        .any(|a| a.fallback_steps > 0 || a.stale_steps > 0);
     if imp.is_transparent(areas) && !any_fallback {
         return None;
     }
     let channel = |kind: proto::ChannelKind| {
-        let per_area: Vec<&proto::ChannelCounters> =
-            trace.network.iter().map(|a| &a.channels[kind.index()]).collect();
+        let per_area: Vec<&proto::ChannelCounters> = trace
+            .network
+            .iter()
+            .map(|a| &a.channels[kind.index()])
+            .collect();
         let mut total = proto::ChannelCounters::default();
         for c in &per_area {
             transport::channel::add_counters(&mut total, c);

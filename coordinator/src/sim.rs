@@ -13,9 +13,9 @@ use controller_node::input::ControllerCore;
 use controller_node::{build_law, ControlLaw, ControllerConfig};
 use plant_node::inputs::{CommandInput, NeighbourInputs};
 use plant_node::model::state_index;
-use proto::ChannelKind;
 use plant_node::stepper::PlantState;
 use plant_node::{AreaStepper, StepInput};
+use proto::ChannelKind;
 
 use crate::scenario::Scenario;
 use crate::trace::{AreaNetwork, AreaTrace, RunTrace};
@@ -125,13 +125,26 @@ pub fn simulate_with(
         .enumerate()
         .map(|(i, law)| {
             let channels = scenario.file.impairments.for_area(i);
-            ControllerCore::new(law, channels.measurement, resilience.clone(), i, h, ticks_per_s)
+            ControllerCore::new(
+                law,
+                channels.measurement,
+                resilience.clone(),
+                i,
+                h,
+                ticks_per_s,
+            )
         })
         .collect();
     let mut commands: Vec<CommandInput> = (0..n)
         .map(|i| {
             let channels = scenario.file.impairments.for_area(i);
-            CommandInput::new(channels.command, resilience.command_timeout_s, i, ticks_per_s, 0)
+            CommandInput::new(
+                channels.command,
+                resilience.command_timeout_s,
+                i,
+                ticks_per_s,
+                0,
+            )
         })
         .collect();
     let mut neighbours: Vec<NeighbourInputs> = steppers
