@@ -10,9 +10,11 @@
 //! - [`plots`]: PNG figures in the spirit of the paper's Figures 3-5.
 //! - [`distributed`]: `run`, the scenario as node processes over Zenoh (lockstep or realtime);
 //!   [`launch`] starts and always stops the children; [`record`] writes the MCAP recording.
+//! - [`deploy`]: `deploy-config`, per-node Zenoh configs, certificates and access control.
 
 pub mod bench;
 pub mod compare;
+pub mod deploy;
 pub mod distributed;
 pub mod disturbance;
 pub mod indices;

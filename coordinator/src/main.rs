@@ -95,6 +95,38 @@ enum Command {
     Bench(coordinator::bench::BenchArgs),
     /// The scenario's exact discrete-time hybrid model as JSON, for peer tools (scripts/peers/).
     ExportModel(coordinator::bench::ExportArgs),
+    /// Per-node Zenoh configs, a CA and certificates, and access-control rules for a scenario
+    /// (mutual TLS through one router; docs/deploy.md).
+    DeployConfig {
+        scenario: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Router endpoint the nodes connect to, tls/HOST:PORT (repeatable; default
+        /// tls/127.0.0.1:7447). Its hosts go into the router's certificate.
+        #[arg(long = "router", value_name = "ENDPOINT")]
+        routers: Vec<String>,
+        /// Endpoint the router listens on (repeatable; default tls/0.0.0.0:PORT).
+        #[arg(long = "router-listen", value_name = "ENDPOINT")]
+        router_listen: Vec<String>,
+        /// Pin the rules to one run id (default: any run id).
+        #[arg(long)]
+        run_id: Option<String>,
+        /// Write access_control disabled (TLS only): a baseline, not a deployment.
+        #[arg(long)]
+        no_acl: bool,
+        /// Directory the configs name for ca.pem and certs/ (default: OUT, absolute).
+        #[arg(long)]
+        cert_dir: Option<PathBuf>,
+        #[arg(long, default_value_t = 365)]
+        valid_days: u32,
+        /// Also issue a certificate with no rights (repeatable), e.g. for a monitoring tool.
+        #[arg(long = "extra-cert", value_name = "NAME")]
+        extra_certs: Vec<String>,
+    },
+    /// Every speed figure of issue 6 beside its baseline, in one invocation (results/bench/).
+    Bench(coordinator::bench::BenchArgs),
+    /// The scenario's exact discrete-time hybrid model as JSON, for peer tools (scripts/peers/).
+    ExportModel(coordinator::bench::ExportArgs),
     /// GITSMC vs the paper-style PI vs an ISE-optimal PI, as the paper's table.
     Compare {
         scenario: PathBuf,
@@ -144,6 +176,30 @@ fn run(cli: Cli) -> Result<()> {
             out,
             json,
         } => cmd_compare(&scenario, &cli.set, &out, json),
+        Command::DeployConfig {
+            scenario,
+            out,
+            routers,
+            router_listen,
+            run_id,
+            no_acl,
+            cert_dir,
+            valid_days,
+            extra_certs,
+        } => {
+            let scenario = load(&scenario, &cli.set)?;
+            let opts = coordinator::deploy::DeployOptions {
+                out,
+                routers,
+                router_listen,
+                run_id,
+                acl: !no_acl,
+                cert_dir,
+                valid_days,
+                extra_certs,
+            };
+            coordinator::deploy::cmd_deploy_config(&scenario, &opts)
+        }
         Command::Margin {
             scenario,
             controller,
