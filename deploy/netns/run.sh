@@ -28,12 +28,17 @@ done
 bin=$(cd "$bin" && pwd)
 rm -rf "$out"; mkdir -p "$out/logs"
 out=$(cd "$out" && pwd)
-# Same runtime layout the coordinator gives the nodes it spawns (coordinator/src/launch.rs).
+# One zenoh I/O thread per process, as the coordinator gives the nodes it spawns
+# (coordinator/src/launch.rs); required with TLS in zenoh 1.10 (docs/deploy.md).
 export ZENOH_RUNTIME='(rx: (handover: tx), acc: (handover: tx), net: (handover: tx), app: (handover: tx))'
 
+router_pid=
 cleanup() {
   status=$?
   trap - EXIT INT TERM
+  # Nodes end on their own after the Stop; give them a moment, then stop the router.
+  for _ in $(seq 50); do [ "$(jobs -rp | grep -vc "^${router_pid:-x}$")" -eq 0 ] && break; sleep 0.1; done
+  [ -n "$router_pid" ] && kill -TERM "$router_pid" 2>/dev/null && wait "$router_pid" 2>/dev/null
   deploy/netns/down.sh "$prefix"
   exit $status
 }
@@ -45,11 +50,12 @@ deploy/netns/up.sh "$prefix" "$subnet"
 
 ip netns exec "$prefix-rt" "$bin/lfc-router" --zenoh-config "$out/deploy/router.json5" \
   > "$out/logs/router.log" 2>&1 &
+router_pid=$!
 for _ in $(seq 100); do grep -q "lfc-router ready" "$out/logs/router.log" && break; sleep 0.1; done
 grep -q "lfc-router ready" "$out/logs/router.log" || { echo "run.sh: router did not start" >&2; cat "$out/logs/router.log" >&2; exit 1; }
 
 ip netns exec "$prefix-co" "$bin/coordinator" run "$scenario" --mode "$mode" --attach --json --no-plots \
-  --zenoh-config "$out/deploy/coordinator.json5" --run-id "$run_id" --out "$out/run" "$@" \
+  --zenoh-config "$out/deploy/coordinator.json5" --listen "tls/$subnet.2:0" --run-id "$run_id" --out "$out/run" "$@" \
   > "$out/summary.json" 2> "$out/logs/coordinator.log" &
 coord=$!
 
@@ -60,10 +66,10 @@ count=$(echo "$areas" | wc -w)
 [ "$count" -gt 0 ] || { echo "run.sh: no node configs in $out/run/nodes" >&2; exit 1; }
 half=$(( (count + 1) / 2 ))
 for a in $areas; do
-  if [ "$a" -le "$half" ]; then host=h1; else host=h2; fi
+  if [ "$a" -le "$half" ]; then host=h1; ip=$subnet.3; else host=h2; ip=$subnet.4; fi
   for role in plant controller; do
     ip netns exec "$prefix-$host" "$bin/$role-node" --area "$a" --config "$out/run/nodes/$role-$a.json" \
-      --zenoh-config "$out/deploy/$role-$a.json5" > "$out/logs/$role-$a.log" 2>&1 &
+      --zenoh-config "$out/deploy/$role-$a.json5" --listen "tls/$ip:0" > "$out/logs/$role-$a.log" 2>&1 &
   done
   echo "area $a: plant and controller on $prefix-$host" >> "$out/logs/layout.log"
 done
