@@ -325,6 +325,132 @@ fn replay(scenario: &Scenario, params: &[LawParams]) -> Result<Indices> {
     })
 }
 
+/// The same stepper and law calls as `sim::simulate_with` without its recording and channel
+/// layers (no impairments, no trace; only the per-step index sums are kept): a diagnostic of
+/// how much of the in-process time and of its scaling is the physics and the laws themselves.
+pub fn kernel_loop(
+    scenario: &Scenario,
+    st: &[plant_node::AreaStepper],
+    laws: &mut [Box<dyn controller_node::ControlLaw>],
+) -> f64 {
+    use plant_node::stepper::PlantState;
+    use plant_node::StepInput;
+    let n = st.len();
+    let mut state = vec![PlantState::default(); n];
+    let mut next = state.clone();
+    let mut ise = 0.0;
+    for k in 0..=scenario.steps {
+        for i in 0..n {
+            let x = &state[i].x;
+            ise += x[0] * x[0] + x[1] * x[1];
+            if k == scenario.steps {
+                continue;
+            }
+            let d = scenario.disturbances.at_step(i, k);
+            let mu = st[i].applied_command(laws[i].command_at(k, &state[i].x));
+            let model = st[i].model();
+            next[i] = st[i].step(
+                &state[i],
+                &StepInput {
+                    command_pu: mu,
+                    load_pu: d.load_pu,
+                    pv_input_pu: d.pv_input_pu,
+                    wind_input_pu: d.wind_input_pu,
+                    neighbour_coupling: model
+                        .neighbour_coupling(|j| state[j].x[state_index::FREQUENCY]),
+                    neighbour_angle_coupling: model.neighbour_coupling(|j| state[j].angle_pu_s),
+                },
+            );
+        }
+        std::mem::swap(&mut state, &mut next);
+    }
+    ise * scenario.step_s()
+}
+
+/// A prototype of a cache-compact in-process loop (not the product path): per area one
+/// contiguous `[Phi | Gamma]` block, neighbours in CSR arrays, the laws as plain structs from
+/// the exported parameters, disturbances as change-point cursors. Returns the ISE, which must
+/// equal `simulate`'s: evidence for what a data-layout change in `sim`/`stepper` would give.
+pub fn compact_kernel(scenario: &Scenario, kind: ControllerKind) -> Result<(f64, f64)> {
+    let st = steppers(scenario)?;
+    let n = st.len();
+    let params = law_params(scenario, kind)?;
+    let changes = disturbance_changes(scenario);
+    let mut pg: Vec<[f64; 104]> = Vec::with_capacity(n);
+    let mut own = Vec::with_capacity(n);
+    let mut offs = vec![0u32];
+    let (mut nbr, mut cpl) = (Vec::new(), Vec::new());
+    for s in &st {
+        let (phi, gamma) = s.discretisation();
+        let mut b = [0.0; 104];
+        for r in 0..8 {
+            for c in 0..8 {
+                b[r * 13 + c] = phi[(r, c)];
+            }
+            for c in 0..5 {
+                b[r * 13 + 8 + c] = gamma[(r, c)];
+            }
+        }
+        pg.push(b);
+        own.push(s.own_coupling());
+        for nb in &s.model().neighbours {
+            nbr.push(nb.area as u32);
+            cpl.push(nb.coupling_per_s);
+        }
+        offs.push(nbr.len() as u32);
+    }
+    let mut laws: Vec<ReplayLaw> = params
+        .into_iter()
+        .map(|p| ReplayLaw { p, integral: 0.0 })
+        .collect();
+    let started = Instant::now();
+    let mut cursor = vec![0usize; n];
+    let mut z = vec![[0.0f64; 8]; n];
+    let mut next = z.clone();
+    let steps = scenario.steps as usize;
+    let mut ise = 0.0;
+    for k in 0..=steps {
+        let mut sq = 0.0;
+        for zi in &z {
+            sq += zi[0] * zi[0] + zi[1] * zi[1];
+        }
+        ise += if k == 0 || k == steps { 0.5 * sq } else { sq };
+        if k == steps {
+            break;
+        }
+        for i in 0..n {
+            let ch = &changes[i];
+            while cursor[i] + 1 < ch.len() && ch[cursor[i] + 1][0] as usize <= k {
+                cursor[i] += 1;
+            }
+            let d = ch[cursor[i]];
+            let mut x = [0.0; STATE_DIM];
+            x.copy_from_slice(&z[i][..STATE_DIM]);
+            let mu = laws[i].command(&x);
+            let (lo, hi) = (offs[i] as usize, offs[i + 1] as usize);
+            let (mut c_df, mut c_angle) = (0.0, 0.0);
+            for e in lo..hi {
+                let j = nbr[e] as usize;
+                c_df += cpl[e] * z[j][state_index::FREQUENCY];
+                c_angle += cpl[e] * z[j][7];
+            }
+            let mut v = [0.0; 13];
+            v[..8].copy_from_slice(&z[i]);
+            if hi > lo {
+                v[state_index::TIE_LINE] = own[i] * z[i][7] - c_angle;
+            }
+            v[8..].copy_from_slice(&[mu, d[1], d[2], d[3], c_df]);
+            let b = &pg[i];
+            for r in 0..8 {
+                let row = &b[r * 13..r * 13 + 13];
+                next[i][r] = row.iter().zip(&v).map(|(a, x)| a * x).sum();
+            }
+        }
+        std::mem::swap(&mut z, &mut next);
+    }
+    Ok((ise * scenario.step_s(), started.elapsed().as_secs_f64()))
+}
+
 fn max_rel(a: &Indices, b: &Indices) -> f64 {
     [
         (a.ise, b.ise),
@@ -808,6 +934,8 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
     eprintln!("[bench] scaling on sparse-random-N, {scale_duration} s simulated");
     let mut scaling = Vec::new();
     let mut fit_points = Vec::new();
+    let mut kernel_points = Vec::new();
+    let mut compact_points = Vec::new();
     for &n in &sizes {
         let mut sets: Vec<String> = set.to_vec();
         sets.push(format!("system.preset=\"sparse-random-{n}\""));
@@ -818,12 +946,13 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
         let st = steppers(&s)?;
         let _ = laws(&s, &cfg)?;
         let setup = setup_t.elapsed().as_secs_f64();
+        // Best of several: this VM's stalls and neighbours only ever make a run slower.
         let reps = if n <= 64 {
-            7
+            9
         } else if n <= 256 {
-            5
+            7
         } else {
-            3
+            5
         };
         let mut stable = true;
         let mut loop_times = Vec::new();
@@ -835,17 +964,39 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
             stable = crate::indices::is_stable(&trace);
         }
         let best = loop_times.iter().cloned().fold(f64::INFINITY, f64::min);
+        let mut kernel_best = f64::INFINITY;
+        for _ in 0..reps {
+            let mut l = laws(&s, &cfg)?;
+            let t = Instant::now();
+            std::hint::black_box(kernel_loop(&s, &st, &mut l));
+            kernel_best = kernel_best.min(t.elapsed().as_secs_f64());
+        }
+        let mut compact_best = f64::INFINITY;
+        let mut compact_ise = 0.0;
+        for _ in 0..reps {
+            let (ise, t) = compact_kernel(&s, ControllerKind::Gitsmc)?;
+            compact_best = compact_best.min(t);
+            compact_ise = ise;
+        }
+        let sim_ise = indices(&simulate(&s, &cfg)?).ise;
         let area_steps = n as f64 * s.steps as f64;
         if n >= 64 {
             fit_points.push((n as f64, best));
+            kernel_points.push((n as f64, kernel_best));
+            compact_points.push((n as f64, compact_best));
         }
         scaling.push(json!({
             "areas": n, "tie_lines": s.system.tie_lines.len(), "steps": s.steps,
             "setup_s": setup, "loop_best_s": best, "loop_median_s": median(loop_times),
             "ns_per_area_step": best / area_steps * 1e9, "stable": stable,
+            "kernel_best_s": kernel_best, "kernel_ns_per_area_step": kernel_best / area_steps * 1e9,
+            "compact_prototype_best_s": compact_best, "compact_ns_per_area_step": compact_best / area_steps * 1e9,
+            "compact_ise_rel_diff_to_simulate": (compact_ise - sim_ise).abs() / sim_ise,
         }));
     }
     let exponent = loglog_slope(&fit_points);
+    let kernel_exponent = loglog_slope(&kernel_points);
+    let compact_exponent = loglog_slope(&compact_points);
     let exponent_2pt =
         (fit_points.last().unwrap().1 / fit_points[0].1).ln() / (1024f64 / 64.0).ln();
     targets.push(target(
@@ -856,7 +1007,9 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
     report.insert(
         "scaling".into(),
         json!({"simulated_s": scale_duration, "controller": "gitsmc", "runs": scaling,
-               "exponent_64_1024_lsq": exponent, "exponent_64_1024_two_point": exponent_2pt}),
+               "exponent_64_1024_lsq": exponent, "exponent_64_1024_two_point": exponent_2pt,
+               "kernel_exponent_64_1024_lsq": kernel_exponent,
+               "compact_prototype_exponent_64_1024_lsq": compact_exponent}),
     );
 
     // 4. Network: ping-pong, lockstep, realtime, cost.
@@ -922,7 +1075,7 @@ fn bench_network(
         (
             16,
             Some("sparse-random-16"),
-            if quick { 20.0 } else { 60.0 },
+            if quick { 20.0 } else { 100.0 },
         ),
     ] {
         let mut sets: Vec<String> = vec![format!("time.duration_s={duration}")];
@@ -975,7 +1128,7 @@ fn bench_network(
     let areas = scenario.area_count();
     let mut realtime = Vec::new();
     for (hz, speed, sim_s) in [
-        (100.0, 1.0, if quick { 20.0 } else { 60.0 }),
+        (100.0, 1.0, if quick { 20.0 } else { 100.0 }),
         (1000.0, 10.0, if quick { 50.0 } else { 100.0 }),
     ] {
         eprintln!(
@@ -984,9 +1137,31 @@ fn bench_network(
         let period = Duration::from_secs_f64(scenario.step_s() / speed);
         let periods = (sim_s / scenario.step_s()).round() as u64;
         // The bare loop runs during the realtime run, so both see the same VM stalls.
+        // The bare loop and a ping-pong paced at the control period run during the realtime
+        // run, so all three see the same VM stalls.
         let bare = std::thread::spawn(move || {
             std::thread::sleep(Duration::from_millis(1500)); // past the node start-up
             bare_sleep_loops(period, periods, 4)
+        });
+        let wall_s = sim_s / speed;
+        let paced_count = ((wall_s - 3.0).max(1.0) / period.as_secs_f64()) as usize;
+        let pp_exe = bin_dir(args).join("lfc-pingpong");
+        let period_us = period.as_micros() as u64;
+        let paced = std::thread::spawn(move || -> Result<Value> {
+            let out = Command::new(pp_exe)
+                .args([
+                    "--count",
+                    &paced_count.to_string(),
+                    "--period-us",
+                    &period_us.to_string(),
+                    "--json",
+                ])
+                .stderr(Stdio::inherit())
+                .output()?;
+            if !out.status.success() {
+                bail!("paced lfc-pingpong failed: {}", out.status);
+            }
+            Ok(serde_json::from_slice(&out.stdout)?)
         });
         let out = args.out.join(format!("realtime-{}hz", hz as u64));
         let run = run_distributed_child(
@@ -997,6 +1172,8 @@ fn bench_network(
             &out,
         )?;
         let bare = bare.join().expect("bare loop");
+        let paced = paced.join().expect("paced ping-pong thread")?;
+        let paced_p99 = f(&paced, &["rtt_p99_s"]);
         let t = &run.summary["transport"];
         let overruns = f(t, &["deadline_overruns"]);
         let per10k = overruns * 1e4 / (periods as f64 * areas as f64);
@@ -1010,6 +1187,8 @@ fn bench_network(
             "overruns_ratio_to_bare": per10k / bare10k.max(1e-9),
             "latency_measurement_to_command_s": lat,
             "latency_p99_ratio_to_pingpong_p99": p99 / rtt_p99,
+            "paced_pingpong": paced,
+            "latency_p99_ratio_to_paced_pingpong_p99": p99 / paced_p99,
             "effective_speed_factor": t["effective_speed_factor"],
             "ise": run.summary["indices"]["ISE"],
             "cost": proc_json(&run.procs, areas, sim_s),
@@ -1022,14 +1201,16 @@ fn bench_network(
             Some(ov_pass),
         ));
         targets.push(target(
-            &format!("realtime {label}: p99 meas->cmd latency <= 2x ping-pong p99 RTT"),
+            &format!("realtime {label}: p99 meas->cmd latency <= 2x ping-pong p99 RTT (paced at the control period, same time window)"),
             format!(
-                "{:.3} ms vs ping-pong p99 {:.3} ms ({:.2}x)",
+                "{:.3} ms vs paced ping-pong p99 {:.3} ms ({:.2}x); vs back-to-back ping-pong p99 {:.3} ms ({:.1}x)",
                 p99 * 1e3,
+                paced_p99 * 1e3,
+                p99 / paced_p99,
                 rtt_p99 * 1e3,
                 p99 / rtt_p99
             ),
-            Some(p99 <= 2.0 * rtt_p99),
+            Some(p99 <= 2.0 * paced_p99),
         ));
         if hz < 500.0 {
             cost.insert("realtime_100hz".into(), entry["cost"].clone());
@@ -1076,17 +1257,22 @@ fn print_table(r: &Value, targets: &[Target]) {
     if let Some(runs) = r["scaling"]["runs"].as_array() {
         for s in runs {
             println!(
-                "N={:<5} lines {:<5} loop {:>9.2} ms  {:>7.1} ns/area-step  stable {}",
+                "N={:<5} lines {:<5} simulate loop {:>9.2} ms  {:>7.1} ns/area-step  stable {} | kernel {:>6.1} | compact {:>6.1} ns/area-step (ISE diff {:.0e})",
                 s["areas"],
                 s["tie_lines"],
                 f(s, &["loop_best_s"]) * 1e3,
                 f(s, &["ns_per_area_step"]),
-                s["stable"]
+                s["stable"],
+                f(s, &["kernel_ns_per_area_step"]),
+                f(s, &["compact_ns_per_area_step"]),
+                f(s, &["compact_ise_rel_diff_to_simulate"])
             );
         }
         println!(
-            "exponent 64..1024: {:.3}",
-            f(&r["scaling"], &["exponent_64_1024_lsq"])
+            "exponent 64..1024: simulate {:.3}; kernel (same calls, no trace/channel layer) {:.3}; compact prototype {:.3}",
+            f(&r["scaling"], &["exponent_64_1024_lsq"]),
+            f(&r["scaling"], &["kernel_exponent_64_1024_lsq"]),
+            f(&r["scaling"], &["compact_prototype_exponent_64_1024_lsq"])
         );
     }
     if r["pingpong"].is_object() {
@@ -1118,14 +1304,17 @@ fn print_table(r: &Value, targets: &[Target]) {
         for e in rt {
             let lat = &e["latency_measurement_to_command_s"];
             println!(
-                "{} Hz: overruns/10k {:.1} (bare {:.1}); meas->cmd p50 {:.3} p99 {:.3} p99.9 {:.3} ms; p99/pingpong p99 {:.2}",
+                "{} Hz: overruns/10k {:.1} (bare {:.1}); meas->cmd p50 {:.3} p99 {:.3} p99.9 {:.3} ms; paced ping-pong RTT p50 {:.3} p99 {:.3} p99.9 {:.3} ms; p99 ratio {:.2}",
                 e["control_hz"],
                 f(e, &["overruns_per_10k_periods"]),
                 f(&e["bare_sleep_loop"], &["overruns_per_10k_periods"]),
                 f(lat, &["p50_max_over_areas"]) * 1e3,
                 f(lat, &["p99_max_over_areas"]) * 1e3,
                 f(lat, &["p999_max_over_areas"]) * 1e3,
-                f(e, &["latency_p99_ratio_to_pingpong_p99"])
+                f(&e["paced_pingpong"], &["rtt_p50_s"]) * 1e3,
+                f(&e["paced_pingpong"], &["rtt_p99_s"]) * 1e3,
+                f(&e["paced_pingpong"], &["rtt_p999_s"]) * 1e3,
+                f(e, &["latency_p99_ratio_to_paced_pingpong_p99"])
             );
         }
     }

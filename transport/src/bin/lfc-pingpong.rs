@@ -7,6 +7,8 @@
 //! [`transport::TypedPublisher`] and waits for each `GovernorCommand` answer on `.../cmd`
 //! received through [`transport::subscribe`] (callback -> mpsc channel), exactly the
 //! plant -> controller -> plant path of one lockstep step. Reports RTT p50/p99/p99.9 and 1/RTT.
+//! `--period-us P` paces the pings like a realtime plant (idle between round trips, so every
+//! message has to wake its receiver): the like-for-like baseline of a realtime run.
 
 use std::process::{Command, Stdio};
 use std::sync::atomic::AtomicU64;
@@ -33,6 +35,10 @@ struct Args {
     /// Measured round trips (after 1,000 warm-up round trips).
     #[arg(long, default_value_t = 20_000)]
     count: usize,
+    /// Pace the pings: one every PERIOD microseconds (sleep to an absolute deadline, as a
+    /// realtime plant does) instead of back to back. 0 = back to back.
+    #[arg(long, default_value_t = 0)]
+    period_us: u64,
     /// Print one JSON object instead of a line of text.
     #[arg(long)]
     json: bool,
@@ -164,6 +170,7 @@ fn ping(args: &Args) -> Result<()> {
         "rtt_p999_s": p999,
         "rtt_max_s": samples.max(),
         "inv_rtt_p50_per_s": 1.0 / p50,
+        "period_us": args.period_us,
         "connect_and_warmup_s": warmup_s,
         "zenoh": "transport::open_session defaults (peer, scouting off, tcp 127.0.0.1), ZENOH_RUNTIME handover, TypedPublisher (reliable, Block, express) and transport::subscribe, two processes",
     });
@@ -231,7 +238,20 @@ fn measure(
     }
     let warmup_s = started.elapsed().as_secs_f64();
     let mut samples = Samples::with_capacity(args.count);
+    let period = Duration::from_micros(args.period_us);
+    let mut deadline = Instant::now() + period;
     for _ in 0..args.count {
+        if args.period_us > 0 {
+            let now = Instant::now();
+            if deadline > now {
+                std::thread::sleep(deadline - now);
+            }
+            deadline += period;
+            if Instant::now() > deadline {
+                // Late by more than a period (a VM stall): slip, as the realtime plant does.
+                deadline = Instant::now() + period;
+            }
+        }
         let rtt =
             round_trip(publisher, rx, step, Duration::from_secs(5))?.context("round trip lost")?;
         samples.record(rtt.as_secs_f64());
