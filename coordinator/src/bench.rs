@@ -636,7 +636,7 @@ fn run_polled(mut cmd: Command) -> Result<(String, Vec<ProcFigures>, f64)> {
                     continue;
                 };
                 if let Some((ppid, name, ticks, hwm)) = read_proc(pid) {
-                    if ppid == root {
+                    if ppid == root || pid == root {
                         let f = figures.entry(pid).or_default();
                         f.name = name;
                         f.cpu_ticks = f.cpu_ticks.max(ticks);
@@ -722,6 +722,11 @@ fn proc_json(procs: &[ProcFigures], areas: usize, sim_s: f64) -> Value {
     let (plant_hwm, plant_cpu) = by_role("plant-node");
     let (ctrl_hwm, ctrl_cpu) = by_role("controller-nod");
     let total_cpu = plant_cpu + ctrl_cpu;
+    let coordinator_cpu: f64 = procs
+        .iter()
+        .filter(|p| p.name.starts_with("coordinator"))
+        .map(|p| p.cpu_ticks as f64 / tck)
+        .sum();
     json!({
         "node_processes_seen": nodes.len(),
         "peak_rss_max_node_mb": max_hwm as f64 / 1024.0,
@@ -729,6 +734,7 @@ fn proc_json(procs: &[ProcFigures], areas: usize, sim_s: f64) -> Value {
         "peak_rss_max_controller_mb": ctrl_hwm as f64 / 1024.0,
         "cpu_s_plants": plant_cpu,
         "cpu_s_controllers": ctrl_cpu,
+        "cpu_s_coordinator": coordinator_cpu,
         "cpu_s_per_area_per_sim_s": if areas > 0 && sim_s > 0.0 { total_cpu / (areas as f64 * sim_s) } else { 0.0 },
         "per_process": procs.iter().map(|p| json!({"name": p.name, "vm_hwm_mb": p.vm_hwm_kb as f64 / 1024.0, "cpu_s": p.cpu_ticks as f64 / tck})).collect::<Vec<_>>(),
     })
@@ -782,6 +788,16 @@ fn bare_sleep_loops(period: Duration, periods: u64, threads: usize) -> Value {
     })
 }
 
+/// The 1, 5 and 15 minute load averages (/proc/loadavg).
+fn loadavg() -> Vec<f64> {
+    std::fs::read_to_string("/proc/loadavg")
+        .unwrap_or_default()
+        .split_whitespace()
+        .take(3)
+        .filter_map(|v| v.parse().ok())
+        .collect()
+}
+
 fn f(v: &Value, path: &[&str]) -> f64 {
     let mut cur = v;
     for p in path {
@@ -815,6 +831,8 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
     report.insert("schema".into(), json!("lfc-bench/1"));
     report.insert("quick".into(), json!(quick));
     report.insert("scenario".into(), json!(scenario.name()));
+    // Other work on the machine slows every wall-clock figure: record how busy it was.
+    report.insert("loadavg_start".into(), json!(loadavg()));
 
     // 1. In-process paper scenario.
     let runs = if quick { 5 } else { 15 };
@@ -1020,6 +1038,7 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
     }
 
     report.insert("wall_s".into(), json!(started.elapsed().as_secs_f64()));
+    report.insert("loadavg_end".into(), json!(loadavg()));
     report.insert(
         "targets".into(),
         Value::Array(
@@ -1318,6 +1337,10 @@ fn print_table(r: &Value, targets: &[Target]) {
             );
         }
     }
+    println!(
+        "\nload average at start {} and end {} (2 vCPUs: above 2 means other work competed)",
+        r["loadavg_start"], r["loadavg_end"]
+    );
     println!("\n== targets ==");
     for t in targets {
         let mark = match t.pass {
@@ -1332,6 +1355,41 @@ fn print_table(r: &Value, targets: &[Target]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn paper() -> Scenario {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper.toml");
+        Scenario::load(&path, &["time.duration_s=20".to_string()]).unwrap()
+    }
+
+    #[test]
+    fn exported_model_replays_simulate_and_refuses_what_it_cannot_describe() {
+        let m = export_model(&paper()).unwrap();
+        assert_eq!(m["areas"].as_array().unwrap().len(), 4);
+        for c in ["gitsmc", "pi"] {
+            let rel = m["controllers"][c]["replay_max_rel_diff"].as_f64().unwrap();
+            assert!(rel <= 1e-9, "{c}: {rel}");
+        }
+        // Sampled AGC (the law runs every 10 steps) is not in the exported model: refused.
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper.toml");
+        let sampled = Scenario::load(
+            &path,
+            &[
+                "time.duration_s=20".into(),
+                "controller.sample_period_s=0.1".into(),
+            ],
+        )
+        .unwrap();
+        assert!(export_model(&sampled).is_err());
+    }
+
+    #[test]
+    fn compact_prototype_computes_what_simulate_computes() {
+        let s = paper();
+        let cfg = config_for(&s, ControllerKind::Gitsmc);
+        let (ise, _) = compact_kernel(&s, ControllerKind::Gitsmc).unwrap();
+        let want = indices(&simulate(&s, &cfg).unwrap()).ise;
+        assert!((ise - want).abs() <= 1e-9 * want, "{ise} vs {want}");
+    }
 
     #[test]
     fn loglog_slope_recovers_a_power_law() {
