@@ -138,13 +138,7 @@ pub fn simulate_with(
     let mut commands: Vec<CommandInput> = (0..n)
         .map(|i| {
             let channels = scenario.file.impairments.for_area(i);
-            CommandInput::new(
-                channels.command,
-                resilience.command_timeout_s,
-                i,
-                ticks_per_s,
-                0,
-            )
+            CommandInput::new(channels.command, resilience, i, h, ticks_per_s, 0)
         })
         .collect();
     let mut neighbours: Vec<NeighbourInputs> = steppers

@@ -5,7 +5,7 @@
 //! arguments in the same order, so both apply the same commands and couplings.
 
 use proto::{ChannelCounters, ChannelKind, CommandStatus};
-use transport::channel::{add_counters, link_id, Channel, ChannelSpec};
+use transport::channel::{add_counters, link_id, Channel, ChannelSpec, Resilience};
 
 /// A spell of command timeout: mu = 0 applied from `start_step` until `end_step` (exclusive;
 /// None while it lasts).
@@ -15,47 +15,68 @@ pub struct FallbackEpisode {
     pub end_step: Option<u64>,
 }
 
-/// The command channel with hold and timeout.
+/// The command channel with the plant's bound, hold and timeout.
+///
+/// The timeout counts the plant's own steps, not wall time: a plant paused by the host (this
+/// kind of VM stalls every process for up to 150 ms) does not time out its controller for it.
 #[derive(Debug, Clone)]
 pub struct CommandInput {
     channel: Channel<f64>,
-    timeout_ticks: u64,
-    /// Tick of the last newly applied command (the run's start counts as one, of mu = 0).
-    last_fresh_tick: u64,
+    timeout_steps: u64,
+    bound_pu: f64,
+    /// Step of the last newly applied command (the run's first step counts as one, of mu = 0).
+    last_fresh_step: u64,
     fallback_steps: u64,
+    refused_bound: u64,
     episodes: Vec<FallbackEpisode>,
 }
 
 impl CommandInput {
-    /// `area` 0-based; `ticks_per_s` as for [`Channel::new`]; `start_tick` the run's start.
+    /// `area` 0-based; `ticks_per_s` as for [`Channel::new`]; `first_step` the run's first.
     pub fn new(
         spec: ChannelSpec,
-        command_timeout_s: f64,
+        resilience: &Resilience,
         area: usize,
+        step_s: f64,
         ticks_per_s: f64,
-        start_tick: u64,
+        first_step: u64,
     ) -> Self {
         CommandInput {
             channel: Channel::new(spec, ChannelKind::Command, link_id(area, area), ticks_per_s),
-            timeout_ticks: (command_timeout_s * ticks_per_s - 1e-9).ceil().max(0.0) as u64,
-            last_fresh_tick: start_tick,
+            timeout_steps: (resilience.command_timeout_s / step_s - 1e-9)
+                .ceil()
+                .max(0.0) as u64,
+            bound_pu: resilience.command_bound_pu,
+            last_fresh_step: first_step,
             fallback_steps: 0,
+            refused_bound: 0,
             episodes: Vec::new(),
         }
     }
 
-    /// A command answering the measurement of `measurement_step` arrived.
-    pub fn offer(&mut self, measurement_step: u64, now_tick: u64, mu_pu: f64) {
+    /// A command answering the measurement of `measurement_step` arrived. Refused (false, and
+    /// counted) when |mu| exceeds the plant's bound.
+    pub fn offer(&mut self, measurement_step: u64, now_tick: u64, mu_pu: f64) -> bool {
+        if !(mu_pu.abs() <= self.bound_pu) {
+            self.refused_bound += 1;
+            return false;
+        }
         self.channel.offer(measurement_step, now_tick, mu_pu);
+        true
+    }
+
+    /// Commands refused for exceeding the bound.
+    pub fn refused_bound(&self) -> u64 {
+        self.refused_bound
     }
 
     /// The command to apply over step `step` and where it came from.
     pub fn command_for_step(&mut self, step: u64, now_tick: u64) -> (f64, CommandStatus) {
         let fresh = self.channel.poll(now_tick).is_some();
         if fresh {
-            self.last_fresh_tick = now_tick;
+            self.last_fresh_step = step;
         }
-        let timed_out = now_tick.saturating_sub(self.last_fresh_tick) > self.timeout_ticks;
+        let timed_out = step.saturating_sub(self.last_fresh_step) > self.timeout_steps;
         let in_episode = self.episodes.last().is_some_and(|e| e.end_step.is_none());
         if timed_out {
             self.fallback_steps += 1;
@@ -177,10 +198,32 @@ impl NeighbourInputs {
 mod tests {
     use super::*;
 
+    fn timeout(s: f64) -> Resilience {
+        Resilience {
+            command_timeout_s: s,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn commands_beyond_the_bound_are_refused_and_counted() {
+        let bounded = Resilience {
+            command_bound_pu: 1.0,
+            ..timeout(1.0)
+        };
+        let mut input = CommandInput::new(ChannelSpec::default(), &bounded, 0, 0.01, 100.0, 0);
+        assert!(input.offer(0, 0, 0.5));
+        assert!(!input.offer(1, 1, 1.5));
+        assert!(!input.offer(1, 1, f64::NAN));
+        assert_eq!(input.command_for_step(1, 1), (0.5, CommandStatus::Fresh));
+        assert_eq!(input.refused_bound(), 2);
+    }
+
     #[test]
     fn command_is_held_then_falls_back_and_recovers() {
         // 10 ms steps, 50 ms timeout; commands stop after step 9 and resume at step 30.
-        let mut input = CommandInput::new(ChannelSpec::default(), 0.05, 0, 100.0, 0);
+        let mut input =
+            CommandInput::new(ChannelSpec::default(), &timeout(0.05), 0, 0.01, 100.0, 0);
         let mut statuses = Vec::new();
         for k in 0..40u64 {
             if !(10..30).contains(&k) {
@@ -209,7 +252,7 @@ mod tests {
             delay_s: 0.2,
             ..Default::default()
         };
-        let mut input = CommandInput::new(spec, 0.05, 0, 100.0, 0);
+        let mut input = CommandInput::new(spec, &timeout(0.05), 0, 0.01, 100.0, 0);
         let mut fallbacks_after_first = 0;
         for k in 0..100u64 {
             input.offer(k, k, k as f64);

@@ -183,7 +183,6 @@ struct Plant {
     resilience: Resilience,
     channels: AreaChannels,
     rejected_sender: u64,
-    rejected_bound: u64,
     rejected_rate: u64,
     disturbances: BTreeMap<u64, DisturbanceBlock>,
     rx: Arc<RxCounters>,
@@ -215,7 +214,7 @@ impl Plant {
             messages_sent: self.sent.load(Ordering::Relaxed),
             messages_received: self.rx.received(),
             decode_errors: self.rx.decode_errors(),
-            rejected: self.rx.rejected() + self.local_rejected,
+            rejected: self.rx.rejected() + self.local_rejected + self.command_input.refused_bound(),
             stale: self.rx.stale() + self.local_stale,
             deadline_overruns: self.overruns,
             fallbacks: self.command_input.fallback_steps(),
@@ -250,16 +249,13 @@ impl Plant {
             None => 1.0 / self.step_s,
         };
         let area = self.wire as usize - 1;
-        let start_tick = match realtime {
-            Some(_) => 0,
-            None => first_step,
-        };
         self.command_input = CommandInput::new(
             self.channels.command.clone(),
-            self.resilience.command_timeout_s,
+            &self.resilience,
             area,
+            self.step_s,
             ticks_per_s,
-            start_tick,
+            first_step,
         );
         self.neighbour_inputs = NeighbourInputs::new(
             &self.channels.frequency,
@@ -358,11 +354,9 @@ impl Plant {
                         return Control::Continue;
                     }
                 }
-                if cmd.mu_pu.abs() > self.resilience.command_bound_pu {
-                    self.rejected_bound += 1;
-                    self.local_rejected += 1;
-                    return Control::Continue;
-                }
+                // |mu| above `resilience.command_bound_pu` is refused by `CommandInput::offer`, in
+                // every mode as in the simulator (a lockstep plant still takes it as the answer
+                // to x(k), then holds).
                 let seen = self.commands_per_step.get(step).unwrap_or(0.0);
                 if seen >= self.resilience.max_commands_per_step as f64 {
                     self.rejected_rate += 1;
@@ -581,8 +575,9 @@ pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::
         commands_per_step: Ring::new(),
         command_input: CommandInput::new(
             config.channels.command.clone(),
-            config.resilience.command_timeout_s,
+            &config.resilience,
             config.area,
+            config.step_s,
             1.0 / config.step_s,
             0,
         ),
@@ -602,7 +597,6 @@ pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::
         resilience: config.resilience.clone(),
         channels: config.channels.clone(),
         rejected_sender: 0,
-        rejected_bound: 0,
         rejected_rate: 0,
         disturbances: BTreeMap::new(),
         rx,
@@ -743,7 +737,7 @@ fn run_plant(
         c.fallbacks,
         plant.command_input.episodes(),
         plant.rejected_sender,
-        plant.rejected_bound,
+        plant.command_input.refused_bound(),
         plant.rejected_rate,
         plant.command_input.counters(),
         plant.neighbour_inputs.counters()

@@ -215,6 +215,9 @@ fn malformed_payloads_on_every_key_and_invalid_commands_are_counted_never_applie
             "time.duration_s=40",
             "--external",
             "controller-1",
+            // A deployment's bound: the stand-in's -50 pu must be refused by it.
+            "--set",
+            "resilience.command_bound_pu=2",
         ],
     );
     let connect = format!("tcp/127.0.0.1:{port}");

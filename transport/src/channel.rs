@@ -271,7 +271,10 @@ pub struct Resilience {
     /// Controller: do not advance the law's integrators on stale data (no windup on missing
     /// measurements).
     pub freeze_integrators_when_stale: bool,
-    /// Plant (defence in depth): commands with |mu| above this are refused and counted.
+    /// Plant (defence in depth): commands with |mu| above this are refused and counted, in
+    /// every mode (also in-process, so results do not depend on where they ran). The default is
+    /// the wire's plausibility limit, i.e. off: a bound changes the dynamics near instability
+    /// (margins would be measured with a fallback in the loop); set it for deployments.
     pub command_bound_pu: f64,
     /// Plant (defence in depth): commands beyond this many answering one measurement step are
     /// refused and counted (a flood on the command key cannot crowd the loop).
@@ -285,7 +288,7 @@ impl Default for Resilience {
             stale_after_s: 0.0,
             stale_policy: StalePolicy::Hold,
             freeze_integrators_when_stale: false,
-            command_bound_pu: 2.0,
+            command_bound_pu: 1e3,
             max_commands_per_step: 4,
         }
     }
