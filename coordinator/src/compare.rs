@@ -5,6 +5,7 @@ use controller_node::laws::PiConfig;
 use controller_node::{ControllerConfig, ControllerKind};
 use serde::Serialize;
 
+use crate::experiments::{delay_steps_override, derive, Channel};
 use crate::indices::{indices, is_stable};
 use crate::scenario::Scenario;
 use crate::sim::{simulate, SimError};
@@ -82,11 +83,13 @@ pub fn ise_optimal_pi(scenario: &Scenario, base: &ControllerConfig) -> Result<Pi
     })
 }
 
-/// The largest fixed measurement-to-command delay (whole steps) at which a controller keeps the
+/// The largest fixed delay (whole steps) on one channel at which a controller keeps the
 /// scenario stable, by bisection between a stable and an unstable delay.
 #[derive(Debug, Clone, Serialize)]
 pub struct DelayMargin {
     pub controller: String,
+    /// The delayed channel (`command` for the measurement-to-command delay).
+    pub channel: String,
     /// Largest stable delay found, in steps and seconds (None when even zero delay is unstable).
     pub stable_steps: Option<u32>,
     pub stable_s: Option<f64>,
@@ -95,57 +98,89 @@ pub struct DelayMargin {
     /// The search resolution: one step.
     pub tolerance_s: f64,
     pub evaluations: usize,
+    /// Every delay run, in steps, with its verdict, in the order run.
+    pub tested: Vec<(u32, bool)>,
 }
 
-fn stable_with_delay(
+/// Whether the scenario stays stable with `steps` of fixed delay on `channel` (the override
+/// `impairments.<channel>.delay_s = steps * step_s`, as `--set` would apply it).
+pub fn stable_with_delay(
     scenario: &Scenario,
     config: &ControllerConfig,
+    channel: Channel,
     steps: u32,
-) -> Result<bool, SimError> {
-    let mut s = scenario.clone();
-    s.file.runtime.command_delay_steps = steps;
+) -> anyhow::Result<bool> {
+    let overrides = if steps == 0 {
+        Vec::new()
+    } else {
+        vec![delay_steps_override(
+            channel,
+            u64::from(steps),
+            scenario.step_s(),
+        )]
+    };
+    let s = derive(scenario, &overrides)?;
     Ok(is_stable(&simulate(&s, config)?))
 }
 
+/// The measurement-to-command delay margin: [`delay_margin_on`] the command channel.
 pub fn delay_margin(
     scenario: &Scenario,
     config: &ControllerConfig,
     limit_steps: u32,
-) -> Result<DelayMargin, SimError> {
+) -> anyhow::Result<DelayMargin> {
+    delay_margin_on(scenario, config, Channel::Command, limit_steps)
+}
+
+/// Grows the bracket geometrically (0, 1, 2, 4, ... steps, up to `limit_steps`) until a delay
+/// is unstable, then bisects to one step. Finds the first crossing of that sequence: the
+/// margin is the largest delay whose run is stable with the next step's unstable.
+pub fn delay_margin_on(
+    scenario: &Scenario,
+    config: &ControllerConfig,
+    channel: Channel,
+    limit_steps: u32,
+) -> anyhow::Result<DelayMargin> {
     let h = scenario.step_s();
-    let mut evaluations = 1;
-    let result = |stable: Option<u32>, unstable: Option<u32>, evaluations| DelayMargin {
+    let mut tested = Vec::new();
+    let mut run = |steps: u32| -> anyhow::Result<bool> {
+        let ok = stable_with_delay(scenario, config, channel, steps)?;
+        tested.push((steps, ok));
+        Ok(ok)
+    };
+    let (stable, unstable) = 'search: {
+        if !run(0)? {
+            break 'search (None, Some(0));
+        }
+        let (mut lo, mut hi) = (0u32, 1u32.min(limit_steps.max(1)));
+        loop {
+            if !run(hi)? {
+                break;
+            }
+            lo = hi;
+            if hi >= limit_steps {
+                break 'search (Some(lo), None);
+            }
+            hi = hi.saturating_mul(2).min(limit_steps);
+        }
+        while hi - lo > 1 {
+            let mid = lo + (hi - lo) / 2;
+            if run(mid)? {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        (Some(lo), Some(hi))
+    };
+    Ok(DelayMargin {
         controller: config.kind.name().to_string(),
+        channel: channel.name().to_string(),
         stable_steps: stable,
         stable_s: stable.map(|d| d as f64 * h),
         unstable_steps: unstable,
         tolerance_s: h,
-        evaluations,
-    };
-    if !stable_with_delay(scenario, config, 0)? {
-        return Ok(result(None, Some(0), evaluations));
-    }
-    // Grow the bracket geometrically, then bisect.
-    let (mut lo, mut hi) = (0u32, 1u32);
-    loop {
-        evaluations += 1;
-        if !stable_with_delay(scenario, config, hi)? {
-            break;
-        }
-        lo = hi;
-        if hi >= limit_steps {
-            return Ok(result(Some(lo), None, evaluations));
-        }
-        hi = (hi * 2).min(limit_steps);
-    }
-    while hi - lo > 1 {
-        let mid = lo + (hi - lo) / 2;
-        evaluations += 1;
-        if stable_with_delay(scenario, config, mid)? {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    Ok(result(Some(lo), Some(hi), evaluations))
+        evaluations: tested.len(),
+        tested,
+    })
 }

@@ -6,7 +6,8 @@
 //! - [`disturbance`]: piecewise-constant steps and seeded noise, computable per step anywhere.
 //! - [`sim`]: the in-process simulator (the same plant and law code the nodes run).
 //! - [`indices`]: ITAE/IAE/ITSE/ISE and per-area figures; [`report`]: summary JSON, CSV, tables.
-//! - [`compare`]: GITSMC vs paper-style PI vs an ISE-optimal PI found by search.
+//! - [`compare`]: GITSMC vs paper-style PI vs an ISE-optimal PI found by search, delay margin.
+//! - [`experiments`]: `sweep`, `margin` (delay and loss) and `montecarlo`.
 //! - [`plots`]: PNG figures in the spirit of the paper's Figures 3-5.
 //! - [`distributed`]: `run`, the scenario as node processes over Zenoh (lockstep or realtime);
 //!   [`launch`] starts and always stops the children; [`record`] writes the MCAP recording.
@@ -17,6 +18,7 @@ pub mod compare;
 pub mod deploy;
 pub mod distributed;
 pub mod disturbance;
+pub mod experiments;
 pub mod indices;
 pub mod launch;
 pub mod plots;

@@ -79,22 +79,13 @@ enum Command {
         #[command(flatten)]
         zenoh: transport::ZenohArgs,
     },
-    /// The largest fixed measurement-to-command delay at which a controller stays stable
-    /// (in-process, bisection to one step).
-    Margin {
-        scenario: PathBuf,
-        #[arg(long, value_delimiter = ',', default_value = "gitsmc,pi")]
-        controller: Vec<String>,
-        /// Search limit in seconds of delay.
-        #[arg(long, default_value_t = 5.0)]
-        max_delay_s: f64,
-        #[arg(long)]
-        json: bool,
-    },
-    /// Every speed figure of issue 6 beside its baseline, in one invocation (results/bench/).
-    Bench(coordinator::bench::BenchArgs),
-    /// The scenario's exact discrete-time hybrid model as JSON, for peer tools (scripts/peers/).
-    ExportModel(coordinator::bench::ExportArgs),
+    /// The largest fixed delay (one step resolution) and, separately, the largest loss rate
+    /// (fixed seed) on a channel at which a controller stays stable (in-process, bisection).
+    Margin(coordinator::experiments::cli::MarginArgs),
+    /// The grid delay x loss x controller, in parallel: ISE, ITAE, peak |df|, stable per cell.
+    Sweep(coordinator::experiments::cli::SweepArgs),
+    /// Plant parameters drawn within +-P % while the controllers keep the nominal model.
+    Montecarlo(coordinator::experiments::cli::MonteCarloArgs),
     /// Per-node Zenoh configs, a CA and certificates, and access-control rules for a scenario
     /// (mutual TLS through one router; docs/deploy.md).
     DeployConfig {
@@ -200,39 +191,9 @@ fn run(cli: Cli) -> Result<()> {
             };
             coordinator::deploy::cmd_deploy_config(&scenario, &opts)
         }
-        Command::Margin {
-            scenario,
-            controller,
-            max_delay_s,
-            json,
-        } => {
-            let scenario = load(&scenario, &cli.set)?;
-            let kinds = parse_kinds(&scenario, &controller)?;
-            let limit = (max_delay_s / scenario.step_s()).round().max(1.0) as u32;
-            let mut margins = Vec::new();
-            for kind in kinds {
-                let m = coordinator::compare::delay_margin(
-                    &scenario,
-                    &config_for(&scenario, kind),
-                    limit,
-                )?;
-                if !json {
-                    match (m.stable_s, m.unstable_steps) {
-                        (None, _) => println!("{:<8} unstable even without delay", m.controller),
-                        (Some(s), Some(u)) => println!(
-                            "{:<8} delay margin {:.3} s ({} steps stable, {} unstable; resolution {} s, {} runs)",
-                            m.controller, s, m.stable_steps.unwrap_or(0), u, m.tolerance_s, m.evaluations
-                        ),
-                        (Some(s), None) => println!("{:<8} stable up to the search limit {:.3} s", m.controller, s),
-                    }
-                }
-                margins.push(m);
-            }
-            if json {
-                println!("{}", serde_json::to_string(&margins)?);
-            }
-            Ok(())
-        }
+        Command::Margin(args) => coordinator::experiments::cli::margin(&args, &cli.set),
+        Command::Sweep(args) => coordinator::experiments::cli::sweep(&args, &cli.set),
+        Command::Montecarlo(args) => coordinator::experiments::cli::montecarlo(&args, &cli.set),
         Command::Run {
             scenario,
             mode,

@@ -667,7 +667,7 @@ mod tests {
             step_s,
             time_s,
             areas,
-            measurement_dropped: vec![],
+            network: vec![],
         }
     }
 
@@ -857,4 +857,534 @@ mod tests {
         assert!(lo.is_finite() && hi.is_finite() && lo < hi);
         assert_eq!(pad_range((0.0, 10.0), 0.0), (0.0, 10.0));
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Experiment figures: the sweep heat map, the margin bars and the Monte Carlo spread.
+
+/// One panel of a heat map: `values[y][x]`, None for a cell drawn as unstable.
+#[derive(Debug, Clone)]
+pub struct HeatPanel {
+    pub title: String,
+    pub values: Vec<Vec<Option<f64>>>,
+}
+
+/// A grid of panels sharing one colour scale, the log10 of the values (ISE): one panel per
+/// controller, x and y the grid's two axes. Unstable cells are grey with a cross. Cells show
+/// their value when the grid is small enough to read.
+pub struct HeatMap<'a> {
+    pub title: String,
+    pub x_desc: &'a str,
+    pub x_labels: &'a [String],
+    pub y_desc: &'a str,
+    pub y_labels: &'a [String],
+    pub colour_desc: &'a str,
+    pub panels: &'a [HeatPanel],
+}
+
+/// Perceptually ordered colour map (viridis, 9 anchors, linear in between), t in [0, 1].
+fn viridis(t: f64) -> RGBColor {
+    const ANCHORS: [(u8, u8, u8); 9] = [
+        (68, 1, 84),
+        (71, 44, 122),
+        (59, 81, 139),
+        (44, 113, 142),
+        (33, 144, 141),
+        (39, 173, 129),
+        (92, 200, 99),
+        (170, 220, 50),
+        (253, 231, 37),
+    ];
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let pos = t * (ANCHORS.len() - 1) as f64;
+    let i = (pos.floor() as usize).min(ANCHORS.len() - 2);
+    let f = pos - i as f64;
+    let lerp = |a: u8, b: u8| (f64::from(a) + f * (f64::from(b) - f64::from(a))).round() as u8;
+    let (a, b) = (ANCHORS[i], ANCHORS[i + 1]);
+    RGBColor(lerp(a.0, b.0), lerp(a.1, b.1), lerp(a.2, b.2))
+}
+
+/// Writes a heat map PNG (`PLOT_WIDTH` x `PLOT_HEIGHT`).
+pub fn write_heat_map(path: &Path, map: &HeatMap<'_>) -> Result<(), PlotError> {
+    if map.panels.is_empty() {
+        return Err(PlotError::NoTraces);
+    }
+    ensure_font()?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|source| PlotError::CreateDir {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+    }
+    draw_heat_map(path, map).map_err(|e| PlotError::Draw {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+fn draw_heat_map(path: &Path, map: &HeatMap<'_>) -> Result<(), BoxError> {
+    let logs: Vec<f64> = map
+        .panels
+        .iter()
+        .flat_map(|p| p.values.iter().flatten())
+        .filter_map(|v| v.filter(|v| v.is_finite() && *v > 0.0).map(f64::log10))
+        .collect();
+    let (lo, hi) = pad_range(
+        (
+            logs.iter().copied().fold(f64::INFINITY, f64::min),
+            logs.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        ),
+        0.0,
+    );
+    let colour_of = |v: f64| viridis((v.log10() - lo) / (hi - lo));
+    let root = BitMapBackend::new(path, (PLOT_WIDTH, PLOT_HEIGHT)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (header, body) = root.split_vertically(HEADER_PX + 14);
+    // Title and the colour scale.
+    {
+        let (w, _) = header.dim_in_pixel();
+        let title_style = TextStyle::from((FONT_FAMILY, 26).into_font()).color(&BLACK);
+        let (tw, _) = header.estimate_text_size(&map.title, &title_style)?;
+        header.draw_text(&map.title, &title_style, (centre(w, tw), 8))?;
+        let text = TextStyle::from((FONT_FAMILY, 16).into_font()).color(&BLACK);
+        let (bar_w, bar_x, bar_y) = (400i32, (w as i32 - 400) / 2, 48i32);
+        for k in 0..bar_w {
+            let c = viridis(f64::from(k) / f64::from(bar_w - 1));
+            header.draw(&Rectangle::new(
+                [(bar_x + k, bar_y), (bar_x + k + 1, bar_y + 16)],
+                c.filled(),
+            ))?;
+        }
+        let fmt = |e: f64| format!("{:.2e}", 10f64.powf(e));
+        let left = format!("{} {}", map.colour_desc, fmt(lo));
+        let (lw, _) = header.estimate_text_size(&left, &text)?;
+        header.draw_text(&left, &text, (bar_x - lw as i32 - 10, bar_y))?;
+        header.draw_text(&fmt(hi), &text, (bar_x + bar_w + 10, bar_y))?;
+        let (ux, uy) = (bar_x + bar_w + 120, bar_y);
+        header.draw(&Rectangle::new(
+            [(ux, uy), (ux + 16, uy + 16)],
+            RGBColor(200, 200, 200).filled(),
+        ))?;
+        header.draw(&PathElement::new(
+            vec![(ux, uy), (ux + 16, uy + 16)],
+            BLACK.stroke_width(2),
+        ))?;
+        header.draw(&PathElement::new(
+            vec![(ux + 16, uy), (ux, uy + 16)],
+            BLACK.stroke_width(2),
+        ))?;
+        header.draw_text("unstable", &text, (ux + 24, uy))?;
+    }
+    let n = map.panels.len();
+    let cols = grid_columns(n);
+    let rows = n.div_ceil(cols);
+    let areas = body.split_evenly((rows, cols));
+    let (nx, ny) = (map.x_labels.len().max(1), map.y_labels.len().max(1));
+    let show_values = nx * ny <= 150;
+    for (panel, area) in map.panels.iter().zip(&areas) {
+        let (pw, ph) = area.dim_in_pixel();
+        let scale = panel_scale(pw, ph);
+        let px = |v: f64| (v * scale).round().max(1.0) as u32;
+        let mut chart = ChartBuilder::on(area)
+            .caption(&panel.title, (FONT_FAMILY, px(20.0)))
+            .margin(px(12.0))
+            .x_label_area_size(px(48.0))
+            .y_label_area_size(px(70.0))
+            .build_cartesian_2d(0f64..nx as f64, 0f64..ny as f64)?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_labels(0)
+            .y_labels(0)
+            .x_desc(map.x_desc)
+            .y_desc(map.y_desc)
+            .axis_desc_style((FONT_FAMILY, px(16.0)))
+            .draw()?;
+        let value_style = TextStyle::from((FONT_FAMILY, px(13.0)).into_font());
+        for (yi, row) in panel.values.iter().enumerate().take(ny) {
+            for (xi, v) in row.iter().enumerate().take(nx) {
+                let (x0, y0) = (xi as f64, yi as f64);
+                let fill = match v {
+                    Some(v) if v.is_finite() && *v > 0.0 => colour_of(*v),
+                    Some(_) => RGBColor(255, 255, 255),
+                    None => RGBColor(200, 200, 200),
+                };
+                chart.draw_series(std::iter::once(Rectangle::new(
+                    [(x0, y0), (x0 + 1.0, y0 + 1.0)],
+                    fill.filled(),
+                )))?;
+                chart.draw_series(std::iter::once(Rectangle::new(
+                    [(x0, y0), (x0 + 1.0, y0 + 1.0)],
+                    WHITE.stroke_width(1),
+                )))?;
+                match v {
+                    None => {
+                        let m = 0.2;
+                        for (a, b) in [
+                            ((x0 + m, y0 + m), (x0 + 1.0 - m, y0 + 1.0 - m)),
+                            ((x0 + m, y0 + 1.0 - m), (x0 + 1.0 - m, y0 + m)),
+                        ] {
+                            chart.draw_series(std::iter::once(PathElement::new(
+                                vec![a, b],
+                                BLACK.stroke_width(2),
+                            )))?;
+                        }
+                    }
+                    Some(v) if show_values => {
+                        let t = if v.is_finite() && *v > 0.0 {
+                            (v.log10() - lo) / (hi - lo)
+                        } else {
+                            1.0
+                        };
+                        let ink = if t > 0.6 { BLACK } else { WHITE };
+                        let label = format!("{v:.3}");
+                        let label = if v.abs() >= 1e3 || v.abs() < 1e-2 {
+                            format!("{v:.2e}")
+                        } else {
+                            label
+                        };
+                        let (cx, cy) = chart.backend_coord(&(x0 + 0.5, y0 + 0.5));
+                        let style = value_style.color(&ink);
+                        let (tw, th) = root.estimate_text_size(&label, &style)?;
+                        root.draw_text(&label, &style, (cx - tw as i32 / 2, cy - th as i32 / 2))?;
+                    }
+                    Some(_) => {}
+                }
+            }
+        }
+        // Tick labels, centred on the cells, in backend pixels.
+        let tick = TextStyle::from((FONT_FAMILY, px(14.0)).into_font()).color(&BLACK);
+        for (xi, label) in map.x_labels.iter().enumerate() {
+            let (cx, cy) = chart.backend_coord(&(xi as f64 + 0.5, 0.0));
+            let (tw, _) = root.estimate_text_size(label, &tick)?;
+            root.draw_text(label, &tick, (cx - tw as i32 / 2, cy + 6))?;
+        }
+        for (yi, label) in map.y_labels.iter().enumerate() {
+            let (cx, cy) = chart.backend_coord(&(0.0, yi as f64 + 0.5));
+            let (tw, th) = root.estimate_text_size(label, &tick)?;
+            root.draw_text(label, &tick, (cx - tw as i32 - 6, cy - th as i32 / 2))?;
+        }
+    }
+    root.present()?;
+    Ok(())
+}
+
+/// One bar of a margin panel: the largest stable value, the smallest unstable one (the bracket)
+/// and the text printed beside it.
+#[derive(Debug, Clone)]
+pub struct MarginBar {
+    pub label: String,
+    pub stable: Option<f64>,
+    pub unstable: Option<f64>,
+    pub text: String,
+}
+
+#[derive(Debug, Clone)]
+pub struct MarginPanel {
+    pub title: String,
+    pub x_desc: String,
+    /// Log10 axis (delays span orders of magnitude); values <= 0 are drawn at the axis floor.
+    pub log_x: bool,
+    pub bars: Vec<MarginBar>,
+}
+
+/// Horizontal bars, one per (controller, channel), each ending at the stable value with the
+/// bracket [stable, unstable] drawn as a whisker; one panel per quantity, stacked.
+pub fn write_margin_plot(
+    path: &Path,
+    title: &str,
+    panels: &[MarginPanel],
+) -> Result<(), PlotError> {
+    if panels.is_empty() {
+        return Err(PlotError::NoTraces);
+    }
+    ensure_font()?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|source| PlotError::CreateDir {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+    }
+    draw_margins(path, title, panels).map_err(|e| PlotError::Draw {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+fn draw_margins(path: &Path, title: &str, panels: &[MarginPanel]) -> Result<(), BoxError> {
+    let root = BitMapBackend::new(path, (PLOT_WIDTH, PLOT_HEIGHT)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (header, body) = root.split_vertically(50);
+    let (w, _) = header.dim_in_pixel();
+    let title_style = TextStyle::from((FONT_FAMILY, 26).into_font()).color(&BLACK);
+    let (tw, _) = header.estimate_text_size(title, &title_style)?;
+    header.draw_text(title, &title_style, (centre(w, tw), 10))?;
+    let areas = body.split_evenly((panels.len(), 1));
+    for (panel, area) in panels.iter().zip(&areas) {
+        let values: Vec<f64> = panel
+            .bars
+            .iter()
+            .flat_map(|b| [b.stable, b.unstable])
+            .flatten()
+            .filter(|v| v.is_finite() && (!panel.log_x || *v > 0.0))
+            .collect();
+        let map = |v: f64| -> f64 {
+            if panel.log_x {
+                v.max(1e-300).log10()
+            } else {
+                v
+            }
+        };
+        let (mut lo, mut hi) = (
+            values
+                .iter()
+                .copied()
+                .map(map)
+                .fold(f64::INFINITY, f64::min),
+            values
+                .iter()
+                .copied()
+                .map(map)
+                .fold(f64::NEG_INFINITY, f64::max),
+        );
+        if panel.log_x {
+            (lo, hi) = pad_range((lo - 0.5, hi + 0.8), 0.0);
+        } else {
+            (lo, hi) = (0.0, pad_range((0.0, hi.max(1e-9)), 0.25).1);
+        }
+        let floor = lo;
+        let n = panel.bars.len().max(1);
+        let mut chart = ChartBuilder::on(area)
+            .caption(&panel.title, (FONT_FAMILY, 20))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(230)
+            .build_cartesian_2d(lo..hi, 0f64..n as f64)?;
+        let log = panel.log_x;
+        let x_fmt = |v: &f64| {
+            if log {
+                let x = 10f64.powf(*v);
+                if x >= 1.0 {
+                    format!("{x:.3}")
+                } else {
+                    format!("{x:.1e}")
+                }
+            } else {
+                format_tick(*v, hi - lo)
+            }
+        };
+        chart
+            .configure_mesh()
+            .disable_y_mesh()
+            .y_labels(0)
+            .x_labels(10)
+            .x_desc(panel.x_desc.as_str())
+            .x_label_formatter(&x_fmt)
+            .label_style((FONT_FAMILY, 14))
+            .axis_desc_style((FONT_FAMILY, 16))
+            .bold_line_style(BLACK.mix(0.15))
+            .light_line_style(BLACK.mix(0.05))
+            .draw()?;
+        let text = TextStyle::from((FONT_FAMILY, 15).into_font()).color(&BLACK);
+        for (i, bar) in panel.bars.iter().enumerate() {
+            // First bar on top.
+            let y = (n - 1 - i) as f64;
+            let c = colour(i);
+            if let Some(s) = bar.stable {
+                let end = if log && s <= 0.0 { floor } else { map(s) };
+                chart.draw_series(std::iter::once(Rectangle::new(
+                    [(floor, y + 0.25), (end.max(floor), y + 0.75)],
+                    c.mix(0.8).filled(),
+                )))?;
+                if let Some(u) = bar.unstable {
+                    let (a, b) = (end.max(floor), map(u).max(floor));
+                    for seg in [
+                        vec![(a, y + 0.5), (b, y + 0.5)],
+                        vec![(b, y + 0.35), (b, y + 0.65)],
+                    ] {
+                        chart.draw_series(std::iter::once(PathElement::new(
+                            seg,
+                            BLACK.stroke_width(2),
+                        )))?;
+                    }
+                }
+            }
+            let at = [bar.stable, bar.unstable]
+                .into_iter()
+                .flatten()
+                .map(|v| if log && v <= 0.0 { floor } else { map(v) })
+                .fold(floor, f64::max);
+            let (tx, ty) = chart.backend_coord(&(at, y + 0.5));
+            root.draw_text(&bar.text, &text, (tx + 8, ty - 8))?;
+            let (lx, ly) = chart.backend_coord(&(lo, y + 0.5));
+            let (lw, _) = root.estimate_text_size(&bar.label, &text)?;
+            root.draw_text(&bar.label, &text, (lx - lw as i32 - 8, ly - 8))?;
+        }
+    }
+    root.present()?;
+    Ok(())
+}
+
+/// One controller's samples of one index in a spread panel.
+#[derive(Debug, Clone)]
+pub struct SpreadGroup {
+    pub label: String,
+    /// The stable samples' values.
+    pub values: Vec<f64>,
+    /// The nominal plant's value (drawn as a black diamond).
+    pub nominal: Option<f64>,
+}
+
+#[derive(Debug, Clone)]
+pub struct SpreadPanel {
+    pub title: String,
+    pub y_desc: String,
+    pub groups: Vec<SpreadGroup>,
+}
+
+/// Box plots on a log10 axis: box p5..p95, line at the median, whiskers min..max, every sample a
+/// dot, the nominal a diamond; one panel per index.
+pub fn write_spread_plot(
+    path: &Path,
+    title: &str,
+    panels: &[SpreadPanel],
+) -> Result<(), PlotError> {
+    if panels.is_empty() {
+        return Err(PlotError::NoTraces);
+    }
+    ensure_font()?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|source| PlotError::CreateDir {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+    }
+    draw_spread(path, title, panels).map_err(|e| PlotError::Draw {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+fn quantile(sorted: &[f64], p: f64) -> f64 {
+    let pos = p * (sorted.len() - 1) as f64;
+    let i = pos.floor() as usize;
+    let f = pos - i as f64;
+    if i + 1 < sorted.len() {
+        sorted[i] + f * (sorted[i + 1] - sorted[i])
+    } else {
+        sorted[i]
+    }
+}
+
+fn draw_spread(path: &Path, title: &str, panels: &[SpreadPanel]) -> Result<(), BoxError> {
+    let root = BitMapBackend::new(path, (PLOT_WIDTH, PLOT_HEIGHT)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (header, body) = root.split_vertically(50);
+    let (w, _) = header.dim_in_pixel();
+    let title_style = TextStyle::from((FONT_FAMILY, 24).into_font()).color(&BLACK);
+    let (tw, _) = header.estimate_text_size(title, &title_style)?;
+    header.draw_text(title, &title_style, (centre(w, tw), 10))?;
+    let areas = body.split_evenly((1, panels.len()));
+    for (panel, area) in panels.iter().zip(&areas) {
+        let logs: Vec<f64> = panel
+            .groups
+            .iter()
+            .flat_map(|g| g.values.iter().chain(g.nominal.iter()))
+            .filter(|v| v.is_finite() && **v > 0.0)
+            .map(|v| v.log10())
+            .collect();
+        let (lo, hi) = pad_range(
+            (
+                logs.iter().copied().fold(f64::INFINITY, f64::min),
+                logs.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            ),
+            0.08,
+        );
+        let n = panel.groups.len().max(1);
+        let mut chart = ChartBuilder::on(area)
+            .caption(&panel.title, (FONT_FAMILY, 20))
+            .margin(14)
+            .x_label_area_size(40)
+            .y_label_area_size(80)
+            .build_cartesian_2d(0f64..n as f64, lo..hi)?;
+        let y_fmt = |v: &f64| format!("{:.2e}", 10f64.powf(*v));
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(0)
+            .y_labels(8)
+            .y_desc(panel.y_desc.as_str())
+            .y_label_formatter(&y_fmt)
+            .label_style((FONT_FAMILY, 13))
+            .axis_desc_style((FONT_FAMILY, 15))
+            .bold_line_style(BLACK.mix(0.15))
+            .light_line_style(BLACK.mix(0.05))
+            .draw()?;
+        let text = TextStyle::from((FONT_FAMILY, 15).into_font()).color(&BLACK);
+        for (i, g) in panel.groups.iter().enumerate() {
+            let c = colour(i);
+            let x = i as f64 + 0.5;
+            let mut v: Vec<f64> = g
+                .values
+                .iter()
+                .copied()
+                .filter(|v| v.is_finite() && *v > 0.0)
+                .map(f64::log10)
+                .collect();
+            v.sort_by(f64::total_cmp);
+            if !v.is_empty() {
+                let (mn, p5, med, p95, mx) = (
+                    v[0],
+                    quantile(&v, 0.05),
+                    quantile(&v, 0.5),
+                    quantile(&v, 0.95),
+                    v[v.len() - 1],
+                );
+                chart.draw_series(std::iter::once(PathElement::new(
+                    vec![(x, mn), (x, mx)],
+                    BLACK.stroke_width(1),
+                )))?;
+                for y in [mn, mx] {
+                    chart.draw_series(std::iter::once(PathElement::new(
+                        vec![(x - 0.08, y), (x + 0.08, y)],
+                        BLACK.stroke_width(1),
+                    )))?;
+                }
+                chart.draw_series(std::iter::once(Rectangle::new(
+                    [(x - 0.2, p5), (x + 0.2, p95)],
+                    c.mix(0.35).filled(),
+                )))?;
+                chart.draw_series(std::iter::once(Rectangle::new(
+                    [(x - 0.2, p5), (x + 0.2, p95)],
+                    c.stroke_width(2),
+                )))?;
+                chart.draw_series(std::iter::once(PathElement::new(
+                    vec![(x - 0.2, med), (x + 0.2, med)],
+                    c.stroke_width(3),
+                )))?;
+                // Samples, spread deterministically across the box.
+                chart.draw_series(v.iter().enumerate().map(|(k, y)| {
+                    let dx = ((k as f64 * 0.618_034) % 1.0 - 0.5) * 0.3;
+                    Circle::new((x + dx, *y), 2, c.filled())
+                }))?;
+            }
+            if let Some(nom) = g.nominal.filter(|v| v.is_finite() && *v > 0.0) {
+                let y = nom.log10();
+                let (cx, cy) = chart.backend_coord(&(x + 0.3, y));
+                root.draw(&Polygon::new(
+                    vec![(cx, cy - 7), (cx + 7, cy), (cx, cy + 7), (cx - 7, cy)],
+                    BLACK.filled(),
+                ))?;
+            }
+            let (lx, ly) = chart.backend_coord(&(x, lo));
+            let (lw, _) = root.estimate_text_size(&g.label, &text)?;
+            root.draw_text(&g.label, &text, (lx - lw as i32 / 2, ly + 8))?;
+        }
+    }
+    root.present()?;
+    Ok(())
 }

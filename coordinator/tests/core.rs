@@ -324,8 +324,15 @@ fn delay_margins_match_direct_runs_and_trade_off_against_ise() {
     assert_eq!(unstable, stable + 1);
     assert!(stable as f64 * s.step_s() >= 0.1, "margin {stable} steps");
     // Checked against direct runs just below and just above.
-    let below = load(&[&format!("runtime.command_delay_steps={stable}")]);
-    let above = load(&[&format!("runtime.command_delay_steps={unstable}")]);
+    let h = s.step_s();
+    let below = load(&[&format!(
+        "impairments.command.delay_s={}",
+        stable as f64 * h
+    )]);
+    let above = load(&[&format!(
+        "impairments.command.delay_s={}",
+        unstable as f64 * h
+    )]);
     assert!(is_stable(&simulate(&below, &c).unwrap()));
     assert!(!is_stable(&simulate(&above, &c).unwrap()));
 

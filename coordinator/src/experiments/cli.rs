@@ -1,0 +1,533 @@
+//! The `sweep`, `margin` and `montecarlo` subcommands: arguments, printing, result files.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+
+use super::margin::{loss_margin, LossMargin};
+use super::montecarlo::{run_montecarlo, MonteCarloSpec};
+use super::sweep::{run_sweep, SweepSpec, STABILITY_CRITERION};
+use super::{
+    config_for, jobs_or_default, par_map, parse_controllers, parse_list, progress, Channel,
+};
+use crate::compare::{delay_margin_on, DelayMargin};
+use crate::plots::{
+    write_heat_map, write_margin_plot, write_spread_plot, HeatMap, HeatPanel, MarginBar,
+    MarginPanel, SpreadGroup, SpreadPanel,
+};
+use crate::scenario::Scenario;
+
+fn load(path: &Path, set: &[String]) -> Result<Scenario> {
+    Scenario::load(path, set).map_err(anyhow::Error::new)
+}
+
+fn show_progress() -> bool {
+    std::io::stderr().is_terminal()
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct SweepArgs {
+    pub scenario: PathBuf,
+    /// Fixed one-way delays in seconds: `0,0.05,0.1` or `0:0.2:0.02` (start:stop:step).
+    #[arg(long, default_value = "0", allow_hyphen_values = true)]
+    pub delay: String,
+    /// Bernoulli loss probabilities in [0, 1], same syntax.
+    #[arg(long, default_value = "0", allow_hyphen_values = true)]
+    pub loss: String,
+    /// Controllers, comma separated (gitsmc, pi, none).
+    #[arg(long, value_delimiter = ',', default_value = "gitsmc,pi")]
+    pub controller: Vec<String>,
+    /// Channel of both the delay and the loss (overrides the two defaults below).
+    #[arg(long, value_enum)]
+    pub channel: Option<Channel>,
+    /// Channel the delay is applied to.
+    #[arg(long, value_enum, default_value = "command")]
+    pub delay_channel: Channel,
+    /// Channel the loss is applied to.
+    #[arg(long, value_enum, default_value = "measurement")]
+    pub loss_channel: Channel,
+    /// Parallel runs (default: available parallelism).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Results directory (sweep.json, sweep.csv, sweep.md, sweep.png).
+    #[arg(long, default_value = "results/sweep")]
+    pub out: PathBuf,
+    /// Print the JSON result on stdout instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn sweep(args: &SweepArgs, set: &[String]) -> Result<()> {
+    let delays_s = parse_list("--delay", &args.delay)?;
+    let losses = parse_list("--loss", &args.loss)?;
+    let controllers = parse_controllers("--controller", &args.controller)?;
+    let spec = SweepSpec {
+        delays_s,
+        losses,
+        controllers,
+        delay_channel: args.channel.unwrap_or(args.delay_channel),
+        loss_channel: args.channel.unwrap_or(args.loss_channel),
+        jobs: jobs_or_default(args.jobs)?,
+    };
+    spec.validate()?;
+    let scenario = load(&args.scenario, set)?;
+    let total = spec.controllers.len() * spec.delays_s.len() * spec.losses.len();
+    let bar = progress(total as u64, "sweep", show_progress());
+    let result = run_sweep(&scenario, &spec, &bar)?;
+    let out = &args.out;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::write(
+        out.join("sweep.json"),
+        serde_json::to_string_pretty(&result)?,
+    )?;
+    std::fs::write(out.join("sweep.csv"), result.csv())?;
+    let table = result.table();
+    std::fs::write(out.join("sweep.md"), &table)?;
+    let x_labels: Vec<String> = result.delays_s.iter().map(|d| format!("{d}")).collect();
+    let y_labels: Vec<String> = result.losses.iter().map(|l| format!("{l}")).collect();
+    let panels: Vec<HeatPanel> = result
+        .controllers
+        .iter()
+        .enumerate()
+        .map(|(ci, name)| HeatPanel {
+            title: name.clone(),
+            values: (0..result.losses.len())
+                .map(|li| {
+                    (0..result.delays_s.len())
+                        .map(|di| {
+                            let c = result.cell(ci, di, li);
+                            c.metrics.stable.then_some(c.metrics.ise)
+                        })
+                        .collect()
+                })
+                .collect(),
+        })
+        .collect();
+    let x_desc = format!("delay on the {} channel (s)", result.delay_channel.name());
+    let y_desc = format!("loss rate on the {} channel", result.loss_channel.name());
+    write_heat_map(
+        &out.join("sweep.png"),
+        &HeatMap {
+            title: format!("ISE over delay x loss, scenario {}", result.scenario),
+            x_desc: &x_desc,
+            x_labels: &x_labels,
+            y_desc: &y_desc,
+            y_labels: &y_labels,
+            colour_desc: "ISE",
+            panels: &panels,
+        },
+    )
+    .context("writing sweep.png")?;
+    if args.json {
+        println!("{}", serde_json::to_string(&result)?);
+    } else {
+        println!(
+            "scenario {} ({} s, step {} s): {} runs in {:.2} s on {} jobs; loss seed {}",
+            result.scenario,
+            result.duration_s,
+            result.step_s,
+            result.cells.len(),
+            result.wall_s,
+            spec.jobs,
+            result.loss_seed
+        );
+        println!("stable = {STABILITY_CRITERION}\n");
+        print!("{table}");
+        println!("results in {}", out.display());
+    }
+    Ok(())
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Quantity {
+    Delay,
+    Loss,
+    Both,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct MarginArgs {
+    pub scenario: PathBuf,
+    #[arg(long, value_delimiter = ',', default_value = "gitsmc,pi")]
+    pub controller: Vec<String>,
+    /// Channel(s) to impair, comma separated (measurement, command, frequency).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "command")]
+    pub channel: Vec<Channel>,
+    /// Which margin: the fixed delay, the Bernoulli loss rate, or both.
+    #[arg(long, value_enum, default_value = "delay")]
+    pub quantity: Quantity,
+    /// Delay search limit in seconds.
+    #[arg(long, default_value_t = 5.0, allow_hyphen_values = true)]
+    pub max_delay_s: f64,
+    /// Seed of the loss draws (`impairments.<channel>.seed`): the loss margin is the one of
+    /// this seed's loss pattern.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Resolution of the loss margin.
+    #[arg(long, default_value_t = 0.01)]
+    pub loss_tolerance: f64,
+    /// Step of the scan from 0 that precedes the bisection (a multiple of the tolerance): an
+    /// unstable rate between two stable scan points further apart than this can be missed.
+    #[arg(long, default_value_t = 0.05)]
+    pub loss_scan_step: f64,
+    /// Parallel searches (default: available parallelism).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Results directory (margin.json, margin.csv, margin.png).
+    #[arg(long, default_value = "results/margin")]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct MarginResult {
+    pub schema: &'static str,
+    pub scenario: String,
+    pub step_s: f64,
+    pub duration_s: f64,
+    pub stability_criterion: &'static str,
+    pub delay: Vec<DelayMargin>,
+    pub loss: Vec<LossMargin>,
+}
+
+enum Search {
+    Delay(DelayMargin),
+    Loss(LossMargin),
+}
+
+pub fn margin(args: &MarginArgs, set: &[String]) -> Result<()> {
+    let kinds = parse_controllers("--controller", &args.controller)?;
+    if !(args.max_delay_s.is_finite() && args.max_delay_s > 0.0 && args.max_delay_s <= 3600.0) {
+        bail!(
+            "--max-delay-s {}: must be in 0 < d <= 3600 s",
+            args.max_delay_s
+        );
+    }
+    if !(args.loss_tolerance > 0.0 && args.loss_tolerance <= 0.5) {
+        bail!(
+            "--loss-tolerance {}: must be in (0, 0.5]",
+            args.loss_tolerance
+        );
+    }
+    if !(args.loss_scan_step >= args.loss_tolerance && args.loss_scan_step <= 1.0) {
+        bail!(
+            "--loss-scan-step {}: must be in [--loss-tolerance, 1]",
+            args.loss_scan_step
+        );
+    }
+    if args.channel.is_empty() {
+        bail!("--channel: give at least one channel");
+    }
+    let jobs = jobs_or_default(args.jobs)?;
+    let scenario = load(&args.scenario, set)?;
+    let limit = (args.max_delay_s / scenario.step_s()).round().max(1.0) as u32;
+    let mut searches = Vec::new();
+    for q in [Quantity::Delay, Quantity::Loss] {
+        if args.quantity != q && args.quantity != Quantity::Both {
+            continue;
+        }
+        for &ch in &args.channel {
+            for &k in &kinds {
+                searches.push((q, ch, k));
+            }
+        }
+    }
+    let bar = progress(searches.len() as u64, "margin", show_progress());
+    let results = par_map(&searches, jobs, &bar, |&(q, ch, k)| -> Result<Search> {
+        let cfg = config_for(&scenario, k);
+        Ok(match q {
+            Quantity::Delay => Search::Delay(delay_margin_on(&scenario, &cfg, ch, limit)?),
+            _ => Search::Loss(loss_margin(
+                &scenario,
+                &cfg,
+                ch,
+                args.seed,
+                args.loss_tolerance,
+                args.loss_scan_step,
+            )?),
+        })
+    });
+    bar.finish_and_clear();
+    let mut result = MarginResult {
+        schema: "lfc-margin/1",
+        scenario: scenario.name().to_string(),
+        step_s: scenario.step_s(),
+        duration_s: scenario.file.time.duration_s,
+        stability_criterion: STABILITY_CRITERION,
+        delay: Vec::new(),
+        loss: Vec::new(),
+    };
+    for r in results {
+        match r? {
+            Search::Delay(m) => result.delay.push(m),
+            Search::Loss(m) => result.loss.push(m),
+        }
+    }
+    write_margin_files(&args.out, &result, limit)?;
+    if args.json {
+        match args.quantity {
+            Quantity::Delay => println!("{}", serde_json::to_string(&result.delay)?),
+            Quantity::Loss => println!("{}", serde_json::to_string(&result.loss)?),
+            Quantity::Both => println!("{}", serde_json::to_string(&result)?),
+        }
+        return Ok(());
+    }
+    for m in &result.delay {
+        println!("{}", delay_line(m));
+    }
+    let horizon = result.duration_s / 20.0;
+    if result
+        .delay
+        .iter()
+        .any(|m| m.stable_s.unwrap_or(0.0) > horizon)
+    {
+        eprintln!(
+            "warning: a delay margin above {horizon} s (1/20 of the {} s run) is not trustworthy: \
+             the delayed response to the last disturbances falls into the windows the stability \
+             test compares; rerun with a longer --set time.duration_s",
+            result.duration_s
+        );
+    }
+    for m in &result.loss {
+        println!("{}", loss_line(m));
+    }
+    println!("results in {}", args.out.display());
+    Ok(())
+}
+
+fn channel_note(channel: &str) -> String {
+    if channel == "command" {
+        String::new()
+    } else {
+        format!(" on {channel}")
+    }
+}
+
+/// The line `margin` has always printed for the (command-channel) delay margin.
+pub fn delay_line(m: &DelayMargin) -> String {
+    let on = channel_note(&m.channel);
+    match (m.stable_s, m.unstable_steps) {
+        (None, _) => format!("{:<8} unstable even without delay", m.controller),
+        (Some(s), Some(u)) => format!(
+            "{:<8} delay margin{on} {:.3} s ({} steps stable, {} unstable; resolution {} s, {} runs)",
+            m.controller,
+            s,
+            m.stable_steps.unwrap_or(0),
+            u,
+            m.tolerance_s,
+            m.evaluations
+        ),
+        (Some(s), None) => format!(
+            "{:<8} stable{on} up to the search limit {:.3} s",
+            m.controller, s
+        ),
+    }
+}
+
+pub fn loss_line(m: &LossMargin) -> String {
+    match (m.stable_probability, m.unstable_probability) {
+        (None, _) => format!("{:<8} unstable even without loss", m.controller),
+        (Some(s), Some(u)) => format!(
+            "{:<8} loss margin on {} {s} (stable at {s}, unstable at {u}; resolution {}, seed {}, {} runs)",
+            m.controller, m.channel, m.tolerance, m.seed, m.evaluations
+        ),
+        (Some(_), None) => format!(
+            "{:<8} stable on {} at every loss rate up to 1 (seed {}, {} runs)",
+            m.controller, m.channel, m.seed, m.evaluations
+        ),
+    }
+}
+
+fn write_margin_files(out: &Path, result: &MarginResult, limit_steps: u32) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::write(
+        out.join("margin.json"),
+        serde_json::to_string_pretty(result)?,
+    )?;
+    let opt = |v: Option<f64>| v.map_or(String::new(), super::csv_f64);
+    let mut csv =
+        String::from("controller,channel,quantity,stable,unstable,tolerance,seed,evaluations\n");
+    for m in &result.delay {
+        csv.push_str(&format!(
+            "{},{},delay_s,{},{},{},,{}\n",
+            m.controller,
+            m.channel,
+            opt(m.stable_s),
+            opt(m.unstable_steps.map(|u| u as f64 * result.step_s)),
+            m.tolerance_s,
+            m.evaluations
+        ));
+    }
+    for m in &result.loss {
+        csv.push_str(&format!(
+            "{},{},loss,{},{},{},{},{}\n",
+            m.controller,
+            m.channel,
+            opt(m.stable_probability),
+            opt(m.unstable_probability),
+            m.tolerance,
+            m.seed,
+            m.evaluations
+        ));
+    }
+    std::fs::write(out.join("margin.csv"), csv)?;
+    let h = result.step_s;
+    let mut panels = Vec::new();
+    if !result.delay.is_empty() {
+        panels.push(MarginPanel {
+            title: format!(
+                "Delay margin (bar: largest stable delay; whisker: to the first unstable; resolution {h} s)"
+            ),
+            x_desc: "fixed one-way delay (s, log scale)".into(),
+            log_x: true,
+            bars: result
+                .delay
+                .iter()
+                .map(|m| MarginBar {
+                    label: format!("{} / {}", m.controller, m.channel),
+                    stable: m.stable_s,
+                    unstable: m.unstable_steps.map(|u| u as f64 * h),
+                    text: match (m.stable_s, m.unstable_steps) {
+                        (None, _) => "unstable without delay".into(),
+                        (Some(s), Some(u)) => {
+                            format!("{s:.2} s (unstable at {:.2} s)", u as f64 * h)
+                        }
+                        (Some(_), None) => {
+                            format!("> {:.2} s (search limit)", limit_steps as f64 * h)
+                        }
+                    },
+                })
+                .collect(),
+        });
+    }
+    if !result.loss.is_empty() {
+        let seed = result.loss[0].seed;
+        panels.push(MarginPanel {
+            title: format!(
+                "Loss margin (Bernoulli, seed {seed}; whisker: to the first unstable rate)"
+            ),
+            x_desc: "loss probability".into(),
+            log_x: false,
+            bars: result
+                .loss
+                .iter()
+                .map(|m| MarginBar {
+                    label: format!("{} / {}", m.controller, m.channel),
+                    stable: m.stable_probability,
+                    unstable: m.unstable_probability,
+                    text: match (m.stable_probability, m.unstable_probability) {
+                        (None, _) => "unstable without loss".into(),
+                        (Some(s), Some(u)) => format!("{s} (unstable at {u})"),
+                        (Some(_), None) => "stable up to 1".into(),
+                    },
+                })
+                .collect(),
+        });
+    }
+    write_margin_plot(
+        &out.join("margin.png"),
+        &format!("Stability margins, scenario {}", result.scenario),
+        &panels,
+    )
+    .context("writing margin.png")?;
+    Ok(())
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct MonteCarloArgs {
+    pub scenario: PathBuf,
+    /// Number of perturbed plants.
+    #[arg(long, default_value_t = 100)]
+    pub samples: usize,
+    /// Half-width of the uniform parameter draw, in percent of the nominal value.
+    #[arg(long, default_value_t = 10.0, allow_hyphen_values = true)]
+    pub spread: f64,
+    #[arg(long, value_delimiter = ',', default_value = "gitsmc,pi")]
+    pub controller: Vec<String>,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Results directory (montecarlo.json, montecarlo.csv, montecarlo.png).
+    #[arg(long, default_value = "results/montecarlo")]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn montecarlo(args: &MonteCarloArgs, set: &[String]) -> Result<()> {
+    let spec = MonteCarloSpec {
+        samples: args.samples,
+        spread_percent: args.spread,
+        controllers: parse_controllers("--controller", &args.controller)?,
+        seed: args.seed,
+        jobs: jobs_or_default(args.jobs)?,
+    };
+    spec.validate()?;
+    let scenario = load(&args.scenario, set)?;
+    let bar = progress(spec.samples as u64, "montecarlo", show_progress());
+    let result = run_montecarlo(&scenario, &spec, &bar)?;
+    let out = &args.out;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::write(
+        out.join("montecarlo.json"),
+        serde_json::to_string_pretty(&result)?,
+    )?;
+    std::fs::write(out.join("montecarlo.csv"), result.csv())?;
+    let table = result.table();
+    std::fs::write(out.join("montecarlo.md"), &table)?;
+    let panel = |title: &str, get: fn(&super::RunMetrics) -> f64| SpreadPanel {
+        title: title.to_string(),
+        y_desc: format!("{title} (log scale)"),
+        groups: result
+            .controllers
+            .iter()
+            .enumerate()
+            .map(|(ci, name)| {
+                let s = &result.summary[ci];
+                SpreadGroup {
+                    label: format!("{name} ({}/{} stable)", s.stable, s.samples),
+                    values: result
+                        .runs
+                        .iter()
+                        .map(|r| &r.results[ci])
+                        .filter(|m| m.stable)
+                        .map(get)
+                        .collect(),
+                    nominal: Some(get(&s.nominal)),
+                }
+            })
+            .collect(),
+    };
+    write_spread_plot(
+        &out.join("montecarlo.png"),
+        &format!(
+            "Monte Carlo: {} plants within +-{} % (seed {}); box p5-p95, whiskers min-max, diamond nominal",
+            result.samples, result.spread_percent, result.seed
+        ),
+        &[
+            panel("ISE", |m| m.ise),
+            panel("ITAE", |m| m.itae),
+            panel("peak |df| (pu)", |m| m.peak_abs_df),
+        ],
+    )
+    .context("writing montecarlo.png")?;
+    if args.json {
+        println!("{}", serde_json::to_string(&result)?);
+    } else {
+        println!(
+            "scenario {}: {} samples x {} controllers in {:.2} s on {} jobs",
+            result.scenario,
+            result.samples,
+            result.controllers.len(),
+            result.wall_s,
+            spec.jobs
+        );
+        print!("{table}");
+        println!("results in {}", out.display());
+    }
+    Ok(())
+}

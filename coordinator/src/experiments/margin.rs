@@ -1,0 +1,112 @@
+//! `margin`: the largest loss rate on a channel at which a controller keeps the scenario stable
+//! (the delay margin is [`crate::compare::delay_margin_on`]).
+//!
+//! Loss makes stability a random event. Here it is made deterministic by fixing the channel's
+//! seed: which messages are lost is a pure function of (seed, link, step), and a message lost at
+//! rate p is lost at every rate above p (the draw u is compared with p), so for one seed the lost
+//! sets grow with the rate. The search scans the rate in steps of `coarse` from 0 and stops at the
+//! first unstable rate, then bisects that interval to `tolerance` on the grid of multiples of
+//! `tolerance`. The margin is the largest rate such that every rate tested at or below it was
+//! stable (the first crossing: a stable island above an unstable rate is not the margin).
+
+use anyhow::{bail, Result};
+use controller_node::ControllerConfig;
+use serde::Serialize;
+
+use super::{derive, loss_override, seed_override, Channel};
+use crate::indices::is_stable;
+use crate::scenario::Scenario;
+use crate::sim::simulate;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LossMargin {
+    pub controller: String,
+    pub channel: String,
+    /// Seed of the channel's loss draws (`impairments.<channel>.seed`).
+    pub seed: u64,
+    /// Largest stable loss rate (None when the loop is unstable without loss).
+    pub stable_probability: Option<f64>,
+    /// Smallest unstable rate above it (None when every rate up to 1 is stable).
+    pub unstable_probability: Option<f64>,
+    pub tolerance: f64,
+    pub evaluations: usize,
+    /// Every rate run, with its verdict, in the order run.
+    pub tested: Vec<(f64, bool)>,
+}
+
+/// Whether the scenario stays stable with Bernoulli loss `p` on `channel`, seed `seed`.
+pub fn stable_with_loss(
+    scenario: &Scenario,
+    config: &ControllerConfig,
+    channel: Channel,
+    p: f64,
+    seed: u64,
+) -> Result<bool> {
+    let mut overrides = vec![seed_override(channel, seed)];
+    if p > 0.0 {
+        overrides.push(loss_override(channel, p));
+    }
+    let s = derive(scenario, &overrides)?;
+    Ok(is_stable(&simulate(&s, config)?))
+}
+
+/// The loss margin to `tolerance` (e.g. 0.01), scanning in steps of `coarse` (a multiple of
+/// `tolerance`, e.g. 0.1) first.
+pub fn loss_margin(
+    scenario: &Scenario,
+    config: &ControllerConfig,
+    channel: Channel,
+    seed: u64,
+    tolerance: f64,
+    coarse: f64,
+) -> Result<LossMargin> {
+    if !(tolerance > 0.0 && tolerance <= 0.5) {
+        bail!("--loss-tolerance {tolerance}: must be in (0, 0.5]");
+    }
+    // Rates are k * tolerance, k = 0..=n.
+    let n = (1.0 / tolerance).round() as u32;
+    let step = ((coarse / tolerance).round() as u32).clamp(1, n);
+    let rate = |k: u32| ((k as f64 * tolerance) * 1e9).round() / 1e9;
+    let mut tested = Vec::new();
+    let mut run = |k: u32| -> Result<bool> {
+        let ok = stable_with_loss(scenario, config, channel, rate(k).min(1.0), seed)?;
+        tested.push((rate(k).min(1.0), ok));
+        Ok(ok)
+    };
+    let (stable, unstable) = 'search: {
+        if !run(0)? {
+            break 'search (None, Some(0));
+        }
+        let mut lo = 0u32;
+        let hi = loop {
+            let next = (lo + step).min(n);
+            if !run(next)? {
+                break next;
+            }
+            lo = next;
+            if lo == n {
+                break 'search (Some(n), None);
+            }
+        };
+        let mut hi = hi;
+        while hi - lo > 1 {
+            let mid = lo + (hi - lo) / 2;
+            if run(mid)? {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        (Some(lo), Some(hi))
+    };
+    Ok(LossMargin {
+        controller: config.kind.name().to_string(),
+        channel: channel.name().to_string(),
+        seed,
+        stable_probability: stable.map(|k| rate(k).min(1.0)),
+        unstable_probability: unstable.map(|k| rate(k).min(1.0)),
+        tolerance,
+        evaluations: tested.len(),
+        tested,
+    })
+}

@@ -1,0 +1,301 @@
+//! Experiments as commands: `sweep` (a delay x loss x controller grid), `margin` (the largest
+//! delay and the largest loss rate a controller survives, by bisection) and `montecarlo` (plant
+//! parameters drawn around the nominal while the controllers keep the nominal model).
+//!
+//! Every run is in-process (`sim::simulate` / `sim::simulate_with`) and every impairment is set
+//! through the scenario's own override strings (`impairments.<channel>.delay_s=...`), so an
+//! experiment's cell is exactly what `coordinator simulate --set ...` runs (the docs print the
+//! command for each). Runs are independent, so they go to `--jobs` threads.
+//!
+//! One stability criterion everywhere: [`crate::indices::is_stable`] (every state finite and
+//! below 10 pu, and the peak of sum_i(|df_i| + |dP_tie,i|) over the last window at most 1.5
+//! times the peak of the window before it, or below 1e-6; windows of min(20 s, T/4)).
+
+pub mod cli;
+pub mod margin;
+pub mod montecarlo;
+pub mod sweep;
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+use anyhow::{bail, Result};
+use controller_node::{ControllerConfig, ControllerKind};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use serde::Serialize;
+
+use crate::indices::{indices, is_stable};
+use crate::scenario::Scenario;
+use crate::trace::RunTrace;
+
+/// A data channel of the loop, as named in the scenario's `[impairments]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Channel {
+    /// plant -> controller (`area/<i>/meas`)
+    Measurement,
+    /// controller -> plant (`area/<i>/cmd`)
+    Command,
+    /// plant -> neighbour plant (`area/<i>/freq`)
+    Frequency,
+}
+
+impl Channel {
+    pub const ALL: [Channel; 3] = [Channel::Measurement, Channel::Command, Channel::Frequency];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Channel::Measurement => "measurement",
+            Channel::Command => "command",
+            Channel::Frequency => "frequency",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Channel> {
+        Channel::ALL.into_iter().find(|c| c.name() == name)
+    }
+}
+
+/// `impairments.<channel>.delay_s=<seconds>`.
+pub fn delay_override(channel: Channel, delay_s: f64) -> String {
+    format!("impairments.{}.delay_s={delay_s:?}", channel.name())
+}
+
+/// A delay of whole steps, written so that the runtime's ceil(d / step_s) gives back `steps`.
+pub fn delay_steps_override(channel: Channel, steps: u64, step_s: f64) -> String {
+    delay_override(channel, round_sig(steps as f64 * step_s))
+}
+
+/// `impairments.<channel>.loss_probability=<p>` (Bernoulli).
+pub fn loss_override(channel: Channel, probability: f64) -> String {
+    format!(
+        "impairments.{}.loss_probability={probability:?}",
+        channel.name()
+    )
+}
+
+/// `impairments.<channel>.seed=<seed>`.
+pub fn seed_override(channel: Channel, seed: u64) -> String {
+    format!("impairments.{}.seed={seed}", channel.name())
+}
+
+/// Steps a delay of `delay_s` becomes in-process and in lockstep: ceil(d / step_s), with the
+/// runtime's epsilon (0.05 s at 10 ms steps is 5 steps, not 6).
+pub fn delay_steps(delay_s: f64, step_s: f64) -> u64 {
+    (delay_s / step_s - 1e-9).ceil().max(0.0) as u64
+}
+
+/// `base` with more overrides applied on top of the ones it was loaded with (re-resolved from
+/// its resolved TOML, so it validates exactly like `--set`).
+pub fn derive(base: &Scenario, overrides: &[String]) -> Result<Scenario> {
+    if overrides.is_empty() {
+        return Ok(base.clone());
+    }
+    Scenario::from_str(&base.resolved_toml, &base.source, overrides).map_err(anyhow::Error::new)
+}
+
+/// The scenario's controller section with another law.
+pub fn config_for(scenario: &Scenario, kind: ControllerKind) -> ControllerConfig {
+    let mut c = scenario.file.controller.clone();
+    c.kind = kind;
+    c
+}
+
+/// What every experiment reports of one run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RunMetrics {
+    #[serde(rename = "ISE")]
+    pub ise: f64,
+    #[serde(rename = "ITAE")]
+    pub itae: f64,
+    #[serde(rename = "IAE")]
+    pub iae: f64,
+    /// max over areas and time of |df| (pu); +inf when a sample is not finite.
+    pub peak_abs_df: f64,
+    /// [`crate::indices::is_stable`].
+    pub stable: bool,
+}
+
+pub fn metrics(trace: &RunTrace) -> RunMetrics {
+    let ix = indices(trace);
+    let peak_abs_df = trace
+        .areas
+        .iter()
+        .flat_map(|a| a.frequency())
+        .fold(0.0f64, |m, f| {
+            if f.is_finite() {
+                m.max(f.abs())
+            } else {
+                f64::INFINITY
+            }
+        });
+    RunMetrics {
+        ise: ix.ise,
+        itae: ix.itae,
+        iae: ix.iae,
+        peak_abs_df,
+        stable: is_stable(trace),
+    }
+}
+
+/// Parses a controller list (`gitsmc,pi,none`); `arg` names the option in the error.
+pub fn parse_controllers(arg: &str, names: &[String]) -> Result<Vec<ControllerKind>> {
+    if names.is_empty() {
+        bail!("{arg}: give at least one controller (gitsmc, pi, none)");
+    }
+    let mut out = Vec::new();
+    for n in names {
+        let n = n.trim();
+        let Some(k) = ControllerKind::from_name(n) else {
+            bail!("{arg} {n}: unknown controller; allowed are gitsmc, pi, none");
+        };
+        if !out.contains(&k) {
+            out.push(k);
+        }
+    }
+    Ok(out)
+}
+
+/// Parses a list of numbers: `0,0.05,0.1` or a range `start:stop:step` (inclusive of stop,
+/// within half a step), or a mix (`0,0.1:0.5:0.1`). `arg` names the option in errors.
+pub fn parse_list(arg: &str, text: &str) -> Result<Vec<f64>> {
+    let mut out = Vec::new();
+    for item in text.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        let num = |s: &str| -> Result<f64> {
+            let v: f64 = s
+                .trim()
+                .parse()
+                .map_err(|_| anyhow::anyhow!("{arg} {text}: `{s}` is not a number"))?;
+            if !v.is_finite() {
+                bail!("{arg} {text}: `{s}` is not finite");
+            }
+            Ok(v)
+        };
+        let parts: Vec<&str> = item.split(':').collect();
+        match parts.as_slice() {
+            [v] => out.push(num(v)?),
+            [a, b, step] => {
+                let (a, b, step) = (num(a)?, num(b)?, num(step)?);
+                if !(step > 0.0) || b < a {
+                    bail!(
+                        "{arg} {item}: a range is start:stop:step with stop >= start and step > 0"
+                    );
+                }
+                let n = ((b - a) / step + 0.5).floor() as usize;
+                if n > 10_000 {
+                    bail!("{arg} {item}: more than 10,000 values");
+                }
+                // Rounded to 12 significant digits so that 0.1 * 3 prints as 0.3.
+                out.extend((0..=n).map(|k| round_sig(a + step * k as f64)));
+            }
+            _ => bail!("{arg} {item}: expected a number or start:stop:step"),
+        }
+    }
+    if out.is_empty() {
+        bail!("{arg}: give at least one value");
+    }
+    Ok(out)
+}
+
+fn round_sig(v: f64) -> f64 {
+    format!("{v:.12e}").parse().unwrap_or(v)
+}
+
+/// Checks that every delay is a valid `delay_s` (0 <= d <= 3600 s).
+pub fn check_delays(arg: &str, delays_s: &[f64]) -> Result<()> {
+    for &d in delays_s {
+        if !(d.is_finite() && (0.0..=3600.0).contains(&d)) {
+            bail!("{arg} {d}: a delay must be in 0 <= d <= 3600 s");
+        }
+    }
+    Ok(())
+}
+
+/// Checks that every loss rate is a probability.
+pub fn check_losses(arg: &str, losses: &[f64]) -> Result<()> {
+    for &p in losses {
+        if !(p.is_finite() && (0.0..=1.0).contains(&p)) {
+            bail!("{arg} {p}: a loss rate must be in 0 <= p <= 1");
+        }
+    }
+    Ok(())
+}
+
+/// `--jobs`: the given number, else the machine's available parallelism.
+pub fn jobs_or_default(jobs: Option<usize>) -> Result<usize> {
+    match jobs {
+        Some(0) => bail!("--jobs 0: give at least one job"),
+        Some(j) => Ok(j),
+        None => Ok(std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)),
+    }
+}
+
+/// A progress bar on stderr (drawn only when stderr is a terminal), or a hidden one.
+pub fn progress(len: u64, what: &str, visible: bool) -> ProgressBar {
+    let bar = if visible {
+        ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr())
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{msg:>12} [{bar:40}] {pos}/{len} runs, {elapsed} (eta {eta})",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar.set_message(what.to_string());
+    bar
+}
+
+/// `f` over `items` on `jobs` threads; results in item order. The bar advances once per item.
+pub fn par_map<T: Sync, R: Send>(
+    items: &[T],
+    jobs: usize,
+    bar: &ProgressBar,
+    f: impl Fn(&T) -> R + Sync,
+) -> Vec<R> {
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<R>>> = Mutex::new((0..items.len()).map(|_| None).collect());
+    let threads = jobs.clamp(1, items.len().max(1));
+    std::thread::scope(|s| {
+        for _ in 0..threads {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                if i >= items.len() {
+                    break;
+                }
+                let r = f(&items[i]);
+                results.lock().unwrap_or_else(|e| e.into_inner())[i] = Some(r);
+                bar.inc(1);
+            });
+        }
+    });
+    results
+        .into_inner()
+        .unwrap_or_else(|e| e.into_inner())
+        .into_iter()
+        .map(|r| r.expect("every item ran"))
+        .collect()
+}
+
+/// A float for CSV: shortest round-trip form, `nan`/`inf` spelled out.
+pub(crate) fn csv_f64(v: f64) -> String {
+    if v.is_nan() {
+        "nan".into()
+    } else if v.is_infinite() {
+        if v > 0.0 { "inf" } else { "-inf" }.into()
+    } else {
+        format!("{v:?}")
+    }
+}
+
+/// A number for tables: 4 significant digits.
+pub(crate) fn fmt4(v: f64) -> String {
+    if !v.is_finite() {
+        return format!("{v}");
+    }
+    format!("{v:.3e}")
+}

@@ -1,0 +1,355 @@
+//! The experiment commands: margin (delay and loss) against direct runs, the sweep grid, Monte
+//! Carlo, and bad input.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use controller_node::ControllerKind;
+use coordinator::compare::delay_margin_on;
+use coordinator::experiments::margin::loss_margin;
+use coordinator::experiments::montecarlo::{perturbed_scenario, run_montecarlo, MonteCarloSpec};
+use coordinator::experiments::sweep::{run_sweep, SweepSpec};
+use coordinator::experiments::{config_for, metrics, parse_list, Channel};
+use coordinator::indices::is_stable;
+use coordinator::scenario::Scenario;
+use coordinator::sim::simulate;
+use indicatif::ProgressBar;
+
+fn paper() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper.toml")
+}
+
+fn load(set: &[&str]) -> Scenario {
+    let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+    Scenario::load(&paper(), &set).expect("paper scenario loads")
+}
+
+/// A direct run, as `coordinator simulate --set ...` would do it.
+fn stable_direct(set: &[String], kind: ControllerKind) -> bool {
+    let s = Scenario::load(&paper(), set).expect("scenario with override loads");
+    is_stable(&simulate(&s, &config_for(&s, kind)).unwrap())
+}
+
+#[test]
+fn delay_margins_of_gitsmc_and_pi_match_direct_runs_below_and_above() {
+    let s = load(&[]);
+    let h = s.step_s();
+    // (controller, channel, search limit in steps): PI's margin is seconds, GITSMC's a tenth.
+    for (kind, channel, limit) in [
+        (ControllerKind::Gitsmc, Channel::Command, 200),
+        (ControllerKind::Gitsmc, Channel::Measurement, 200),
+    ] {
+        let m = delay_margin_on(&s, &config_for(&s, kind), channel, limit).unwrap();
+        let stable = m.stable_steps.expect("stable without delay");
+        let unstable = m
+            .unstable_steps
+            .unwrap_or_else(|| panic!("{m:?}: no unstable delay below the limit"));
+        assert_eq!(unstable, stable + 1, "{m:?}: bracket is one step");
+        assert_eq!(m.tolerance_s, h);
+        // Directly, with the override a user would type.
+        let key = format!("impairments.{}.delay_s", channel.name());
+        let below = vec![format!("{key}={}", stable as f64 * h)];
+        let above = vec![format!("{key}={}", unstable as f64 * h)];
+        assert!(stable_direct(&below, kind), "{m:?}: {below:?} not stable");
+        assert!(!stable_direct(&above, kind), "{m:?}: {above:?} stable");
+    }
+    // The ISE-optimal PI of `compare` (kp 2.71, ki 1.57) has a margin of about one step.
+    let fast_pi = [
+        "controller.pi.kp=2.71".to_string(),
+        "controller.pi.ki=1.57".to_string(),
+    ];
+    let sp = Scenario::load(&paper(), &fast_pi).unwrap();
+    let m = delay_margin_on(
+        &sp,
+        &config_for(&sp, ControllerKind::Pi),
+        Channel::Command,
+        200,
+    )
+    .unwrap();
+    let (stable, unstable) = (m.stable_steps.unwrap(), m.unstable_steps.unwrap());
+    assert_eq!(unstable, stable + 1, "{m:?}");
+    let at = |steps: u32| {
+        let mut set = fast_pi.to_vec();
+        if steps > 0 {
+            set.push(format!("impairments.command.delay_s={}", steps as f64 * h));
+        }
+        stable_direct(&set, ControllerKind::Pi)
+    };
+    assert!(at(stable) && !at(unstable), "{m:?}");
+    // The paper-style PI barely acts: no delay up to the 5 s limit destabilises it (the search
+    // says so, and a direct run at the limit agrees).
+    let m = delay_margin_on(
+        &s,
+        &config_for(&s, ControllerKind::Pi),
+        Channel::Command,
+        500,
+    )
+    .unwrap();
+    assert_eq!(
+        (m.stable_steps, m.unstable_steps),
+        (Some(500), None),
+        "{m:?}"
+    );
+    assert!(stable_direct(
+        &["impairments.command.delay_s=5".to_string()],
+        ControllerKind::Pi
+    ));
+    // GITSMC (default tuning): at least a tenth of a second, as docs/experiments.md reports.
+    let g = delay_margin_on(
+        &s,
+        &config_for(&s, ControllerKind::Gitsmc),
+        Channel::Command,
+        200,
+    )
+    .unwrap();
+    assert!(g.stable_s.unwrap() >= 0.1, "{g:?}");
+}
+
+#[test]
+fn loss_margin_of_gitsmc_matches_direct_runs_with_the_same_seed() {
+    let s = load(&[]);
+    let m = loss_margin(
+        &s,
+        &config_for(&s, ControllerKind::Gitsmc),
+        Channel::Measurement,
+        1,
+        0.01,
+        0.05,
+    )
+    .unwrap();
+    let p = m.stable_probability.expect("stable without loss");
+    let q = m
+        .unstable_probability
+        .unwrap_or_else(|| panic!("{m:?}: stable at every loss rate"));
+    assert!((q - p - 0.01).abs() < 1e-9, "{m:?}");
+    let run = |rate: f64| {
+        stable_direct(
+            &[
+                "impairments.measurement.seed=1".to_string(),
+                format!("impairments.measurement.loss_probability={rate}"),
+            ],
+            ControllerKind::Gitsmc,
+        )
+    };
+    assert!(run(p), "{m:?}: not stable at {p}");
+    assert!(!run(q), "{m:?}: stable at {q}");
+    // Every rate the scan passed below the margin was stable.
+    assert!(
+        m.tested.iter().all(|&(r, ok)| ok == (r <= p + 1e-12)),
+        "{m:?}"
+    );
+}
+
+#[test]
+fn sweep_grid_has_the_expected_shape_and_sees_instability() {
+    let s = load(&[]);
+    let spec = SweepSpec {
+        delays_s: vec![0.0, 0.5],
+        losses: vec![0.0, 0.3],
+        controllers: vec![ControllerKind::Gitsmc, ControllerKind::Pi],
+        delay_channel: Channel::Command,
+        loss_channel: Channel::Measurement,
+        jobs: 2,
+    };
+    let r = run_sweep(&s, &spec, &ProgressBar::hidden()).unwrap();
+    assert_eq!(r.cells.len(), 2 * 2 * 2);
+    for (ci, name) in ["gitsmc", "pi"].iter().enumerate() {
+        for (di, d) in spec.delays_s.iter().enumerate() {
+            for (li, l) in spec.losses.iter().enumerate() {
+                let c = r.cell(ci, di, li);
+                assert_eq!((&c.controller[..], c.delay_s, c.loss), (*name, *d, *l));
+            }
+        }
+    }
+    assert_eq!(r.cell(0, 1, 0).delay_steps, 50);
+    // No impairment: exactly simulate's run.
+    for (ci, kind) in [ControllerKind::Gitsmc, ControllerKind::Pi]
+        .into_iter()
+        .enumerate()
+    {
+        let direct = metrics(&simulate(&s, &config_for(&s, kind)).unwrap());
+        assert_eq!(r.cell(ci, 0, 0).metrics, direct);
+        assert!(direct.stable);
+    }
+    // GITSMC's delay margin is about 0.14 s: 0.5 s of command delay is unstable, with or
+    // without loss; PI (paper-style) survives it.
+    assert!(!r.cell(0, 1, 0).metrics.stable);
+    assert!(!r.cell(0, 1, 1).metrics.stable);
+    assert!(r.cell(1, 1, 0).metrics.stable);
+    // Loss changes the run.
+    assert_ne!(r.cell(0, 0, 1).metrics.ise, r.cell(0, 0, 0).metrics.ise);
+    // The CSV has a header and one row per cell.
+    assert_eq!(r.csv().lines().count(), 1 + 8);
+}
+
+#[test]
+fn montecarlo_without_spread_reproduces_simulate_and_with_spread_varies() {
+    let s = load(&["time.duration_s=140"]);
+    let kinds = vec![ControllerKind::Gitsmc, ControllerKind::Pi];
+    let spec = |spread: f64| MonteCarloSpec {
+        samples: 4,
+        spread_percent: spread,
+        controllers: kinds.clone(),
+        seed: 7,
+        jobs: 2,
+    };
+    let zero = run_montecarlo(&s, &spec(0.0), &ProgressBar::hidden()).unwrap();
+    for (ci, &kind) in kinds.iter().enumerate() {
+        let direct = metrics(&simulate(&s, &config_for(&s, kind)).unwrap());
+        for sample in &zero.runs {
+            assert_eq!(sample.results[ci], direct, "sample {}", sample.index);
+        }
+        assert_eq!(zero.summary[ci].nominal, direct);
+        assert_eq!(zero.summary[ci].fraction_stable, 1.0);
+    }
+    let spread = run_montecarlo(&s, &spec(20.0), &ProgressBar::hidden()).unwrap();
+    for ci in 0..kinds.len() {
+        let ise: Vec<f64> = spread.runs.iter().map(|r| r.results[ci].ise).collect();
+        for w in ise.windows(2) {
+            assert_ne!(w[0], w[1], "{ise:?}");
+        }
+        assert!(ise.iter().all(|&x| x != zero.runs[0].results[ci].ise));
+    }
+    // Factors stay within the spread and are reproducible from (seed, sample).
+    for r in &spread.runs {
+        for a in &r.areas {
+            for f in [
+                a.inertia_h,
+                a.damping_d,
+                a.droop_r,
+                a.turbine_time,
+                a.governor_time,
+            ] {
+                assert!((0.8..=1.2).contains(&f), "{f}");
+            }
+        }
+        let (_, again, _) = perturbed_scenario(&s, 20.0, 7, r.index).unwrap();
+        assert_eq!(again, r.areas);
+    }
+    assert_eq!(spread.csv().lines().count(), 1 + 4 * 2);
+}
+
+#[test]
+fn bad_lists_are_refused_naming_the_argument() {
+    let e = parse_list("--delay", "0,abc").unwrap_err().to_string();
+    assert!(e.contains("--delay") && e.contains("abc"), "{e}");
+    assert_eq!(
+        parse_list("--loss", "0:0.3:0.1").unwrap(),
+        vec![0.0, 0.1, 0.2, 0.3]
+    );
+    let spec = SweepSpec {
+        delays_s: vec![-0.1],
+        losses: vec![0.0],
+        controllers: vec![ControllerKind::Gitsmc],
+        delay_channel: Channel::Command,
+        loss_channel: Channel::Measurement,
+        jobs: 1,
+    };
+    let e = spec.validate().unwrap_err().to_string();
+    assert!(e.contains("--delay") && e.contains("-0.1"), "{e}");
+    let spec = SweepSpec {
+        delays_s: vec![0.0],
+        losses: vec![1.5],
+        ..spec
+    };
+    let e = spec.validate().unwrap_err().to_string();
+    assert!(e.contains("--loss") && e.contains("1.5"), "{e}");
+}
+
+fn coordinator(args: &[&str]) -> (bool, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_coordinator"))
+        .args(args)
+        .output()
+        .expect("coordinator runs");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn the_commands_refuse_bad_input_with_the_argument_named() {
+    let scenario = paper();
+    let scenario = scenario.to_str().unwrap();
+    let tmp = std::env::temp_dir().join(format!("lfc-exp-bad-{}", std::process::id()));
+    let out = tmp.to_str().unwrap();
+    for (args, needle) in [
+        (
+            vec!["sweep", scenario, "--delay", "-0.1", "--out", out],
+            "--delay -0.1",
+        ),
+        (
+            vec!["sweep", scenario, "--loss", "0,1.5", "--out", out],
+            "--loss 1.5",
+        ),
+        (
+            vec![
+                "sweep",
+                scenario,
+                "--controller",
+                "gitsmc,lqr",
+                "--out",
+                out,
+            ],
+            "--controller lqr",
+        ),
+        (
+            vec!["margin", scenario, "--controller", "lqr", "--out", out],
+            "--controller lqr",
+        ),
+        (
+            vec!["margin", scenario, "--channel", "radio", "--out", out],
+            "--channel",
+        ),
+        (
+            vec!["montecarlo", scenario, "--spread", "-5", "--out", out],
+            "--spread -5",
+        ),
+        (
+            vec!["montecarlo", scenario, "--controller", "x", "--out", out],
+            "--controller x",
+        ),
+    ] {
+        let (ok, stderr) = coordinator(&args);
+        assert!(!ok, "{args:?} succeeded");
+        assert!(stderr.contains(needle), "{args:?}: {stderr}");
+    }
+    assert!(
+        !tmp.exists(),
+        "nothing is written when the arguments are bad"
+    );
+}
+
+#[test]
+fn sweep_command_writes_json_csv_and_heat_map() {
+    let tmp = std::env::temp_dir().join(format!("lfc-exp-sweep-{}", std::process::id()));
+    let scenario = paper();
+    let (ok, stderr) = coordinator(&[
+        "sweep",
+        scenario.to_str().unwrap(),
+        "--delay",
+        "0,0.2",
+        "--loss",
+        "0",
+        "--controller",
+        "gitsmc",
+        "--jobs",
+        "2",
+        "--out",
+        tmp.to_str().unwrap(),
+        "--set",
+        "time.duration_s=100",
+    ]);
+    assert!(ok, "{stderr}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(tmp.join("sweep.json")).unwrap()).unwrap();
+    assert_eq!(json["schema"], "lfc-sweep/1");
+    assert_eq!(json["cells"].as_array().unwrap().len(), 2);
+    assert_eq!(json["cells"][1]["stable"], false);
+    assert!(std::fs::read_to_string(tmp.join("sweep.csv"))
+        .unwrap()
+        .starts_with("controller,"));
+    let png = std::fs::read(tmp.join("sweep.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let _ = std::fs::remove_dir_all(&tmp);
+}
