@@ -152,7 +152,7 @@ pub fn delay_margin_on(
         if !run(0)? {
             break 'search (None, Some(0));
         }
-        let (mut lo, mut hi) = (0u32, 1u32.min(limit_steps.max(1)));
+        let (mut lo, mut hi) = (0u32, 1u32);
         loop {
             if !run(hi)? {
                 break;

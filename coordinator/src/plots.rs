@@ -1154,7 +1154,8 @@ fn draw_margins(path: &Path, title: &str, panels: &[MarginPanel]) -> Result<(), 
         if panel.log_x {
             (lo, hi) = pad_range((lo - 0.5, hi + 0.8), 0.0);
         } else {
-            (lo, hi) = (0.0, pad_range((0.0, hi.max(1e-9)), 0.25).1);
+            // Room for the text beside a bar at the top value (loss: 1).
+            (lo, hi) = (0.0, hi.max(1e-9) * 1.22);
         }
         let floor = lo;
         let n = panel.bars.len().max(1);

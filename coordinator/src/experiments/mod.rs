@@ -176,7 +176,7 @@ pub fn parse_list(arg: &str, text: &str) -> Result<Vec<f64>> {
             [v] => out.push(num(v)?),
             [a, b, step] => {
                 let (a, b, step) = (num(a)?, num(b)?, num(step)?);
-                if !(step > 0.0) || b < a {
+                if step <= 0.0 || b < a {
                     bail!(
                         "{arg} {item}: a range is start:stop:step with stop >= start and step > 0"
                     );
