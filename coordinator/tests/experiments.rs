@@ -353,3 +353,71 @@ fn sweep_command_writes_json_csv_and_heat_map() {
     assert_eq!(&png[1..4], b"PNG");
     let _ = std::fs::remove_dir_all(&tmp);
 }
+
+#[test]
+fn margin_command_keeps_its_delay_output_and_json() {
+    let tmp = std::env::temp_dir().join(format!("lfc-exp-margin-{}", std::process::id()));
+    let scenario = paper();
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "margin",
+            scenario.to_str().unwrap(),
+            "--controller",
+            "gitsmc",
+            "--out",
+            tmp.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let out = Command::new(env!("CARGO_BIN_EXE_coordinator"))
+            .args(&args)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).unwrap()
+    };
+    // The default is the measurement-to-command delay margin, printed as before.
+    let text = run(&[]);
+    assert!(
+        text.starts_with(
+            "gitsmc   delay margin 0.140 s (14 steps stable, 15 unstable; resolution 0.01 s,"
+        ),
+        "{text}"
+    );
+    // --json: the array of delay margins with the fields it always had.
+    let json: serde_json::Value = serde_json::from_str(&run(&["--json"])).unwrap();
+    let m = &json[0];
+    assert_eq!(m["controller"], "gitsmc");
+    assert_eq!(m["stable_steps"], 14);
+    assert_eq!(m["unstable_steps"], 15);
+    assert_eq!(m["tolerance_s"], 0.01);
+    assert!(m["stable_s"].as_f64().is_some() && m["evaluations"].as_u64().is_some());
+    // Loss, on the command channel, as JSON: the bracket, the seed and the tolerance.
+    let json: serde_json::Value = serde_json::from_str(&run(&[
+        "--quantity",
+        "loss",
+        "--channel",
+        "command",
+        "--seed",
+        "1",
+        "--json",
+    ]))
+    .unwrap();
+    let m = &json[0];
+    assert_eq!(
+        (m["channel"].as_str(), m["seed"].as_u64()),
+        (Some("command"), Some(1))
+    );
+    let (p, q) = (
+        m["stable_probability"].as_f64().unwrap(),
+        m["unstable_probability"].as_f64().unwrap(),
+    );
+    assert!((q - p - 0.01).abs() < 1e-9 && p > 0.5, "{m}");
+    for f in ["margin.json", "margin.csv", "margin.png"] {
+        assert!(tmp.join(f).exists(), "{f}");
+    }
+    let _ = std::fs::remove_dir_all(&tmp);
+}
