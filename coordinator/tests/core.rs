@@ -244,7 +244,13 @@ fn paper_literal_surface_does_not_regulate() {
     let c = cfg(&s, ControllerKind::Gitsmc);
     let trace = simulate(&s, &c).unwrap();
     let summary = summarize(&s, &trace, "inprocess", 0.0, linear_spectral_radius(&s, &c));
-    assert!(!summary.regulated);
+    // Its commands diverge; past the plants' bound (|mu| <= 1e3, the wire's plausibility limit,
+    // applied in every mode) they are refused, and a plant that gets no valid command falls
+    // back to mu = 0 after its timeout. So either it does not regulate, or the plants had to
+    // take it out of the loop to regulate.
+    let fell_back: u64 = trace.network.iter().map(|a| a.fallback_steps).sum();
+    assert!(!summary.regulated || fell_back > 0, "regulated without a fallback");
+    assert!(!summary.stable || fell_back > 0);
     assert!(summary.linear_spectral_radius.unwrap() >= 1.0 - 1e-9);
 }
 
