@@ -130,6 +130,7 @@ struct Harness {
     clock: TypedPublisher<RunControl>,
     dist: TypedPublisher<DisturbanceBlock>,
     dir: PathBuf,
+    resilience: transport::channel::Resilience,
 }
 
 impl Harness {
@@ -187,6 +188,7 @@ impl Harness {
             clock,
             dist,
             dir,
+            resilience: Default::default(),
         }
     }
 
@@ -198,6 +200,8 @@ impl Harness {
             step_s: STEP_S,
             nonlinear: Nonlinearities::default(),
             startup_timeout_s: 30.0,
+            channels: Default::default(),
+            resilience: self.resilience.clone(),
         };
         let ctl_cfg = ControllerNodeConfig {
             run_id: self.run.to_string(),
@@ -206,6 +210,8 @@ impl Harness {
             controller: cc.clone(),
             step_s: STEP_S,
             startup_timeout_s: 30.0,
+            channels: Default::default(),
+            resilience: self.resilience.clone(),
         };
         let pf = self.dir.join("plant-1.json");
         let cf = self.dir.join("controller-1.json");
@@ -224,6 +230,31 @@ impl Harness {
         let plant = ChildGuard(Some(spawn(plant_bin(), &pf)), "plant-node");
         let ctl = ChildGuard(Some(spawn(controller_bin(), &cf)), "controller-node");
         (plant, ctl)
+    }
+
+    /// The plant alone; the test itself answers its measurements (and declares the
+    /// controller's liveliness token so that the plant reports Ready).
+    fn spawn_plant_alone(&self, model: &AreaModel) -> ChildGuard {
+        let plant_cfg = PlantNodeConfig {
+            run_id: self.run.to_string(),
+            area: 0,
+            model: model.clone(),
+            step_s: STEP_S,
+            nonlinear: Nonlinearities::default(),
+            startup_timeout_s: 30.0,
+            channels: Default::default(),
+            resilience: self.resilience.clone(),
+        };
+        let pf = self.dir.join("plant-1.json");
+        std::fs::write(&pf, serde_json::to_string_pretty(&plant_cfg).unwrap()).unwrap();
+        let child = Command::new(plant_bin())
+            .args(["--area", "1", "--config"])
+            .arg(&pf)
+            .args(["--connect", &format!("tcp/127.0.0.1:{}", self.port)])
+            .stdin(Stdio::null())
+            .spawn()
+            .unwrap();
+        ChildGuard(Some(child), "plant-node")
     }
 
     fn wait_ready(&self, timeout: Duration) {
@@ -451,6 +482,8 @@ fn garbage_and_nan_commands_are_counted_not_applied() {
         header: Header::new(MessageKind::Measurement, Role::Plant, 1, 0, 0, 0.0),
         state: [0.0; 7],
         sent_wall_ns: 1,
+        applied_command_pu: 0.0,
+        command_status: Default::default(),
     };
     let inject = || {
         let mut n_decode = 0;
@@ -458,7 +491,7 @@ fn garbage_and_nan_commands_are_counted_not_applied() {
         // Undecodable: garbage, truncated, NaN command.
         for bytes in [
             vec![0xffu8; 13],
-            vec![1, 3, 1],
+            vec![proto::FORMAT_VERSION as u8, 3, 1],
             proto::encode(&GovernorCommand::reply_to(
                 &meas0,
                 Role::Controller,
@@ -470,17 +503,17 @@ fn garbage_and_nan_commands_are_counted_not_applied() {
             n_decode += 1;
         }
         // Well-formed but refused: other version, wrong area, absurd command.
-        let mut v2 = proto::encode(&GovernorCommand::reply_to(
+        let mut v1 = proto::encode(&GovernorCommand::reply_to(
             &meas0,
             Role::Controller,
             1_000_001,
             0.5,
         ));
-        v2[0] = 2;
+        v1[0] = 1; // the previous wire version
         let mut wrong_area = GovernorCommand::reply_to(&meas0, Role::Controller, 1_000_002, 0.5);
         wrong_area.header.area = 2;
         for bytes in [
-            v2,
+            v1,
             // 'h' = 104 reads as wire version 104: a version mismatch, counted as rejected.
             b"hello world".to_vec(),
             proto::encode(&wrong_area),
@@ -524,6 +557,8 @@ fn exit_paths_area_mismatch_startup_timeout_and_sigterm() {
         step_s: STEP_S,
         nonlinear: Nonlinearities::default(),
         startup_timeout_s: 1.0,
+        channels: Default::default(),
+        resilience: Default::default(),
     };
     let pf = h.dir.join("plant.json");
     std::fs::write(&pf, serde_json::to_string(&plant_cfg).unwrap()).unwrap();
@@ -557,6 +592,8 @@ fn exit_paths_area_mismatch_startup_timeout_and_sigterm() {
         controller: cc,
         step_s: STEP_S,
         startup_timeout_s: 30.0,
+        channels: Default::default(),
+        resilience: Default::default(),
     };
     let cf = h.dir.join("ctl.json");
     std::fs::write(&cf, serde_json::to_string(&ctl_cfg).unwrap()).unwrap();
@@ -595,4 +632,131 @@ fn nodes_exit_when_the_coordinator_goes_away() {
         Some(3),
         "controller exit code"
     );
+}
+
+#[test]
+fn plant_refuses_wrong_sender_replays_out_of_bound_and_floods() {
+    let model = isolated_area();
+    let mut h = Harness::new("nettest-guard");
+    h.resilience.command_bound_pu = 0.5;
+    let mut plant = h.spawn_plant_alone(&model);
+    let _controller_token =
+        transport::declare_token(&h.session, &keys::alive(&h.run, Role::Controller, 1)).unwrap();
+    let cmd = h
+        .session
+        .declare_publisher(keys::command(&h.run, 1))
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .wait()
+        .unwrap();
+    // Wait for the plant's Ready (its status subscriber is the harness's).
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        assert!(Instant::now() < deadline, "plant not Ready");
+        if let Ok(Ev::Status(s)) = h.events.recv_timeout(Duration::from_millis(100)) {
+            if s.header.role == Role::Plant && s.state == NodeState::Ready {
+                break;
+            }
+        }
+    }
+    h.publish_disturbance();
+    h.publish_clock(RunCommand::Start {
+        end_step: END_STEP,
+        step_s: STEP_S,
+        speed_factor: 0.0,
+    });
+    const LEGIT_PU: f64 = 0.1;
+    let mut seq = 1_000u64;
+    let mut next_seq = || {
+        seq += 1;
+        seq
+    };
+    let (mut wrong_sender, mut replays, mut out_of_bound, mut floods) = (0u64, 0u64, 0u64, 0u64);
+    let mut meas: Vec<Option<Measurement>> = vec![None; END_STEP as usize + 1];
+    let mut finished = None;
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while finished.is_none() {
+        assert!(Instant::now() < deadline, "run did not finish");
+        let Ok(ev) = h.events.recv_timeout(Duration::from_millis(100)) else {
+            continue;
+        };
+        let m = match ev {
+            Ev::Status(s) if s.header.role == Role::Plant && s.state == NodeState::Finished => {
+                finished = Some(s);
+                continue;
+            }
+            Ev::Status(_) => continue,
+            Ev::Meas(m) => m,
+        };
+        let k = m.header.step;
+        if meas[k as usize].is_some() {
+            continue; // a re-publish after a stall: already answered
+        }
+        meas[k as usize] = Some(m);
+        if k >= END_STEP {
+            continue;
+        }
+        let legit = |seq: u64| GovernorCommand::reply_to(&m, Role::Controller, seq, LEGIT_PU);
+        // The plant reports its counters as soon as it has stepped the last step: no tricks on
+        // the last one, whose extra messages could arrive after the report.
+        let case = if k + 1 < END_STEP { k % 5 } else { 0 };
+        match case {
+            // A plant (not a controller) commanding the area: refused before anything else.
+            1 => {
+                let mut forged = GovernorCommand::reply_to(&m, Role::Plant, next_seq(), 0.3);
+                forged.header.role = Role::Plant;
+                cmd.put(proto::encode(&forged)).wait().unwrap();
+                wrong_sender += 1;
+                cmd.put(proto::encode(&legit(next_seq()))).wait().unwrap();
+            }
+            // The legitimate command, then the same bytes again (a replay: seq not increasing).
+            2 => {
+                let bytes = proto::encode(&legit(next_seq()));
+                cmd.put(bytes.clone()).wait().unwrap();
+                cmd.put(bytes).wait().unwrap();
+                replays += 1;
+            }
+            // Only an out-of-bound answer: refused, the plant holds the last valid command.
+            3 => {
+                let big = GovernorCommand::reply_to(&m, Role::Controller, next_seq(), 0.9);
+                cmd.put(proto::encode(&big)).wait().unwrap();
+                out_of_bound += 1;
+            }
+            // A flood of six answers to one step: the first applies, three more are
+            // duplicates (stale), the last two exceed max_commands_per_step (4).
+            4 => {
+                for i in 0..6 {
+                    let mut c = legit(next_seq());
+                    c.mu_pu = if i == 0 { LEGIT_PU } else { 0.2 };
+                    cmd.put(proto::encode(&c)).wait().unwrap();
+                }
+                floods += 1;
+            }
+            _ => {
+                cmd.put(proto::encode(&legit(next_seq()))).wait().unwrap();
+            }
+        }
+    }
+    let counters = finished.unwrap().counters;
+    eprintln!("guard: plant {counters:?}");
+    // Nothing but the legitimate value was ever applied.
+    for (k, m) in meas.iter().enumerate().skip(1) {
+        let m = m
+            .as_ref()
+            .unwrap_or_else(|| panic!("measurement {k} missing"));
+        assert_eq!(m.applied_command_pu, LEGIT_PU, "step {} applied", k - 1);
+        let expected = if (k - 1) % 5 == 3 && k < END_STEP as usize {
+            proto::CommandStatus::Held
+        } else {
+            proto::CommandStatus::Fresh
+        };
+        assert_eq!(m.command_status, expected, "step {}", k - 1);
+    }
+    assert_eq!(counters.rejected, wrong_sender + out_of_bound + 2 * floods);
+    assert_eq!(counters.stale, replays + 3 * floods);
+    assert_eq!(counters.decode_errors, 0);
+    assert_eq!(counters.fallbacks, 0);
+    h.publish_clock(RunCommand::Stop {
+        reason: StopReason::Completed,
+    });
+    assert_eq!(plant.wait_exit(Duration::from_secs(10)), Some(0));
 }

@@ -722,6 +722,13 @@ fn counters_json(c: &proto::NodeCounters) -> serde_json::Value {
         "latency_p50_s": c.latency_p50_s,
         "latency_p99_s": c.latency_p99_s,
         "latency_p999_s": c.latency_p999_s,
+        "fallback_episodes": c.fallback_episodes,
+        // In `ChannelKind` order (measurement, command, frequency), each named.
+        "channels": ChannelKind::ALL.iter().map(|k| {
+            let mut v = crate::report::counters_json(&c.channels[k.index()]);
+            v["channel"] = json!(k.name());
+            v
+        }).collect::<Vec<_>>(),
     })
 }
 
