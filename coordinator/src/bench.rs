@@ -268,8 +268,8 @@ fn replay(scenario: &Scenario, params: &[LawParams]) -> Result<Indices> {
     let mut abs_sum = vec![0.0; steps + 1];
     let mut sq_sum = vec![0.0; steps + 1];
     for k in 0..=steps {
-        for i in 0..n {
-            let (f, p) = (z[i][state_index::FREQUENCY], z[i][state_index::TIE_LINE]);
+        for zi in &z {
+            let (f, p) = (zi[state_index::FREQUENCY], zi[state_index::TIE_LINE]);
             abs_sum[k] += f.abs() + p.abs();
             sq_sum[k] += f * f + p * p;
         }

@@ -239,7 +239,7 @@ fn sparse_random_name(n: usize) -> &'static str {
 }
 
 /// Seed of the generated grids: fixed, so `sparse-random-<n>` is the same grid everywhere.
-const SPARSE_RANDOM_SEED: u64 = 0x5EED_1F_C0;
+const SPARSE_RANDOM_SEED: u64 = 0x5EED_1FC0;
 
 /// A tiny deterministic generator (splitmix64), so the grid does not depend on a crate version.
 struct SplitMix(u64);
@@ -368,7 +368,7 @@ mod tests {
         let degree = 2.0 * sys.tie_lines.len() as f64 / 64.0;
         assert!((2.5..=3.5).contains(&degree), "average degree {degree}");
         // Connected: a flood fill from area 0 reaches every area.
-        let mut reached = vec![false; 64];
+        let mut reached = [false; 64];
         let mut stack = vec![0usize];
         while let Some(a) = stack.pop() {
             if !std::mem::replace(&mut reached[a], true) {
