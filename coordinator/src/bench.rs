@@ -943,7 +943,7 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
     }
     report.insert(
         "inprocess".into(),
-        json!({"best_of": runs, "times": inproc, "peers": peers, "peer_over_ours": ratios}),
+        json!({"best_of": runs, "steps": scenario.steps, "times": inproc, "peers": peers, "peer_over_ours": ratios}),
     );
 
     // 3. Scaling.
@@ -1242,7 +1242,10 @@ fn bench_network(
 }
 
 fn print_table(r: &Value, targets: &[Target]) {
-    println!("\n== in-process, paper scenario ({} steps) ==", 40000);
+    println!(
+        "\n== in-process, paper scenario ({} steps) ==",
+        r["inprocess"]["steps"]
+    );
     let t = &r["inprocess"]["times"];
     println!(
         "ours: GITSMC {:.2} ms  PI {:.2} ms  none {:.2} ms (best of {})",
