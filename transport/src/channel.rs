@@ -470,6 +470,10 @@ pub struct Channel<T> {
     /// Ticks per simulated second.
     ticks_per_s: f64,
     in_flight: Vec<InFlight<T>>,
+    /// Reused by `poll` (no allocation per step).
+    released: Vec<InFlight<T>>,
+    /// The spec passes everything through unchanged: no draws.
+    transparent: bool,
     newest_offered: Option<u64>,
     newest_applied: Option<(u64, T)>,
     applied_tick: Option<u64>,
@@ -481,9 +485,11 @@ impl<T: Copy> Channel<T> {
     /// for wall nanoseconds (a simulated second lasts 1 / speed_factor wall seconds).
     pub fn new(spec: ChannelSpec, kind: ChannelKind, link: u64, ticks_per_s: f64) -> Self {
         Channel {
+            transparent: spec.is_transparent(),
             model: LinkModel::new(spec, kind, link),
             ticks_per_s,
             in_flight: Vec::new(),
+            released: Vec::new(),
             newest_offered: None,
             newest_applied: None,
             applied_tick: None,
@@ -504,6 +510,14 @@ impl<T: Copy> Channel<T> {
     pub fn offer(&mut self, index: u64, now_tick: u64, value: T) {
         self.counters.offered += 1;
         self.newest_offered = Some(self.newest_offered.map_or(index, |n| n.max(index)));
+        if self.transparent {
+            self.in_flight.push(InFlight {
+                due_tick: now_tick,
+                index,
+                value,
+            });
+            return;
+        }
         let fate = self.model.fate(index);
         if fate.is_lost() {
             self.counters.dropped += 1;
@@ -532,7 +546,8 @@ impl<T: Copy> Channel<T> {
         if self.in_flight.is_empty() {
             return None;
         }
-        let mut due: Vec<InFlight<T>> = Vec::new();
+        let mut due = std::mem::take(&mut self.released);
+        due.clear();
         self.in_flight.retain(|m| {
             if m.due_tick <= now_tick {
                 due.push(*m);
@@ -541,9 +556,11 @@ impl<T: Copy> Channel<T> {
                 true
             }
         });
-        due.sort_by_key(|m| (m.due_tick, m.index));
+        if due.len() > 1 {
+            due.sort_by_key(|m| (m.due_tick, m.index));
+        }
         let mut changed = None;
-        for m in due {
+        for m in due.iter().copied() {
             self.counters.delivered += 1;
             match self.newest_applied {
                 Some((newest, _)) if m.index == newest => self.counters.discarded_duplicate += 1,
@@ -558,6 +575,7 @@ impl<T: Copy> Channel<T> {
                 }
             }
         }
+        self.released = due;
         changed
     }
 
