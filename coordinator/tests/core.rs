@@ -249,7 +249,10 @@ fn paper_literal_surface_does_not_regulate() {
     // back to mu = 0 after its timeout. So either it does not regulate, or the plants had to
     // take it out of the loop to regulate.
     let fell_back: u64 = trace.network.iter().map(|a| a.fallback_steps).sum();
-    assert!(!summary.regulated || fell_back > 0, "regulated without a fallback");
+    assert!(
+        !summary.regulated || fell_back > 0,
+        "regulated without a fallback"
+    );
     assert!(!summary.stable || fell_back > 0);
     assert!(summary.linear_spectral_radius.unwrap() >= 1.0 - 1e-9);
 }
