@@ -303,6 +303,39 @@ fn bad_scenarios_name_file_line_field_and_range() {
     let err = Scenario::from_str(&text, "p.toml", &["system.preset=nope".into()]).unwrap_err();
     assert!(err.to_string().contains("ieee39-4area"), "{err}");
 
+    // Impairment and resilience fields: the field path and the allowed range.
+    for (set, field, range) in [
+        (
+            "impairments.command.loss_probability=1.5",
+            "impairments.command.loss_probability",
+            "0 <= p <= 1",
+        ),
+        (
+            "impairments.area.2.measurement.delay_s=-1",
+            "impairments.area.2.measurement.delay_s",
+            "0 <= s <= 3600",
+        ),
+        (
+            "impairments.area.9.command.delay_s=0.1",
+            "impairments.area.9",
+            "1..=4",
+        ),
+        (
+            "resilience.command_timeout_s=-0.1",
+            "resilience.command_timeout_s",
+            "0 <= s <= 3600",
+        ),
+        (
+            "resilience.max_commands_per_step=0",
+            "resilience.max_commands_per_step",
+            "1..=1000",
+        ),
+    ] {
+        let err = Scenario::from_str(&text, "p.toml", &[set.into()]).unwrap_err();
+        assert_eq!(err.field, field, "{set}: {err}");
+        assert!(err.to_string().contains(range), "{set}: {err}");
+    }
+
     let unknown = text.replace("[time]", "[time]\nstep_size = 3");
     let err = Scenario::from_str(&unknown, "u.toml", &[]).unwrap_err();
     assert!(err.to_string().contains("step_size"), "{err}");
