@@ -474,6 +474,9 @@ pub struct Channel<T> {
     released: Vec<InFlight<T>>,
     /// The spec passes everything through unchanged: no draws.
     transparent: bool,
+    /// Transparent channels keep the one message of a step here, inline: no heap traffic per
+    /// step (thousands of areas stay within the caches).
+    pending: Option<InFlight<T>>,
     newest_offered: Option<u64>,
     newest_applied: Option<(u64, T)>,
     applied_tick: Option<u64>,
@@ -490,6 +493,7 @@ impl<T: Copy> Channel<T> {
             ticks_per_s,
             in_flight: Vec::new(),
             released: Vec::new(),
+            pending: None,
             newest_offered: None,
             newest_applied: None,
             applied_tick: None,
@@ -511,11 +515,15 @@ impl<T: Copy> Channel<T> {
         self.counters.offered += 1;
         self.newest_offered = Some(self.newest_offered.map_or(index, |n| n.max(index)));
         if self.transparent {
-            self.in_flight.push(InFlight {
+            let m = InFlight {
                 due_tick: now_tick,
                 index,
                 value,
-            });
+            };
+            match self.pending {
+                None if self.in_flight.is_empty() => self.pending = Some(m),
+                _ => self.in_flight.push(m),
+            }
             return;
         }
         let fate = self.model.fate(index);
@@ -544,7 +552,17 @@ impl<T: Copy> Channel<T> {
     /// than the newest applied. Returns the newest applied message if this call changed it.
     pub fn poll(&mut self, now_tick: u64) -> Option<(u64, T)> {
         if self.in_flight.is_empty() {
-            return None;
+            return match self.pending.take() {
+                Some(m) if m.due_tick <= now_tick => self.apply(m, now_tick),
+                Some(m) => {
+                    self.pending = Some(m);
+                    None
+                }
+                None => None,
+            };
+        }
+        if let Some(m) = self.pending.take() {
+            self.in_flight.insert(0, m);
         }
         let mut due = std::mem::take(&mut self.released);
         due.clear();
@@ -561,27 +579,44 @@ impl<T: Copy> Channel<T> {
         }
         let mut changed = None;
         for m in due.iter().copied() {
-            self.counters.delivered += 1;
-            match self.newest_applied {
-                Some((newest, _)) if m.index == newest => self.counters.discarded_duplicate += 1,
-                Some((newest, _)) if m.index < newest => self.counters.discarded_out_of_order += 1,
-                _ => {
-                    if self.newest_offered.is_some_and(|n| m.index < n) {
-                        self.counters.applied_late += 1;
-                    }
-                    self.newest_applied = Some((m.index, m.value));
-                    self.applied_tick = Some(now_tick);
-                    changed = Some((m.index, m.value));
-                }
+            if let Some(c) = self.apply(m, now_tick) {
+                changed = Some(c);
             }
         }
         self.released = due;
         changed
     }
 
+    /// One released copy: applied if newer than the newest applied, else counted.
+    fn apply(&mut self, m: InFlight<T>, now_tick: u64) -> Option<(u64, T)> {
+        self.counters.delivered += 1;
+        match self.newest_applied {
+            Some((newest, _)) if m.index == newest => {
+                self.counters.discarded_duplicate += 1;
+                None
+            }
+            Some((newest, _)) if m.index < newest => {
+                self.counters.discarded_out_of_order += 1;
+                None
+            }
+            _ => {
+                if self.newest_offered.is_some_and(|n| m.index < n) {
+                    self.counters.applied_late += 1;
+                }
+                self.newest_applied = Some((m.index, m.value));
+                self.applied_tick = Some(now_tick);
+                Some((m.index, m.value))
+            }
+        }
+    }
+
     /// Tick at which the next copy in flight is due.
     pub fn next_due(&self) -> Option<u64> {
-        self.in_flight.iter().map(|m| m.due_tick).min()
+        self.in_flight
+            .iter()
+            .chain(self.pending.iter())
+            .map(|m| m.due_tick)
+            .min()
     }
 
     /// The newest message applied so far (index, value).
