@@ -224,12 +224,13 @@ impl Controller {
                 if self.window.is_some() {
                     return self.answer(&m);
                 }
-                // Before Start (Start may arrive after the plant's first measurement).
-                if pending.len() < 64 {
-                    pending.push(m);
-                } else {
-                    self.local_rejected += 1;
+                // Before Start (Start may arrive after the plant's first measurement, or this
+                // controller joins a run in progress): keep the newest 64, the oldest go.
+                if pending.len() >= 64 {
+                    pending.remove(0);
+                    self.local_stale += 1;
                 }
+                pending.push(m);
             }
             Event::Clock(rc) => match rc.command {
                 RunCommand::Stop { reason } => {
@@ -370,7 +371,8 @@ fn run_controller(
     let startup_deadline =
         Instant::now() + Duration::from_secs_f64(config.startup_timeout_s.max(0.0));
     let mut next_status = Instant::now();
-    let mut next_fetch = Instant::now() + Duration::from_millis(500);
+    // The first query as soon as measurements come in without a Start (then every 500 ms).
+    let mut next_fetch = Instant::now();
     let mut pending = Vec::new();
     loop {
         // A run already in progress answers on the clock key's queryable.
