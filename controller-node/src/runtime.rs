@@ -101,6 +101,8 @@ struct Controller {
     window: Option<(u64, u64)>,
     plant_alive: bool,
     run_started: bool,
+    /// seq of the Start this run began with.
+    start_seq: Option<u64>,
 }
 
 enum Control {
@@ -238,8 +240,11 @@ impl Controller {
                     return Ok(Control::Exit(Outcome::Stopped(reason)));
                 }
                 RunCommand::Start { .. } => {
-                    // Handled by the startup loop; a second Start is refused.
-                    self.local_rejected += 1;
+                    // Handled by the startup loop. The same Start again (it came both from the
+                    // queryable and from the clock key) is no news; another one is refused.
+                    if self.start_seq != Some(rc.header.seq) {
+                        self.local_rejected += 1;
+                    }
                 }
             },
             Event::Liveliness(Role::Coordinator, alive) => {
@@ -348,6 +353,7 @@ pub fn run_with_session(
         window: None,
         plant_alive: false,
         run_started: false,
+        start_seq: None,
     };
     let result = run_controller(&mut ctl, &events, config, session, &run);
     let state = match &result {
@@ -531,6 +537,7 @@ fn begin_run(
     ctl.window = Some((first, end_step));
     ctl.compute = Samples::with_capacity((end_step - first) as usize + 16);
     ctl.run_started = true;
+    ctl.start_seq = Some(rc.header.seq);
     let law = build_law(
         &config.controller,
         &config.nominal,

@@ -64,6 +64,11 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
         for n in nodes {
             assert!(n["pid"].as_u64().is_some(), "node without pid: {n}");
             assert_eq!(n["exit_status"], 0, "node did not exit cleanly: {n}");
+            // A clean run refuses nothing and falls back nowhere.
+            let c = &n["counters"];
+            for field in ["decode_errors", "rejected", "fallbacks"] {
+                assert_eq!(c[field].as_u64(), Some(0), "{}: {field} in {c}", n["name"]);
+            }
         }
         for (a, b) in indices(&summary).iter().zip(indices(&sim)) {
             assert!(rel_diff(*a, b) <= 1e-9, "lockstep {a} vs simulate {b}");
