@@ -479,3 +479,62 @@ impl ControlLaw for SampleAndHold {
         self.held = applied_command_pu;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use plant_node::Preset;
+
+    fn model() -> AreaModel {
+        Preset::Ieee39FourArea.system().model.areas[1].clone()
+    }
+
+    fn state() -> AreaState {
+        let mut x = AreaState::zeros();
+        x[state_index::FREQUENCY] = -0.012;
+        x[state_index::TIE_LINE] = 0.03;
+        x[state_index::GOVERNOR] = 0.05;
+        x[state_index::MECHANICAL] = 0.04;
+        x
+    }
+
+    #[test]
+    fn pi_joins_bumplessly_at_the_applied_command() {
+        let config = ControllerConfig {
+            kind: ControllerKind::Pi,
+            ..Default::default()
+        };
+        let mut fresh = build_law(&config, &model(), 0.01, 1).unwrap();
+        let mut joined = build_law(&config, &model(), 0.01, 1).unwrap();
+        let applied = 0.0731;
+        joined.align_to(&state(), applied);
+        let mu = joined.command(&state());
+        assert!((mu - applied).abs() < 1e-12, "{mu} vs {applied}");
+        // Without the alignment the law would jump to -kp ACE.
+        assert!((fresh.command(&state()) - applied).abs() > 0.05);
+    }
+
+    #[test]
+    fn gitsmc_joins_on_its_sliding_surface() {
+        let mut law = Gitsmc::new(&GitsmcConfig::default(), &model(), 0.01).unwrap();
+        law.align_to(&state(), 0.0);
+        law.command(&state());
+        assert!(law.diagnostic().abs() < 1e-12, "Theta {}", law.diagnostic());
+    }
+
+    #[test]
+    fn frozen_integrators_do_not_move() {
+        let config = ControllerConfig {
+            kind: ControllerKind::Pi,
+            ..Default::default()
+        };
+        let mut law = build_law(&config, &model(), 0.01, 1).unwrap();
+        law.set_frozen(true);
+        let a = law.command(&state());
+        let b = law.command(&state());
+        assert_eq!(a, b);
+        law.set_frozen(false);
+        law.command(&state());
+        assert_ne!(law.command(&state()), b);
+    }
+}
