@@ -192,47 +192,20 @@ impl Harness {
         }
     }
 
-    fn spawn(&self, model: &AreaModel, cc: &ControllerConfig) -> (ChildGuard, ChildGuard) {
-        let plant_cfg = PlantNodeConfig {
-            run_id: self.run.to_string(),
-            area: 0,
-            model: model.clone(),
-            step_s: STEP_S,
-            nonlinear: Nonlinearities::default(),
-            startup_timeout_s: 30.0,
-            channels: Default::default(),
-            resilience: self.resilience.clone(),
-        };
-        let ctl_cfg = ControllerNodeConfig {
-            run_id: self.run.to_string(),
-            area: 0,
-            nominal: model.clone(),
-            controller: cc.clone(),
-            step_s: STEP_S,
-            startup_timeout_s: 30.0,
-            channels: Default::default(),
-            resilience: self.resilience.clone(),
-        };
-        let pf = self.dir.join("plant-1.json");
-        let cf = self.dir.join("controller-1.json");
-        std::fs::write(&pf, serde_json::to_string_pretty(&plant_cfg).unwrap()).unwrap();
-        std::fs::write(&cf, serde_json::to_string_pretty(&ctl_cfg).unwrap()).unwrap();
-        let connect = format!("tcp/127.0.0.1:{}", self.port);
-        let spawn = |bin: PathBuf, cfg: &Path| {
-            Command::new(bin)
-                .args(["--area", "1", "--config"])
-                .arg(cfg)
-                .args(["--connect", &connect])
-                .stdin(Stdio::null())
-                .spawn()
-                .unwrap()
-        };
-        let plant = ChildGuard(Some(spawn(plant_bin(), &pf)), "plant-node");
-        let ctl = ChildGuard(Some(spawn(controller_bin(), &cf)), "controller-node");
-        (plant, ctl)
+    /// Writes `config` as `name` in the test dir and starts `bin` on it, connected to us.
+    fn start_node(&self, bin: PathBuf, name: &str, config: &impl serde::Serialize) -> Child {
+        let path = self.dir.join(name);
+        std::fs::write(&path, serde_json::to_string_pretty(config).unwrap()).unwrap();
+        Command::new(bin)
+            .args(["--area", "1", "--config"])
+            .arg(&path)
+            .args(["--connect", &format!("tcp/127.0.0.1:{}", self.port)])
+            .stdin(Stdio::null())
+            .spawn()
+            .unwrap()
     }
 
-    /// The plant alone; the test itself answers its measurements (and declares the
+    /// The plant alone (the test may answer its measurements itself, declaring the
     /// controller's liveliness token so that the plant reports Ready).
     fn spawn_plant_alone(&self, model: &AreaModel) -> ChildGuard {
         let plant_cfg = PlantNodeConfig {
@@ -245,16 +218,24 @@ impl Harness {
             channels: Default::default(),
             resilience: self.resilience.clone(),
         };
-        let pf = self.dir.join("plant-1.json");
-        std::fs::write(&pf, serde_json::to_string_pretty(&plant_cfg).unwrap()).unwrap();
-        let child = Command::new(plant_bin())
-            .args(["--area", "1", "--config"])
-            .arg(&pf)
-            .args(["--connect", &format!("tcp/127.0.0.1:{}", self.port)])
-            .stdin(Stdio::null())
-            .spawn()
-            .unwrap();
+        let child = self.start_node(plant_bin(), "plant-1.json", &plant_cfg);
         ChildGuard(Some(child), "plant-node")
+    }
+
+    fn spawn(&self, model: &AreaModel, cc: &ControllerConfig) -> (ChildGuard, ChildGuard) {
+        let plant = self.spawn_plant_alone(model);
+        let ctl_cfg = ControllerNodeConfig {
+            run_id: self.run.to_string(),
+            area: 0,
+            nominal: model.clone(),
+            controller: cc.clone(),
+            step_s: STEP_S,
+            startup_timeout_s: 30.0,
+            channels: Default::default(),
+            resilience: self.resilience.clone(),
+        };
+        let child = self.start_node(controller_bin(), "controller-1.json", &ctl_cfg);
+        (plant, ChildGuard(Some(child), "controller-node"))
     }
 
     fn wait_ready(&self, timeout: Duration) {
