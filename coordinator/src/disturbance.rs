@@ -87,6 +87,26 @@ impl DisturbanceSchedule {
         }
     }
 
+    /// Steps at or after which area `area`'s value may differ from step `after`'s: every step
+    /// within one of an edge (k h + 1e-9 h can round either way), the first one above `after`.
+    fn next_change_after(&self, area: usize, after: u64) -> u64 {
+        if self.noise.enabled {
+            return after + 1;
+        }
+        self.steps[area]
+            .iter()
+            .flatten()
+            .flat_map(|s| [s.from_s, s.until_s])
+            .filter(|e| e.is_finite())
+            .flat_map(|e| {
+                let c = (e / self.step_s).round().max(0.0) as u64;
+                [c.saturating_sub(1), c, c + 1]
+            })
+            .filter(|&k| k > after)
+            .min()
+            .unwrap_or(u64::MAX)
+    }
+
     /// Times (s) at which any scheduled step begins or ends, sorted.
     pub fn event_times(&self) -> Vec<f64> {
         let mut t: Vec<f64> = self
@@ -99,6 +119,47 @@ impl DisturbanceSchedule {
         t.sort_by(|a, b| a.partial_cmp(b).unwrap());
         t.dedup();
         t
+    }
+}
+
+/// Reads a schedule step by step in increasing order: [`DisturbanceSchedule::at_step`] is
+/// evaluated only at steps next to an edge (or every step with noise), and held in between.
+///
+/// Why: `at_step` walks the area's event lists every call; at a thousand areas those lists
+/// are several cache lines per area and step. The values are `at_step`'s own, bit for bit.
+#[derive(Debug, Clone)]
+pub struct DisturbanceCursor {
+    /// Per area: the value and the first step it may no longer hold for.
+    held: Vec<(DisturbanceValue, u64)>,
+}
+
+impl DisturbanceCursor {
+    pub fn new(schedule: &DisturbanceSchedule) -> Self {
+        DisturbanceCursor {
+            held: (0..schedule.steps.len())
+                .map(|area| {
+                    (
+                        schedule.at_step(area, 0),
+                        schedule.next_change_after(area, 0),
+                    )
+                })
+                .collect(),
+        }
+    }
+
+    /// `schedule.at_step(area, k)`; for each area, `k` must not decrease between calls.
+    pub fn at_step(
+        &mut self,
+        schedule: &DisturbanceSchedule,
+        area: usize,
+        k: u64,
+    ) -> DisturbanceValue {
+        let (value, until) = &mut self.held[area];
+        if k >= *until {
+            *value = schedule.at_step(area, k);
+            *until = schedule.next_change_after(area, k);
+        }
+        *value
     }
 }
 
@@ -149,6 +210,36 @@ mod tests {
         assert_eq!(load(0, 4), 0.25); // t = 2.0: the first step has ended
         assert_eq!(load(1, 3), 0.25);
         assert_eq!(s.event_times(), vec![1.0, 1.5, 2.0]);
+    }
+
+    #[test]
+    fn cursor_reads_exactly_what_at_step_gives() {
+        // Edges on, next to and between step boundaries (0.1 is not exact in binary).
+        let section = DisturbanceSection {
+            load: vec![
+                ev(AreaSelector::One(1), 0.3, Some(0.7), 0.5),
+                ev(AreaSelector::Named("all".into()), 0.1 * 3.0, None, 0.25),
+                ev(AreaSelector::One(2), 1.234_567, Some(1.234_568), -0.125),
+            ],
+            pv: vec![ev(AreaSelector::One(2), 2.0 / 3.0, Some(1.9999999999), 0.1)],
+            ..Default::default()
+        };
+        for step_s in [0.1, 0.01, 1e-3 / 3.0] {
+            let s = DisturbanceSchedule::new(&section, 3, step_s);
+            let mut cursor = DisturbanceCursor::new(&s);
+            let steps = (3.0 / step_s) as u64;
+            let mut changes = 0;
+            for k in 0..steps {
+                for area in 0..3 {
+                    let want = s.at_step(area, k);
+                    if k > 0 && want != s.at_step(area, k - 1) {
+                        changes += 1;
+                    }
+                    assert_eq!(cursor.at_step(&s, area, k), want, "area {area} step {k}");
+                }
+            }
+            assert!(changes >= 6, "the schedule must change values ({changes})");
+        }
     }
 
     #[test]

@@ -12,11 +12,12 @@ use controller_node::design::closed_loop_spectral_radius;
 use controller_node::input::ControllerCore;
 use controller_node::{build_law, ControlLaw, ControllerConfig};
 use plant_node::inputs::{CommandInput, NeighbourInputs};
-use plant_node::model::state_index;
+use plant_node::model::{state_index, STATE_DIM};
 use plant_node::stepper::PlantState;
 use plant_node::{AreaStepper, StepInput};
 use proto::ChannelKind;
 
+use crate::disturbance::{DisturbanceCursor, DisturbanceSchedule};
 use crate::scenario::Scenario;
 use crate::trace::{AreaNetwork, AreaTrace, RunTrace};
 
@@ -88,6 +89,78 @@ pub fn linear_spectral_radius(scenario: &Scenario, config: &ControllerConfig) ->
     Some(closed_loop_spectral_radius(&steppers, &lin))
 }
 
+/// One area's recorded values at one step (its disturbances are the schedule's, filled in by
+/// [`TraceRecorder::finish`]).
+#[derive(Debug, Clone, Copy)]
+struct Sample {
+    x: [f64; STATE_DIM],
+    command_pu: f64,
+}
+
+/// Records a block of steps for all areas step-major, then moves it into the per-area traces.
+///
+/// Why: pushing into every area's five vectors at every step keeps 5 N write streams open, one
+/// page each; at 1024 areas that is more pages than the TLB holds, and the simulation became
+/// superlinear in the number of areas (658 against 241 ns per area-step at 64 areas). A block
+/// writes each vector a run of samples at a time, and the disturbance columns, a pure function
+/// of (area, step), are written one area at a time at the end.
+struct TraceRecorder {
+    areas: Vec<AreaTrace>,
+    block: Vec<Sample>,
+    block_steps: usize,
+    steps_in_block: usize,
+}
+
+impl TraceRecorder {
+    fn new(n: usize, capacity: usize) -> Self {
+        // About 1 MiB of block (inside L2), and at least 16 samples per area and flush.
+        let block_steps = ((1 << 20) / (n.max(1) * std::mem::size_of::<Sample>())).clamp(16, 256);
+        TraceRecorder {
+            areas: (0..n).map(|_| AreaTrace::with_capacity(capacity)).collect(),
+            block: Vec::with_capacity(block_steps * n),
+            block_steps,
+            steps_in_block: 0,
+        }
+    }
+
+    /// The next area's sample of the current step (areas in order).
+    fn push(&mut self, sample: Sample) {
+        self.block.push(sample);
+    }
+
+    fn end_step(&mut self) {
+        self.steps_in_block += 1;
+        if self.steps_in_block == self.block_steps {
+            self.flush();
+        }
+    }
+
+    fn flush(&mut self) {
+        let n = self.areas.len();
+        for (i, area) in self.areas.iter_mut().enumerate() {
+            for s in self.block.iter().skip(i).step_by(n) {
+                area.states.push(s.x);
+                area.command_pu.push(s.command_pu);
+            }
+        }
+        self.block.clear();
+        self.steps_in_block = 0;
+    }
+
+    fn finish(mut self, disturbances: &DisturbanceSchedule) -> Vec<AreaTrace> {
+        self.flush();
+        for (i, area) in self.areas.iter_mut().enumerate() {
+            for k in 0..area.states.len() {
+                let d = disturbances.at_step(i, k as u64);
+                area.load_pu.push(d.load_pu);
+                area.pv_input_pu.push(d.pv_input_pu);
+                area.wind_input_pu.push(d.wind_input_pu);
+            }
+        }
+        self.areas
+    }
+}
+
 /// Runs the whole scenario in this process.
 pub fn simulate(scenario: &Scenario, config: &ControllerConfig) -> Result<RunTrace, SimError> {
     let steppers = steppers(scenario)?;
@@ -114,9 +187,8 @@ pub fn simulate_with(
     let resilience = &scenario.file.resilience;
     let mut state: Vec<PlantState> = vec![PlantState::default(); n];
     let mut next = state.clone();
-    let mut areas: Vec<AreaTrace> = (0..n)
-        .map(|_| AreaTrace::with_capacity(steps + 1))
-        .collect();
+    let mut recorder = TraceRecorder::new(n, steps + 1);
+    let mut disturbances = DisturbanceCursor::new(&scenario.disturbances);
     let mut time_s = Vec::with_capacity(steps + 1);
     let mut mu = vec![0.0; n];
     // The same channel and fallback code the nodes run, with ticks = steps.
@@ -154,14 +226,13 @@ pub fn simulate_with(
         let tick = k as u64;
         time_s.push(k as f64 * h);
         for i in 0..n {
-            let d = scenario.disturbances.at_step(i, tick);
-            let rec = &mut areas[i];
-            rec.states.push(state[i].x.into());
-            rec.load_pu.push(d.load_pu);
-            rec.pv_input_pu.push(d.pv_input_pu);
-            rec.wind_input_pu.push(d.wind_input_pu);
+            let d = disturbances.at_step(&scenario.disturbances, i, tick);
+            let mut sample = Sample {
+                x: state[i].x.into(),
+                command_pu: mu[i],
+            };
             if k == steps {
-                rec.command_pu.push(mu[i]);
+                recorder.push(sample);
                 continue;
             }
             controllers[i].offer(tick, tick, state[i].x);
@@ -169,7 +240,8 @@ pub fn simulate_with(
             commands[i].offer(tick, tick, sent);
             let (applied, _status) = commands[i].command_for_step(tick, tick);
             mu[i] = steppers[i].applied_command(applied);
-            rec.command_pu.push(mu[i]);
+            sample.command_pu = mu[i];
+            recorder.push(sample);
             let model = steppers[i].model();
             for nb in &model.neighbours {
                 let j = nb.area;
@@ -195,8 +267,10 @@ pub fn simulate_with(
                 },
             );
         }
+        recorder.end_step();
         std::mem::swap(&mut state, &mut next);
     }
+    let areas = recorder.finish(&scenario.disturbances);
     let network = (0..n)
         .map(|i| {
             let stale = controllers[i].stale_counters();

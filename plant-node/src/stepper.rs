@@ -91,17 +91,22 @@ pub enum StepperError {
 }
 
 /// Steps one area forward by a fixed step.
+///
+/// `repr(C)` keeps what every linear step reads (Phi, Gamma, the coupling weight, the step and
+/// the nonlinearity switches) in one contiguous run of cache lines ahead of the cold model: a
+/// thousand areas' hot parts then stream through the cache instead of missing line by line.
 #[derive(Debug, Clone)]
+#[repr(C)]
 pub struct AreaStepper {
-    model: AreaModel,
-    step_s: f64,
     phi: SMatrix<f64, PLANT_DIM, PLANT_DIM>,
     gamma: SMatrix<f64, PLANT_DIM, INPUT_DIM>,
-    a8: SMatrix<f64, PLANT_DIM, PLANT_DIM>,
-    g8: SMatrix<f64, PLANT_DIM, INPUT_DIM>,
     /// `sum_j 2 pi T_ij` of this area (its own weight in the tie-line flow).
     own_coupling: f64,
+    step_s: f64,
     nonlinear: Nonlinearities,
+    model: AreaModel,
+    a8: SMatrix<f64, PLANT_DIM, PLANT_DIM>,
+    g8: SMatrix<f64, PLANT_DIM, INPUT_DIM>,
 }
 
 /// Seven model states plus the angle.
@@ -203,7 +208,7 @@ impl AreaStepper {
             }
             z
         } else {
-            self.phi * z + self.gamma * u
+            &self.phi * z + &self.gamma * u
         };
         PlantState {
             x: next.fixed_view::<STATE_DIM, 1>(0, 0).into_owned(),
@@ -218,7 +223,7 @@ impl AreaStepper {
         u: &SMatrix<f64, INPUT_DIM, 1>,
     ) -> SMatrix<f64, PLANT_DIM, 1> {
         use state_index::{FREQUENCY, GOVERNOR};
-        let mut dz = self.a8 * z + self.g8 * u;
+        let mut dz = &self.a8 * z + &self.g8 * u;
         if let Some(band) = self.nonlinear.governor_deadband_pu {
             // Replace the governor's view of df by its dead-banded value (no jump at the edges).
             let df = z[FREQUENCY];

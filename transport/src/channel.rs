@@ -464,22 +464,38 @@ struct InFlight<T> {
 }
 
 /// A receiving channel: the link model, the copies in flight and the newest message applied.
+///
+/// Split hot and cold: what a transparent channel touches every step (the pending message, the
+/// newest applied one, two counters) sits inline; the link model, the queue of copies in flight
+/// and the rarer counters sit behind a pointer. Why: a 1024-area simulation keeps five channels
+/// per area, and with everything inline they alone filled half of this machine's 2 MiB L2,
+/// which made the in-process run superlinear in the number of areas.
 #[derive(Debug, Clone)]
 pub struct Channel<T> {
+    /// The spec passes everything through unchanged: no draws.
+    transparent: bool,
+    /// `cold.in_flight` is not empty.
+    queued: bool,
+    /// Transparent channels keep the one message of a step here, inline: no heap traffic per
+    /// step.
+    pending: Option<InFlight<T>>,
+    newest_applied: Option<(u64, T)>,
+    newest_offered: Option<u64>,
+    applied_tick: Option<u64>,
+    offered: u64,
+    delivered: u64,
+    cold: Box<Cold<T>>,
+}
+
+#[derive(Debug, Clone)]
+struct Cold<T> {
     model: LinkModel,
     /// Ticks per simulated second.
     ticks_per_s: f64,
     in_flight: Vec<InFlight<T>>,
     /// Reused by `poll` (no allocation per step).
     released: Vec<InFlight<T>>,
-    /// The spec passes everything through unchanged: no draws.
-    transparent: bool,
-    /// Transparent channels keep the one message of a step here, inline: no heap traffic per
-    /// step (thousands of areas stay within the caches).
-    pending: Option<InFlight<T>>,
-    newest_offered: Option<u64>,
-    newest_applied: Option<(u64, T)>,
-    applied_tick: Option<u64>,
+    /// Every counter but `offered` and `delivered` (those are inline).
     counters: ChannelCounters,
 }
 
@@ -489,30 +505,30 @@ impl<T: Copy> Channel<T> {
     pub fn new(spec: ChannelSpec, kind: ChannelKind, link: u64, ticks_per_s: f64) -> Self {
         Channel {
             transparent: spec.is_transparent(),
-            model: LinkModel::new(spec, kind, link),
-            ticks_per_s,
-            in_flight: Vec::new(),
-            released: Vec::new(),
+            queued: false,
             pending: None,
-            newest_offered: None,
             newest_applied: None,
+            newest_offered: None,
             applied_tick: None,
-            counters: ChannelCounters::default(),
+            offered: 0,
+            delivered: 0,
+            cold: Box::new(Cold {
+                model: LinkModel::new(spec, kind, link),
+                ticks_per_s,
+                in_flight: Vec::new(),
+                released: Vec::new(),
+                counters: ChannelCounters::default(),
+            }),
         }
     }
 
     pub fn spec(&self) -> &ChannelSpec {
-        self.model.spec()
-    }
-
-    fn ticks(&self, delay_s: f64) -> u64 {
-        // The epsilon keeps 0.05 s at 10 ms steps at 5 steps, not 6.
-        (delay_s * self.ticks_per_s - 1e-9).ceil().max(0.0) as u64
+        self.cold.model.spec()
     }
 
     /// A message with `index` (its step) arrives from the network at `now_tick`.
     pub fn offer(&mut self, index: u64, now_tick: u64, value: T) {
-        self.counters.offered += 1;
+        self.offered += 1;
         self.newest_offered = Some(self.newest_offered.map_or(index, |n| n.max(index)));
         if self.transparent {
             let m = InFlight {
@@ -521,37 +537,43 @@ impl<T: Copy> Channel<T> {
                 value,
             };
             match self.pending {
-                None if self.in_flight.is_empty() => self.pending = Some(m),
-                _ => self.in_flight.push(m),
+                None if !self.queued => self.pending = Some(m),
+                _ => {
+                    self.cold.in_flight.push(m);
+                    self.queued = true;
+                }
             }
             return;
         }
-        let fate = self.model.fate(index);
+        let ticks_per_s = self.cold.ticks_per_s;
+        let cold = &mut *self.cold;
+        let fate = cold.model.fate(index);
         if fate.is_lost() {
-            self.counters.dropped += 1;
+            cold.counters.dropped += 1;
             return;
         }
         for (i, delay) in fate.copies.iter().enumerate() {
             let Some(delay) = delay else { continue };
             if i > 0 {
-                self.counters.duplicated += 1;
+                cold.counters.duplicated += 1;
             }
-            let ticks = self.ticks(*delay);
+            let ticks = delay_ticks(*delay, ticks_per_s);
             if ticks > 0 {
-                self.counters.delayed += 1;
+                cold.counters.delayed += 1;
             }
-            self.in_flight.push(InFlight {
+            cold.in_flight.push(InFlight {
                 due_tick: now_tick.saturating_add(ticks),
                 index,
                 value,
             });
+            self.queued = true;
         }
     }
 
     /// Releases every copy due by `now_tick`, in arrival order, applying each one that is newer
     /// than the newest applied. Returns the newest applied message if this call changed it.
     pub fn poll(&mut self, now_tick: u64) -> Option<(u64, T)> {
-        if self.in_flight.is_empty() {
+        if !self.queued {
             return match self.pending.take() {
                 Some(m) if m.due_tick <= now_tick => self.apply(m, now_tick),
                 Some(m) => {
@@ -562,11 +584,11 @@ impl<T: Copy> Channel<T> {
             };
         }
         if let Some(m) = self.pending.take() {
-            self.in_flight.insert(0, m);
+            self.cold.in_flight.insert(0, m);
         }
-        let mut due = std::mem::take(&mut self.released);
+        let mut due = std::mem::take(&mut self.cold.released);
         due.clear();
-        self.in_flight.retain(|m| {
+        self.cold.in_flight.retain(|m| {
             if m.due_tick <= now_tick {
                 due.push(*m);
                 false
@@ -583,25 +605,26 @@ impl<T: Copy> Channel<T> {
                 changed = Some(c);
             }
         }
-        self.released = due;
+        self.queued = !self.cold.in_flight.is_empty();
+        self.cold.released = due;
         changed
     }
 
     /// One released copy: applied if newer than the newest applied, else counted.
     fn apply(&mut self, m: InFlight<T>, now_tick: u64) -> Option<(u64, T)> {
-        self.counters.delivered += 1;
+        self.delivered += 1;
         match self.newest_applied {
             Some((newest, _)) if m.index == newest => {
-                self.counters.discarded_duplicate += 1;
+                self.cold.counters.discarded_duplicate += 1;
                 None
             }
             Some((newest, _)) if m.index < newest => {
-                self.counters.discarded_out_of_order += 1;
+                self.cold.counters.discarded_out_of_order += 1;
                 None
             }
             _ => {
                 if self.newest_offered.is_some_and(|n| m.index < n) {
-                    self.counters.applied_late += 1;
+                    self.cold.counters.applied_late += 1;
                 }
                 self.newest_applied = Some((m.index, m.value));
                 self.applied_tick = Some(now_tick);
@@ -612,7 +635,8 @@ impl<T: Copy> Channel<T> {
 
     /// Tick at which the next copy in flight is due.
     pub fn next_due(&self) -> Option<u64> {
-        self.in_flight
+        self.cold
+            .in_flight
             .iter()
             .chain(self.pending.iter())
             .map(|m| m.due_tick)
@@ -630,8 +654,17 @@ impl<T: Copy> Channel<T> {
     }
 
     pub fn counters(&self) -> ChannelCounters {
-        self.counters
+        ChannelCounters {
+            offered: self.offered,
+            delivered: self.delivered,
+            ..self.cold.counters
+        }
     }
+}
+
+fn delay_ticks(delay_s: f64, ticks_per_s: f64) -> u64 {
+    // The epsilon keeps 0.05 s at 10 ms steps at 5 steps, not 6.
+    (delay_s * ticks_per_s - 1e-9).ceil().max(0.0) as u64
 }
 
 /// Adds `b` into `a`, field by field.
