@@ -31,6 +31,9 @@ use crate::record::{Recorder, RunMetadata};
 use crate::scenario::Scenario;
 use crate::trace::{AreaNetwork, AreaTrace, RunTrace};
 
+/// How often the listening loop checks liveliness, child processes and the end of the run.
+const HOUSEKEEPING_PERIOD: Duration = Duration::from_millis(10);
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TimeMode {
     Lockstep,
@@ -419,6 +422,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         progress.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
     let mut done_at: Option<Instant> = None;
+    let mut last_housekeeping = Instant::now();
     // Controllers lost and rejoined during the run (the run goes on without them).
     let mut node_events: Vec<serde_json::Value> = Vec::new();
     while failure.is_none() && !interrupted {
@@ -427,8 +431,18 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             break;
         }
         match rx.recv_timeout(Duration::from_millis(50)) {
-            Ok(msg) => {
-                if handle(msg, &mut recorder, &mut reports, &mut last_step_seen)? {
+            Ok(first) => {
+                // Everything queued, then the housekeeping below at most every 10 ms: per
+                // message it cost a wait4 per child (96 syscalls per lockstep step).
+                let mut msg = Some(first);
+                let mut progressed = false;
+                while let Some(m) = msg.take() {
+                    progressed |= handle(m, &mut recorder, &mut reports, &mut last_step_seen)?;
+                    if last_housekeeping.elapsed() < HOUSEKEEPING_PERIOD {
+                        msg = rx.try_recv().ok();
+                    }
+                }
+                if progressed {
                     last_progress = Instant::now();
                     let min = last_step_seen
                         .iter()
@@ -437,11 +451,16 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                         .unwrap_or(0);
                     progress.set_position(min);
                 }
+                let all_steps = last_step_seen.iter().all(|s| *s == Some(steps));
+                if last_housekeeping.elapsed() < HOUSEKEEPING_PERIOD && !all_steps {
+                    continue;
+                }
             }
             // Idle: push the open chunk to disk so a crash now loses nothing received.
             Err(mpsc::RecvTimeoutError::Timeout) => recorder.flush()?,
             Err(mpsc::RecvTimeoutError::Disconnected) => bail!("subscriber closed"),
         }
+        last_housekeeping = Instant::now();
         while let Ok((key, alive)) = live_rx.try_recv() {
             if let Some((_, KeyKind::Alive { role, index })) = keys::parse_key_with_run(&key) {
                 let name = node_name(role, index as usize);
