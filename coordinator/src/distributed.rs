@@ -28,7 +28,7 @@ use zenoh::Wait;
 
 use crate::launch::{free_local_port, node_binary, Children};
 use crate::record::{Recorder, RunMetadata};
-use crate::scenario::Scenario;
+use crate::scenario::{RecordSelection, Scenario};
 use crate::trace::{AreaNetwork, AreaTrace, RunTrace};
 
 /// How often the listening loop checks liveliness, child processes and the end of the run.
@@ -154,18 +154,31 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     }
     let session = transport::open_session(&zenoh).context("opening the coordinator's session")?;
     let (tx, rx) = mpsc::channel::<Incoming>();
-    let all_key = keys::all(&run);
-    let _all = session
-        .declare_subscriber(all_key.clone())
-        .callback(move |sample| {
-            let _ = tx.send(Incoming {
-                key: sample.key_expr().as_str().to_string(),
-                payload: sample.payload().to_bytes().to_vec(),
-                wall_ns: transport::wall_ns(),
-            });
-        })
-        .wait()
-        .map_err(|e| anyhow::anyhow!("subscribing to the run's keys: {e}"))?;
+    let subscribed: Vec<String> = match scenario.file.runtime.record {
+        RecordSelection::All => vec![keys::all(&run)],
+        RecordSelection::Measurements => (1..=n as u16)
+            .map(|area| keys::measurement(&run, area))
+            .chain([keys::all_status(&run)])
+            .collect(),
+    };
+    let mut _subscribers = Vec::new();
+    for key in &subscribed {
+        let tx = tx.clone();
+        _subscribers.push(
+            session
+                .declare_subscriber(key.clone())
+                .callback(move |sample| {
+                    let _ = tx.send(Incoming {
+                        key: sample.key_expr().as_str().to_string(),
+                        payload: sample.payload().to_bytes().to_vec(),
+                        wall_ns: transport::wall_ns(),
+                    });
+                })
+                .wait()
+                .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))?,
+        );
+    }
+    drop(tx);
     let (live_tx, live_rx) = mpsc::channel::<(String, bool)>();
     let _alive = session
         .liveliness()
@@ -193,6 +206,10 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                     opts.controller.kind.name().to_string(),
                 ),
                 ("areas".to_string(), n.to_string()),
+                (
+                    "record".to_string(),
+                    scenario.file.runtime.record.name().to_string(),
+                ),
                 ("steps".to_string(), steps.to_string()),
             ]),
         },
@@ -610,6 +627,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         "wall_s": wall,
         "control_steps_per_s": if wall > 0.0 { steps as f64 / wall } else { 0.0 },
         "node_events": node_events,
+        "record": scenario.file.runtime.record.name(),
         "speed_factor": speed,
         // Realtime plants slip their schedule after an overrun instead of catching up, so the
         // achieved ratio of simulated to wall time can be below the requested speed factor.

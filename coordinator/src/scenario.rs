@@ -172,11 +172,41 @@ impl Default for ReportSection {
 pub struct RuntimeSection {
     /// Realtime pacing: 1.0 = wall clock, > 1 faster.
     pub speed_factor: f64,
+    /// What the coordinator of a distributed run subscribes to and records.
+    pub record: RecordSelection,
 }
 
 impl Default for RuntimeSection {
     fn default() -> Self {
-        RuntimeSection { speed_factor: 1.0 }
+        RuntimeSection {
+            speed_factor: 1.0,
+            record: RecordSelection::All,
+        }
+    }
+}
+
+/// What the coordinator of a distributed run subscribes to (and so records in run.mcap).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RecordSelection {
+    /// Every message of the run: measurements, commands, frequency shares, disturbance blocks,
+    /// clock and status.
+    #[default]
+    All,
+    /// Measurements and node status only. The trace, the indices and the report are the same
+    /// (each measurement echoes the command the plant applied), but the raw commands and
+    /// frequency shares are not recorded. Every subscription is a copy of each message sent to
+    /// the coordinator: this drops 8 of the 30 deliveries per lockstep step of the 4-area
+    /// scenario (lockstep about 20 % faster here; docs/benchmarks.md).
+    Measurements,
+}
+
+impl RecordSelection {
+    pub fn name(self) -> &'static str {
+        match self {
+            RecordSelection::All => "all",
+            RecordSelection::Measurements => "measurements",
+        }
     }
 }
 

@@ -40,8 +40,10 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
     let sim: Value = serde_json::from_str(&sim_out).unwrap();
 
     let mut csvs = Vec::new();
-    for run in 0..2 {
+    // The second run records measurements and status only: the same numbers, fewer topics.
+    for (run, record) in ["all", "measurements"].into_iter().enumerate() {
         let dir = temp_dir(&format!("lockstep{run}"));
+        let record_set = format!("runtime.record=\"{record}\"");
         let (ok, out, err) = coordinator(
             &[
                 "run",
@@ -52,6 +54,8 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
                 "--no-plots",
                 "--out",
                 dir.to_str().unwrap(),
+                "--set",
+                &record_set,
             ],
             Duration::from_secs(400),
         );
@@ -77,12 +81,37 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
         let recording = coordinator::record::read_recording(dir.join("run.mcap")).unwrap();
         assert!(recording.finished);
         assert!(recording.metadata.contains_key("lfc.scenario"));
+        assert_eq!(summary["transport"]["record"], record);
+        let has = |suffix: &str| recording.topics.keys().any(|t| t.ends_with(suffix));
+        assert!(
+            has("/area/1/meas") && has("/status/plant/1"),
+            "{:?}",
+            recording.topics
+        );
+        let meas_topic = recording
+            .topics
+            .keys()
+            .find(|t| t.ends_with("/area/1/meas"))
+            .unwrap();
+        assert_eq!(recording.topics[meas_topic], 40_001, "every x(k) recorded");
+        assert_eq!(
+            has("/area/1/cmd"),
+            record == "all",
+            "{:?}",
+            recording.topics
+        );
+        assert_eq!(
+            has("/area/1/freq"),
+            record == "all",
+            "{:?}",
+            recording.topics
+        );
         csvs.push(std::fs::read(dir.join("gitsmc.csv")).unwrap());
         let _ = std::fs::remove_dir_all(&dir);
     }
     assert!(
         csvs[0] == csvs[1],
-        "two lockstep runs gave different CSV bytes"
+        "two lockstep runs (full and lean recording) gave different CSV bytes"
     );
     assert!(csvs[0] == std::fs::read(sim_dir.join("gitsmc.csv")).unwrap());
 }
