@@ -702,6 +702,17 @@ fn run_distributed_child(
     })
 }
 
+/// User + system CPU seconds of every child this process has waited for.
+fn children_cpu_s() -> f64 {
+    // SAFETY: getrusage only writes the struct it is given.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut usage) } != 0 {
+        return f64::NAN;
+    }
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    tv(usage.ru_utime) + tv(usage.ru_stime)
+}
+
 fn proc_json(procs: &[ProcFigures], areas: usize, sim_s: f64) -> Value {
     let tck = clk_tck();
     let nodes: Vec<&ProcFigures> = procs
@@ -1072,48 +1083,81 @@ fn bench_network(
     // Ping-pong.
     let count = if quick { 5000 } else { 20000 };
     eprintln!("[bench] bare zenoh ping-pong, {count} round trips");
+    let children_cpu_before = children_cpu_s();
     let pp = Command::new(bin_dir(args).join("lfc-pingpong"))
         .args(["--count", &count.to_string(), "--json"])
         .stderr(Stdio::inherit())
         .output()
         .context("running lfc-pingpong")?;
+    // Both processes (the pinger waits for its ponger), start-up included: an upper bound.
+    let pingpong_cpu_s = children_cpu_s() - children_cpu_before;
     if !pp.status.success() {
         bail!("lfc-pingpong failed: {}", pp.status);
     }
-    let pingpong: Value = serde_json::from_slice(&pp.stdout).context("lfc-pingpong JSON")?;
+    let mut pingpong: Value = serde_json::from_slice(&pp.stdout).context("lfc-pingpong JSON")?;
+    pingpong["cpu_s_both_processes"] = json!(pingpong_cpu_s);
+    pingpong["cpu_us_per_round_trip"] = json!(pingpong_cpu_s / count as f64 * 1e6);
     let rtt_p50 = f(&pingpong, &["rtt_p50_s"]);
     let rtt_p99 = f(&pingpong, &["rtt_p99_s"]);
     let inv_rtt = 1.0 / rtt_p50;
     report.insert("pingpong".into(), pingpong.clone());
 
-    // Lockstep 4 (paper) and 16 areas.
+    // Lockstep 4 (paper) and 16 areas, then the 4-area run again with the lean recording
+    // (measurements and status only) right after, so the two are compared on the same machine load.
     let mut lockstep = Vec::new();
     let mut cost = serde_json::Map::new();
-    for (areas, preset, duration) in [
-        (4usize, None, if quick { 100.0 } else { 400.0 }),
+    let paper_duration = if quick { 100.0 } else { 400.0 };
+    for (areas, preset, duration, lean) in [
+        (4usize, None, paper_duration, false),
         (
             16,
             Some("sparse-random-16"),
             if quick { 20.0 } else { 100.0 },
+            false,
         ),
+        (4, None, paper_duration, true),
     ] {
         let mut sets: Vec<String> = vec![format!("time.duration_s={duration}")];
         if let Some(p) = preset {
             sets.push(format!("system.preset=\"{p}\""));
         }
-        eprintln!("[bench] lockstep {areas} areas, {duration} s simulated");
-        let out = args.out.join(format!("lockstep-{areas}"));
+        if lean {
+            sets.push("runtime.record=\"measurements\"".to_string());
+        }
+        let record = if lean { "measurements" } else { "all" };
+        eprintln!(
+            "[bench] lockstep {areas} areas, {duration} s simulated, runtime.record = {record}"
+        );
+        let out = args.out.join(if lean {
+            format!("lockstep-{areas}-lean")
+        } else {
+            format!("lockstep-{areas}")
+        });
         let run = run_distributed_child(args, "lockstep", None, &sets, &out)?;
         let t = &run.summary["transport"];
         let sps = f(t, &["control_steps_per_s"]);
         let procs = proc_json(&run.procs, areas, duration);
+        let all_cpu_s = f(&procs, &["cpu_s_plants"])
+            + f(&procs, &["cpu_s_controllers"])
+            + f(&procs, &["cpu_s_coordinator"]);
         lockstep.push(json!({
-            "areas": areas, "simulated_s": duration, "control_steps_per_s": sps,
+            "areas": areas, "simulated_s": duration, "record": record,
+            "control_steps_per_s": sps,
+            "cpu_us_per_step_all_processes": all_cpu_s / (duration / scenario.step_s()) * 1e6,
             "fraction_of_inv_rtt_p50": sps / inv_rtt,
             "latency_measurement_to_command_s": t["latency_measurement_to_command_s"],
             "wall_s": t["wall_s"], "cost": procs,
         }));
-        if areas == 4 {
+        if lean {
+            targets.push(target(
+                "(lean recording) lockstep 4 areas >= 5,000 control steps/s",
+                format!(
+                    "{sps:.0} steps/s = {:.0} % of 1/RTT p50",
+                    100.0 * sps / inv_rtt
+                ),
+                Some(sps >= 5000.0),
+            ));
+        } else if areas == 4 {
             targets.push(target(
                 "lockstep 4 areas >= 5,000 control steps/s",
                 format!("{sps:.0} steps/s"),
@@ -1300,22 +1344,29 @@ fn print_table(r: &Value, targets: &[Target]) {
     if r["pingpong"].is_object() {
         let p = &r["pingpong"];
         println!(
-            "\n== bare zenoh ping-pong ({} B payload) ==\nRTT p50 {:.1} us  p99 {:.1} us  p99.9 {:.1} us  1/RTT(p50) {:.0}/s",
+            "\n== bare zenoh ping-pong ({} B payload) ==\nRTT p50 {:.1} us  p99 {:.1} us  p99.9 {:.1} us  1/RTT(p50) {:.0}/s  CPU {:.0} us per round trip (both processes)",
             p["payload_bytes"],
             f(p, &["rtt_p50_s"]) * 1e6,
             f(p, &["rtt_p99_s"]) * 1e6,
             f(p, &["rtt_p999_s"]) * 1e6,
-            1.0 / f(p, &["rtt_p50_s"])
+            1.0 / f(p, &["rtt_p50_s"]),
+            f(p, &["cpu_us_per_round_trip"])
         );
     }
     if let Some(ls) = r["lockstep"].as_array() {
         println!("\n== lockstep ==");
         for l in ls {
             println!(
-                "{} areas: {:.0} steps/s = {:.0} % of 1/RTT; peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
+                "{} areas{}: {:.0} steps/s = {:.0} % of 1/RTT; {:.0} us CPU per step (all processes); peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
                 l["areas"],
+                if l["record"] == "measurements" {
+                    " (lean recording)"
+                } else {
+                    ""
+                },
                 f(l, &["control_steps_per_s"]),
                 100.0 * f(l, &["fraction_of_inv_rtt_p50"]),
+                f(l, &["cpu_us_per_step_all_processes"]),
                 f(&l["cost"], &["peak_rss_max_node_mb"]),
                 f(&l["cost"], &["cpu_s_per_area_per_sim_s"])
             );
