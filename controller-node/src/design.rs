@@ -130,6 +130,17 @@ fn dlqr(
     Err(DesignError::RiccatiDiverged)
 }
 
+/// Largest closed loop whose spectrum [`closed_loop_spectral_radius`] is asked for: its real Schur
+/// decomposition is dense and O(dim^3) (this machine: 0.6 s at 64 areas, 2.9 s at 128, about
+/// 20 minutes at 1024), so above this the caller reports the radius as not computed.
+pub const DENSE_SPECTRUM_MAX_STATES: usize = 2000;
+
+/// States of the closed loop [`closed_loop_spectral_radius`] builds: the plants' 8 each plus
+/// every law's own.
+pub fn closed_loop_dimension(steppers: &[AreaStepper], laws: &[LinearLaw]) -> usize {
+    PLANT_DIM * steppers.len() + laws.iter().map(|l| l.a.nrows()).sum::<usize>()
+}
+
 /// Spectral radius of the exact discrete closed loop: every area stepped as the simulator steps
 /// it (tie-line flow re-anchored to the angles, own ZOH, neighbours' df held), every law as
 /// linearised. Below 1 means the linear closed loop is asymptotically stable, apart from the

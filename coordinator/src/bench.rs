@@ -965,6 +965,20 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
     let mut fit_points = Vec::new();
     let mut kernel_points = Vec::new();
     let mut compact_points = Vec::new();
+    struct SizeRun {
+        n: usize,
+        scenario: Scenario,
+        cfg: controller_node::ControllerConfig,
+        steppers: Vec<plant_node::AreaStepper>,
+        setup_s: f64,
+        reps: usize,
+        loop_times: Vec<f64>,
+        stable: bool,
+        kernel_best: f64,
+        compact_best: f64,
+        compact_ise: f64,
+    }
+    let mut runs_by_size = Vec::new();
     for &n in &sizes {
         let mut sets: Vec<String> = set.to_vec();
         sets.push(format!("system.preset=\"sparse-random-{n}\""));
@@ -974,7 +988,7 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
         let setup_t = Instant::now();
         let st = steppers(&s)?;
         let _ = laws(&s, &cfg)?;
-        let setup = setup_t.elapsed().as_secs_f64();
+        let setup_s = setup_t.elapsed().as_secs_f64();
         // Best of several: this VM's stalls and neighbours only ever make a run slower.
         let reps = if n <= 64 {
             9
@@ -983,31 +997,46 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
         } else {
             5
         };
-        let mut stable = true;
-        let mut loop_times = Vec::new();
-        for _ in 0..reps {
-            let mut l = laws(&s, &cfg)?;
+        runs_by_size.push(SizeRun {
+            n,
+            scenario: s,
+            cfg,
+            steppers: st,
+            setup_s,
+            reps,
+            loop_times: Vec::new(),
+            stable: true,
+            kernel_best: f64::INFINITY,
+            compact_best: f64::INFINITY,
+            compact_ise: 0.0,
+        });
+    }
+    // Rounds interleave the sizes (4, 16, ..., 1024, 4, 16, ...): a slow spell of the machine
+    // then lands on every size instead of biasing the one that happened to run during it, which
+    // is what moved single-pass exponents by +-0.1.
+    let max_reps = runs_by_size.iter().map(|r| r.reps).max().unwrap_or(0);
+    for round in 0..max_reps {
+        for r in runs_by_size.iter_mut().filter(|r| round < r.reps) {
+            let mut l = laws(&r.scenario, &r.cfg)?;
             let t = Instant::now();
-            let trace = simulate_with(&s, &st, &mut l, "gitsmc");
-            loop_times.push(t.elapsed().as_secs_f64());
-            stable = crate::indices::is_stable(&trace);
-        }
-        let best = loop_times.iter().cloned().fold(f64::INFINITY, f64::min);
-        let mut kernel_best = f64::INFINITY;
-        for _ in 0..reps {
-            let mut l = laws(&s, &cfg)?;
+            let trace = simulate_with(&r.scenario, &r.steppers, &mut l, "gitsmc");
+            r.loop_times.push(t.elapsed().as_secs_f64());
+            r.stable = crate::indices::is_stable(&trace);
+            drop(trace);
+            let mut l = laws(&r.scenario, &r.cfg)?;
             let t = Instant::now();
-            std::hint::black_box(kernel_loop(&s, &st, &mut l));
-            kernel_best = kernel_best.min(t.elapsed().as_secs_f64());
+            std::hint::black_box(kernel_loop(&r.scenario, &r.steppers, &mut l));
+            r.kernel_best = r.kernel_best.min(t.elapsed().as_secs_f64());
+            let (ise, t) = compact_kernel(&r.scenario, ControllerKind::Gitsmc)?;
+            r.compact_best = r.compact_best.min(t);
+            r.compact_ise = ise;
         }
-        let mut compact_best = f64::INFINITY;
-        let mut compact_ise = 0.0;
-        for _ in 0..reps {
-            let (ise, t) = compact_kernel(&s, ControllerKind::Gitsmc)?;
-            compact_best = compact_best.min(t);
-            compact_ise = ise;
-        }
-        let sim_ise = indices(&simulate(&s, &cfg)?).ise;
+    }
+    for r in runs_by_size {
+        let (n, s) = (r.n, &r.scenario);
+        let best = r.loop_times.iter().cloned().fold(f64::INFINITY, f64::min);
+        let (kernel_best, compact_best) = (r.kernel_best, r.compact_best);
+        let sim_ise = indices(&simulate(s, &r.cfg)?).ise;
         let area_steps = n as f64 * s.steps as f64;
         if n >= 64 {
             fit_points.push((n as f64, best));
@@ -1016,11 +1045,12 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
         }
         scaling.push(json!({
             "areas": n, "tie_lines": s.system.tie_lines.len(), "steps": s.steps,
-            "setup_s": setup, "loop_best_s": best, "loop_median_s": median(loop_times),
-            "ns_per_area_step": best / area_steps * 1e9, "stable": stable,
+            "setup_s": r.setup_s, "reps_interleaved": r.reps,
+            "loop_best_s": best, "loop_median_s": median(r.loop_times),
+            "ns_per_area_step": best / area_steps * 1e9, "stable": r.stable,
             "kernel_best_s": kernel_best, "kernel_ns_per_area_step": kernel_best / area_steps * 1e9,
             "compact_prototype_best_s": compact_best, "compact_ns_per_area_step": compact_best / area_steps * 1e9,
-            "compact_ise_rel_diff_to_simulate": (compact_ise - sim_ise).abs() / sim_ise,
+            "compact_ise_rel_diff_to_simulate": (r.compact_ise - sim_ise).abs() / sim_ise,
         }));
     }
     let exponent = loglog_slope(&fit_points);

@@ -8,7 +8,9 @@
 //! The networked lockstep runtime performs exactly these calls in the same order per area, so
 //! both produce the same numbers.
 
-use controller_node::design::closed_loop_spectral_radius;
+use controller_node::design::{
+    closed_loop_dimension, closed_loop_spectral_radius, DENSE_SPECTRUM_MAX_STATES,
+};
 use controller_node::input::ControllerCore;
 use controller_node::{build_law, ControlLaw, ControllerConfig};
 use plant_node::inputs::{CommandInput, NeighbourInputs};
@@ -77,13 +79,23 @@ pub fn laws(
         .collect()
 }
 
-/// Spectral radius of the linearised discrete closed loop (None where a law has no linearisation).
+/// Spectral radius of the linearised discrete closed loop (None where a law has no linearisation,
+/// and for systems above `DENSE_SPECTRUM_MAX_STATES` closed-loop states, whose dense
+/// spectrum would take longer than the run itself).
 pub fn linear_spectral_radius(scenario: &Scenario, config: &ControllerConfig) -> Option<f64> {
     let steppers = steppers(scenario).ok()?;
     let laws = laws(scenario, config).ok()?;
     let lin: Option<Vec<_>> = laws.iter().map(|l| l.linearization()).collect();
     let lin = lin?;
     if config.sample_period_s.is_some() {
+        return None;
+    }
+    let dim = closed_loop_dimension(&steppers, &lin);
+    if dim > DENSE_SPECTRUM_MAX_STATES {
+        tracing::warn!(
+            "linear_spectral_radius not computed: the closed loop has {dim} states, above the \
+             {DENSE_SPECTRUM_MAX_STATES} a dense O(n^3) spectrum is computed for"
+        );
         return None;
     }
     Some(closed_loop_spectral_radius(&steppers, &lin))

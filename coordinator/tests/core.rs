@@ -432,3 +432,30 @@ fn the_noisy_paper_variant_runs_and_differs_from_the_clean_one() {
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     assert!((mean(&n.areas[0].load_pu) - mean(&c.areas[0].load_pu)).abs() < 2e-3);
 }
+
+#[test]
+fn spectral_radius_is_computed_up_to_the_dense_limit_and_skipped_beyond() {
+    use controller_node::design::{closed_loop_dimension, DENSE_SPECTRUM_MAX_STATES};
+    for (areas, computed) in [(16usize, true), (1024, false)] {
+        let preset = format!("system.preset=\"sparse-random-{areas}\"");
+        let s = load(&[&preset, "time.duration_s=1"]);
+        let c = cfg(&s, ControllerKind::Gitsmc);
+        let st = steppers(&s).unwrap();
+        let lin: Vec<_> = laws(&s, &c)
+            .unwrap()
+            .iter()
+            .map(|l| l.linearization().unwrap())
+            .collect();
+        let dim = closed_loop_dimension(&st, &lin);
+        assert_eq!(
+            dim > DENSE_SPECTRUM_MAX_STATES,
+            !computed,
+            "{areas} areas: {dim} states"
+        );
+        let rho = linear_spectral_radius(&s, &c);
+        assert_eq!(rho.is_some(), computed, "{areas} areas: {rho:?}");
+        if let Some(rho) = rho {
+            assert!(rho.is_finite() && rho > 0.0, "{rho}");
+        }
+    }
+}
