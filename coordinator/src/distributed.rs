@@ -358,6 +358,16 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             handle(msg, &mut recorder, &mut reports, &mut last_step_seen)?;
         }
     }
+    // Tokens seen before Start are the run's starting line-up, not joins: without this the first
+    // housekeeping reported every controller as "(re)joined" at 0.02 s.
+    let mut alive_nodes = std::collections::HashSet::new();
+    while let Ok((key, alive)) = live_rx.try_recv() {
+        if alive {
+            alive_nodes.insert(key);
+        } else {
+            alive_nodes.remove(&key);
+        }
+    }
 
     let mut clock = TypedPublisher::<RunControl>::declare(
         &session,
@@ -479,6 +489,15 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         }
         last_housekeeping = Instant::now();
         while let Ok((key, alive)) = live_rx.try_recv() {
+            // Only changes count (a token announced twice is not a second join).
+            let changed = if alive {
+                alive_nodes.insert(key.clone())
+            } else {
+                alive_nodes.remove(&key)
+            };
+            if !changed {
+                continue;
+            }
             if let Some((_, KeyKind::Alive { role, index })) = keys::parse_key_with_run(&key) {
                 let name = node_name(role, index as usize);
                 let finished = reports.get(&name).is_some_and(|r| r.finished);

@@ -78,6 +78,13 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
             assert!(rel_diff(*a, b) <= 1e-9, "lockstep {a} vs simulate {b}");
         }
         assert_eq!(summary["transport"]["decode_errors"], 0);
+        // Nobody left or joined: the starting line-up is not reported as joins.
+        assert_eq!(
+            summary["transport"]["node_events"].as_array().map(Vec::len),
+            Some(0),
+            "{}",
+            summary["transport"]["node_events"]
+        );
         let recording = coordinator::record::read_recording(dir.join("run.mcap")).unwrap();
         assert!(recording.finished);
         assert!(recording.metadata.contains_key("lfc.scenario"));
