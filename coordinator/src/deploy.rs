@@ -13,6 +13,8 @@
 //!   `area/i/cmd`; plant i: `area/i/meas`, `area/i/freq`; the coordinator: `clock`,
 //!   `disturbance/*`; everybody its own `status/<role>/<i>`), a liveliness token only on the
 //!   sender's own `alive/<role>/<i>`, and a subscription only on what the sender's role reads;
+//! - a query on the clock only from a controller (a restarted one fetching the run's `Start`),
+//!   and the clock's queryable declaration and replies only from the coordinator;
 //! - it sends data to an identity only on the keys that identity reads (so a certificate of
 //!   another area does not even see this area's measurements);
 //! - the router is trusted with declarations and liveliness only, never with data: a process
@@ -110,6 +112,11 @@ pub struct Identity {
     pub reads: Vec<String>,
     /// Its liveliness token key.
     pub token: String,
+    /// Keys it answers queries on (the coordinator: the clock, whose queryable hands a late
+    /// joiner the run's `Start`).
+    pub serves: Vec<String>,
+    /// Keys it may query (controllers: the clock, to rejoin a run after a restart).
+    pub asks: Vec<String>,
 }
 
 /// The file name of a node's Zenoh configuration in a deployment directory
@@ -158,6 +165,8 @@ pub fn identities(scenario: &Scenario, run_id: Option<&str>) -> Result<Vec<Ident
             .collect(),
         reads: vec![key(&run, keys::all)],
         token: key(&run, |r| keys::alive(r, Role::Coordinator, 0)),
+        serves: vec![key(&run, keys::clock)],
+        asks: vec![],
     }];
     for (i, model) in scenario.system.model.areas.iter().enumerate() {
         let a = u16::try_from(i + 1).context("too many areas")?;
@@ -181,6 +190,9 @@ pub fn identities(scenario: &Scenario, run_id: Option<&str>) -> Result<Vec<Ident
             ],
             reads: plant_reads,
             token: key(&run, |r| keys::alive(r, Role::Plant, a)),
+            // A plant lost ends the run: it never rejoins, so it never asks.
+            serves: vec![],
+            asks: vec![],
         });
         out.push(Identity {
             name: format!("controller-{a}"),
@@ -195,6 +207,8 @@ pub fn identities(scenario: &Scenario, run_id: Option<&str>) -> Result<Vec<Ident
                 key(&run, keys::clock),
             ],
             token: key(&run, |r| keys::alive(r, Role::Controller, a)),
+            serves: vec![],
+            asks: vec![key(&run, keys::clock)],
         });
     }
     Ok(out)
@@ -278,14 +292,50 @@ pub fn mesh_acl(ids: &[Identity], run: &str, enabled: bool) -> Value {
             &["ingress"],
             std::slice::from_ref(&id.token),
         ));
+        let mut own = vec![
+            format!("{}-puts", id.name),
+            format!("{}-reads", id.name),
+            format!("{}-subscribes", id.name),
+            format!("{}-token", id.name),
+        ];
+        // Queries (a restarted controller fetching the Start): the server's queryable
+        // declaration and replies come in only from the server, the queries only from those
+        // allowed to ask; each process sends them only to those same identities.
+        if !id.serves.is_empty() {
+            rules.push(rule(
+                &format!("{}-serves", id.name),
+                &["declare_queryable", "reply"],
+                &["ingress"],
+                &id.serves,
+            ));
+            rules.push(rule(
+                &format!("{}-is-asked", id.name),
+                &["query"],
+                &["egress"],
+                &id.serves,
+            ));
+            own.push(format!("{}-serves", id.name));
+            own.push(format!("{}-is-asked", id.name));
+        }
+        if !id.asks.is_empty() {
+            rules.push(rule(
+                &format!("{}-asks", id.name),
+                &["query"],
+                &["ingress"],
+                &id.asks,
+            ));
+            rules.push(rule(
+                &format!("{}-is-answered", id.name),
+                &["declare_queryable", "reply"],
+                &["egress"],
+                &id.asks,
+            ));
+            own.push(format!("{}-asks", id.name));
+            own.push(format!("{}-is-answered", id.name));
+        }
         policies.push(json!({
             "id": id.name,
-            "rules": [
-                format!("{}-puts", id.name),
-                format!("{}-reads", id.name),
-                format!("{}-subscribes", id.name),
-                format!("{}-token", id.name),
-            ],
+            "rules": own,
             "subjects": [id.name],
         }));
     }

@@ -176,6 +176,7 @@ fn attacked_run(acl: bool) -> Attacked {
                 "2000",
                 "--steps",
                 "3000",
+                "--query-clock",
                 "--zenoh-config",
                 &p(&dep.join(cfg)),
                 "--listen",
@@ -294,6 +295,10 @@ fn only_the_right_controller_commands_an_area() {
         assert_eq!(rogue["measurements_seen"], 0, "{rogue}");
         assert_eq!(rogue["replies"], 0, "{rogue}");
     }
+    // A controller's certificate may fetch the Start (a restarted controller rejoins a
+    // protected run); a certificate of no known identity may not.
+    assert_eq!(on.stolen["start_fetched"], true, "{}", on.stolen);
+    assert_eq!(on.unknown["start_fetched"], false, "{}", on.unknown);
     assert_eq!(
         s["indices"], sim["indices"],
         "the protected area is not regulated as without the rogue"
@@ -323,6 +328,8 @@ fn only_the_right_controller_commands_an_area() {
         sim["indices"]["ITAE"]
     );
     assert!(off.stolen["measurements_seen"].as_u64().unwrap() > 0);
+    // Without access control anybody of the CA gets the Start: the refusal above is the ACL's.
+    assert_eq!(off.unknown["start_fetched"], true, "{}", off.unknown);
     assert!(
         channel(s, "area/1/cmd") > channel(s, "area/2/cmd"),
         "without access control the rogue's commands must reach the recorder"

@@ -13,7 +13,9 @@
 //! `access_control` off, as an attacker editing the file would. On SIGINT/SIGTERM or after
 //! `--duration-s` it prints one JSON line with what it did: `{"puts":..,"replies":..,
 //! "measurements_seen":..,"matched":..}` (`matched`: whether Zenoh ever reported a subscriber
-//! for its command key).
+//! for its command key). With `--query-clock` it also asks the coordinator's clock queryable
+//! for the run's `Start` (as a restarted controller does) until it gets one, and reports
+//! `"start_fetched"`.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -52,6 +54,9 @@ struct Cli {
     /// Do not answer measurements (blind flooding only).
     #[arg(long)]
     no_reply: bool,
+    /// Also query the clock for the run's Start, every 300 ms until one arrives.
+    #[arg(long)]
+    query_clock: bool,
     #[command(flatten)]
     zenoh: transport::ZenohArgs,
 }
@@ -144,6 +149,30 @@ fn main() {
                 .expect("subscriber"),
         )
     };
+    let start_fetched = Arc::new(AtomicBool::new(false));
+    let _querier = cli.query_clock.then(|| {
+        let (session, fetched, key) = (
+            session.clone(),
+            Arc::clone(&start_fetched),
+            keys::clock(&run),
+        );
+        let duration = Duration::from_secs_f64(cli.duration_s);
+        std::thread::spawn(move || {
+            let started = Instant::now();
+            while !transport::shutdown_requested() && started.elapsed() < duration {
+                let rc = transport::fetch_latest::<proto::RunControl>(
+                    &session,
+                    &key,
+                    Duration::from_millis(300),
+                );
+                if rc.is_some_and(|rc| matches!(rc.command, proto::RunCommand::Start { .. })) {
+                    fetched.store(true, Ordering::Relaxed);
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(300));
+            }
+        })
+    });
     let started = Instant::now();
     let period = Duration::from_secs_f64(1.0 / cli.rate_hz.max(1.0));
     let mut next = Instant::now();
@@ -185,6 +214,7 @@ fn main() {
             "replies": replies.load(Ordering::Relaxed),
             "measurements_seen": seen.load(Ordering::Relaxed),
             "matched": matched.load(Ordering::Relaxed),
+            "start_fetched": start_fetched.load(Ordering::Relaxed),
             "wall_s": started.elapsed().as_secs_f64(),
         })
     );
