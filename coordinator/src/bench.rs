@@ -1110,26 +1110,42 @@ fn bench_network(
     report: &mut serde_json::Map<String, Value>,
     targets: &mut Vec<Target>,
 ) -> Result<()> {
-    // Ping-pong.
+    // Ping-pong: as the scheduler places the two processes, and both on one CPU as
+    // `runtime.cpu_affinity = "areas"` places a plant and its controller. The lockstep figures
+    // are judged against the faster of the two.
     let count = if quick { 5000 } else { 20000 };
-    eprintln!("[bench] bare zenoh ping-pong, {count} round trips");
-    let children_cpu_before = children_cpu_s();
-    let pp = Command::new(bin_dir(args).join("lfc-pingpong"))
-        .args(["--count", &count.to_string(), "--json"])
-        .stderr(Stdio::inherit())
-        .output()
-        .context("running lfc-pingpong")?;
-    // Both processes (the pinger waits for its ponger), start-up included: an upper bound.
-    let pingpong_cpu_s = children_cpu_s() - children_cpu_before;
-    if !pp.status.success() {
-        bail!("lfc-pingpong failed: {}", pp.status);
-    }
-    let mut pingpong: Value = serde_json::from_slice(&pp.stdout).context("lfc-pingpong JSON")?;
-    pingpong["cpu_s_both_processes"] = json!(pingpong_cpu_s);
-    pingpong["cpu_us_per_round_trip"] = json!(pingpong_cpu_s / count as f64 * 1e6);
-    let rtt_p50 = f(&pingpong, &["rtt_p50_s"]);
+    let run_pingpong = |pin: Option<usize>| -> Result<Value> {
+        eprintln!(
+            "[bench] bare zenoh ping-pong, {count} round trips{}",
+            pin.map_or(String::new(), |c| format!(", both processes on CPU {c}"))
+        );
+        let children_cpu_before = children_cpu_s();
+        let mut cmd = Command::new(bin_dir(args).join("lfc-pingpong"));
+        cmd.args(["--count", &count.to_string(), "--json"])
+            .stderr(Stdio::inherit());
+        if let Some(c) = pin {
+            crate::launch::pin_command(&mut cmd, c);
+        }
+        let pp = cmd.output().context("running lfc-pingpong")?;
+        // Both processes (the pinger waits for its ponger), start-up included: an upper bound.
+        let cpu_s = children_cpu_s() - children_cpu_before;
+        if !pp.status.success() {
+            bail!("lfc-pingpong failed: {}", pp.status);
+        }
+        let mut v: Value = serde_json::from_slice(&pp.stdout).context("lfc-pingpong JSON")?;
+        v["cpu_s_both_processes"] = json!(cpu_s);
+        v["cpu_us_per_round_trip"] = json!(cpu_s / count as f64 * 1e6);
+        v["pinned_cpu"] = json!(pin);
+        Ok(v)
+    };
+    let mut pingpong = run_pingpong(None)?;
+    let first_cpu = crate::launch::allowed_cpus().first().copied().unwrap_or(0);
+    let pinned = run_pingpong(Some(first_cpu))?;
     let rtt_p99 = f(&pingpong, &["rtt_p99_s"]);
+    let rtt_p50 = f(&pingpong, &["rtt_p50_s"]).min(f(&pinned, &["rtt_p50_s"]));
     let inv_rtt = 1.0 / rtt_p50;
+    pingpong["same_cpu"] = pinned;
+    pingpong["inv_rtt_p50_best_per_s"] = json!(inv_rtt);
     report.insert("pingpong".into(), pingpong.clone());
 
     // Lockstep 4 (paper) and 16 areas, then the 4-area run again with the lean recording
@@ -1137,15 +1153,18 @@ fn bench_network(
     let mut lockstep = Vec::new();
     let mut cost = serde_json::Map::new();
     let paper_duration = if quick { 100.0 } else { 400.0 };
-    for (areas, preset, duration, lean) in [
-        (4usize, None, paper_duration, false),
+    // The last run repeats the first with the processes unpinned (`cpu_affinity = "none"`).
+    for (areas, preset, duration, lean, pinned) in [
+        (4usize, None, paper_duration, false, true),
         (
             16,
             Some("sparse-random-16"),
             if quick { 20.0 } else { 100.0 },
             false,
+            true,
         ),
-        (4, None, paper_duration, true),
+        (4, None, paper_duration, true, true),
+        (4, None, paper_duration, false, false),
     ] {
         let mut sets: Vec<String> = vec![format!("time.duration_s={duration}")];
         if let Some(p) = preset {
@@ -1154,15 +1173,18 @@ fn bench_network(
         if lean {
             sets.push("runtime.record=\"measurements\"".to_string());
         }
+        let affinity = if pinned { "areas" } else { "none" };
+        sets.push(format!("runtime.cpu_affinity=\"{affinity}\""));
         let record = if lean { "measurements" } else { "all" };
         eprintln!(
-            "[bench] lockstep {areas} areas, {duration} s simulated, runtime.record = {record}"
+            "[bench] lockstep {areas} areas, {duration} s simulated, runtime.record = {record}, \
+             cpu_affinity = {affinity}"
         );
-        let out = args.out.join(if lean {
-            format!("lockstep-{areas}-lean")
-        } else {
-            format!("lockstep-{areas}")
-        });
+        let out = args.out.join(format!(
+            "lockstep-{areas}{}{}",
+            if lean { "-lean" } else { "" },
+            if pinned { "" } else { "-unpinned" }
+        ));
         let run = run_distributed_child(args, "lockstep", None, &sets, &out)?;
         let t = &run.summary["transport"];
         let sps = f(t, &["control_steps_per_s"]);
@@ -1171,14 +1193,16 @@ fn bench_network(
             + f(&procs, &["cpu_s_controllers"])
             + f(&procs, &["cpu_s_coordinator"]);
         lockstep.push(json!({
-            "areas": areas, "simulated_s": duration, "record": record,
+            "areas": areas, "simulated_s": duration, "record": record, "cpu_affinity": affinity,
             "control_steps_per_s": sps,
             "cpu_us_per_step_all_processes": all_cpu_s / (duration / scenario.step_s()) * 1e6,
             "fraction_of_inv_rtt_p50": sps / inv_rtt,
             "latency_measurement_to_command_s": t["latency_measurement_to_command_s"],
             "wall_s": t["wall_s"], "cost": procs,
         }));
-        if lean {
+        if !pinned {
+            // A comparison, not a target.
+        } else if lean {
             targets.push(target(
                 "(lean recording) lockstep 4 areas >= 5,000 control steps/s",
                 format!(
@@ -1382,6 +1406,16 @@ fn print_table(r: &Value, targets: &[Target]) {
             1.0 / f(p, &["rtt_p50_s"]),
             f(p, &["cpu_us_per_round_trip"])
         );
+        let q = &p["same_cpu"];
+        println!(
+            "both on CPU {}: RTT p50 {:.1} us  p99 {:.1} us  p99.9 {:.1} us  1/RTT(p50) {:.0}/s  CPU {:.0} us per round trip",
+            q["pinned_cpu"],
+            f(q, &["rtt_p50_s"]) * 1e6,
+            f(q, &["rtt_p99_s"]) * 1e6,
+            f(q, &["rtt_p999_s"]) * 1e6,
+            1.0 / f(q, &["rtt_p50_s"]),
+            f(q, &["cpu_us_per_round_trip"])
+        );
     }
     if let Some(ls) = r["lockstep"].as_array() {
         println!("\n== lockstep ==");
@@ -1389,10 +1423,10 @@ fn print_table(r: &Value, targets: &[Target]) {
             println!(
                 "{} areas{}: {:.0} steps/s = {:.0} % of 1/RTT; {:.0} us CPU per step (all processes); peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
                 l["areas"],
-                if l["record"] == "measurements" {
-                    " (lean recording)"
-                } else {
-                    ""
+                match (l["record"] == "measurements", l["cpu_affinity"] == "none") {
+                    (true, _) => " (lean recording)",
+                    (false, true) => " (unpinned)",
+                    _ => "",
                 },
                 f(l, &["control_steps_per_s"]),
                 100.0 * f(l, &["fraction_of_inv_rtt_p50"]),

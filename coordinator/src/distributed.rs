@@ -26,9 +26,9 @@ use serde_json::json;
 use transport::{TypedPublisher, ZenohArgs};
 use zenoh::Wait;
 
-use crate::launch::{free_local_port, node_binary, Children};
+use crate::launch::{self, free_local_port, node_binary, Children};
 use crate::record::{Recorder, RunMetadata};
-use crate::scenario::{RecordSelection, Scenario};
+use crate::scenario::{CpuAffinity, RecordSelection, Scenario};
 use crate::trace::{AreaNetwork, AreaTrace, RunTrace};
 
 /// How often the listening loop checks liveliness, child processes and the end of the run.
@@ -227,6 +227,10 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         connect,
         listen: vec![],
     };
+    let area_cpus = match scenario.file.runtime.cpu_affinity {
+        CpuAffinity::None => vec![None; n],
+        CpuAffinity::Areas => launch::area_cpus(n, &launch::allowed_cpus()),
+    };
     for (i, (plant_cfg, ctrl_cfg)) in configs.iter().enumerate() {
         let area = i + 1;
         for (role, bin, cfg) in [
@@ -250,6 +254,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                     &node_binary(opts.bin_dir.as_deref(), bin),
                     &args,
                     &logs.join(format!("{name}.log")),
+                    area_cpus[i],
                 )?;
                 report.pid = Some(pid);
             }
@@ -647,6 +652,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         "control_steps_per_s": if wall > 0.0 { steps as f64 / wall } else { 0.0 },
         "node_events": node_events,
         "record": scenario.file.runtime.record.name(),
+        "cpu_affinity": scenario.file.runtime.cpu_affinity.name(),
+        "area_cpus": area_cpus,
         "speed_factor": speed,
         // Realtime plants slip their schedule after an overrun instead of catching up, so the
         // achieved ratio of simulated to wall time can be below the requested speed factor.

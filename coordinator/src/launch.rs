@@ -12,6 +12,59 @@ use std::time::{Duration, Instant};
 pub const ZENOH_RUNTIME_HANDOVER: &str =
     "(rx: (handover: tx), acc: (handover: tx), net: (handover: tx), app: (handover: tx))";
 
+/// The CPUs this process may run on (its affinity mask: taskset, cgroups), in order.
+pub fn allowed_cpus() -> Vec<usize> {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: sched_getaffinity fills the set it is given; CPU_ISSET only reads it.
+        let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+        if unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) }
+            == 0
+        {
+            return (0..libc::CPU_SETSIZE as usize)
+                .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+                .collect();
+        }
+    }
+    Vec::new()
+}
+
+/// Makes the child of `cmd` (and whatever it starts) run on CPU `cpu` only.
+pub fn pin_command(cmd: &mut Command, cpu: usize) {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::process::CommandExt;
+        // Built before the fork: the closure below only makes a syscall.
+        // SAFETY: cpu_set_t is plain data; CPU_SET writes inside it (callers pass CPUs the
+        // kernel reported, below CPU_SETSIZE).
+        let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+        unsafe { libc::CPU_SET(cpu, &mut set) };
+        // SAFETY: sched_setaffinity is async-signal-safe and touches only the child.
+        unsafe {
+            cmd.pre_exec(move || {
+                if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = (cmd, cpu);
+}
+
+/// The CPU of each area's node pair under `cpu_affinity = "areas"`: contiguous blocks of areas
+/// over `cpus` (areas 1-2 on the first and 3-4 on the second of two CPUs); all None when there
+/// are fewer than two CPUs to spread over.
+pub fn area_cpus(areas: usize, cpus: &[usize]) -> Vec<Option<usize>> {
+    if cpus.len() < 2 {
+        return vec![None; areas];
+    }
+    (0..areas)
+        .map(|i| Some(cpus[i * cpus.len() / areas.max(1)]))
+        .collect()
+}
+
 /// One spawned node.
 pub struct NodeProcess {
     pub name: String,
@@ -30,6 +83,8 @@ pub struct Children {
 
 impl Children {
     /// Spawns `program args`, logging stdout and stderr to `log`.
+    /// `cpu`: the one CPU the child may run on (None: wherever the scheduler likes).
+    #[allow(clippy::too_many_arguments)]
     pub fn spawn(
         &mut self,
         name: &str,
@@ -38,6 +93,7 @@ impl Children {
         program: &Path,
         args: &[String],
         log: &Path,
+        cpu: Option<usize>,
     ) -> std::io::Result<u32> {
         let out = std::fs::File::create(log)?;
         let err = out.try_clone()?;
@@ -63,8 +119,17 @@ impl Children {
                 });
             }
         }
+        if let Some(c) = cpu {
+            pin_command(&mut cmd, c);
+        }
         let child = cmd.spawn().map_err(|e| {
-            std::io::Error::new(e.kind(), format!("starting {}: {e}", program.display()))
+            let pinned = cpu.map_or(String::new(), |c| {
+                format!(" (pinned to CPU {c} by runtime.cpu_affinity = \"areas\")")
+            });
+            std::io::Error::new(
+                e.kind(),
+                format!("starting {}{pinned}: {e}", program.display()),
+            )
         })?;
         let pid = child.id();
         self.nodes.push(NodeProcess {
@@ -153,4 +218,66 @@ pub fn node_binary(bin_dir: Option<&Path>, name: &str) -> PathBuf {
 pub fn free_local_port() -> std::io::Result<u16> {
     let l = std::net::TcpListener::bind("127.0.0.1:0")?;
     Ok(l.local_addr()?.port())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn areas_split_into_contiguous_blocks_over_the_cpus() {
+        assert_eq!(
+            area_cpus(4, &[0, 1]),
+            vec![Some(0), Some(0), Some(1), Some(1)]
+        );
+        assert_eq!(area_cpus(3, &[2, 5]), vec![Some(2), Some(2), Some(5)]);
+        assert_eq!(
+            area_cpus(4, &(0..16).collect::<Vec<_>>()),
+            vec![Some(0), Some(4), Some(8), Some(12)]
+        );
+        let sixteen = area_cpus(16, &[0, 1]);
+        assert_eq!(sixteen.iter().filter(|c| **c == Some(0)).count(), 8);
+        assert_eq!(sixteen.iter().filter(|c| **c == Some(1)).count(), 8);
+        // One CPU: nothing to spread over, nothing pinned.
+        assert_eq!(area_cpus(4, &[3]), vec![None; 4]);
+    }
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_pinned_child_runs_on_its_cpu_only() {
+        let cpus = allowed_cpus();
+        assert!(!cpus.is_empty(), "this process has no CPUs?");
+        let cpu = *cpus.last().unwrap();
+        let dir = std::env::temp_dir().join(format!("lfc-pin-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let log = dir.join("child.log");
+        let mut children = Children::default();
+        children
+            .spawn(
+                "probe",
+                "probe",
+                1,
+                Path::new("/bin/sh"),
+                &[
+                    "-c".into(),
+                    "grep Cpus_allowed_list /proc/self/status".into(),
+                ],
+                &log,
+                Some(cpu),
+            )
+            .unwrap();
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while children.nodes[0].exit.is_none() && Instant::now() < deadline {
+            children.poll();
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        children.stop_all(Duration::from_secs(1));
+        let out = std::fs::read_to_string(&log).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!(
+            out.split_whitespace().last(),
+            Some(cpu.to_string().as_str()),
+            "{out}"
+        );
+    }
 }

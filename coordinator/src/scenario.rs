@@ -174,6 +174,8 @@ pub struct RuntimeSection {
     pub speed_factor: f64,
     /// What the coordinator of a distributed run subscribes to and records.
     pub record: RecordSelection,
+    /// Which CPUs the node processes the coordinator starts may run on.
+    pub cpu_affinity: CpuAffinity,
 }
 
 impl Default for RuntimeSection {
@@ -181,6 +183,33 @@ impl Default for RuntimeSection {
         RuntimeSection {
             speed_factor: 1.0,
             record: RecordSelection::All,
+            cpu_affinity: CpuAffinity::Areas,
+        }
+    }
+}
+
+/// CPU placement of the node processes a distributed run starts itself (attached and external
+/// nodes are placed by whoever starts them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CpuAffinity {
+    /// The scheduler places every process anywhere.
+    None,
+    /// (The default.) Area i's plant and controller share one CPU, the areas split into contiguous blocks over
+    /// the CPUs the coordinator may use (areas 1-2 on the first, 3-4 on the second of two). The
+    /// plant -> controller -> plant round trip of every step then never has to wake another
+    /// (possibly halted) vCPU; the coordinator stays unpinned. Nothing is pinned on a single
+    /// CPU. On the 2-vCPU machine: lockstep +30..40 % steps/s, realtime 1 kHz p99
+    /// measurement-to-command latency -25 % (docs/benchmarks.md).
+    #[default]
+    Areas,
+}
+
+impl CpuAffinity {
+    pub fn name(self) -> &'static str {
+        match self {
+            CpuAffinity::None => "none",
+            CpuAffinity::Areas => "areas",
         }
     }
 }

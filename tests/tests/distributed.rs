@@ -40,10 +40,15 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
     let sim: Value = serde_json::from_str(&sim_out).unwrap();
 
     let mut csvs = Vec::new();
-    // The second run records measurements and status only: the same numbers, fewer topics.
-    for (run, record) in ["all", "measurements"].into_iter().enumerate() {
+    // The second run records measurements and status only and leaves the processes unpinned:
+    // the same numbers, fewer topics.
+    for (run, (record, affinity)) in [("all", "areas"), ("measurements", "none")]
+        .into_iter()
+        .enumerate()
+    {
         let dir = temp_dir(&format!("lockstep{run}"));
         let record_set = format!("runtime.record=\"{record}\"");
+        let affinity_set = format!("runtime.cpu_affinity=\"{affinity}\"");
         let (ok, out, err) = coordinator(
             &[
                 "run",
@@ -56,6 +61,8 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
                 dir.to_str().unwrap(),
                 "--set",
                 &record_set,
+                "--set",
+                &affinity_set,
             ],
             Duration::from_secs(400),
         );
@@ -89,6 +96,13 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
         assert!(recording.finished);
         assert!(recording.metadata.contains_key("lfc.scenario"));
         assert_eq!(summary["transport"]["record"], record);
+        assert_eq!(summary["transport"]["cpu_affinity"], affinity);
+        let cpus = summary["transport"]["area_cpus"].as_array().unwrap();
+        assert_eq!(cpus.len(), 4);
+        let two_cpus = coordinator::launch::allowed_cpus().len() >= 2;
+        for c in cpus {
+            assert_eq!(c.is_u64(), affinity == "areas" && two_cpus, "{cpus:?}");
+        }
         let has = |suffix: &str| recording.topics.keys().any(|t| t.ends_with(suffix));
         assert!(
             has("/area/1/meas") && has("/status/plant/1"),
@@ -118,7 +132,7 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
     }
     assert!(
         csvs[0] == csvs[1],
-        "two lockstep runs (full and lean recording) gave different CSV bytes"
+        "two lockstep runs (full and lean recording, pinned and not) gave different CSV bytes"
     );
     assert!(csvs[0] == std::fs::read(sim_dir.join("gitsmc.csv")).unwrap());
 }
