@@ -1144,6 +1144,7 @@ fn bench_network(
     let rtt_p99 = f(&pingpong, &["rtt_p99_s"]);
     let rtt_p50 = f(&pingpong, &["rtt_p50_s"]).min(f(&pinned, &["rtt_p50_s"]));
     let inv_rtt = 1.0 / rtt_p50;
+    let inv_rtt_unpinned = 1.0 / f(&pingpong, &["rtt_p50_s"]);
     pingpong["same_cpu"] = pinned;
     pingpong["inv_rtt_p50_best_per_s"] = json!(inv_rtt);
     report.insert("pingpong".into(), pingpong.clone());
@@ -1197,6 +1198,7 @@ fn bench_network(
             "control_steps_per_s": sps,
             "cpu_us_per_step_all_processes": all_cpu_s / (duration / scenario.step_s()) * 1e6,
             "fraction_of_inv_rtt_p50": sps / inv_rtt,
+            "fraction_of_inv_rtt_p50_unpinned_pingpong": sps / inv_rtt_unpinned,
             "latency_measurement_to_command_s": t["latency_measurement_to_command_s"],
             "wall_s": t["wall_s"], "cost": procs,
         }));
@@ -1421,7 +1423,7 @@ fn print_table(r: &Value, targets: &[Target]) {
         println!("\n== lockstep ==");
         for l in ls {
             println!(
-                "{} areas{}: {:.0} steps/s = {:.0} % of 1/RTT; {:.0} us CPU per step (all processes); peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
+                "{} areas{}: {:.0} steps/s = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes); peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
                 l["areas"],
                 match (l["record"] == "measurements", l["cpu_affinity"] == "none") {
                     (true, _) => " (lean recording)",
@@ -1430,6 +1432,7 @@ fn print_table(r: &Value, targets: &[Target]) {
                 },
                 f(l, &["control_steps_per_s"]),
                 100.0 * f(l, &["fraction_of_inv_rtt_p50"]),
+                100.0 * f(l, &["fraction_of_inv_rtt_p50_unpinned_pingpong"]),
                 f(l, &["cpu_us_per_step_all_processes"]),
                 f(&l["cost"], &["peak_rss_max_node_mb"]),
                 f(&l["cost"], &["cpu_s_per_area_per_sim_s"])
