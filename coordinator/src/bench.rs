@@ -1400,24 +1400,25 @@ fn print_table(r: &Value, targets: &[Target]) {
     if r["pingpong"].is_object() {
         let p = &r["pingpong"];
         println!(
-            "\n== bare zenoh ping-pong ({} B payload) ==\nRTT p50 {:.1} us  p99 {:.1} us  p99.9 {:.1} us  1/RTT(p50) {:.0}/s  CPU {:.0} us per round trip (both processes)",
-            p["payload_bytes"],
-            f(p, &["rtt_p50_s"]) * 1e6,
-            f(p, &["rtt_p99_s"]) * 1e6,
-            f(p, &["rtt_p999_s"]) * 1e6,
-            1.0 / f(p, &["rtt_p50_s"]),
-            f(p, &["cpu_us_per_round_trip"])
+            "\n== bare zenoh ping-pong ({} B payload) ==",
+            p["payload_bytes"]
         );
-        let q = &p["same_cpu"];
-        println!(
-            "both on CPU {}: RTT p50 {:.1} us  p99 {:.1} us  p99.9 {:.1} us  1/RTT(p50) {:.0}/s  CPU {:.0} us per round trip",
-            q["pinned_cpu"],
-            f(q, &["rtt_p50_s"]) * 1e6,
-            f(q, &["rtt_p99_s"]) * 1e6,
-            f(q, &["rtt_p999_s"]) * 1e6,
-            1.0 / f(q, &["rtt_p50_s"]),
-            f(q, &["cpu_us_per_round_trip"])
-        );
+        for (label, v) in [
+            ("placed by the scheduler".to_string(), p),
+            (
+                format!("both on CPU {}", p["same_cpu"]["pinned_cpu"]),
+                &p["same_cpu"],
+            ),
+        ] {
+            println!(
+                "{label}: RTT p50 {:.1} us  p99 {:.1} us  p99.9 {:.1} us  1/RTT(p50) {:.0}/s  CPU {:.0} us per round trip (both processes)",
+                f(v, &["rtt_p50_s"]) * 1e6,
+                f(v, &["rtt_p99_s"]) * 1e6,
+                f(v, &["rtt_p999_s"]) * 1e6,
+                1.0 / f(v, &["rtt_p50_s"]),
+                f(v, &["cpu_us_per_round_trip"])
+            );
+        }
     }
     if let Some(ls) = r["lockstep"].as_array() {
         println!("\n== lockstep ==");

@@ -257,16 +257,23 @@ fn paper_literal_surface_does_not_regulate() {
     assert!(summary.linear_spectral_radius.unwrap() >= 1.0 - 1e-9);
 }
 
-#[test]
-fn designed_closed_loop_is_stable_on_the_textbook_preset_too() {
-    let s = load(&["system.preset=two-area-textbook", "disturbances.load=[]"]);
-    let c = cfg(&s, ControllerKind::Gitsmc);
-    let st = steppers(&s).unwrap();
-    let lin: Vec<_> = laws(&s, &c)
+/// The scenario's steppers and its laws' linearisations.
+fn linearised(
+    s: &Scenario,
+    c: &ControllerConfig,
+) -> (Vec<AreaStepper>, Vec<controller_node::laws::LinearLaw>) {
+    let lin = laws(s, c)
         .unwrap()
         .iter()
         .map(|l| l.linearization().unwrap())
         .collect();
+    (steppers(s).unwrap(), lin)
+}
+
+#[test]
+fn designed_closed_loop_is_stable_on_the_textbook_preset_too() {
+    let s = load(&["system.preset=two-area-textbook", "disturbances.load=[]"]);
+    let (st, lin) = linearised(&s, &cfg(&s, ControllerKind::Gitsmc));
     assert!(closed_loop_spectral_radius(&st, &lin) < 1.0);
 }
 
@@ -440,12 +447,7 @@ fn spectral_radius_is_computed_up_to_the_dense_limit_and_skipped_beyond() {
         let preset = format!("system.preset=\"sparse-random-{areas}\"");
         let s = load(&[&preset, "time.duration_s=1"]);
         let c = cfg(&s, ControllerKind::Gitsmc);
-        let st = steppers(&s).unwrap();
-        let lin: Vec<_> = laws(&s, &c)
-            .unwrap()
-            .iter()
-            .map(|l| l.linearization().unwrap())
-            .collect();
+        let (st, lin) = linearised(&s, &c);
         let dim = closed_loop_dimension(&st, &lin);
         assert_eq!(
             dim > DENSE_SPECTRUM_MAX_STATES,
