@@ -227,9 +227,10 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         connect,
         listen: vec![],
     };
+    // Attached nodes are placed by whoever starts them (and so are external ones).
     let area_cpus = match scenario.file.runtime.cpu_affinity {
-        CpuAffinity::None => vec![None; n],
-        CpuAffinity::Areas => launch::area_cpus(n, &launch::allowed_cpus()),
+        CpuAffinity::Areas if !opts.attach => launch::area_cpus(n, &launch::allowed_cpus()),
+        _ => vec![None; n],
     };
     for (i, (plant_cfg, ctrl_cfg)) in configs.iter().enumerate() {
         let area = i + 1;
