@@ -150,8 +150,7 @@ pub fn closed_loop_spectral_radius(steppers: &[AreaStepper], laws: &[LinearLaw])
     const P: usize = PLANT_DIM;
     let n = steppers.len();
     let xi_sizes: Vec<usize> = laws.iter().map(|l| l.a.nrows()).collect();
-    let total_xi: usize = xi_sizes.iter().sum();
-    let dim = P * n + total_xi;
+    let dim = closed_loop_dimension(steppers, laws);
     let mut m = DMatrix::<f64>::zeros(dim, dim);
     let mut xi_offset = P * n;
     for (i, (stepper, law)) in steppers.iter().zip(laws).enumerate() {

@@ -301,37 +301,30 @@ pub fn mesh_acl(ids: &[Identity], run: &str, enabled: bool) -> Value {
         // Queries (a restarted controller fetching the Start): the server's queryable
         // declaration and replies come in only from the server, the queries only from those
         // allowed to ask; each process sends them only to those same identities.
-        if !id.serves.is_empty() {
-            rules.push(rule(
-                &format!("{}-serves", id.name),
-                &["declare_queryable", "reply"],
-                &["ingress"],
+        let queryable = ["declare_queryable", "reply"];
+        for (keys, (incoming, incoming_messages), (outgoing, outgoing_messages)) in [
+            (
                 &id.serves,
-            ));
-            rules.push(rule(
-                &format!("{}-is-asked", id.name),
-                &["query"],
-                &["egress"],
-                &id.serves,
-            ));
-            own.push(format!("{}-serves", id.name));
-            own.push(format!("{}-is-asked", id.name));
-        }
-        if !id.asks.is_empty() {
-            rules.push(rule(
-                &format!("{}-asks", id.name),
-                &["query"],
-                &["ingress"],
+                ("serves", &queryable[..]),
+                ("is-asked", &["query"][..]),
+            ),
+            (
                 &id.asks,
-            ));
-            rules.push(rule(
-                &format!("{}-is-answered", id.name),
-                &["declare_queryable", "reply"],
-                &["egress"],
-                &id.asks,
-            ));
-            own.push(format!("{}-asks", id.name));
-            own.push(format!("{}-is-answered", id.name));
+                ("asks", &["query"][..]),
+                ("is-answered", &queryable[..]),
+            ),
+        ] {
+            if keys.is_empty() {
+                continue;
+            }
+            for (suffix, messages, flow) in [
+                (incoming, incoming_messages, "ingress"),
+                (outgoing, outgoing_messages, "egress"),
+            ] {
+                let rule_id = format!("{}-{suffix}", id.name);
+                rules.push(rule(&rule_id, messages, &[flow], keys));
+                own.push(rule_id);
+            }
         }
         policies.push(json!({
             "id": id.name,

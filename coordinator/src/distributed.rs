@@ -228,7 +228,12 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         listen: vec![],
     };
     // Attached nodes are placed by whoever starts them (and so are external ones).
-    let area_cpus = match scenario.file.runtime.cpu_affinity {
+    let cpu_affinity = scenario
+        .file
+        .runtime
+        .cpu_affinity
+        .resolved(opts.mode == TimeMode::Lockstep);
+    let area_cpus = match cpu_affinity {
         CpuAffinity::Areas if !opts.attach => launch::area_cpus(n, &launch::allowed_cpus()),
         _ => vec![None; n],
     };
@@ -367,12 +372,17 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     // Tokens seen before Start are the run's starting line-up, not joins: without this the first
     // housekeeping reported every controller as "(re)joined" at 0.02 s.
     let mut alive_nodes = std::collections::HashSet::new();
+    // Whether the token of `key` changed state (a token announced twice is not a second join).
+    let note_liveliness =
+        |alive_nodes: &mut std::collections::HashSet<String>, key: &str, alive: bool| {
+            if alive {
+                alive_nodes.insert(key.to_string())
+            } else {
+                alive_nodes.remove(key)
+            }
+        };
     while let Ok((key, alive)) = live_rx.try_recv() {
-        if alive {
-            alive_nodes.insert(key);
-        } else {
-            alive_nodes.remove(&key);
-        }
+        note_liveliness(&mut alive_nodes, &key, alive);
     }
 
     let mut clock = TypedPublisher::<RunControl>::declare(
@@ -495,13 +505,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         }
         last_housekeeping = Instant::now();
         while let Ok((key, alive)) = live_rx.try_recv() {
-            // Only changes count (a token announced twice is not a second join).
-            let changed = if alive {
-                alive_nodes.insert(key.clone())
-            } else {
-                alive_nodes.remove(&key)
-            };
-            if !changed {
+            if !note_liveliness(&mut alive_nodes, &key, alive) {
                 continue;
             }
             if let Some((_, KeyKind::Alive { role, index })) = keys::parse_key_with_run(&key) {
@@ -653,7 +657,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         "control_steps_per_s": if wall > 0.0 { steps as f64 / wall } else { 0.0 },
         "node_events": node_events,
         "record": scenario.file.runtime.record.name(),
-        "cpu_affinity": scenario.file.runtime.cpu_affinity.name(),
+        "cpu_affinity": cpu_affinity.name(),
         "area_cpus": area_cpus,
         "speed_factor": speed,
         // Realtime plants slip their schedule after an overrun instead of catching up, so the

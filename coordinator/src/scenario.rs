@@ -183,7 +183,7 @@ impl Default for RuntimeSection {
         RuntimeSection {
             speed_factor: 1.0,
             record: RecordSelection::All,
-            cpu_affinity: CpuAffinity::Areas,
+            cpu_affinity: CpuAffinity::Auto,
         }
     }
 }
@@ -193,21 +193,36 @@ impl Default for RuntimeSection {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum CpuAffinity {
+    /// (The default.) `areas` in lockstep, `none` in realtime.
+    #[default]
+    Auto,
     /// The scheduler places every process anywhere.
     None,
-    /// (The default.) Area i's plant and controller share one CPU, the areas split into contiguous blocks over
+    /// Area i's plant and controller share one CPU, the areas split into contiguous blocks over
     /// the CPUs the coordinator may use (areas 1-2 on the first, 3-4 on the second of two). The
     /// plant -> controller -> plant round trip of every step then never has to wake another
     /// (possibly halted) vCPU; the coordinator stays unpinned. Nothing is pinned on a single
-    /// CPU. On the 2-vCPU machine: lockstep +30..40 % steps/s, realtime 1 kHz p99
-    /// measurement-to-command latency -25 % (docs/benchmarks.md).
-    #[default]
+    /// CPU. On the 2-vCPU machine: lockstep +30..75 % steps/s; realtime 1 kHz p99 latency
+    /// -25 % on a quiet machine, but with two realtime runs at speed 20 at once 2 of 6 pinned
+    /// GITSMC runs went unstable (0 of 6 unpinned): one CPU's areas then slip their schedule
+    /// more than the other's, and no migration evens it out (docs/benchmarks.md).
     Areas,
 }
 
 impl CpuAffinity {
+    /// `auto` resolved for a time mode: placement never changes a lockstep run's numbers, only
+    /// its speed; in realtime the scheduler's balancing keeps the areas' schedules together.
+    pub fn resolved(self, lockstep: bool) -> CpuAffinity {
+        match self {
+            CpuAffinity::Auto if lockstep => CpuAffinity::Areas,
+            CpuAffinity::Auto => CpuAffinity::None,
+            other => other,
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
+            CpuAffinity::Auto => "auto",
             CpuAffinity::None => "none",
             CpuAffinity::Areas => "areas",
         }
@@ -844,4 +859,20 @@ fn line_of_field(text: &str, field: &str) -> Option<usize> {
         }
     }
     best.map(|s| line_at(text, s.start))
+}
+
+#[cfg(test)]
+mod cpu_affinity_tests {
+    use super::CpuAffinity;
+
+    #[test]
+    fn auto_pins_lockstep_only_and_explicit_choices_stand() {
+        assert_eq!(CpuAffinity::default(), CpuAffinity::Auto);
+        assert_eq!(CpuAffinity::Auto.resolved(true), CpuAffinity::Areas);
+        assert_eq!(CpuAffinity::Auto.resolved(false), CpuAffinity::None);
+        for explicit in [CpuAffinity::Areas, CpuAffinity::None] {
+            assert_eq!(explicit.resolved(true), explicit);
+            assert_eq!(explicit.resolved(false), explicit);
+        }
+    }
 }

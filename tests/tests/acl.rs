@@ -84,6 +84,9 @@ struct Attacked {
     summary: Value,
     stolen: Value,
     unknown: Value,
+    /// Quiet rogues with the same certificates that only ask for the Start.
+    stolen_asker: Value,
+    unknown_asker: Value,
     wall_s: f64,
 }
 
@@ -162,31 +165,35 @@ fn attacked_run(acl: bool) -> Attacked {
     wait_for("node configs", Duration::from_secs(60), || {
         (1..=4).all(|a| out.join(format!("nodes/controller-{a}.json")).exists())
     });
-    let rogue = |cfg: &str| {
-        spawn(
-            "lfc-rogue",
-            &[
-                "--run-id",
-                &run_id,
-                "--area",
-                "1",
-                "--mu",
-                "0.9",
-                "--rate-hz",
-                "2000",
-                "--steps",
-                "3000",
-                "--query-clock",
-                "--zenoh-config",
-                &p(&dep.join(cfg)),
-                "--listen",
-                "tls/127.0.0.1:0",
-            ],
-            None,
-        )
+    // Flooders (2 kHz blind plus an answer to every measurement they see) and quiet askers that
+    // only query the clock for the Start, as a restarted controller does: a flooder's own link
+    // can break under its load when nothing restrains it, which would say nothing about the ACL.
+    let rogue = |cfg: &str, asker: bool| {
+        let mut args = vec![
+            "--run-id",
+            run_id.as_str(),
+            "--area",
+            "1",
+            "--mu",
+            "0.9",
+            "--steps",
+            "3000",
+            "--listen",
+            "tls/127.0.0.1:0",
+        ];
+        if asker {
+            args.extend(["--rate-hz", "1", "--no-reply", "--query-clock"]);
+        } else {
+            args.extend(["--rate-hz", "2000"]);
+        }
+        let zcfg = p(&dep.join(cfg));
+        args.extend(["--zenoh-config", zcfg.as_str()]);
+        spawn("lfc-rogue", &args, None)
     };
-    let stolen = rogue("controller-2.json5");
-    let unknown = rogue("rogue.json5");
+    let stolen = rogue("controller-2.json5", false);
+    let unknown = rogue("rogue.json5", false);
+    let stolen_asker = rogue("controller-2.json5", true);
+    let unknown_asker = rogue("rogue.json5", true);
     std::thread::sleep(Duration::from_millis(500));
     let mut nodes = Vec::new();
     for a in 1..=4 {
@@ -214,6 +221,8 @@ fn attacked_run(acl: bool) -> Attacked {
     let wall_s = started.elapsed().as_secs_f64();
     let stolen = stop_rogue(stolen);
     let unknown = stop_rogue(unknown);
+    let stolen_asker = stop_rogue(stolen_asker);
+    let unknown_asker = stop_rogue(unknown_asker);
     let stdout = String::from_utf8_lossy(&output.stdout);
     let summary: Value = serde_json::from_str(stdout.trim()).unwrap_or_else(|e| {
         let mut log = String::new();
@@ -238,6 +247,8 @@ fn attacked_run(acl: bool) -> Attacked {
         summary,
         stolen,
         unknown,
+        stolen_asker,
+        unknown_asker,
         wall_s,
     }
 }
@@ -297,8 +308,16 @@ fn only_the_right_controller_commands_an_area() {
     }
     // A controller's certificate may fetch the Start (a restarted controller rejoins a
     // protected run); a certificate of no known identity may not.
-    assert_eq!(on.stolen["start_fetched"], true, "{}", on.stolen);
-    assert_eq!(on.unknown["start_fetched"], false, "{}", on.unknown);
+    assert_eq!(
+        on.stolen_asker["start_fetched"], true,
+        "{}",
+        on.stolen_asker
+    );
+    assert_eq!(
+        on.unknown_asker["start_fetched"], false,
+        "{}",
+        on.unknown_asker
+    );
     assert_eq!(
         s["indices"], sim["indices"],
         "the protected area is not regulated as without the rogue"
@@ -329,7 +348,11 @@ fn only_the_right_controller_commands_an_area() {
     );
     assert!(off.stolen["measurements_seen"].as_u64().unwrap() > 0);
     // Without access control anybody of the CA gets the Start: the refusal above is the ACL's.
-    assert_eq!(off.unknown["start_fetched"], true, "{}", off.unknown);
+    assert_eq!(
+        off.unknown_asker["start_fetched"], true,
+        "{}",
+        off.unknown_asker
+    );
     assert!(
         channel(s, "area/1/cmd") > channel(s, "area/2/cmd"),
         "without access control the rogue's commands must reach the recorder"

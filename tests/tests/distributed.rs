@@ -160,6 +160,8 @@ fn realtime_run(controller: &str, tag: &str) -> Value {
     assert!(ok, "realtime run failed: {err}");
     let s: Value = serde_json::from_str(&out).unwrap();
     assert_eq!(s["mode"], "realtime");
+    // `cpu_affinity = "auto"` leaves realtime nodes to the scheduler.
+    assert_eq!(s["transport"]["cpu_affinity"], "none");
     assert_eq!(s["nodes"].as_array().unwrap().len(), 8);
     let t = &s["transport"];
     assert!(t["deadline_overruns"].as_u64().is_some());
