@@ -1,6 +1,8 @@
 //! A fake coordinator (a zenoh session in the test) drives the built `plant-node` and
 //! `controller-node` binaries for one isolated area and compares the networked trajectory with
 //! the in-process loop, bit for bit; then the same in real time; then garbage on the command key.
+//! The plant also sends its measurements in recording blocks (`record_blocks`), which must carry
+//! every step once, in order, with the states it published.
 //!
 //! The `plant-node` binary is looked up next to this crate's `controller-node` binary (same
 //! target dir and profile) and built with cargo if missing.
@@ -18,8 +20,9 @@ use plant_node::runtime::PlantNodeConfig;
 use plant_node::stepper::PlantState;
 use plant_node::{AreaStepper, Nonlinearities, Preset, StepInput};
 use proto::{
-    keys, DisturbanceBlock, DisturbanceSample, GovernorCommand, Header, Measurement, MessageKind,
-    NodeState, NodeStatus, Role, RunCommand, RunControl, RunId, StopReason,
+    keys, DisturbanceBlock, DisturbanceSample, GovernorCommand, Header, Measurement,
+    MeasurementBlock, MessageKind, NodeState, NodeStatus, Role, RunCommand, RunControl, RunId,
+    StopReason,
 };
 use transport::{RxCounters, TypedPublisher, ZenohArgs};
 use zenoh::{Session, Wait};
@@ -117,6 +120,7 @@ fn reference(model: &AreaModel, cc: &ControllerConfig) -> Vec<[f64; 7]> {
 
 enum Ev {
     Meas(Measurement),
+    Block(MeasurementBlock),
     Status(NodeStatus),
 }
 
@@ -131,6 +135,8 @@ struct Harness {
     dist: TypedPublisher<DisturbanceBlock>,
     dir: PathBuf,
     resilience: transport::channel::Resilience,
+    /// The recording blocks received so far (the plants here run with `record_blocks`).
+    blocks: Vec<MeasurementBlock>,
 }
 
 impl Harness {
@@ -151,6 +157,14 @@ impl Harness {
                 rx.clone(),
                 tx.clone(),
                 |m| Some(Ev::Meas(m)),
+            )
+            .unwrap(),
+            transport::subscribe::<MeasurementBlock, _, _>(
+                &session,
+                &keys::record(&run, 1),
+                rx.clone(),
+                tx.clone(),
+                |b| Some(Ev::Block(b)),
             )
             .unwrap(),
             transport::subscribe::<NodeStatus, _, _>(
@@ -189,6 +203,7 @@ impl Harness {
             dist,
             dir,
             resilience: Default::default(),
+            blocks: Vec::new(),
         }
     }
 
@@ -217,6 +232,7 @@ impl Harness {
             startup_timeout_s: 30.0,
             channels: Default::default(),
             resilience: self.resilience.clone(),
+            record_blocks: true,
         };
         let child = self.start_node(plant_bin(), "plant-1.json", &plant_cfg);
         ChildGuard(Some(child), "plant-node")
@@ -296,18 +312,27 @@ impl Harness {
         self.clock.put(&rc).unwrap();
     }
 
-    /// Collects measurements 0..=END_STEP and both Finished statuses.
-    fn collect(&self, timeout: Duration) -> (Vec<Option<Measurement>>, NodeStatus, NodeStatus) {
+    /// Collects measurements 0..=END_STEP, both Finished statuses and the recording block with
+    /// the last step.
+    fn collect(&mut self, timeout: Duration) -> (Vec<Option<Measurement>>, NodeStatus, NodeStatus) {
         let deadline = Instant::now() + timeout;
         let mut meas = vec![None; END_STEP as usize + 1];
         let (mut plant, mut ctl) = (None, None);
-        while plant.is_none() || ctl.is_none() {
+        let last_recorded = |blocks: &[MeasurementBlock]| {
+            blocks
+                .last()
+                .and_then(|b| b.measurements.last())
+                .map(|m| m.header.step)
+        };
+        while plant.is_none() || ctl.is_none() || last_recorded(&self.blocks) != Some(END_STEP) {
             assert!(
                 Instant::now() < deadline,
-                "run did not finish: {} measurements, plant finished {}, controller finished {}",
+                "run did not finish: {} measurements, plant finished {}, controller finished {}, \
+                 last recorded step {:?}",
                 meas.iter().filter(|m| m.is_some()).count(),
                 plant.is_some(),
-                ctl.is_some()
+                ctl.is_some(),
+                last_recorded(&self.blocks)
             );
             match self.events.recv_timeout(Duration::from_millis(100)) {
                 Ok(Ev::Meas(m)) => {
@@ -315,6 +340,7 @@ impl Harness {
                         *slot = Some(m);
                     }
                 }
+                Ok(Ev::Block(b)) => self.blocks.push(b),
                 Ok(Ev::Status(s)) => {
                     assert_ne!(s.state, NodeState::Failed, "a node failed: {s:?}");
                     if s.state == NodeState::Finished {
@@ -375,6 +401,31 @@ fn assert_bit_identical(meas: &[Option<Measurement>], reference: &[[f64; 7]]) {
     }
 }
 
+/// The blocks' measurements, after checking that they are steps 0..=END_STEP once each, in
+/// order, in blocks of at most `RECORD_BLOCK_MEASUREMENTS` whose header names the first step.
+fn assert_blocks_cover_every_step(blocks: &[MeasurementBlock]) -> Vec<Measurement> {
+    for b in blocks {
+        assert!(
+            !b.measurements.is_empty()
+                && b.measurements.len() <= plant_node::runtime::RECORD_BLOCK_MEASUREMENTS,
+            "block of {} measurements",
+            b.measurements.len()
+        );
+        assert_eq!(b.header.step, b.measurements[0].header.step);
+    }
+    let recorded: Vec<Measurement> = blocks
+        .iter()
+        .flat_map(|b| b.measurements.iter().copied())
+        .collect();
+    let steps: Vec<u64> = recorded.iter().map(|m| m.header.step).collect();
+    assert_eq!(
+        steps,
+        (0..=END_STEP).collect::<Vec<u64>>(),
+        "recorded steps"
+    );
+    recorded
+}
+
 #[test]
 fn lockstep_is_bit_identical_then_realtime_completes() {
     let model = isolated_area();
@@ -404,6 +455,9 @@ fn lockstep_is_bit_identical_then_realtime_completes() {
     assert_bit_identical(&meas, &reference);
     assert_eq!(ps.counters.last_step, END_STEP);
     assert_eq!(ps.counters.decode_errors + ps.counters.rejected, 0);
+    let recorded = assert_blocks_cover_every_step(&h.blocks);
+    let recorded: Vec<Option<Measurement>> = recorded.into_iter().map(Some).collect();
+    assert_bit_identical(&recorded, &reference);
     finish(&mut h, &mut plant, &mut ctl);
     drop(h);
 
@@ -428,6 +482,14 @@ fn lockstep_is_bit_identical_then_realtime_completes() {
     assert!(c.latency_p50_s > 0.0 && c.latency_p50_s <= c.latency_p99_s);
     assert!(c.latency_p99_s <= c.latency_p999_s);
     assert!(c.jitter_p99_s > 0.0);
+    // Every tick's measurement reached the recorder, whether or not the meas subscriber above
+    // saw it, each block within its size (the 50 ms age bound makes them smaller here).
+    let recorded = assert_blocks_cover_every_step(&h.blocks);
+    for (m, r) in meas.iter().zip(&recorded) {
+        if let Some(m) = m {
+            assert_eq!(m.state, r.state, "step {}", m.header.step);
+        }
+    }
     // The trajectory stays close to the lockstep one (one step of command delay).
     let df_end = meas[END_STEP as usize].as_ref().unwrap().state[state_index::FREQUENCY];
     assert!(df_end.is_finite());
@@ -540,6 +602,7 @@ fn exit_paths_area_mismatch_startup_timeout_and_sigterm() {
         startup_timeout_s: 1.0,
         channels: Default::default(),
         resilience: Default::default(),
+        record_blocks: false,
     };
     let pf = h.dir.join("plant.json");
     std::fs::write(&pf, serde_json::to_string(&plant_cfg).unwrap()).unwrap();
@@ -665,7 +728,7 @@ fn plant_refuses_wrong_sender_replays_out_of_bound_and_floods() {
                 finished = Some(s);
                 continue;
             }
-            Ev::Status(_) => continue,
+            Ev::Status(_) | Ev::Block(_) => continue,
             Ev::Meas(m) => m,
         };
         let k = m.header.step;

@@ -1149,41 +1149,52 @@ fn bench_network(
     pingpong["inv_rtt_p50_best_per_s"] = json!(inv_rtt);
     report.insert("pingpong".into(), pingpong.clone());
 
-    // Lockstep 4 (paper) and 16 areas, then the 4-area run again with the lean recording
-    // (measurements and status only) right after, so the two are compared on the same machine load.
+    // Lockstep 4 (paper) and 16 areas, then the 4-area run again with the lean recordings right
+    // after, so they are compared on the same machine load.
     let mut lockstep = Vec::new();
     let mut cost = serde_json::Map::new();
     let paper_duration = if quick { 100.0 } else { 400.0 };
-    // The last run repeats the first with the processes unpinned (`cpu_affinity = "none"`).
-    for (areas, preset, duration, lean, pinned) in [
-        (4usize, None, paper_duration, false, true),
+    // The paper run as configured (full recording, pinned), 16 areas, the lean recordings
+    // (measurements only; measurements in blocks), and the first again unpinned.
+    for (areas, preset, duration, record, pinned) in [
+        (4usize, None, paper_duration, "all", true),
         (
             16,
             Some("sparse-random-16"),
             if quick { 20.0 } else { 100.0 },
-            false,
+            "all",
             true,
         ),
-        (4, None, paper_duration, true, true),
-        (4, None, paper_duration, false, false),
+        (
+            16,
+            Some("sparse-random-16"),
+            if quick { 20.0 } else { 100.0 },
+            "blocks",
+            true,
+        ),
+        (4, None, paper_duration, "measurements", true),
+        (4, None, paper_duration, "blocks", true),
+        (4, None, paper_duration, "all", false),
     ] {
         let mut sets: Vec<String> = vec![format!("time.duration_s={duration}")];
         if let Some(p) = preset {
             sets.push(format!("system.preset=\"{p}\""));
         }
-        if lean {
-            sets.push("runtime.record=\"measurements\"".to_string());
-        }
+        sets.push(format!("runtime.record=\"{record}\""));
+        let lean = record != "all";
         let affinity = if pinned { "areas" } else { "none" };
         sets.push(format!("runtime.cpu_affinity=\"{affinity}\""));
-        let record = if lean { "measurements" } else { "all" };
         eprintln!(
             "[bench] lockstep {areas} areas, {duration} s simulated, runtime.record = {record}, \
              cpu_affinity = {affinity}"
         );
         let out = args.out.join(format!(
             "lockstep-{areas}{}{}",
-            if lean { "-lean" } else { "" },
+            if lean {
+                format!("-{record}")
+            } else {
+                String::new()
+            },
             if pinned { "" } else { "-unpinned" }
         ));
         let run = run_distributed_child(args, "lockstep", None, &sets, &out)?;
@@ -1204,9 +1215,9 @@ fn bench_network(
         }));
         if !pinned {
             // A comparison, not a target.
-        } else if lean {
+        } else if lean && areas == 4 {
             targets.push(target(
-                "(lean recording) lockstep 4 areas >= 5,000 control steps/s",
+                &format!("(record = {record}) lockstep 4 areas >= 5,000 control steps/s"),
                 format!(
                     "{sps:.0} steps/s = {:.0} % of 1/RTT p50",
                     100.0 * sps / inv_rtt
@@ -1237,7 +1248,7 @@ fn bench_network(
                 Some(mb < 30.0 && procs["node_processes_seen"].as_u64().unwrap_or(0) > 0),
             ));
             cost.insert("lockstep_4".into(), procs.clone());
-        } else {
+        } else if !lean {
             cost.insert(format!("lockstep_{areas}"), procs.clone());
         }
     }
@@ -1424,12 +1435,13 @@ fn print_table(r: &Value, targets: &[Target]) {
         println!("\n== lockstep ==");
         for l in ls {
             println!(
-                "{} areas{}: {:.0} steps/s = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes); peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
+                "{} areas, record = {}{}: {:.0} steps/s = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes); peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
                 l["areas"],
-                match (l["record"] == "measurements", l["cpu_affinity"] == "none") {
-                    (true, _) => " (lean recording)",
-                    (false, true) => " (unpinned)",
-                    _ => "",
+                l["record"].as_str().unwrap_or("?"),
+                if l["cpu_affinity"] == "none" {
+                    " (unpinned)"
+                } else {
+                    ""
                 },
                 f(l, &["control_steps_per_s"]),
                 100.0 * f(l, &["fraction_of_inv_rtt_p50"]),

@@ -10,7 +10,7 @@
 //! decides per link, per direction and per key what may pass:
 //!
 //! - a process accepts a put only from the identity that owns the key (controller i:
-//!   `area/i/cmd`; plant i: `area/i/meas`, `area/i/freq`; the coordinator: `clock`,
+//!   `area/i/cmd`; plant i: `area/i/meas`, `area/i/freq`, `area/i/record`; the coordinator: `clock`,
 //!   `disturbance/*`; everybody its own `status/<role>/<i>`), a liveliness token only on the
 //!   sender's own `alive/<role>/<i>`, and a subscription only on what the sender's role reads;
 //! - a query on the clock only from a controller (a restarted one fetching the run's `Start`),
@@ -186,6 +186,7 @@ pub fn identities(scenario: &Scenario, run_id: Option<&str>) -> Result<Vec<Ident
             puts: vec![
                 key(&run, |r| keys::measurement(r, a)),
                 key(&run, |r| keys::frequency(r, a)),
+                key(&run, |r| keys::record(r, a)),
                 key(&run, |r| keys::status(r, Role::Plant, a)),
             ],
             reads: plant_reads,

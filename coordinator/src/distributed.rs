@@ -111,6 +111,7 @@ pub fn write_node_configs(
             startup_timeout_s: 60.0,
             channels: scenario.file.impairments.for_area(i),
             resilience: scenario.file.resilience.clone(),
+            record_blocks: scenario.file.runtime.record == RecordSelection::Blocks,
         };
         let ctrl = ControllerNodeConfig {
             run_id: run_id.to_string(),
@@ -158,6 +159,10 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         RecordSelection::All => vec![keys::all(&run)],
         RecordSelection::Measurements => (1..=n as u16)
             .map(|area| keys::measurement(&run, area))
+            .chain([keys::all_status(&run)])
+            .collect(),
+        RecordSelection::Blocks => (1..=n as u16)
+            .map(|area| keys::record(&run, area))
             .chain([keys::all_status(&run)])
             .collect(),
     };
@@ -291,27 +296,47 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                       reports: &mut BTreeMap<String, NodeReport>,
                       last_step_seen: &mut Vec<Option<u64>>|
      -> Result<bool> {
-        recorder.record(&msg.key, &msg.payload, msg.wall_ns)?;
-        let Some((_, kind)) = keys::parse_key_with_run(&msg.key) else {
+        let kind = keys::parse_key_with_run(&msg.key).map(|(_, kind)| kind);
+        // A block is recorded as its measurements, on the meas channel.
+        let block = match kind {
+            Some(KeyKind::Record { .. }) => {
+                recorder.record_block(&msg.key, &msg.payload, msg.wall_ns)?
+            }
+            _ => {
+                recorder.record(&msg.key, &msg.payload, msg.wall_ns)?;
+                Vec::new()
+            }
+        };
+        let Some(kind) = kind else {
             return Ok(false);
         };
         *channel_counts.entry(kind.to_string()).or_default() += 1;
+        let mut trace_measurement = |area: u16, m: &Measurement| -> bool {
+            let i = area as usize - 1;
+            let k = m.header.step as usize;
+            if i < n && k <= steps as usize && m.header.area == area {
+                trace_states[i][k] = Some(m.state);
+                if k > 0 {
+                    trace_applied[i][k - 1] = Some((m.applied_command_pu, m.command_status));
+                }
+                last_step_seen[i] = Some(last_step_seen[i].map_or(k as u64, |s| s.max(k as u64)));
+                true
+            } else {
+                false
+            }
+        };
         match kind {
             KeyKind::Measurement { area } => {
                 if let Ok(m) = proto::decode::<Measurement>(&msg.payload) {
-                    let i = area as usize - 1;
-                    let k = m.header.step as usize;
-                    if i < n && k <= steps as usize && m.header.area == area {
-                        trace_states[i][k] = Some(m.state);
-                        if k > 0 {
-                            trace_applied[i][k - 1] =
-                                Some((m.applied_command_pu, m.command_status));
-                        }
-                        last_step_seen[i] =
-                            Some(last_step_seen[i].map_or(k as u64, |s| s.max(k as u64)));
-                        return Ok(true);
-                    }
+                    return Ok(trace_measurement(area, &m));
                 }
+            }
+            KeyKind::Record { area } => {
+                let mut progressed = false;
+                for m in &block {
+                    progressed |= trace_measurement(area, m);
+                }
+                return Ok(progressed);
             }
             KeyKind::Status { role, index } => {
                 if let Ok(s) = proto::decode::<NodeStatus>(&msg.payload) {

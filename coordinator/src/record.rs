@@ -18,6 +18,11 @@
 //! - Payloads that do not decode (or keys outside the `lfc/<run>/...` scheme) go to
 //!   `<key>/_undecodable` as `{"error", "bytes_hex", "len"}` (plus `header` when at least the
 //!   header decoded). They are counted in [`RecordStats::undecodable`]; nothing panics.
+//! - A [`proto::MeasurementBlock`] (`area/<i>/record`, sent with `runtime.record = "blocks"`)
+//!   passed to [`Recorder::record_block`] is unpacked: each of its measurements goes to the
+//!   area's `area/<i>/meas` channel exactly as if it had been received there, so a recording
+//!   looks the same whichever way the measurements travelled (`log_time` is then the block's
+//!   arrival). A block that does not decode goes to `area/<i>/record/_undecodable`.
 //! - `log_time` is what the caller passes, `publish_time = log_time`, and `sequence` is
 //!   `header.seq` truncated to the 32 bits MCAP has (0 when no header decoded); the full `seq`
 //!   is in the JSON.
@@ -53,8 +58,8 @@ use mcap::records::{MessageHeader, Metadata, Record};
 use mcap::{Compression, WriteOptions};
 use proto::{
     decode, decode_header, parse_key, state_index, ChannelKind, DecodeError, DisturbanceBlock,
-    FrequencyShare, GovernorCommand, Header, KeyKind, Measurement, MessageKind, NodeStatus,
-    RunCommand, RunControl, WireMessage, FORMAT_VERSION,
+    FrequencyShare, GovernorCommand, Header, KeyKind, Measurement, MeasurementBlock, MessageKind,
+    NodeStatus, RunCommand, RunControl, WireMessage, FORMAT_VERSION,
 };
 use serde_json::{json, Map, Value};
 
@@ -293,6 +298,30 @@ impl Recorder {
             self.flush()?;
         }
         Ok(())
+    }
+
+    /// Records a [`MeasurementBlock`] received on `key_expr` (`lfc/<run>/area/<i>/record`) as
+    /// its measurements on `lfc/<run>/area/<i>/meas`; returns them (empty when the block does
+    /// not decode, in which case it is recorded as undecodable on its own key).
+    pub fn record_block(
+        &mut self,
+        key_expr: &str,
+        payload: &[u8],
+        log_time_ns: u64,
+    ) -> Result<Vec<Measurement>, RecordError> {
+        let block = match (parse_key(key_expr), decode::<MeasurementBlock>(payload)) {
+            (Some(KeyKind::Record { area }), Ok(block)) if block.header.area == area => block,
+            _ => {
+                self.record(key_expr, payload, log_time_ns)?;
+                return Ok(Vec::new());
+            }
+        };
+        // parse_key accepted it, so it ends in "/record".
+        let meas_key = format!("{}/meas", key_expr.trim_end_matches("/record"));
+        for m in &block.measurements {
+            self.record(&meas_key, &proto::encode(m), log_time_ns)?;
+        }
+        Ok(block.measurements)
     }
 
     /// Closes the open chunk and flushes it to the OS, so a reader of the unfinished file sees
@@ -583,6 +612,10 @@ fn decode_json(
             let (header, _, body) = typed::<DisturbanceBlock>(payload)?;
             (header, body)
         }
+        MessageKind::MeasurementBlock => {
+            let (header, _, body) = typed::<MeasurementBlock>(payload)?;
+            (header, body)
+        }
         MessageKind::RunControl => {
             let (header, message, mut body) = typed::<RunControl>(payload)?;
             // serde's externally tagged enum is awkward to plot; flatten it.
@@ -716,6 +749,9 @@ fn schema_for(kind: MessageKind) -> Value {
                     "properties": numbers(&["load_pu", "pv_input_pu", "wind_input_pu"]),
                 },
             },
+        }),
+        MessageKind::MeasurementBlock => json!({
+            "measurements": {"type": "array", "items": {"type": "object"}},
         }),
         MessageKind::RunControl => json!({
             "command": {

@@ -243,6 +243,13 @@ pub enum RecordSelection {
     /// the coordinator: this drops 8 of the 30 deliveries per lockstep step of the 4-area
     /// scenario (lockstep about 20 % faster here; docs/benchmarks.md).
     Measurements,
+    /// The same as `measurements` in run.mcap (every measurement on its `area/<i>/meas`
+    /// channel, and node status), but each plant sends the coordinator its measurements in
+    /// blocks (`area/<i>/record`, a `MeasurementBlock` of up to 128 steps or 50 ms of wall
+    /// time) instead of the coordinator subscribing to every `meas`: one delivery to the
+    /// coordinator per area and block instead of per area and step. The trace and the
+    /// indices are the same (tested); the coordinator sees progress in blocks.
+    Blocks,
 }
 
 impl RecordSelection {
@@ -250,6 +257,7 @@ impl RecordSelection {
         match self {
             RecordSelection::All => "all",
             RecordSelection::Measurements => "measurements",
+            RecordSelection::Blocks => "blocks",
         }
     }
 }

@@ -24,8 +24,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use proto::{
-    keys, DisturbanceBlock, FrequencyShare, GovernorCommand, Header, Measurement, MessageKind,
-    NodeCounters, NodeState, NodeStatus, Role, RunCommand, RunControl, RunId, StopReason,
+    keys, DisturbanceBlock, FrequencyShare, GovernorCommand, Header, Measurement, MeasurementBlock,
+    MessageKind, NodeCounters, NodeState, NodeStatus, Role, RunCommand, RunControl, RunId,
+    StopReason,
 };
 use serde::{Deserialize, Serialize};
 use transport::{RxCounters, Samples, TypedPublisher, ZenohArgs};
@@ -47,6 +48,12 @@ pub const FINISH_GRACE: Duration = Duration::from_secs(5);
 pub const STATUS_PERIOD: Duration = Duration::from_millis(100);
 /// A lockstep plant stalled this long re-publishes its measurement and frequency.
 pub const LOCKSTEP_RESEND_AFTER: Duration = Duration::from_secs(1);
+/// With `record_blocks`: most measurements in one `MeasurementBlock`...
+pub const RECORD_BLOCK_MEASUREMENTS: usize = 128;
+/// ... and the longest wall time a measurement waits in the open block (so a realtime run's
+/// recorder, and the coordinator's progress and stall watch, stay within this of the plant).
+pub const RECORD_BLOCK_MAX_AGE: Duration = Duration::from_millis(50);
+const _: () = assert!(RECORD_BLOCK_MEASUREMENTS <= proto::MAX_BLOCK_MEASUREMENTS);
 
 /// Configuration of one plant node, written as JSON by the coordinator (`--config FILE`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -67,6 +74,11 @@ pub struct PlantNodeConfig {
     pub channels: AreaChannels,
     #[serde(default)]
     pub resilience: Resilience,
+    /// Also send every measurement to the recorder in `MeasurementBlock`s on
+    /// `area/<i>/record` (`runtime.record = "blocks"`), flushed every
+    /// [`RECORD_BLOCK_MEASUREMENTS`] steps, after [`RECORD_BLOCK_MAX_AGE`], and on every exit.
+    #[serde(default)]
+    pub record_blocks: bool,
 }
 
 impl PlantNodeConfig {
@@ -156,6 +168,15 @@ struct Publishers {
     meas: TypedPublisher<Measurement>,
     freq: TypedPublisher<FrequencyShare>,
     status: TypedPublisher<NodeStatus>,
+    /// With `record_blocks`.
+    record: Option<TypedPublisher<MeasurementBlock>>,
+}
+
+/// The measurements not yet sent to the recorder, and since when the oldest has waited.
+#[derive(Default)]
+struct RecordBlock {
+    measurements: Vec<Measurement>,
+    opened: Option<Instant>,
 }
 
 struct Plant {
@@ -200,6 +221,7 @@ struct Plant {
     coordinator_alive: bool,
     peers_alive: Vec<(Role, u16, bool)>,
     pubs: Publishers,
+    record_block: RecordBlock,
 }
 
 enum Control {
@@ -310,6 +332,7 @@ impl Plant {
             command_status: self.last_applied.1,
         };
         self.pubs.meas.put(&meas)?;
+        self.add_to_record_block(meas)?;
         let share = FrequencyShare {
             header: Header::new(
                 MessageKind::FrequencyShare,
@@ -324,6 +347,58 @@ impl Plant {
         };
         self.pubs.freq.put(&share)?;
         self.published = Some(k);
+        Ok(())
+    }
+
+    /// Keeps `meas` for the recorder (a stalled step's re-publication is already there) and
+    /// sends the block when it is full or old enough.
+    fn add_to_record_block(&mut self, meas: Measurement) -> anyhow::Result<()> {
+        if self.pubs.record.is_none() {
+            return Ok(());
+        }
+        let block = &mut self.record_block;
+        if block
+            .measurements
+            .last()
+            .is_some_and(|last| last.header.step >= meas.header.step)
+        {
+            return Ok(());
+        }
+        block.measurements.push(meas);
+        let opened = *block.opened.get_or_insert_with(Instant::now);
+        if block.measurements.len() >= RECORD_BLOCK_MEASUREMENTS
+            || opened.elapsed() >= RECORD_BLOCK_MAX_AGE
+        {
+            self.flush_record_block()?;
+        }
+        Ok(())
+    }
+
+    /// Sends the open block, if any (also on every exit path: a run keeps what it measured).
+    fn flush_record_block(&mut self) -> anyhow::Result<()> {
+        let Some(publisher) = self.pubs.record.as_mut() else {
+            return Ok(());
+        };
+        let block = &mut self.record_block;
+        block.opened = None;
+        let Some(first) = block.measurements.first() else {
+            return Ok(());
+        };
+        let message = MeasurementBlock {
+            header: Header::new(
+                MessageKind::MeasurementBlock,
+                Role::Plant,
+                self.wire,
+                publisher.next_seq(),
+                first.header.step,
+                first.header.sim_time_s,
+            ),
+            measurements: std::mem::take(&mut block.measurements),
+        };
+        let sent = publisher.put(&message);
+        block.measurements = message.measurements;
+        block.measurements.clear();
+        sent?;
         Ok(())
     }
 
@@ -560,6 +635,15 @@ pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::
             &keys::status(&run, Role::Plant, wire),
             sent.clone(),
         )?,
+        record: if config.record_blocks {
+            Some(TypedPublisher::declare(
+                session,
+                &keys::record(&run, wire),
+                sent.clone(),
+            )?)
+        } else {
+            None
+        },
     };
     let _token = transport::declare_token(session, &keys::alive(&run, Role::Plant, wire))?;
 
@@ -612,9 +696,21 @@ pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::
         coordinator_alive: false,
         peers_alive: watched[1..].iter().map(|(r, i)| (*r, *i, false)).collect(),
         pubs,
+        record_block: RecordBlock {
+            measurements: Vec::with_capacity(if config.record_blocks {
+                RECORD_BLOCK_MEASUREMENTS
+            } else {
+                0
+            }),
+            opened: None,
+        },
     };
 
     let result = run_plant(&mut plant, &rx_events, config);
+    // Whatever ended the run (an error too), the recorder gets what was measured.
+    if let Err(e) = plant.flush_record_block() {
+        tracing::warn!("area {wire}: last measurement block: {e}");
+    }
     let state = match &result {
         Ok(outcome) => outcome.final_state(),
         Err(_) => NodeState::Failed,
@@ -710,6 +806,8 @@ fn run_plant(
     } else {
         realtime(plant, events, end_step, step_s, speed_factor)?
     };
+    // Before Finished: the coordinator's end of run waits for the last step's measurement.
+    plant.flush_record_block()?;
     if outcome != Outcome::Completed {
         return Ok(outcome);
     }

@@ -8,8 +8,9 @@ use serde::Serialize;
 
 use crate::header::{Header, MessageKind, FORMAT_VERSION};
 use crate::messages::{
-    DisturbanceBlock, FrequencyShare, GovernorCommand, Measurement, NodeStatus, RunCommand,
-    RunControl, CHANNEL_KINDS, MAX_DISTURBANCE_SAMPLES, STATE_LEN,
+    DisturbanceBlock, FrequencyShare, GovernorCommand, Measurement, MeasurementBlock, NodeStatus,
+    RunCommand, RunControl, CHANNEL_KINDS, MAX_BLOCK_MEASUREMENTS, MAX_DISTURBANCE_SAMPLES,
+    STATE_LEN,
 };
 
 /// Why a payload was refused. Produced by [`decode`], never by a panic.
@@ -32,6 +33,11 @@ pub enum DecodeError {
     NonFinite { field: &'static str },
     /// A [`DisturbanceBlock`] holds more than [`MAX_DISTURBANCE_SAMPLES`].
     TooManySamples { count: usize },
+    /// A [`MeasurementBlock`] holds more than [`MAX_BLOCK_MEASUREMENTS`].
+    TooManyMeasurements { count: usize },
+    /// A [`MeasurementBlock`]'s measurement `index` is not a measurement of the block's area,
+    /// or its step does not follow the previous one's.
+    BlockMismatch { index: usize },
 }
 
 impl fmt::Display for DecodeError {
@@ -55,6 +61,14 @@ impl fmt::Display for DecodeError {
                 f,
                 "{count} disturbance samples in one block (at most {MAX_DISTURBANCE_SAMPLES})"
             ),
+            DecodeError::TooManyMeasurements { count } => write!(
+                f,
+                "{count} measurements in one block (at most {MAX_BLOCK_MEASUREMENTS})"
+            ),
+            DecodeError::BlockMismatch { index } => write!(
+                f,
+                "measurement {index} of the block is of another kind or area, or out of step order"
+            ),
         }
     }
 }
@@ -70,9 +84,10 @@ mod sealed {
     impl Sealed for super::DisturbanceBlock {}
     impl Sealed for super::RunControl {}
     impl Sealed for super::NodeStatus {}
+    impl Sealed for super::MeasurementBlock {}
 }
 
-/// One of the six message types. Sealed: the set of types is the contract.
+/// One of the seven message types. Sealed: the set of types is the contract.
 pub trait WireMessage: Serialize + DeserializeOwned + sealed::Sealed {
     /// The value `header.kind` must have.
     const KIND: MessageKind;
@@ -258,6 +273,41 @@ impl WireMessage for NodeStatus {
         finite(c.latency_p50_s, "counters.latency_p50_s")?;
         finite(c.latency_p99_s, "counters.latency_p99_s")?;
         finite(c.latency_p999_s, "counters.latency_p999_s")
+    }
+}
+
+impl WireMessage for MeasurementBlock {
+    const KIND: MessageKind = MessageKind::MeasurementBlock;
+    // The length prefix of a full block (256) takes 2 bytes.
+    const MAX_ENCODED_LEN: usize =
+        HEADER_MAX_LEN + 2 + MAX_BLOCK_MEASUREMENTS * Measurement::MAX_ENCODED_LEN;
+
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
+    /// The block's header and every measurement as [`Measurement`]'s own check; each one of
+    /// the block's area, steps strictly increasing (a recorder files them by step).
+    fn validate(&self) -> Result<(), DecodeError> {
+        validate_header(&self.header)?;
+        if self.measurements.len() > MAX_BLOCK_MEASUREMENTS {
+            return Err(DecodeError::TooManyMeasurements {
+                count: self.measurements.len(),
+            });
+        }
+        let mut previous: Option<u64> = None;
+        for (index, m) in self.measurements.iter().enumerate() {
+            m.validate()?;
+            let in_order = previous.is_none_or(|p| m.header.step > p);
+            if m.header.kind != MessageKind::Measurement
+                || m.header.area != self.header.area
+                || !in_order
+            {
+                return Err(DecodeError::BlockMismatch { index });
+            }
+            previous = Some(m.header.step);
+        }
+        Ok(())
     }
 }
 

@@ -25,17 +25,19 @@ pub enum MessageKind {
     DisturbanceBlock = 4,
     RunControl = 5,
     NodeStatus = 6,
+    MeasurementBlock = 7,
 }
 
 impl MessageKind {
     /// Every kind, in wire-value order.
-    pub const ALL: [MessageKind; 6] = [
+    pub const ALL: [MessageKind; 7] = [
         MessageKind::Measurement,
         MessageKind::FrequencyShare,
         MessageKind::GovernorCommand,
         MessageKind::DisturbanceBlock,
         MessageKind::RunControl,
         MessageKind::NodeStatus,
+        MessageKind::MeasurementBlock,
     ];
 
     /// The type name, as used in logs and recorder channel metadata.
@@ -47,6 +49,7 @@ impl MessageKind {
             MessageKind::DisturbanceBlock => "DisturbanceBlock",
             MessageKind::RunControl => "RunControl",
             MessageKind::NodeStatus => "NodeStatus",
+            MessageKind::MeasurementBlock => "MeasurementBlock",
         }
     }
 }

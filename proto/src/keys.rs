@@ -10,6 +10,7 @@
 //! | `lfc/<run>/area/<i>/meas` | [`Measurement`](crate::Measurement) | plant `i` |
 //! | `lfc/<run>/area/<i>/cmd` | [`GovernorCommand`](crate::GovernorCommand) | controller `i` |
 //! | `lfc/<run>/area/<i>/freq` | [`FrequencyShare`](crate::FrequencyShare) | plant `i` |
+//! | `lfc/<run>/area/<i>/record` | [`MeasurementBlock`](crate::MeasurementBlock) | plant `i` (with `runtime.record = "blocks"`) |
 //! | `lfc/<run>/disturbance/<i>` | [`DisturbanceBlock`](crate::DisturbanceBlock) | coordinator |
 //! | `lfc/<run>/clock` | [`RunControl`](crate::RunControl) | coordinator |
 //! | `lfc/<run>/status/<role>/<i>` | [`NodeStatus`](crate::NodeStatus) | that node |
@@ -141,6 +142,7 @@ pub enum KeyKind {
     Measurement { area: u16 },
     Command { area: u16 },
     Frequency { area: u16 },
+    Record { area: u16 },
     Disturbance { area: u16 },
     Clock,
     Status { role: Role, index: u16 },
@@ -160,6 +162,7 @@ impl KeyKind {
             KeyKind::Measurement { .. } => Some(MessageKind::Measurement),
             KeyKind::Command { .. } => Some(MessageKind::GovernorCommand),
             KeyKind::Frequency { .. } => Some(MessageKind::FrequencyShare),
+            KeyKind::Record { .. } => Some(MessageKind::MeasurementBlock),
             KeyKind::Disturbance { .. } => Some(MessageKind::DisturbanceBlock),
             KeyKind::Clock => Some(MessageKind::RunControl),
             KeyKind::Status { .. } => Some(MessageKind::NodeStatus),
@@ -173,6 +176,7 @@ impl KeyKind {
             KeyKind::Measurement { area }
             | KeyKind::Command { area }
             | KeyKind::Frequency { area }
+            | KeyKind::Record { area }
             | KeyKind::Disturbance { area } => Some(area),
             KeyKind::Status { index, .. } | KeyKind::Alive { index, .. } => Some(index),
             KeyKind::Clock => None,
@@ -201,6 +205,7 @@ impl fmt::Display for KeyKind {
             KeyKind::Measurement { area } => write!(f, "area/{area}/meas"),
             KeyKind::Command { area } => write!(f, "area/{area}/cmd"),
             KeyKind::Frequency { area } => write!(f, "area/{area}/freq"),
+            KeyKind::Record { area } => write!(f, "area/{area}/record"),
             KeyKind::Disturbance { area } => write!(f, "disturbance/{area}"),
             KeyKind::Clock => f.write_str("clock"),
             KeyKind::Status { role, index } => write!(f, "status/{role}/{index}"),
@@ -222,6 +227,11 @@ pub fn command(run: &RunId, area: u16) -> String {
 /// `lfc/<run>/area/<area>/freq`
 pub fn frequency(run: &RunId, area: u16) -> String {
     KeyKind::Frequency { area }.key(run)
+}
+
+/// `lfc/<run>/area/<area>/record`
+pub fn record(run: &RunId, area: u16) -> String {
+    KeyKind::Record { area }.key(run)
 }
 
 /// `lfc/<run>/disturbance/<area>`
@@ -281,6 +291,7 @@ pub fn parse_key_with_run(key: &str) -> Option<(&str, KeyKind)> {
                 "meas" => KeyKind::Measurement { area },
                 "cmd" => KeyKind::Command { area },
                 "freq" => KeyKind::Frequency { area },
+                "record" => KeyKind::Record { area },
                 _ => return None,
             }
         }

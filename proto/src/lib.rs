@@ -4,7 +4,7 @@
 //! Everything two nodes of the testbed must agree on lives here and nowhere
 //! else: the message structs ([`Measurement`], [`FrequencyShare`],
 //! [`GovernorCommand`], [`DisturbanceBlock`], [`RunControl`],
-//! [`NodeStatus`]), their postcard encoding ([`encode`], [`decode`]), the
+//! [`NodeStatus`], [`MeasurementBlock`]), their postcard encoding ([`encode`], [`decode`]), the
 //! checks a receiver applies ([`DecodeError`]) and the key expressions they
 //! travel on ([`keys`]). `docs/wire-format.md` describes the same bytes for
 //! implementations in other languages; tests keep the two in step.
@@ -45,7 +45,7 @@ pub use header::{Header, MessageKind, Role, FORMAT_VERSION};
 pub use keys::{parse_key, validate_run_id, InvalidRunId, KeyKind, RunId};
 pub use messages::{
     state_index, AreaState, ChannelCounters, ChannelKind, CommandStatus, DisturbanceBlock,
-    DisturbanceSample, FrequencyShare, GovernorCommand, Measurement, NodeCounters, NodeState,
-    NodeStatus, RunCommand, RunControl, StopReason, CHANNEL_KINDS, MAX_DISTURBANCE_SAMPLES,
-    STATE_LEN,
+    DisturbanceSample, FrequencyShare, GovernorCommand, Measurement, MeasurementBlock,
+    NodeCounters, NodeState, NodeStatus, RunCommand, RunControl, StopReason, CHANNEL_KINDS,
+    MAX_BLOCK_MEASUREMENTS, MAX_DISTURBANCE_SAMPLES, STATE_LEN,
 };

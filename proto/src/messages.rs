@@ -1,4 +1,4 @@
-//! The six message types. One key expression carries exactly one of them, so
+//! The seven message types. One key expression carries exactly one of them, so
 //! there is no envelope enum on the wire; [`Header::kind`] says which one a
 //! payload claims to be.
 
@@ -18,6 +18,10 @@ pub const STATE_LEN: usize = 7;
 /// Bounds what one untrusted payload can make a plant buffer (a full block
 /// is under 100 kB) while still covering 40 s of a 10 ms-step run.
 pub const MAX_DISTURBANCE_SAMPLES: usize = 4096;
+
+/// Most measurements one [`MeasurementBlock`] may carry; decoders reject more (a full block is
+/// under 25 kB).
+pub const MAX_BLOCK_MEASUREMENTS: usize = 256;
 
 /// Positions in [`Measurement::state`]. The order is part of the wire format.
 pub mod state_index {
@@ -274,6 +278,49 @@ where
     }
 
     deserializer.deserialize_seq(SamplesVisitor)
+}
+
+/// Plant -> recorder: consecutive measurements of one area, the same ones the plant sent its
+/// controller on `area/<i>/meas`, in step order. Key: `lfc/<run>/area/<i>/record`.
+///
+/// Why: the coordinator records every step of every area. Subscribed to `meas` it takes one
+/// delivery per area and step (a wake-up of its process, on a 2-vCPU machine often of another
+/// vCPU); with `runtime.record = "blocks"` the plants send it these blocks instead, about one
+/// per 128 steps or 50 ms (`header.step` = the first measurement's step).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MeasurementBlock {
+    pub header: Header,
+    /// At most [`MAX_BLOCK_MEASUREMENTS`], each with its own header (kind `Measurement`, the
+    /// block's area), steps strictly increasing.
+    #[serde(deserialize_with = "deserialize_measurements")]
+    pub measurements: Vec<Measurement>,
+}
+
+/// [`deserialize_samples`] for measurements.
+fn deserialize_measurements<'de, D>(deserializer: D) -> Result<Vec<Measurement>, D::Error>
+where
+    D: Deserializer<'de>,
+{
+    struct MeasurementsVisitor;
+
+    impl<'de> Visitor<'de> for MeasurementsVisitor {
+        type Value = Vec<Measurement>;
+
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            f.write_str("a sequence of measurements")
+        }
+
+        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
+            let capacity = seq.size_hint().unwrap_or(0).min(MAX_BLOCK_MEASUREMENTS);
+            let mut measurements = Vec::with_capacity(capacity);
+            while let Some(m) = seq.next_element()? {
+                measurements.push(m);
+            }
+            Ok(measurements)
+        }
+    }
+
+    deserializer.deserialize_seq(MeasurementsVisitor)
 }
 
 /// Coordinator -> everyone: start or stop the run. Key: `lfc/<run>/clock`.

@@ -6,8 +6,8 @@ mod common;
 use common::*;
 use proto::{
     decode, encode, CommandStatus, DecodeError, DisturbanceBlock, DisturbanceSample,
-    FrequencyShare, GovernorCommand, Measurement, MessageKind, NodeStatus, RunCommand, RunControl,
-    FORMAT_VERSION, MAX_DISTURBANCE_SAMPLES,
+    FrequencyShare, GovernorCommand, Measurement, MeasurementBlock, MessageKind, NodeStatus,
+    RunCommand, RunControl, FORMAT_VERSION, MAX_BLOCK_MEASUREMENTS, MAX_DISTURBANCE_SAMPLES,
 };
 
 #[test]
@@ -332,6 +332,57 @@ fn too_many_samples() {
         decode::<DisturbanceBlock>(&encode(&block)),
         Err(DecodeError::TooManySamples {
             count: MAX_DISTURBANCE_SAMPLES + 1
+        })
+    );
+}
+
+#[test]
+fn measurement_blocks_are_bounded_and_of_one_area_in_step_order() {
+    let block = measurement_block();
+    assert_eq!(
+        decode::<MeasurementBlock>(&encode(&block)),
+        Ok(block.clone())
+    );
+    let mut too_many = block.clone();
+    let m = too_many.measurements[0];
+    too_many.measurements = (0..=MAX_BLOCK_MEASUREMENTS as u64)
+        .map(|k| {
+            let mut m = m;
+            m.header.step = k;
+            m
+        })
+        .collect();
+    assert_eq!(
+        decode::<MeasurementBlock>(&encode(&too_many)),
+        Err(DecodeError::TooManyMeasurements {
+            count: MAX_BLOCK_MEASUREMENTS + 1
+        })
+    );
+    let mut other_area = block.clone();
+    other_area.measurements[2].header.area = 3;
+    assert_eq!(
+        decode::<MeasurementBlock>(&encode(&other_area)),
+        Err(DecodeError::BlockMismatch { index: 2 })
+    );
+    let mut repeated_step = block.clone();
+    repeated_step.measurements[1].header.step = repeated_step.measurements[0].header.step;
+    assert_eq!(
+        decode::<MeasurementBlock>(&encode(&repeated_step)),
+        Err(DecodeError::BlockMismatch { index: 1 })
+    );
+    let mut other_kind = block.clone();
+    other_kind.measurements[3].header.kind = MessageKind::FrequencyShare;
+    assert_eq!(
+        decode::<MeasurementBlock>(&encode(&other_kind)),
+        Err(DecodeError::BlockMismatch { index: 3 })
+    );
+    // A non-finite state inside is the measurement's own error, named by its field.
+    let mut nan = block;
+    nan.measurements[1].state[0] = f64::NAN;
+    assert_eq!(
+        decode::<MeasurementBlock>(&encode(&nan)),
+        Err(DecodeError::NonFinite {
+            field: "state.tie_line_pu"
         })
     );
 }

@@ -14,8 +14,8 @@ use std::collections::BTreeSet;
 
 use proto::{
     decode, decode_header, encode, keys, parse_key, CommandStatus, DecodeError, DisturbanceBlock,
-    FrequencyShare, GovernorCommand, Measurement, MessageKind, NodeStatus, RunControl, RunId,
-    WireMessage, FORMAT_VERSION,
+    FrequencyShare, GovernorCommand, Measurement, MeasurementBlock, MessageKind, NodeStatus,
+    RunControl, RunId, WireMessage, FORMAT_VERSION,
 };
 
 /// Decodes `bytes` as `T`; whatever is accepted must be valid and must
@@ -56,6 +56,7 @@ fn decode_everything(bytes: &[u8]) {
     decode_checked::<DisturbanceBlock>(bytes);
     decode_checked::<RunControl>(bytes);
     decode_checked::<NodeStatus>(bytes);
+    decode_checked::<MeasurementBlock>(bytes);
     decode_header_checked(bytes);
 }
 

@@ -7,9 +7,10 @@ use proto::keys::{self, InvalidRunId, MAX_RUN_ID_LEN};
 use proto::{
     decode, decode_header, encode, encode_to_slice, parse_key, state_index, AreaState,
     BufferTooSmall, ChannelCounters, ChannelKind, CommandStatus, DecodeError, DisturbanceBlock,
-    DisturbanceSample, FrequencyShare, GovernorCommand, Header, KeyKind, Measurement, MessageKind,
-    NodeCounters, NodeState, NodeStatus, Role, RunCommand, RunControl, RunId, WireMessage,
-    CHANNEL_KINDS, FORMAT_VERSION, MAX_DISTURBANCE_SAMPLES,
+    DisturbanceSample, FrequencyShare, GovernorCommand, Header, KeyKind, Measurement,
+    MeasurementBlock, MessageKind, NodeCounters, NodeState, NodeStatus, Role, RunCommand,
+    RunControl, RunId, WireMessage, CHANNEL_KINDS, FORMAT_VERSION, MAX_BLOCK_MEASUREMENTS,
+    MAX_DISTURBANCE_SAMPLES,
 };
 
 fn assert_round_trip<T: WireMessage + PartialEq + std::fmt::Debug>(message: &T) {
@@ -228,6 +229,25 @@ fn max_encoded_len_is_reached_by_widest_messages() {
         first_step: u64::MAX,
         samples: vec![DisturbanceSample::default(); MAX_DISTURBANCE_SAMPLES],
     });
+    let mut widest_measurement = Measurement {
+        header: widest_header(MessageKind::Measurement),
+        state: [f64::MIN; 7],
+        sent_wall_ns: u64::MAX,
+        applied_command_pu: f64::MIN,
+        command_status: CommandStatus::Fallback,
+    };
+    // docs/wire-format.md: "at most 27 940".
+    assert_eq!(MeasurementBlock::MAX_ENCODED_LEN, 27_940);
+    check(MeasurementBlock {
+        header: widest_header(MessageKind::MeasurementBlock),
+        measurements: (0..MAX_BLOCK_MEASUREMENTS as u64)
+            .map(|k| {
+                // Steps must increase; the widest varints are the last 256 u64 values.
+                widest_measurement.header.step = u64::MAX - (MAX_BLOCK_MEASUREMENTS as u64 - 1) + k;
+                widest_measurement
+            })
+            .collect(),
+    });
     check(RunControl {
         header: widest_header(MessageKind::RunControl),
         command: RunCommand::Start {
@@ -265,20 +285,21 @@ fn max_encoded_len_is_reached_by_widest_messages() {
 }
 
 #[test]
-fn message_kinds_are_one_to_six() {
+fn message_kinds_are_one_to_seven() {
     let wire: Vec<u8> = MessageKind::ALL.iter().map(|k| *k as u8).collect();
-    assert_eq!(wire, [1, 2, 3, 4, 5, 6]);
+    assert_eq!(wire, [1, 2, 3, 4, 5, 6, 7]);
     for kind in MessageKind::ALL {
         assert_eq!(MessageKind::try_from(kind as u8), Ok(kind));
     }
     assert_eq!(MessageKind::try_from(0), Err(0));
-    assert_eq!(MessageKind::try_from(7), Err(7));
+    assert_eq!(MessageKind::try_from(8), Err(8));
     assert_eq!(Measurement::KIND, MessageKind::Measurement);
     assert_eq!(FrequencyShare::KIND, MessageKind::FrequencyShare);
     assert_eq!(GovernorCommand::KIND, MessageKind::GovernorCommand);
     assert_eq!(DisturbanceBlock::KIND, MessageKind::DisturbanceBlock);
     assert_eq!(RunControl::KIND, MessageKind::RunControl);
     assert_eq!(NodeStatus::KIND, MessageKind::NodeStatus);
+    assert_eq!(MeasurementBlock::KIND, MessageKind::MeasurementBlock);
 }
 
 #[test]
@@ -406,6 +427,7 @@ fn keys_follow_the_scheme() {
     assert_eq!(keys::all_status(&run), "lfc/run-42_a/status/**");
     assert_eq!(keys::all_alive(&run), "lfc/run-42_a/alive/**");
     assert_eq!(KeyKind::Measurement { area: 3 }.to_string(), "area/3/meas");
+    assert_eq!(keys::record(&run, 3), "lfc/run-42_a/area/3/record");
 }
 
 #[test]
@@ -415,6 +437,7 @@ fn parse_key_inverts_the_builders() {
         KeyKind::Measurement { area: 0 },
         KeyKind::Command { area: 7 },
         KeyKind::Frequency { area: 65535 },
+        KeyKind::Record { area: 4 },
         KeyKind::Disturbance { area: 10 },
         KeyKind::Clock,
         KeyKind::Status {
@@ -529,6 +552,7 @@ fn key_accepts_matching_headers_only() {
     for kind in [
         KeyKind::Command { area: 2 },
         KeyKind::Frequency { area: 1 },
+        KeyKind::Record { area: 4 },
         KeyKind::Disturbance { area: 3 },
     ] {
         let header = Header::new(

@@ -41,6 +41,8 @@ class MessageKind(IntEnum):
     DISTURBANCE_BLOCK = 4
     RUN_CONTROL = 5
     NODE_STATUS = 6
+    # Plant -> recorder only (runtime.record = "blocks"); this module does not decode it.
+    MEASUREMENT_BLOCK = 7
 
 
 class Role(IntEnum):

@@ -40,11 +40,15 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
     let sim: Value = serde_json::from_str(&sim_out).unwrap();
 
     let mut csvs = Vec::new();
-    // The second run records measurements and status only and leaves the processes unpinned:
-    // the same numbers, fewer topics.
-    for (run, (record, affinity)) in [("all", "areas"), ("measurements", "none")]
-        .into_iter()
-        .enumerate()
+    // The second run records measurements and status only and leaves the processes unpinned,
+    // the third gets the measurements in blocks: the same numbers, fewer topics.
+    for (run, (record, affinity)) in [
+        ("all", "areas"),
+        ("measurements", "none"),
+        ("blocks", "areas"),
+    ]
+    .into_iter()
+    .enumerate()
     {
         let dir = temp_dir(&format!("lockstep{run}"));
         let record_set = format!("runtime.record=\"{record}\"");
@@ -115,6 +119,8 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
             .find(|t| t.ends_with("/area/1/meas"))
             .unwrap();
         assert_eq!(recording.topics[meas_topic], 40_001, "every x(k) recorded");
+        // Blocks are recorded as the measurements they carry.
+        assert!(!has("/area/1/record"), "{:?}", recording.topics);
         assert_eq!(
             has("/area/1/cmd"),
             record == "all",
@@ -130,10 +136,12 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
         csvs.push(std::fs::read(dir.join("gitsmc.csv")).unwrap());
         let _ = std::fs::remove_dir_all(&dir);
     }
-    assert!(
-        csvs[0] == csvs[1],
-        "two lockstep runs (full and lean recording, pinned and not) gave different CSV bytes"
-    );
+    for (i, csv) in csvs.iter().enumerate().skip(1) {
+        assert!(
+            csvs[0] == *csv,
+            "lockstep run {i} (other recording or placement) gave other CSV bytes than run 0"
+        );
+    }
     assert!(csvs[0] == std::fs::read(sim_dir.join("gitsmc.csv")).unwrap());
 }
 

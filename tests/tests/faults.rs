@@ -312,5 +312,13 @@ fn malformed_payloads_on_every_key_and_invalid_commands_are_counted_never_applie
     let rec = coordinator::record::read_recording(dir.join("run.mcap")).unwrap();
     assert!(rec.finished, "recording not finished");
     assert!(rec.topics.keys().any(|t| t.ends_with("area/1/cmd")));
+    // Forged recording blocks are kept as undecodable, never taken into the trace.
+    assert!(
+        rec.topics
+            .keys()
+            .any(|t| t.ends_with("area/2/record/_undecodable")),
+        "{:?}",
+        rec.topics.keys().collect::<Vec<_>>()
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

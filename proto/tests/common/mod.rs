@@ -7,8 +7,8 @@ pub mod strategies;
 
 use proto::{
     ChannelCounters, ChannelKind, CommandStatus, DisturbanceBlock, DisturbanceSample,
-    FrequencyShare, GovernorCommand, Header, Measurement, MessageKind, NodeCounters, NodeState,
-    NodeStatus, Role, RunCommand, RunControl, StopReason, CHANNEL_KINDS,
+    FrequencyShare, GovernorCommand, Header, Measurement, MeasurementBlock, MessageKind,
+    NodeCounters, NodeState, NodeStatus, Role, RunCommand, RunControl, StopReason, CHANNEL_KINDS,
 };
 
 /// The Measurement of docs/wire-format.md. Values are powers of two (or
@@ -72,6 +72,23 @@ pub fn disturbance_block() -> DisturbanceBlock {
                 load_pu: 0.01 * f64::from(k),
                 pv_input_pu: 0.5,
                 wind_input_pu: -0.25 * f64::from(k),
+            })
+            .collect(),
+    }
+}
+
+/// Area 2's measurements of steps 250..254 as one recording block.
+pub fn measurement_block() -> MeasurementBlock {
+    let first = doc_measurement();
+    MeasurementBlock {
+        header: Header::new(MessageKind::MeasurementBlock, Role::Plant, 2, 3, 250, 2.5),
+        measurements: (0..4u64)
+            .map(|k| {
+                let mut m = first;
+                m.header.step += k;
+                m.header.seq += k;
+                m.state[1] *= (k + 1) as f64;
+                m
             })
             .collect(),
     }

@@ -21,7 +21,8 @@ use clap::Parser;
 use proto::keys::{self, RunId};
 use proto::{
     DisturbanceBlock, DisturbanceSample, FrequencyShare, GovernorCommand, Header, Measurement,
-    MessageKind, NodeCounters, NodeState, NodeStatus, Role, RunCommand, RunControl,
+    MeasurementBlock, MessageKind, NodeCounters, NodeState, NodeStatus, Role, RunCommand,
+    RunControl,
 };
 use zenoh::Wait;
 
@@ -65,6 +66,27 @@ impl Bytes {
     }
 }
 
+/// A recording block of two measurements of `area` whose states are all `value`.
+fn record_block(area: u16, seq: u64, step: u64, value: f64) -> MeasurementBlock {
+    let meas = |k: u64| Measurement {
+        header: header(
+            MessageKind::Measurement,
+            Role::Plant,
+            area,
+            seq + k,
+            step + k,
+        ),
+        state: [value; 7],
+        sent_wall_ns: 0,
+        applied_command_pu: value,
+        command_status: Default::default(),
+    };
+    MeasurementBlock {
+        header: header(MessageKind::MeasurementBlock, Role::Plant, area, seq, step),
+        measurements: vec![meas(0), meas(1)],
+    }
+}
+
 /// The `variant`-th bad payload for `key` of `kind` in `area`.
 fn bad_payload(kind: &str, area: u16, variant: u64, seq: u64, rng: &mut Bytes) -> Vec<u8> {
     let step = seq % 1000;
@@ -105,6 +127,7 @@ fn bad_payload(kind: &str, area: u16, variant: u64, seq: u64, rng: &mut Bytes) -
             first_step: 0,
             samples: vec![DisturbanceSample::default(); 4],
         }),
+        "record" => proto::encode(&record_block(area, seq, step, 0.0)),
         "clock" => proto::encode(&RunControl {
             header: header(MessageKind::RunControl, Role::Coordinator, 0, seq, 0),
             command: RunCommand::Start {
@@ -187,6 +210,7 @@ fn bad_payload(kind: &str, area: u16, variant: u64, seq: u64, rng: &mut Bytes) -
                         4
                     ],
                 }),
+                "record" => proto::encode(&record_block(area, seq, step, bad)),
                 "clock" => proto::encode(&RunControl {
                     header: header(MessageKind::RunControl, Role::Coordinator, 0, seq, 0),
                     command: RunCommand::Start {
@@ -229,6 +253,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
         targets.push((keys::command(&run, area), "cmd", area));
         targets.push((keys::frequency(&run, area), "freq", area));
         targets.push((keys::disturbance(&run, area), "disturbance", area));
+        targets.push((keys::record(&run, area), "record", area));
         targets.push((keys::status(&run, Role::Plant, area), "status", area));
         targets.push((keys::status(&run, Role::Controller, area), "status", area));
     }
