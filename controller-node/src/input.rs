@@ -113,6 +113,28 @@ impl ControllerCore {
         self.law.command_at(step, &estimate)
     }
 
+    /// Whether the measurement channel is the identity (no impairment): then every measurement
+    /// is fresh and [`Self::command_for_fresh_measurement`] is what `offer` +
+    /// `command_for_step` would do.
+    pub fn is_transparent(&self) -> bool {
+        self.channel.is_transparent()
+    }
+
+    /// The in-process fast path on a transparent channel: the law's answer to `x`, the
+    /// measurement of `step`, without passing it through the channel (a fresh measurement is
+    /// never stale, so nothing of the resilience settings applies). Call
+    /// [`Self::assume_measurements`] with the number of steps answered this way before using
+    /// the channel or its counters again.
+    pub fn command_for_fresh_measurement(&mut self, step: u64, x: &AreaState) -> f64 {
+        self.law.command_at(step, x)
+    }
+
+    /// Counts `count` measurements answered by [`Self::command_for_fresh_measurement`] as
+    /// offered and delivered.
+    pub fn assume_measurements(&mut self, count: u64) {
+        self.channel.assume_delivered(count, None, 0);
+    }
+
     pub fn channel_counters(&self) -> ChannelCounters {
         self.channel.counters()
     }

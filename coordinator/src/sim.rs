@@ -6,7 +6,10 @@
 //! value crosses the same emulated channel the nodes use (`ControllerCore`, `CommandInput`,
 //! `NeighbourInputs`: delay, loss, duplication, reordering, hold, timeout), with ticks = steps.
 //! The networked lockstep runtime performs exactly these calls in the same order per area, so
-//! both produce the same numbers.
+//! both produce the same numbers. An area whose incoming channels are all transparent skips
+//! the channel calls, which are then the identity, until its first refused command (the
+//! plant's `command_bound_pu`), and its channels take the skipped messages as carried: same
+//! trace, same counters (tested against the channel path).
 
 use controller_node::design::{
     closed_loop_dimension, closed_loop_spectral_radius, DENSE_SPECTRUM_MAX_STATES,
@@ -234,6 +237,17 @@ pub fn simulate_with(
             NeighbourInputs::new(&channels.frequency, i, &ids, ticks_per_s)
         })
         .collect();
+    // Areas whose three incoming channels are the identity skip the channel emulation while no
+    // command is refused (same values, a third less time and memory traffic per area-step; see
+    // docs/benchmarks.md): the law answers the state, the plant reads its neighbours' states.
+    let mut transparent: Vec<bool> = (0..n)
+        .map(|i| {
+            controllers[i].is_transparent()
+                && commands[i].is_transparent()
+                && neighbours[i].is_transparent()
+        })
+        .collect();
+    let mut last_sent = vec![0.0; n];
     for k in 0..=steps {
         let tick = k as u64;
         time_s.push(k as f64 * h);
@@ -247,14 +261,45 @@ pub fn simulate_with(
                 recorder.push(sample);
                 continue;
             }
-            controllers[i].offer(tick, tick, state[i].x);
-            let sent = controllers[i].command_for_step(tick, tick);
-            commands[i].offer(tick, tick, sent);
+            let model = steppers[i].model();
+            if transparent[i] {
+                let sent = controllers[i].command_for_fresh_measurement(tick, &state[i].x);
+                if commands[i].within_bound(sent) {
+                    last_sent[i] = sent;
+                    mu[i] = steppers[i].applied_command(sent);
+                    sample.command_pu = mu[i];
+                    recorder.push(sample);
+                    next[i] = steppers[i].step(
+                        &state[i],
+                        &StepInput {
+                            command_pu: mu[i],
+                            load_pu: d.load_pu,
+                            pv_input_pu: d.pv_input_pu,
+                            wind_input_pu: d.wind_input_pu,
+                            neighbour_coupling: model
+                                .neighbour_coupling(|j| state[j].x[state_index::FREQUENCY]),
+                            neighbour_angle_coupling: model
+                                .neighbour_coupling(|j| state[j].angle_pu_s),
+                        },
+                    );
+                    continue;
+                }
+                // The first refused command: from this step on the area goes through its
+                // channels, which take the steps so far (and this measurement) as carried.
+                transparent[i] = false;
+                controllers[i].assume_measurements(tick + 1);
+                commands[i].assume_commands(tick, last_sent[i]);
+                neighbours[i].assume_shares(tick);
+                commands[i].offer(tick, tick, sent);
+            } else {
+                controllers[i].offer(tick, tick, state[i].x);
+                let sent = controllers[i].command_for_step(tick, tick);
+                commands[i].offer(tick, tick, sent);
+            }
             let (applied, _status) = commands[i].command_for_step(tick, tick);
             mu[i] = steppers[i].applied_command(applied);
             sample.command_pu = mu[i];
             recorder.push(sample);
-            let model = steppers[i].model();
             for nb in &model.neighbours {
                 let j = nb.area;
                 neighbours[i].offer(
@@ -281,6 +326,11 @@ pub fn simulate_with(
         }
         recorder.end_step();
         std::mem::swap(&mut state, &mut next);
+    }
+    for i in (0..n).filter(|i| transparent[*i]) {
+        controllers[i].assume_measurements(steps as u64);
+        commands[i].assume_commands(steps as u64, last_sent[i]);
+        neighbours[i].assume_shares(steps as u64);
     }
     let areas = recorder.finish(&scenario.disturbances);
     let network = (0..n)

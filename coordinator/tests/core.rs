@@ -461,3 +461,62 @@ fn spectral_radius_is_computed_up_to_the_dense_limit_and_skipped_beyond() {
         }
     }
 }
+
+/// The in-process fast path (an area whose channels are all transparent skips them) against
+/// the channel path on the same run: a loss probability of 1e-300 makes every channel
+/// non-transparent without ever dropping a message. Same trace bit for bit, same counters; with
+/// a command bound that refuses commands mid-run, the areas leave the fast path at the first
+/// refusal and still agree.
+#[test]
+fn transparent_fast_path_equals_the_channel_path_in_trace_and_counters() {
+    let through_channels = [
+        "impairments.measurement.loss_probability=1e-300",
+        "impairments.command.loss_probability=1e-300",
+        "impairments.frequency.loss_probability=1e-300",
+    ];
+    let run = |set: &[&str], kind: ControllerKind| {
+        let s = load(set);
+        simulate(&s, &cfg(&s, kind)).unwrap()
+    };
+    let free = run(&[], ControllerKind::Gitsmc);
+    let largest = free
+        .areas
+        .iter()
+        .flat_map(|a| a.command_pu.iter())
+        .fold(0.0f64, |m, mu| m.max(mu.abs()));
+    assert!(largest > 0.0);
+    let bound = format!("resilience.command_bound_pu={}", largest / 2.0);
+    for (set, kind) in [
+        (vec![], ControllerKind::Gitsmc),
+        (vec![], ControllerKind::Pi),
+        (vec![bound.as_str()], ControllerKind::Gitsmc),
+    ] {
+        let fast = run(&set, kind);
+        let mut slow_set = set.clone();
+        slow_set.extend(through_channels);
+        let slow = run(&slow_set, kind);
+        assert_eq!(fast.areas, slow.areas, "{set:?} {kind:?}: trace");
+        assert_eq!(fast.network, slow.network, "{set:?} {kind:?}: counters");
+        let offered = fast.network[0].channels[proto::ChannelKind::Command.index()].offered;
+        if set.is_empty() {
+            assert_eq!(
+                offered,
+                fast.time_s.len() as u64 - 1,
+                "one command per step"
+            );
+        } else {
+            // The bound took effect: commands were refused (not offered), and the run differs.
+            assert!(fast.areas != free.areas);
+            let refused: u64 = fast
+                .network
+                .iter()
+                .map(|a| {
+                    fast.time_s.len() as u64
+                        - 1
+                        - a.channels[proto::ChannelKind::Command.index()].offered
+                })
+                .sum();
+            assert!(refused > 0, "no command was refused");
+        }
+    }
+}

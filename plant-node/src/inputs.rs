@@ -57,12 +57,34 @@ impl CommandInput {
     /// A command answering the measurement of `measurement_step` arrived. Refused (false, and
     /// counted) when |mu| exceeds the plant's bound.
     pub fn offer(&mut self, measurement_step: u64, now_tick: u64, mu_pu: f64) -> bool {
-        if !(mu_pu.abs() <= self.bound_pu) {
+        if !self.within_bound(mu_pu) {
             self.refused_bound += 1;
             return false;
         }
         self.channel.offer(measurement_step, now_tick, mu_pu);
         true
+    }
+
+    /// Whether the command channel is the identity (no impairment).
+    pub fn is_transparent(&self) -> bool {
+        self.channel.is_transparent()
+    }
+
+    /// The state after `count` commands of steps `0..count` went through a transparent channel
+    /// unrefused, the last of them `last_mu_pu` (the in-process fast path skips the channel
+    /// while it is the identity and no command is refused).
+    pub fn assume_commands(&mut self, count: u64, last_mu_pu: f64) {
+        let Some(last_step) = count.checked_sub(1) else {
+            return;
+        };
+        self.channel
+            .assume_delivered(count, Some((last_step, last_mu_pu)), last_step);
+        self.last_fresh_step = last_step;
+    }
+
+    /// Whether `mu_pu` would pass [`Self::offer`]'s bound.
+    pub fn within_bound(&self, mu_pu: f64) -> bool {
+        mu_pu.abs() <= self.bound_pu
     }
 
     /// Commands refused for exceeding the bound.
@@ -153,6 +175,19 @@ impl NeighbourInputs {
     pub fn offer(&mut self, neighbour: usize, step: u64, now_tick: u64, df: f64, angle: f64) {
         let s = self.slot(neighbour);
         self.links[s].1.offer(step, now_tick, (df, angle));
+    }
+
+    /// Whether every neighbour's channel is the identity (no impairment).
+    pub fn is_transparent(&self) -> bool {
+        self.links.iter().all(|(_, ch)| ch.is_transparent())
+    }
+
+    /// Counts `count` shares of every neighbour as offered and delivered (the in-process fast
+    /// path reads transparent neighbours' states directly).
+    pub fn assume_shares(&mut self, count: u64) {
+        for (_, ch) in &mut self.links {
+            ch.assume_delivered(count, None, 0);
+        }
     }
 
     /// Releases what is due; afterwards [`Self::df`] and [`Self::angle`] give the newest values.

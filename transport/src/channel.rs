@@ -643,6 +643,32 @@ impl<T: Copy> Channel<T> {
             .min()
     }
 
+    /// Takes `count` messages as offered and delivered at once without having seen them: what a
+    /// transparent channel would have done with them, for a caller that skipped the channel
+    /// while it was the identity (the in-process simulator's fast path). `newest` becomes the
+    /// newest applied message, applied at `tick` (None leaves it: on a transparent channel the
+    /// next offer is applied at once whatever came before).
+    ///
+    /// Panics if the channel is not transparent or holds a message.
+    pub fn assume_delivered(&mut self, count: u64, newest: Option<(u64, T)>, tick: u64) {
+        assert!(
+            self.transparent && !self.queued && self.pending.is_none(),
+            "only an idle transparent channel can skip messages"
+        );
+        self.offered += count;
+        self.delivered += count;
+        if let Some((index, value)) = newest {
+            self.newest_offered = Some(self.newest_offered.map_or(index, |n| n.max(index)));
+            self.newest_applied = Some((index, value));
+            self.applied_tick = Some(tick);
+        }
+    }
+
+    /// Whether the channel passes every message through unchanged at once.
+    pub fn is_transparent(&self) -> bool {
+        self.transparent
+    }
+
     /// The newest message applied so far (index, value).
     pub fn latest(&self) -> Option<(u64, T)> {
         self.newest_applied
@@ -703,6 +729,40 @@ mod tests {
             (c.offered, c.delivered, c.dropped, c.delayed),
             (100, 100, 0, 0)
         );
+    }
+
+    #[test]
+    fn assumed_deliveries_leave_a_transparent_channel_as_if_it_had_carried_them() {
+        let (carried, _) = run(ChannelSpec::default(), 100);
+        let mut skipped = Channel::new(
+            ChannelSpec::default(),
+            ChannelKind::Command,
+            link_id(0, 0),
+            100.0,
+        );
+        skipped.assume_delivered(100, Some((99, 99)), 99);
+        assert_eq!(skipped.counters(), carried.counters());
+        assert_eq!(skipped.latest(), carried.latest());
+        assert_eq!(skipped.applied_tick(), carried.applied_tick());
+        // And it goes on the same way.
+        let mut carried = carried;
+        for ch in [&mut carried, &mut skipped] {
+            ch.offer(100, 100, 100);
+            ch.poll(100);
+        }
+        assert_eq!(skipped.counters(), carried.counters());
+        assert_eq!(skipped.latest(), Some((100, 100)));
+    }
+
+    #[test]
+    #[should_panic(expected = "only an idle transparent channel")]
+    fn an_impaired_channel_cannot_skip_messages() {
+        let spec = ChannelSpec {
+            delay_s: 0.05,
+            ..Default::default()
+        };
+        Channel::<u64>::new(spec, ChannelKind::Command, link_id(0, 0), 100.0)
+            .assume_delivered(1, None, 0);
     }
 
     #[test]
