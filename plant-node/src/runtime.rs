@@ -173,7 +173,6 @@ struct Publishers {
 }
 
 /// The measurements not yet sent to the recorder, and since when the oldest has waited.
-#[derive(Default)]
 struct RecordBlock {
     measurements: Vec<Measurement>,
     opened: Option<Instant>,
@@ -396,6 +395,7 @@ impl Plant {
             measurements: std::mem::take(&mut block.measurements),
         };
         let sent = publisher.put(&message);
+        // Keep the allocation for the next block.
         block.measurements = message.measurements;
         block.measurements.clear();
         sent?;
