@@ -14,7 +14,8 @@ use proptest::strategy::{Strategy, ValueTree};
 use proptest::test_runner::TestRunner;
 use proto::{
     decode, encode, CommandStatus, DecodeError, DisturbanceBlock, FrequencyShare, GovernorCommand,
-    Measurement, MessageKind, NodeStatus, RunControl, WireMessage, FORMAT_VERSION,
+    Measurement, MeasurementBlock, MessageKind, NodeStatus, RunControl, WireMessage,
+    FORMAT_VERSION,
 };
 
 fn workspace_root() -> PathBuf {
@@ -183,6 +184,7 @@ fn all_cases() -> Vec<Case> {
     cases_from::<RunControl>(&mut cases, encode(&run_stop()));
     cases_from::<NodeStatus>(&mut cases, encode(&node_status()));
     cases_from::<NodeStatus>(&mut cases, encode(&doc_node_status()));
+    cases_from::<MeasurementBlock>(&mut cases, encode(&measurement_block()));
     for command_status in [CommandStatus::Fresh, CommandStatus::Fallback] {
         let meas = Measurement {
             command_status,
@@ -220,6 +222,25 @@ fn all_cases() -> Vec<Case> {
     let mut too_many = disturbance_block();
     too_many.samples = vec![Default::default(); proto::MAX_DISTURBANCE_SAMPLES + 1];
     cases.push(case::<DisturbanceBlock>(encode(&too_many)));
+    // Blocks: too many, another area inside, a step out of order, a measurement in a block
+    // offered to the measurement decoder.
+    let block = measurement_block();
+    let mut too_many = block.clone();
+    too_many.measurements = (0..=proto::MAX_BLOCK_MEASUREMENTS as u64)
+        .map(|k| {
+            let mut m = block.measurements[0];
+            m.header.step = k;
+            m
+        })
+        .collect();
+    cases.push(case::<MeasurementBlock>(encode(&too_many)));
+    let mut other_area = block.clone();
+    other_area.measurements[1].header.area = 9;
+    cases.push(case::<MeasurementBlock>(encode(&other_area)));
+    let mut out_of_order = block.clone();
+    out_of_order.measurements.swap(2, 3);
+    cases.push(case::<MeasurementBlock>(encode(&out_of_order)));
+    cases.push(case::<Measurement>(encode(&block)));
 
     let mut runner = TestRunner::deterministic();
     random(&mut cases, &mut runner, strategies::measurement());

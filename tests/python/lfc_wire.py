@@ -22,6 +22,7 @@ from enum import IntEnum
 FORMAT_VERSION = 2
 STATE_LEN = 7
 MAX_DISTURBANCE_SAMPLES = 4096
+MAX_BLOCK_MEASUREMENTS = 256
 
 STATE_NAMES = (
     "tie_line_pu",
@@ -41,7 +42,7 @@ class MessageKind(IntEnum):
     DISTURBANCE_BLOCK = 4
     RUN_CONTROL = 5
     NODE_STATUS = 6
-    # Plant -> recorder only (runtime.record = "blocks"); this module does not decode it.
+    # Plant -> recorder only (runtime.record = "blocks").
     MEASUREMENT_BLOCK = 7
 
 
@@ -137,6 +138,18 @@ class TooManySamples(DecodeError):
     def __init__(self, count: int) -> None:
         super().__init__(f"{count} disturbance samples in one block")
         self.count = count
+
+
+class TooManyMeasurements(DecodeError):
+    def __init__(self, count: int) -> None:
+        super().__init__(f"{count} measurements in one block")
+        self.count = count
+
+
+class BlockMismatch(DecodeError):
+    def __init__(self, index: int) -> None:
+        super().__init__(f"measurement {index} of the block is of another kind, area or step")
+        self.index = index
 
 
 # --- messages ----------------------------------------------------------------
@@ -316,6 +329,16 @@ class NodeStatus:
     KIND = MessageKind.NODE_STATUS
 
 
+@dataclass
+class MeasurementBlock:
+    """Plant -> recorder: consecutive measurements of one area (header.step = the first's)."""
+
+    header: Header
+    measurements: list[Measurement] = field(default_factory=list)
+
+    KIND = MessageKind.MEASUREMENT_BLOCK
+
+
 MESSAGE_TYPES = (
     Measurement,
     FrequencyShare,
@@ -323,6 +346,7 @@ MESSAGE_TYPES = (
     DisturbanceBlock,
     RunControl,
     NodeStatus,
+    MeasurementBlock,
 )
 
 # --- primitives (postcard 1.x) -----------------------------------------------
@@ -418,6 +442,16 @@ def _write_header(w: _Writer, h: Header) -> None:
     w.f64(h.sim_time_s)
 
 
+def _write_measurement_body(w: _Writer, m: Measurement) -> None:
+    if len(m.state) != STATE_LEN:
+        raise ValueError(f"state needs {STATE_LEN} values")
+    for value in m.state:
+        w.f64(value)
+    w.varint(m.sent_wall_ns, 64)
+    w.f64(m.applied_command_pu)
+    w.varint(int(CommandStatus(m.command_status)), 32)
+
+
 def encode(message: object) -> bytes:
     """The wire bytes of `message`, header written as given.
 
@@ -433,13 +467,12 @@ def encode(message: object) -> bytes:
     _write_header(w, message.header)
     match message:
         case Measurement():
-            if len(message.state) != STATE_LEN:
-                raise ValueError(f"state needs {STATE_LEN} values")
-            for value in message.state:
-                w.f64(value)
-            w.varint(message.sent_wall_ns, 64)
-            w.f64(message.applied_command_pu)
-            w.varint(int(CommandStatus(message.command_status)), 32)
+            _write_measurement_body(w, message)
+        case MeasurementBlock():
+            w.varint(len(message.measurements), 64)
+            for m in message.measurements:
+                _write_header(w, m.header)
+                _write_measurement_body(w, m)
         case FrequencyShare():
             w.f64(message.frequency_pu)
             w.f64(message.angle_pu_s)
@@ -519,6 +552,13 @@ def _read_body(r: _Reader, cls: type, header: Header) -> object:
         applied_command_pu = r.f64()
         command_status = CommandStatus(r.variant(len(CommandStatus)))
         return Measurement(header, state, sent_wall_ns, applied_command_pu, command_status)
+    if cls is MeasurementBlock:
+        count = r.varint(64)
+        # Element by element: a count the bytes cannot hold ends at their end (Malformed).
+        measurements = []
+        for _ in range(count):
+            measurements.append(_read_body(r, Measurement, _read_header(r)))
+        return MeasurementBlock(header, measurements)
     if cls is FrequencyShare:
         return FrequencyShare(header, r.f64(), r.f64())
     if cls is GovernorCommand:
@@ -552,6 +592,24 @@ def _read_body(r: _Reader, cls: type, header: Header) -> object:
 
 def _validate(message: object) -> DecodeError | None:
     """The value checks, in the order the Rust decoder applies them."""
+    if isinstance(message, MeasurementBlock):
+        if not math.isfinite(message.header.sim_time_s):
+            return NonFinite("header.sim_time_s")
+        if len(message.measurements) > MAX_BLOCK_MEASUREMENTS:
+            return TooManyMeasurements(len(message.measurements))
+        previous = None
+        for index, m in enumerate(message.measurements):
+            problem = _validate(m)
+            if problem is not None:
+                return problem
+            if (
+                m.header.kind != MessageKind.MEASUREMENT
+                or m.header.area != message.header.area
+                or (previous is not None and m.header.step <= previous)
+            ):
+                return BlockMismatch(index)
+            previous = m.header.step
+        return None
     fields: list[tuple[float, str]] = [(message.header.sim_time_s, "header.sim_time_s")]
     match message:
         case Measurement():
