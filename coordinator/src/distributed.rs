@@ -86,6 +86,8 @@ struct NodeReport {
     failed: bool,
     status: Option<NodeStatus>,
     pid: Option<u32>,
+    /// The CPU the node was pinned to (only nodes this coordinator spawned are pinned).
+    cpu: Option<usize>,
 }
 
 fn node_name(role: Role, area: usize) -> String {
@@ -268,6 +270,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                     area_cpus[i],
                 )?;
                 report.pid = Some(pid);
+                report.cpu = area_cpus[i];
             }
             reports.insert(name, report);
         }
@@ -642,6 +645,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                 "role": name.split('-').next().unwrap_or(""),
                 "area": name.rsplit('-').next().and_then(|a| a.parse::<usize>().ok()),
                 "pid": r.pid,
+                "cpu": r.cpu,
                 "exit_status": proc.and_then(|p| p.exit).map(|s| s.code()),
                 "state": r.status.as_ref().map(|s| format!("{:?}", s.state)),
                 "counters": r.status.as_ref().map(|s| counters_json(&s.counters)),

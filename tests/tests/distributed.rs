@@ -107,6 +107,11 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
         for c in cpus {
             assert_eq!(c.is_u64(), affinity == "areas" && two_cpus, "{cpus:?}");
         }
+        // Each spawned node reports the CPU of its area.
+        for n in nodes {
+            let area = n["area"].as_u64().unwrap() as usize;
+            assert_eq!(n["cpu"], cpus[area - 1], "{n}");
+        }
         let has = |suffix: &str| recording.topics.keys().any(|t| t.ends_with(suffix));
         assert!(
             has("/area/1/meas") && has("/status/plant/1"),

@@ -217,8 +217,8 @@ fn python_pi_controller_replaces_controller_one_and_matches_simulate() {
         .find(|n| n["name"] == "controller-1")
         .expect("controller-1 in the node list");
     assert!(
-        external["pid"].is_null(),
-        "external node has a pid: {external}"
+        external["pid"].is_null() && external["cpu"].is_null(),
+        "external node has a pid or a CPU: {external}"
     );
     assert_eq!(external["state"], "Finished", "{external}");
     for n in nodes.iter().filter(|n| n["name"] != "controller-1") {
