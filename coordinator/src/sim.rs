@@ -262,56 +262,58 @@ pub fn simulate_with(
                 continue;
             }
             let model = steppers[i].model();
-            if transparent[i] {
+            // Some(command) while the area skips its channels.
+            let unrefused = if transparent[i] {
                 let sent = controllers[i].command_for_fresh_measurement(tick, &state[i].x);
                 if commands[i].within_bound(sent) {
                     last_sent[i] = sent;
-                    mu[i] = steppers[i].applied_command(sent);
-                    sample.command_pu = mu[i];
-                    recorder.push(sample);
-                    next[i] = steppers[i].step(
-                        &state[i],
-                        &StepInput {
-                            command_pu: mu[i],
-                            load_pu: d.load_pu,
-                            pv_input_pu: d.pv_input_pu,
-                            wind_input_pu: d.wind_input_pu,
-                            neighbour_coupling: model
-                                .neighbour_coupling(|j| state[j].x[state_index::FREQUENCY]),
-                            neighbour_angle_coupling: model
-                                .neighbour_coupling(|j| state[j].angle_pu_s),
-                        },
-                    );
-                    continue;
+                    Some(sent)
+                } else {
+                    // The first refused command: from this step on the area goes through its
+                    // channels, which take the steps so far (and this measurement) as carried.
+                    transparent[i] = false;
+                    controllers[i].assume_measurements(tick + 1);
+                    commands[i].assume_commands(tick, last_sent[i]);
+                    neighbours[i].assume_shares(tick);
+                    commands[i].offer(tick, tick, sent);
+                    None
                 }
-                // The first refused command: from this step on the area goes through its
-                // channels, which take the steps so far (and this measurement) as carried.
-                transparent[i] = false;
-                controllers[i].assume_measurements(tick + 1);
-                commands[i].assume_commands(tick, last_sent[i]);
-                neighbours[i].assume_shares(tick);
-                commands[i].offer(tick, tick, sent);
             } else {
                 controllers[i].offer(tick, tick, state[i].x);
                 let sent = controllers[i].command_for_step(tick, tick);
                 commands[i].offer(tick, tick, sent);
-            }
-            let (applied, _status) = commands[i].command_for_step(tick, tick);
+                None
+            };
+            let applied = match unrefused {
+                Some(sent) => sent,
+                None => commands[i].command_for_step(tick, tick).0,
+            };
             mu[i] = steppers[i].applied_command(applied);
             sample.command_pu = mu[i];
             recorder.push(sample);
-            for nb in &model.neighbours {
-                let j = nb.area;
-                neighbours[i].offer(
-                    j,
-                    tick,
-                    tick,
-                    state[j].x[state_index::FREQUENCY],
-                    state[j].angle_pu_s,
-                );
-            }
-            neighbours[i].poll(tick);
-            let inputs = &neighbours[i];
+            let (neighbour_coupling, neighbour_angle_coupling) = if unrefused.is_some() {
+                (
+                    model.neighbour_coupling(|j| state[j].x[state_index::FREQUENCY]),
+                    model.neighbour_coupling(|j| state[j].angle_pu_s),
+                )
+            } else {
+                for nb in &model.neighbours {
+                    let j = nb.area;
+                    neighbours[i].offer(
+                        j,
+                        tick,
+                        tick,
+                        state[j].x[state_index::FREQUENCY],
+                        state[j].angle_pu_s,
+                    );
+                }
+                neighbours[i].poll(tick);
+                let inputs = &neighbours[i];
+                (
+                    model.neighbour_coupling(|j| inputs.df(j)),
+                    model.neighbour_coupling(|j| inputs.angle(j)),
+                )
+            };
             next[i] = steppers[i].step(
                 &state[i],
                 &StepInput {
@@ -319,8 +321,8 @@ pub fn simulate_with(
                     load_pu: d.load_pu,
                     pv_input_pu: d.pv_input_pu,
                     wind_input_pu: d.wind_input_pu,
-                    neighbour_coupling: model.neighbour_coupling(|j| inputs.df(j)),
-                    neighbour_angle_coupling: model.neighbour_coupling(|j| inputs.angle(j)),
+                    neighbour_coupling,
+                    neighbour_angle_coupling,
                 },
             );
         }
