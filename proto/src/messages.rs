@@ -4,6 +4,7 @@
 
 use alloc::vec::Vec;
 use core::fmt;
+use core::marker::PhantomData;
 
 use serde::de::{SeqAccess, Visitor};
 use serde::{Deserialize, Deserializer, Serialize};
@@ -251,35 +252,6 @@ impl DisturbanceBlock {
     }
 }
 
-/// Like serde's `Vec` impl, but never reserves room for more than
-/// [`MAX_DISTURBANCE_SAMPLES`] up front: the length prefix is untrusted, and
-/// memory then grows only with samples actually present in the input.
-fn deserialize_samples<'de, D>(deserializer: D) -> Result<Vec<DisturbanceSample>, D::Error>
-where
-    D: Deserializer<'de>,
-{
-    struct SamplesVisitor;
-
-    impl<'de> Visitor<'de> for SamplesVisitor {
-        type Value = Vec<DisturbanceSample>;
-
-        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-            f.write_str("a sequence of disturbance samples")
-        }
-
-        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
-            let capacity = seq.size_hint().unwrap_or(0).min(MAX_DISTURBANCE_SAMPLES);
-            let mut samples = Vec::with_capacity(capacity);
-            while let Some(sample) = seq.next_element()? {
-                samples.push(sample);
-            }
-            Ok(samples)
-        }
-    }
-
-    deserializer.deserialize_seq(SamplesVisitor)
-}
-
 /// Plant -> recorder: consecutive measurements of one area, the same ones the plant sent its
 /// controller on `area/<i>/meas`, in step order. Key: `lfc/<run>/area/<i>/record`.
 ///
@@ -296,31 +268,68 @@ pub struct MeasurementBlock {
     pub measurements: Vec<Measurement>,
 }
 
-/// [`deserialize_samples`] for measurements.
+/// Like serde's `Vec` impl, but never reserves room for more than `max` items up front: the
+/// length prefix is untrusted, and memory then grows only with items actually present in the
+/// input. (The bound itself is checked by `validate`, with its own error.)
+fn bounded_vec<'de, D, T>(
+    deserializer: D,
+    max: usize,
+    what: &'static str,
+) -> Result<Vec<T>, D::Error>
+where
+    D: Deserializer<'de>,
+    T: Deserialize<'de>,
+{
+    struct BoundedVisitor<T> {
+        max: usize,
+        what: &'static str,
+        items: PhantomData<T>,
+    }
+
+    impl<'de, T: Deserialize<'de>> Visitor<'de> for BoundedVisitor<T> {
+        type Value = Vec<T>;
+
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            f.write_str(self.what)
+        }
+
+        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
+            let capacity = seq.size_hint().unwrap_or(0).min(self.max);
+            let mut items = Vec::with_capacity(capacity);
+            while let Some(item) = seq.next_element()? {
+                items.push(item);
+            }
+            Ok(items)
+        }
+    }
+
+    deserializer.deserialize_seq(BoundedVisitor {
+        max,
+        what,
+        items: PhantomData,
+    })
+}
+
+fn deserialize_samples<'de, D>(deserializer: D) -> Result<Vec<DisturbanceSample>, D::Error>
+where
+    D: Deserializer<'de>,
+{
+    bounded_vec(
+        deserializer,
+        MAX_DISTURBANCE_SAMPLES,
+        "a sequence of disturbance samples",
+    )
+}
+
 fn deserialize_measurements<'de, D>(deserializer: D) -> Result<Vec<Measurement>, D::Error>
 where
     D: Deserializer<'de>,
 {
-    struct MeasurementsVisitor;
-
-    impl<'de> Visitor<'de> for MeasurementsVisitor {
-        type Value = Vec<Measurement>;
-
-        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-            f.write_str("a sequence of measurements")
-        }
-
-        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
-            let capacity = seq.size_hint().unwrap_or(0).min(MAX_BLOCK_MEASUREMENTS);
-            let mut measurements = Vec::with_capacity(capacity);
-            while let Some(m) = seq.next_element()? {
-                measurements.push(m);
-            }
-            Ok(measurements)
-        }
-    }
-
-    deserializer.deserialize_seq(MeasurementsVisitor)
+    bounded_vec(
+        deserializer,
+        MAX_BLOCK_MEASUREMENTS,
+        "a sequence of measurements",
+    )
 }
 
 /// Coordinator -> everyone: start or stop the run. Key: `lfc/<run>/clock`.
