@@ -446,15 +446,33 @@ pub fn serve_latest(
     latest: Arc<Mutex<Option<Vec<u8>>>>,
 ) -> Result<zenoh::query::Queryable<()>, TransportError> {
     let reply_key = key.to_string();
+    // Replies leave from a thread of ours, not from the callback: a blocking reply on the
+    // session's one I/O thread (the ZENOH_RUNTIME handover layout) stalled the coordinator's
+    // whole session once until its peers closed their links (the fault test's restarted
+    // controller asking for the Start, in CI).
+    let (queries, incoming) = std::sync::mpsc::channel::<zenoh::query::Query>();
+    std::thread::Builder::new()
+        .name("serve-latest".into())
+        .spawn(move || {
+            // Ends when the queryable (and with it the sender) is dropped.
+            while let Ok(query) = incoming.recv() {
+                let bytes = latest.lock().unwrap_or_else(|p| p.into_inner()).clone();
+                if let Some(bytes) = bytes {
+                    if let Err(e) = query.reply(reply_key.clone(), bytes).wait() {
+                        tracing::debug!("{reply_key}: reply failed: {e}");
+                    }
+                }
+            }
+        })
+        .map_err(|e| TransportError::Declare {
+            what: "queryable thread",
+            key: key.to_string(),
+            message: e.to_string(),
+        })?;
     session
         .declare_queryable(key.to_string())
         .callback(move |query| {
-            let bytes = latest.lock().unwrap_or_else(|p| p.into_inner()).clone();
-            if let Some(bytes) = bytes {
-                if let Err(e) = query.reply(reply_key.clone(), bytes).wait() {
-                    tracing::debug!("{reply_key}: reply failed: {e}");
-                }
-            }
+            let _ = queries.send(query);
         })
         .wait()
         .map_err(|e| TransportError::Declare {
