@@ -27,7 +27,7 @@ use proto::{
     Role, RunCommand, RunControl, RunId,
 };
 use serde::{Deserialize, Serialize};
-use transport::{RxCounters, Samples, TypedPublisher, ZenohArgs};
+use transport::{Delivery, RxCounters, Samples, Shared, TypedPublisher, ZenohArgs};
 use zenoh::Session;
 
 use crate::input::ControllerCore;
@@ -59,6 +59,12 @@ pub struct ControllerNodeConfig {
     pub channels: AreaChannels,
     #[serde(default)]
     pub resilience: Resilience,
+    /// Lockstep: answer measurements inside the subscriber callback, on the session's I/O
+    /// thread, instead of handing them to the node thread. Only safe when the recorder does not
+    /// subscribe to the commands (`runtime.record` other than `"all"`; see `transport::Shared`),
+    /// so the launcher sets it for those with `runtime.dispatch = "auto"`.
+    #[serde(default)]
+    pub lockstep_in_callbacks: bool,
 }
 
 impl ControllerNodeConfig {
@@ -78,6 +84,8 @@ enum Event {
     Measurement(Measurement),
     Clock(RunControl),
     Liveliness(Role, bool),
+    /// From a callback that answered inline: the last step was answered, or answering failed.
+    Wake,
 }
 
 struct Controller {
@@ -103,6 +111,10 @@ struct Controller {
     run_started: bool,
     /// seq of the Start this run began with.
     start_seq: Option<u64>,
+    /// Set by a measurement answered inline (lockstep): the run's last step was answered.
+    answered_last: bool,
+    /// The first error of an answer given inline, for the node thread to return.
+    inline_failure: Option<anyhow::Error>,
 }
 
 enum Control {
@@ -220,6 +232,25 @@ impl Controller {
         })
     }
 
+    /// A measurement answered inside its callback (lockstep, inline): true if the node thread
+    /// has something to do (the last step was answered, or answering failed).
+    fn answer_inline(&mut self, meas: Measurement) -> bool {
+        if self.inline_failure.is_some() || self.answered_last {
+            return true;
+        }
+        match self.answer(&meas) {
+            Ok(Control::Continue) => false,
+            Ok(_) => {
+                self.answered_last = true;
+                true
+            }
+            Err(e) => {
+                self.inline_failure = Some(e);
+                true
+            }
+        }
+    }
+
     fn handle(&mut self, event: Event, pending: &mut Vec<Measurement>) -> anyhow::Result<Control> {
         match event {
             Event::Measurement(m) => {
@@ -254,6 +285,14 @@ impl Controller {
                 }
             }
             Event::Liveliness(_, alive) => self.plant_alive = alive,
+            Event::Wake => {
+                if let Some(e) = self.inline_failure.take() {
+                    return Err(e);
+                }
+                if self.answered_last {
+                    return Ok(Control::Done);
+                }
+            }
         }
         Ok(Control::Continue)
     }
@@ -295,13 +334,22 @@ pub fn run_with_session(
     let (tx, events) = mpsc::channel::<Event>();
     let rx = RxCounters::new();
     let sent = Arc::new(AtomicU64::new(0));
+    let shared: Arc<Shared<Controller>> = Shared::new();
+    let route = {
+        let shared = shared.clone();
+        move |m: Measurement| match shared.route(m, Controller::answer_inline) {
+            Ok(false) => Delivery::Handled,
+            Ok(true) => Delivery::Queue(Event::Wake),
+            Err(m) => Delivery::Queue(Event::Measurement(m)),
+        }
+    };
     let subscribers = vec![
-        transport::subscribe::<Measurement, _, _>(
+        transport::subscribe_routed::<Measurement, _, _>(
             session,
             &keys::measurement(&run, wire),
             rx.clone(),
             tx.clone(),
-            |m| Some(Event::Measurement(m)),
+            route,
         )?,
         transport::subscribe::<RunControl, _, _>(
             session,
@@ -336,7 +384,7 @@ pub fn run_with_session(
     )?;
     let _token = transport::declare_token(session, &keys::alive(&run, Role::Controller, wire))?;
 
-    let mut ctl = Controller {
+    let ctl = Controller {
         wire,
         step_s: config.step_s,
         core,
@@ -354,8 +402,13 @@ pub fn run_with_session(
         plant_alive: false,
         run_started: false,
         start_seq: None,
+        answered_last: false,
+        inline_failure: None,
     };
-    let result = run_controller(&mut ctl, &events, config, session, &run);
+    shared.install(ctl);
+    let result = run_controller(&shared, &events, config, session, &run);
+    let mut ctl = shared.lock();
+    shared.set_inline(&mut ctl, false);
     let state = match &result {
         Ok(o) if o.exit_code() == 0 => NodeState::Finished,
         _ => NodeState::Failed,
@@ -368,12 +421,16 @@ pub fn run_with_session(
 }
 
 fn run_controller(
-    ctl: &mut Controller,
+    shared: &Shared<Controller>,
     events: &Receiver<Event>,
     config: &ControllerNodeConfig,
     session: &Session,
     run: &RunId,
 ) -> anyhow::Result<Outcome> {
+    // Inline is off outside the lockstep loop: callbacks queue, so holding the lock while
+    // waiting for events is fine there.
+    let mut guard = shared.lock();
+    let ctl: &mut Controller = &mut guard;
     let startup_deadline =
         Instant::now() + Duration::from_secs_f64(config.startup_timeout_s.max(0.0));
     let mut next_status = Instant::now();
@@ -451,26 +508,45 @@ fn run_controller(
             Control::Continue => {}
         }
     }
-    let mut next_status = Instant::now() + Duration::from_secs(1);
-    while !done {
-        if transport::shutdown_requested() {
-            return Ok(Outcome::Interrupted);
-        }
-        match events.recv_timeout(Duration::from_millis(50)) {
-            Ok(ev) => match ctl.handle(ev, &mut pending)? {
-                Control::Done => done = true,
-                Control::Exit(o) => return Ok(o),
-                Control::Continue => {}
-            },
-            Err(RecvTimeoutError::Timeout) => {}
-            Err(RecvTimeoutError::Disconnected) => bail!("event channel closed"),
-        }
-        let now = Instant::now();
-        if now >= next_status {
-            ctl.publish_status(NodeState::Running);
-            next_status = now + Duration::from_secs(1);
-        }
+    let inline = config.lockstep_in_callbacks && ctl.realtime_t0.is_none();
+    if !done && inline {
+        // From here measurements are answered in their callback; in lockstep the plant sends
+        // x(k+1) only after the answer to x(k), so none can overtake a queued one.
+        shared.set_inline(&mut guard, true);
     }
+    drop(guard);
+    let mut next_status = Instant::now() + Duration::from_secs(1);
+    let answered = (|| {
+        while !done {
+            if transport::shutdown_requested() {
+                return Ok(Some(Outcome::Interrupted));
+            }
+            // Never wait with the lock held: inline callbacks need it.
+            let event = events.recv_timeout(Duration::from_millis(50));
+            let mut ctl = shared.lock();
+            match event {
+                Ok(ev) => match ctl.handle(ev, &mut pending)? {
+                    Control::Done => done = true,
+                    Control::Exit(o) => return Ok(Some(o)),
+                    Control::Continue => {}
+                },
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => bail!("event channel closed"),
+            }
+            let now = Instant::now();
+            if now >= next_status {
+                ctl.publish_status(NodeState::Running);
+                next_status = now + Duration::from_secs(1);
+            }
+        }
+        Ok(None)
+    })();
+    let mut guard = shared.lock();
+    shared.set_inline(&mut guard, false);
+    if let Some(outcome) = answered? {
+        return Ok(outcome);
+    }
+    let ctl: &mut Controller = &mut guard;
     let c = ctl.counters();
     tracing::info!(
         "area {}: answered up to step {}; sent {} received {} decode_errors {} rejected {} stale {} \

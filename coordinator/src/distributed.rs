@@ -103,6 +103,7 @@ pub fn write_node_configs(
 ) -> Result<Vec<(PathBuf, PathBuf)>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut out = Vec::new();
+    let runtime = &scenario.file.runtime;
     for (i, model) in scenario.system.model.areas.iter().enumerate() {
         let plant = PlantNodeConfig {
             run_id: run_id.to_string(),
@@ -114,6 +115,7 @@ pub fn write_node_configs(
             channels: scenario.file.impairments.for_area(i),
             resilience: scenario.file.resilience.clone(),
             record_blocks: scenario.file.runtime.record == RecordSelection::Blocks,
+            lockstep_in_callbacks: runtime.dispatch.plants_in_callbacks(runtime.record),
         };
         let ctrl = ControllerNodeConfig {
             run_id: run_id.to_string(),
@@ -124,6 +126,7 @@ pub fn write_node_configs(
             startup_timeout_s: 60.0,
             channels: scenario.file.impairments.for_area(i),
             resilience: scenario.file.resilience.clone(),
+            lockstep_in_callbacks: runtime.dispatch.controllers_in_callbacks(runtime.record),
         };
         let p = dir.join(format!("plant-{}.json", i + 1));
         let c = dir.join(format!("controller-{}.json", i + 1));

@@ -176,6 +176,8 @@ pub struct RuntimeSection {
     pub record: RecordSelection,
     /// Which CPUs the node processes the coordinator starts may run on.
     pub cpu_affinity: CpuAffinity,
+    /// Where lockstep nodes handle their per-step messages.
+    pub dispatch: Dispatch,
 }
 
 impl Default for RuntimeSection {
@@ -184,7 +186,45 @@ impl Default for RuntimeSection {
             speed_factor: 1.0,
             record: RecordSelection::All,
             cpu_affinity: CpuAffinity::Auto,
+            dispatch: Dispatch::Auto,
         }
+    }
+}
+
+/// Where a lockstep node handles the messages that drive its steps (commands and neighbour
+/// shares for a plant, measurements for a controller). Never changes a run's numbers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Dispatch {
+    /// (The default.) Inside the Zenoh subscriber callback wherever that is safe, else on the
+    /// node thread. Safe means nothing the node puts per step goes to the recorder, which is
+    /// no lockstep partner and may fall behind (a `put` blocked in a callback blocks the
+    /// session's only I/O thread; `transport::Shared`): plants with `record = "blocks"`,
+    /// controllers with `"blocks"` or `"measurements"`. It saves the hand-off to the node
+    /// thread, two context switches per message: lockstep with `"blocks"` about 30 % less CPU
+    /// per step (docs/benchmarks.md).
+    #[default]
+    Auto,
+    /// Every message goes to the node thread (for comparison).
+    Thread,
+}
+
+impl Dispatch {
+    pub fn name(self) -> &'static str {
+        match self {
+            Dispatch::Auto => "auto",
+            Dispatch::Thread => "thread",
+        }
+    }
+
+    /// Whether plants step inside their callbacks in lockstep under `record`.
+    pub fn plants_in_callbacks(self, record: RecordSelection) -> bool {
+        self == Dispatch::Auto && record == RecordSelection::Blocks
+    }
+
+    /// Whether controllers answer inside their callbacks in lockstep under `record`.
+    pub fn controllers_in_callbacks(self, record: RecordSelection) -> bool {
+        self == Dispatch::Auto && record != RecordSelection::All
     }
 }
 

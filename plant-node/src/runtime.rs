@@ -29,7 +29,7 @@ use proto::{
     StopReason,
 };
 use serde::{Deserialize, Serialize};
-use transport::{RxCounters, Samples, TypedPublisher, ZenohArgs};
+use transport::{Delivery, RxCounters, Samples, Shared, TypedPublisher, ZenohArgs};
 use zenoh::Session;
 
 use crate::inputs::{CommandInput, NeighbourInputs};
@@ -79,6 +79,13 @@ pub struct PlantNodeConfig {
     /// [`RECORD_BLOCK_MEASUREMENTS`] steps, after [`RECORD_BLOCK_MAX_AGE`], and on every exit.
     #[serde(default)]
     pub record_blocks: bool,
+    /// Lockstep: handle commands and neighbour shares inside the subscriber callbacks, on the
+    /// session's I/O thread, instead of handing them to the node thread (about 30 % less CPU
+    /// per step). Only safe when nothing this plant puts per step goes to the recorder
+    /// (`record_blocks`; see `transport::Shared`), so the launcher sets it for
+    /// `runtime.record = "blocks"` with `runtime.dispatch = "auto"`.
+    #[serde(default)]
+    pub lockstep_in_callbacks: bool,
 }
 
 impl PlantNodeConfig {
@@ -137,6 +144,9 @@ enum Event {
     Clock(RunControl),
     /// (role, wire index, alive)
     Liveliness(Role, u16, bool),
+    /// From a callback that stepped inline: there are record blocks to send, the run is done,
+    /// or stepping failed.
+    Wake,
 }
 
 const RING: usize = 8;
@@ -168,14 +178,70 @@ struct Publishers {
     meas: TypedPublisher<Measurement>,
     freq: TypedPublisher<FrequencyShare>,
     status: TypedPublisher<NodeStatus>,
-    /// With `record_blocks`.
-    record: Option<TypedPublisher<MeasurementBlock>>,
 }
 
 /// The measurements not yet sent to the recorder, and since when the oldest has waited.
 struct RecordBlock {
+    /// With `record_blocks` only.
+    enabled: bool,
     measurements: Vec<Measurement>,
     opened: Option<Instant>,
+    /// Closed blocks the node thread has not sent yet ([`RecordSender`]).
+    outbox: Vec<Vec<Measurement>>,
+}
+
+/// Closed record blocks waiting in the outbox beyond which a lockstep plant stops stepping
+/// until the node thread has sent them (bounds memory if the recorder falls behind).
+const RECORD_OUTBOX_MAX: usize = 4;
+
+/// The recorder's publisher. Only the node thread puts with it, never a callback: the recorder
+/// is no lockstep partner and may lag (see `transport::Shared`).
+struct RecordSender {
+    wire: u16,
+    publisher: TypedPublisher<MeasurementBlock>,
+}
+
+impl RecordSender {
+    fn send(&mut self, blocks: Vec<Vec<Measurement>>) -> anyhow::Result<()> {
+        for measurements in blocks {
+            let Some(first) = measurements.first() else {
+                continue;
+            };
+            let header = Header::new(
+                MessageKind::MeasurementBlock,
+                Role::Plant,
+                self.wire,
+                self.publisher.next_seq(),
+                first.header.step,
+                first.header.sim_time_s,
+            );
+            self.publisher.put(&MeasurementBlock {
+                header,
+                measurements,
+            })?;
+        }
+        Ok(())
+    }
+}
+
+/// Sends whatever record blocks the plant has closed (node thread only).
+fn send_records(plant: &mut Plant, record: &mut Option<RecordSender>) -> anyhow::Result<()> {
+    let blocks = std::mem::take(&mut plant.record_block.outbox);
+    match record {
+        Some(r) => r.send(blocks),
+        None => Ok(()),
+    }
+}
+
+/// Where a lockstep run stands: x(k) with k = `Plant::k`.
+struct LockstepProgress {
+    x: PlantState,
+    end_step: u64,
+    /// Since the last step (or re-publication): a stall re-publishes after
+    /// [`LOCKSTEP_RESEND_AFTER`].
+    waiting_since: Instant,
+    /// The first error of a step taken inside a callback, for the node thread to return.
+    failure: Option<anyhow::Error>,
 }
 
 struct Plant {
@@ -221,6 +287,7 @@ struct Plant {
     peers_alive: Vec<(Role, u16, bool)>,
     pubs: Publishers,
     record_block: RecordBlock,
+    lockstep: LockstepProgress,
 }
 
 enum Control {
@@ -331,7 +398,7 @@ impl Plant {
             command_status: self.last_applied.1,
         };
         self.pubs.meas.put(&meas)?;
-        self.add_to_record_block(meas)?;
+        self.add_to_record_block(meas);
         let share = FrequencyShare {
             header: Header::new(
                 MessageKind::FrequencyShare,
@@ -350,56 +417,102 @@ impl Plant {
     }
 
     /// Keeps `meas` for the recorder (a stalled step's re-publication is already there) and
-    /// sends the block when it is full or old enough.
-    fn add_to_record_block(&mut self, meas: Measurement) -> anyhow::Result<()> {
-        if self.pubs.record.is_none() {
-            return Ok(());
-        }
+    /// closes the block when it is full or old enough; the node thread sends it.
+    fn add_to_record_block(&mut self, meas: Measurement) {
         let block = &mut self.record_block;
-        if block
-            .measurements
-            .last()
-            .is_some_and(|last| last.header.step >= meas.header.step)
+        if !block.enabled
+            || block
+                .measurements
+                .last()
+                .is_some_and(|last| last.header.step >= meas.header.step)
         {
-            return Ok(());
+            return;
         }
         block.measurements.push(meas);
         let opened = *block.opened.get_or_insert_with(Instant::now);
         if block.measurements.len() >= RECORD_BLOCK_MEASUREMENTS
             || opened.elapsed() >= RECORD_BLOCK_MAX_AGE
         {
-            self.flush_record_block()?;
+            self.close_record_block();
         }
-        Ok(())
     }
 
-    /// Sends the open block, if any (also on every exit path: a run keeps what it measured).
-    fn flush_record_block(&mut self) -> anyhow::Result<()> {
-        let Some(publisher) = self.pubs.record.as_mut() else {
-            return Ok(());
-        };
+    /// Moves the open block, if any, to the outbox (also on every exit path: a run keeps what
+    /// it measured).
+    fn close_record_block(&mut self) {
         let block = &mut self.record_block;
         block.opened = None;
-        let Some(first) = block.measurements.first() else {
-            return Ok(());
+        if !block.measurements.is_empty() {
+            let full = std::mem::replace(
+                &mut block.measurements,
+                Vec::with_capacity(RECORD_BLOCK_MEASUREMENTS),
+            );
+            block.outbox.push(full);
+        }
+    }
+
+    /// Takes step k -> k+1 if every input of step k is in (the command answering x(k), unless
+    /// the controller is gone: then the plant holds and times out as in real time; d(k); each
+    /// neighbour's share of step k) and the record outbox has room, and publishes x(k+1).
+    /// Returns whether it stepped.
+    fn step_if_ready(&mut self) -> anyhow::Result<bool> {
+        let k = self.k;
+        if k >= self.lockstep.end_step || self.record_block.outbox.len() >= RECORD_OUTBOX_MAX {
+            return Ok(false);
+        }
+        let command = self.commands.get(k);
+        let Some(d) = self.disturbance_for(k) else {
+            return Ok(false);
         };
-        let message = MeasurementBlock {
-            header: Header::new(
-                MessageKind::MeasurementBlock,
-                Role::Plant,
-                self.wire,
-                publisher.next_seq(),
-                first.header.step,
-                first.header.sim_time_s,
-            ),
-            measurements: std::mem::take(&mut block.measurements),
-        };
-        let sent = publisher.put(&message);
-        // Keep the allocation for the next block.
-        block.measurements = message.measurements;
-        block.measurements.clear();
-        sent?;
-        Ok(())
+        if !((command.is_some() || !self.controller_alive())
+            && self.neighbour_df.iter().all(|r| r.get(k).is_some()))
+        {
+            return Ok(false);
+        }
+        // Through the channels, in the simulator's order: command, then the neighbours.
+        if let Some(mu) = command {
+            self.command_input.offer(k, k, mu);
+        }
+        let (mu, status) = self.command_input.command_for_step(k, k);
+        for idx in 0..self.neighbour_areas.len() {
+            let j = self.neighbour_areas[idx];
+            let df = self.neighbour_df[idx].get(k).expect("checked above");
+            let angle = self.neighbour_angle[idx]
+                .get(k)
+                .expect("stored with the df");
+            self.neighbour_inputs.offer(j, k, k, df, angle);
+        }
+        self.neighbour_inputs.poll(k);
+        let x = self.lockstep.x.clone();
+        let next = step_with_inputs(self, &x, mu, status, &d);
+        self.k = k + 1;
+        self.publish_step(&next)?;
+        self.lockstep.x = next;
+        self.lockstep.waiting_since = Instant::now();
+        Ok(true)
+    }
+
+    /// Steps while the inputs are in; true once x(end_step) is published.
+    fn step_while_ready(&mut self) -> anyhow::Result<bool> {
+        while self.step_if_ready()? {}
+        Ok(self.k >= self.lockstep.end_step)
+    }
+
+    /// A command or share handled inside its callback (lockstep, inline): true if the node
+    /// thread has something to do (blocks to send, the end of the run, a failure).
+    fn handle_inline(&mut self, event: Event) -> bool {
+        if self.lockstep.failure.is_some() {
+            return true;
+        }
+        // Commands and shares never end a run; anything else is not routed here.
+        let _ = self.handle(event);
+        match self.step_while_ready() {
+            Ok(done) => done || !self.record_block.outbox.is_empty(),
+            Err(e) => {
+                self.lockstep.failure = Some(e);
+                true
+            }
+        }
     }
 
     fn peers_ready(&self) -> bool {
@@ -487,6 +600,7 @@ impl Plant {
             Event::Disturbance(block) => {
                 self.disturbances.insert(block.first_step, block);
             }
+            Event::Wake => {}
             Event::Clock(rc) => match rc.command {
                 RunCommand::Stop { reason } => {
                     tracing::info!("area {}: Stop ({reason:?}) at step {}", self.wire, self.k);
@@ -581,23 +695,37 @@ pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::
     let (tx, rx_events) = mpsc::channel::<Event>();
     let rx = RxCounters::new();
     let sent = Arc::new(AtomicU64::new(0));
+    let shared: Arc<Shared<Plant>> = Shared::new();
+    // Commands and shares: to the node thread, or (lockstep, inline) stepped right here.
+    let route = {
+        let shared = shared.clone();
+        move |event: Event| match shared.route(event, Plant::handle_inline) {
+            Ok(false) => Delivery::Handled,
+            Ok(true) => Delivery::Queue(Event::Wake),
+            Err(event) => Delivery::Queue(event),
+        }
+    };
 
     // Subscribers first.
     let mut subscribers = Vec::new();
-    subscribers.push(transport::subscribe::<GovernorCommand, _, _>(
+    subscribers.push(transport::subscribe_routed::<GovernorCommand, _, _>(
         session,
         &keys::command(&run, wire),
         rx.clone(),
         tx.clone(),
-        |cmd| Some(Event::Command(cmd, transport::wall_ns())),
+        {
+            let route = route.clone();
+            move |cmd| route(Event::Command(cmd, transport::wall_ns()))
+        },
     )?);
     for (idx, nw) in neighbour_wires.iter().enumerate() {
-        subscribers.push(transport::subscribe::<FrequencyShare, _, _>(
+        let route = route.clone();
+        subscribers.push(transport::subscribe_routed::<FrequencyShare, _, _>(
             session,
             &keys::frequency(&run, *nw),
             rx.clone(),
             tx.clone(),
-            move |share| Some(Event::Frequency(idx, share)),
+            move |share| route(Event::Frequency(idx, share)),
         )?);
     }
     subscribers.push(transport::subscribe::<DisturbanceBlock, _, _>(
@@ -635,20 +763,19 @@ pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::
             &keys::status(&run, Role::Plant, wire),
             sent.clone(),
         )?,
-        record: if config.record_blocks {
-            Some(TypedPublisher::declare(
-                session,
-                &keys::record(&run, wire),
-                sent.clone(),
-            )?)
-        } else {
-            None
-        },
+    };
+    let mut record = if config.record_blocks {
+        Some(RecordSender {
+            wire,
+            publisher: TypedPublisher::declare(session, &keys::record(&run, wire), sent.clone())?,
+        })
+    } else {
+        None
     };
     let _token = transport::declare_token(session, &keys::alive(&run, Role::Plant, wire))?;
 
     let n = neighbour_areas.len();
-    let mut plant = Plant {
+    let plant = Plant {
         wire,
         step_s: config.step_s,
         stepper,
@@ -697,19 +824,31 @@ pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::
         peers_alive: watched[1..].iter().map(|(r, i)| (*r, *i, false)).collect(),
         pubs,
         record_block: RecordBlock {
+            enabled: config.record_blocks,
             measurements: Vec::with_capacity(if config.record_blocks {
                 RECORD_BLOCK_MEASUREMENTS
             } else {
                 0
             }),
             opened: None,
+            outbox: Vec::new(),
+        },
+        lockstep: LockstepProgress {
+            x: PlantState::default(),
+            end_step: 0,
+            waiting_since: Instant::now(),
+            failure: None,
         },
     };
+    shared.install(plant);
 
-    let result = run_plant(&mut plant, &rx_events, config);
+    let result = run_plant(&shared, &rx_events, config, &mut record);
+    let mut plant = shared.lock();
+    shared.set_inline(&mut plant, false);
     // Whatever ended the run (an error too), the recorder gets what was measured.
-    if let Err(e) = plant.flush_record_block() {
-        tracing::warn!("area {wire}: last measurement block: {e}");
+    plant.close_record_block();
+    if let Err(e) = send_records(&mut plant, &mut record) {
+        tracing::warn!("area {wire}: last measurement blocks: {e}");
     }
     let state = match &result {
         Ok(outcome) => outcome.final_state(),
@@ -724,10 +863,15 @@ pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::
 }
 
 fn run_plant(
-    plant: &mut Plant,
+    shared: &Shared<Plant>,
     events: &Receiver<Event>,
     config: &PlantNodeConfig,
+    record: &mut Option<RecordSender>,
 ) -> anyhow::Result<Outcome> {
+    // Inline is off until the lockstep loop: callbacks queue, so holding the lock while waiting
+    // for events is fine here.
+    let mut guard = shared.lock();
+    let plant: &mut Plant = &mut guard;
     // Startup: Starting / Ready every 100 ms until Start.
     let startup_deadline =
         Instant::now() + Duration::from_secs_f64(config.startup_timeout_s.max(0.0));
@@ -802,12 +946,17 @@ fn run_plant(
 
     let outcome = if speed_factor == 0.0 {
         plant.start_channels(first_step, None);
-        lockstep(plant, events, end_step)?
+        drop(guard);
+        let outcome = lockstep(shared, events, end_step, record, config.lockstep_in_callbacks)?;
+        guard = shared.lock();
+        outcome
     } else {
-        realtime(plant, events, end_step, step_s, speed_factor)?
+        realtime(plant, events, end_step, step_s, speed_factor, record)?
     };
+    let plant: &mut Plant = &mut guard;
     // Before Finished: the coordinator's end of run waits for the last step's measurement.
-    plant.flush_record_block()?;
+    plant.close_record_block();
+    send_records(plant, record)?;
     if outcome != Outcome::Completed {
         return Ok(outcome);
     }
@@ -871,78 +1020,103 @@ fn periodic_status(plant: &mut Plant, next_status: &mut Instant) {
     }
 }
 
-/// Lockstep: returns Some(Completed) after publishing x(end_step), or another outcome.
-fn lockstep(plant: &mut Plant, events: &Receiver<Event>, end_step: u64) -> anyhow::Result<Outcome> {
-    let mut x = PlantState::default();
-    plant.publish_step(&x)?;
+/// Lockstep: returns Completed after publishing x(end_step), or another outcome. With
+/// `in_callbacks` the steps are taken by the command and share callbacks as the last input of
+/// a step comes in ([`Plant::handle_inline`]); this thread then sends record blocks, watches
+/// for stalls and handles everything else. Either way a step is [`Plant::step_if_ready`].
+fn lockstep(
+    shared: &Shared<Plant>,
+    events: &Receiver<Event>,
+    end_step: u64,
+    record: &mut Option<RecordSender>,
+    in_callbacks: bool,
+) -> anyhow::Result<Outcome> {
+    {
+        let mut plant = shared.lock();
+        plant.lockstep = LockstepProgress {
+            x: PlantState::default(),
+            end_step,
+            waiting_since: Instant::now(),
+            failure: None,
+        };
+        let x = plant.lockstep.x.clone();
+        plant.publish_step(&x)?;
+        if in_callbacks {
+            shared.set_inline(&mut plant, true);
+        }
+    }
+    let result = lockstep_loop(shared, events, record);
+    let mut plant = shared.lock();
+    shared.set_inline(&mut plant, false);
+    result
+}
+
+fn lockstep_loop(
+    shared: &Shared<Plant>,
+    events: &Receiver<Event>,
+    record: &mut Option<RecordSender>,
+) -> anyhow::Result<Outcome> {
     let mut next_status = Instant::now() + Duration::from_secs(1);
-    while plant.k < end_step {
-        let k = plant.k;
-        let mut waiting_since = Instant::now();
-        // Wait for every input of step k: the command answering x(k) (unless the controller is
-        // gone: then the plant holds and times out as in real time), d(k) and each neighbour's
-        // share of step k.
-        let (sent_mu, d) = loop {
-            let command = plant.commands.get(k);
-            if let Some(d) = plant.disturbance_for(k) {
-                if (command.is_some() || !plant.controller_alive())
-                    && plant.neighbour_df.iter().all(|r| r.get(k).is_some())
-                {
-                    break (command, d);
+    loop {
+        if transport::shutdown_requested() {
+            return Ok(Outcome::Interrupted);
+        }
+        let mut plant = shared.lock();
+        if let Some(e) = plant.lockstep.failure.take() {
+            return Err(e);
+        }
+        // Step while the inputs are in, sending closed blocks without the lock (a full outbox
+        // holds steps back).
+        loop {
+            let done = plant.step_while_ready()?;
+            if plant.record_block.outbox.is_empty() {
+                if done {
+                    return Ok(Outcome::Completed);
                 }
+                break;
             }
-            if transport::shutdown_requested() {
-                return Ok(Outcome::Interrupted);
+            let blocks = std::mem::take(&mut plant.record_block.outbox);
+            drop(plant);
+            if let Some(r) = record.as_mut() {
+                r.send(blocks)?;
             }
-            match events.recv_timeout(Duration::from_millis(50)) {
-                Ok(ev) => {
+            plant = shared.lock();
+        }
+        periodic_status(&mut plant, &mut next_status);
+        // Never wait with the lock held: inline callbacks need it.
+        drop(plant);
+        let first = events.recv_timeout(Duration::from_millis(50));
+        let mut plant = shared.lock();
+        match first {
+            Ok(ev) => {
+                if let Control::Exit(o) = plant.handle(ev) {
+                    return Ok(o);
+                }
+                // Drain whatever else is there before checking again.
+                while let Ok(ev) = events.try_recv() {
                     if let Control::Exit(o) = plant.handle(ev) {
                         return Ok(o);
                     }
-                    // Drain whatever else is there before checking again.
-                    while let Ok(ev) = events.try_recv() {
-                        if let Control::Exit(o) = plant.handle(ev) {
-                            return Ok(o);
-                        }
-                    }
                 }
-                Err(RecvTimeoutError::Timeout) => {
-                    periodic_status(plant, &mut next_status);
-                    if waiting_since.elapsed() >= LOCKSTEP_RESEND_AFTER {
-                        tracing::warn!(
-                            "area {}: step {k} stalled (command {}, disturbance {}, neighbours {:?}); re-publishing",
-                            plant.wire,
-                            plant.commands.get(k).is_some(),
-                            plant.disturbance_for(k).is_some(),
-                            plant.neighbour_df.iter().map(|r| r.get(k).is_some()).collect::<Vec<_>>()
-                        );
-                        plant.publish_step(&x)?;
-                        waiting_since = Instant::now();
-                    }
-                }
-                Err(RecvTimeoutError::Disconnected) => bail!("event channel closed"),
             }
-        };
-        // Through the channels, in the simulator's order: command, then the neighbours.
-        if let Some(mu) = sent_mu {
-            plant.command_input.offer(k, k, mu);
+            Err(RecvTimeoutError::Timeout) => {
+                if plant.lockstep.waiting_since.elapsed() >= LOCKSTEP_RESEND_AFTER {
+                    let k = plant.k;
+                    tracing::warn!(
+                        "area {}: step {k} stalled (command {}, disturbance {}, neighbours {:?}); re-publishing",
+                        plant.wire,
+                        plant.commands.get(k).is_some(),
+                        plant.disturbance_for(k).is_some(),
+                        plant.neighbour_df.iter().map(|r| r.get(k).is_some()).collect::<Vec<_>>()
+                    );
+                    let x = plant.lockstep.x.clone();
+                    plant.publish_step(&x)?;
+                    plant.lockstep.waiting_since = Instant::now();
+                }
+            }
+            Err(RecvTimeoutError::Disconnected) => bail!("event channel closed"),
         }
-        let (mu, status) = plant.command_input.command_for_step(k, k);
-        for idx in 0..plant.neighbour_areas.len() {
-            let j = plant.neighbour_areas[idx];
-            let df = plant.neighbour_df[idx].get(k).expect("checked above");
-            let angle = plant.neighbour_angle[idx]
-                .get(k)
-                .expect("stored with the df");
-            plant.neighbour_inputs.offer(j, k, k, df, angle);
-        }
-        plant.neighbour_inputs.poll(k);
-        x = step_with_inputs(plant, &x, mu, status, &d);
-        plant.k = k + 1;
-        plant.publish_step(&x)?;
-        periodic_status(plant, &mut next_status);
     }
-    Ok(Outcome::Completed)
 }
 
 /// x(k) -> x(k+1) with the command and the neighbours' shares the channels have delivered.
@@ -991,6 +1165,7 @@ fn realtime(
     end_step: u64,
     step_s: f64,
     speed_factor: f64,
+    record: &mut Option<RecordSender>,
 ) -> anyhow::Result<Outcome> {
     let period_s = step_s / speed_factor;
     let period = Duration::from_secs_f64(period_s);
@@ -1052,6 +1227,7 @@ fn realtime(
         x = step_with_inputs(plant, &x, mu, status, &held_d);
         plant.k = k + 1;
         plant.publish_step(&x)?;
+        send_records(plant, record)?;
         periodic_status(plant, &mut next_status);
     }
     let wall = t0.elapsed().as_secs_f64();

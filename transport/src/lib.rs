@@ -8,6 +8,8 @@
 //! - [`subscribe`]: a callback subscriber that decodes with [`proto::decode`], checks the header
 //!   against the key ([`proto::KeyKind::accepts`]) and the `seq` for monotonicity, counts every
 //!   refusal in [`RxCounters`] and pushes accepted messages into a `std::sync::mpsc` channel.
+//!   [`subscribe_routed`] and [`Shared`] let a callback handle the message itself (the lockstep
+//!   fast path: no hand-off to the node thread).
 //! - [`watch_liveliness`]: liveliness token appear/disappear events into the same kind of channel.
 //! - Small helpers the node runtimes share: [`wall_ns`], [`install_signal_handlers`],
 //!   [`init_tracing`], [`Samples`] (percentiles without allocation per sample).
@@ -376,6 +378,35 @@ where
     E: Send + 'static,
     F: Fn(T) -> Option<E> + Send + Sync + 'static,
 {
+    subscribe_routed(session, key, counters, tx, move |m| match map(m) {
+        Some(event) => Delivery::Queue(event),
+        None => Delivery::Reject,
+    })
+}
+
+/// What a [`subscribe_routed`] callback did with an accepted message.
+pub enum Delivery<E> {
+    /// Hand it to the node thread.
+    Queue(E),
+    /// Handled inside the callback (the lockstep fast path, [`Shared`]).
+    Handled,
+    /// Refused (counted as `rejected`).
+    Reject,
+}
+
+/// [`subscribe`] whose `route` may also handle the message itself, on the session's I/O thread.
+pub fn subscribe_routed<T, E, F>(
+    session: &Session,
+    key: &str,
+    counters: Arc<RxCounters>,
+    tx: Sender<E>,
+    route: F,
+) -> Result<Subscriber<()>, TransportError>
+where
+    T: WireMessage + Send + 'static,
+    E: Send + 'static,
+    F: Fn(T) -> Delivery<E> + Send + Sync + 'static,
+{
     let kind = proto::parse_key(key).ok_or_else(|| TransportError::BadKey(key.to_string()))?;
     let tx = Mutex::new(tx);
     let last_seq: Mutex<Option<u64>> = Mutex::new(None);
@@ -415,12 +446,13 @@ where
                 }
                 *last = Some(seq);
             }
-            match map(message) {
-                Some(event) => {
+            match route(message) {
+                Delivery::Queue(event) => {
                     let tx = tx.lock().unwrap_or_else(|p| p.into_inner());
                     let _ = tx.send(event);
                 }
-                None => {
+                Delivery::Handled => {}
+                Delivery::Reject => {
                     counters.rejected.fetch_add(1, Ordering::Relaxed);
                 }
             }
@@ -431,6 +463,86 @@ where
             key: key.to_string(),
             message: e.to_string(),
         })
+}
+
+/// A node's state, owned by its thread and, while *inline* is on, also handled by its
+/// subscriber callbacks on the session's I/O thread.
+///
+/// Why: in lockstep a node's work per message is a few microseconds, and handing each message
+/// from the Zenoh callback to the node thread costs two context switches (the wake of the node
+/// thread, and the wake of the transmit task for the answer it puts). Handled inside the
+/// callback, the answer is queued on the thread that writes it. Measured on the 4-area paper
+/// run: 49 context switches per step fall to 12 (docs/benchmarks.md).
+///
+/// The rule that makes it safe: a callback blocks the I/O thread for as long as a `put` inside
+/// it blocks (`CongestionControl::Block` waits for queue space, and the queue drains on that
+/// same thread), so a node turns inline on only when every subscriber of what it puts per step
+/// is a lockstep partner, which never runs more than a step ahead. The recorder is not one:
+/// with `record = "all"` it lags at full speed, and its queue filled and stalled the run in 5 s
+/// when tried. The node thread must not block (wait for events, sleep) while it holds the lock.
+pub struct Shared<S> {
+    state: std::sync::OnceLock<Mutex<S>>,
+    inline: AtomicBool,
+}
+
+impl<S> Default for Shared<S> {
+    fn default() -> Self {
+        Shared {
+            state: std::sync::OnceLock::new(),
+            inline: AtomicBool::new(false),
+        }
+    }
+}
+
+impl<S> Shared<S> {
+    pub fn new() -> Arc<Self> {
+        Arc::new(Self::default())
+    }
+
+    /// Installs the state (once; the subscribers are declared before the state exists).
+    pub fn install(&self, state: S) {
+        if self.state.set(Mutex::new(state)).is_err() {
+            panic!("Shared::install called twice");
+        }
+    }
+
+    /// Locks the installed state (a panic in a holder does not make it unusable: the next
+    /// holder sees the state as it was left).
+    pub fn lock(&self) -> std::sync::MutexGuard<'_, S> {
+        self.state
+            .get()
+            .expect("Shared state installed before use")
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Turns inline handling on or off. Call with the state locked (`guard` proves it), so a
+    /// callback sees the change no earlier than the state it goes with.
+    pub fn set_inline(&self, _guard: &mut std::sync::MutexGuard<'_, S>, on: bool) {
+        self.inline.store(on, Ordering::Release);
+    }
+
+    pub fn is_inline(&self) -> bool {
+        self.inline.load(Ordering::Acquire)
+    }
+
+    /// In a callback: with inline on, `handle(state, event)` under the lock; otherwise `event`
+    /// back, for the node thread. A callback that read "off" just before the node thread turned
+    /// it on queues its event behind newer ones handled inline: nodes use inline only where the
+    /// order of inputs does not matter (lockstep keys them by step).
+    pub fn route<E, R>(&self, event: E, handle: impl FnOnce(&mut S, E) -> R) -> Result<R, E> {
+        if !self.is_inline() {
+            return Err(event);
+        }
+        let Some(cell) = self.state.get() else {
+            return Err(event);
+        };
+        let mut guard = cell.lock().unwrap_or_else(|p| p.into_inner());
+        if !self.is_inline() {
+            return Err(event);
+        }
+        Ok(handle(&mut guard, event))
+    }
 }
 
 fn accepts(kind: &KeyKind, header: &proto::Header) -> bool {
