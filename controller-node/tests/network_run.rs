@@ -137,6 +137,8 @@ struct Harness {
     resilience: transport::channel::Resilience,
     /// The recording blocks received so far (the plants here run with `record_blocks`).
     blocks: Vec<MeasurementBlock>,
+    /// `lockstep_in_callbacks` of both nodes (the product's default with `record = "blocks"`).
+    in_callbacks: bool,
 }
 
 impl Harness {
@@ -204,6 +206,7 @@ impl Harness {
             dir,
             resilience: Default::default(),
             blocks: Vec::new(),
+            in_callbacks: true,
         }
     }
 
@@ -233,6 +236,7 @@ impl Harness {
             channels: Default::default(),
             resilience: self.resilience.clone(),
             record_blocks: true,
+            lockstep_in_callbacks: self.in_callbacks,
         };
         let child = self.start_node(plant_bin(), "plant-1.json", &plant_cfg);
         ChildGuard(Some(child), "plant-node")
@@ -249,6 +253,7 @@ impl Harness {
             startup_timeout_s: 30.0,
             channels: Default::default(),
             resilience: self.resilience.clone(),
+            lockstep_in_callbacks: self.in_callbacks,
         };
         let child = self.start_node(controller_bin(), "controller-1.json", &ctl_cfg);
         (plant, ChildGuard(Some(child), "controller-node"))
@@ -433,33 +438,39 @@ fn lockstep_is_bit_identical_then_realtime_completes() {
     let reference = reference(&model, &cc);
     assert!(reference[END_STEP as usize][state_index::FREQUENCY] != 0.0);
 
-    // Lockstep.
-    let mut h = Harness::new("nettest-lockstep");
-    let (mut plant, mut ctl) = h.spawn(&model, &cc);
-    h.wait_ready(Duration::from_secs(20));
-    h.publish_disturbance();
-    let t = Instant::now();
-    h.publish_clock(RunCommand::Start {
-        end_step: END_STEP,
-        step_s: STEP_S,
-        speed_factor: 0.0,
-    });
-    let (meas, ps, cs) = h.collect(Duration::from_secs(60));
-    let wall = t.elapsed().as_secs_f64();
-    eprintln!(
-        "lockstep: {END_STEP} steps in {wall:.3} s = {:.0} steps/s; plant {:?}; controller {:?}",
-        END_STEP as f64 / wall,
-        ps.counters,
-        cs.counters
-    );
-    assert_bit_identical(&meas, &reference);
-    assert_eq!(ps.counters.last_step, END_STEP);
-    assert_eq!(ps.counters.decode_errors + ps.counters.rejected, 0);
-    let recorded = assert_blocks_cover_every_step(&h.blocks);
-    let recorded: Vec<Option<Measurement>> = recorded.into_iter().map(Some).collect();
-    assert_bit_identical(&recorded, &reference);
-    finish(&mut h, &mut plant, &mut ctl);
-    drop(h);
+    // Lockstep, stepped inside the callbacks (the default with record blocks), then on the
+    // node threads: the same bits either way.
+    for in_callbacks in [true, false] {
+        let mut h = Harness::new(&format!("nettest-lockstep-{in_callbacks}"));
+        h.in_callbacks = in_callbacks;
+        let (mut plant, mut ctl) = h.spawn(&model, &cc);
+        h.wait_ready(Duration::from_secs(20));
+        h.publish_disturbance();
+        let t = Instant::now();
+        h.publish_clock(RunCommand::Start {
+            end_step: END_STEP,
+            step_s: STEP_S,
+            speed_factor: 0.0,
+        });
+        let (meas, ps, cs) = h.collect(Duration::from_secs(60));
+        let wall = t.elapsed().as_secs_f64();
+        eprintln!(
+            "lockstep (in callbacks: {in_callbacks}): {END_STEP} steps in {wall:.3} s = {:.0} steps/s; plant {:?}; controller {:?}",
+            END_STEP as f64 / wall,
+            ps.counters,
+            cs.counters
+        );
+        assert_bit_identical(&meas, &reference);
+        assert_eq!(ps.counters.last_step, END_STEP);
+        assert_eq!(ps.counters.decode_errors + ps.counters.rejected, 0);
+        assert_eq!(cs.counters.decode_errors + cs.counters.rejected, 0);
+        // Every measurement answered once, every command taken once.
+        assert_eq!(cs.counters.stale + ps.counters.stale, 0);
+        let recorded = assert_blocks_cover_every_step(&h.blocks);
+        let recorded: Vec<Option<Measurement>> = recorded.into_iter().map(Some).collect();
+        assert_bit_identical(&recorded, &reference);
+        finish(&mut h, &mut plant, &mut ctl);
+    }
 
     // Real time at 10x (1 ms period).
     let mut h = Harness::new("nettest-realtime");
@@ -603,6 +614,7 @@ fn exit_paths_area_mismatch_startup_timeout_and_sigterm() {
         channels: Default::default(),
         resilience: Default::default(),
         record_blocks: false,
+        lockstep_in_callbacks: false,
     };
     let pf = h.dir.join("plant.json");
     std::fs::write(&pf, serde_json::to_string(&plant_cfg).unwrap()).unwrap();
@@ -638,6 +650,7 @@ fn exit_paths_area_mismatch_startup_timeout_and_sigterm() {
         startup_timeout_s: 30.0,
         channels: Default::default(),
         resilience: Default::default(),
+        lockstep_in_callbacks: false,
     };
     let cf = h.dir.join("ctl.json");
     std::fs::write(&cf, serde_json::to_string(&ctl_cfg).unwrap()).unwrap();

@@ -1111,18 +1111,23 @@ fn bench_network(
     targets: &mut Vec<Target>,
 ) -> Result<()> {
     // Ping-pong: as the scheduler places the two processes, and both on one CPU as
-    // `runtime.cpu_affinity = "areas"` places a plant and its controller. The lockstep figures
-    // are judged against the faster of the two.
+    // `runtime.cpu_affinity = "areas"` places a plant and its controller; each with the answer
+    // handed to a thread (as the nodes did before `runtime.dispatch`) and given inside the
+    // callbacks (as lockstep nodes now do). The lockstep figures are judged against the fastest.
     let count = if quick { 5000 } else { 20000 };
-    let run_pingpong = |pin: Option<usize>| -> Result<Value> {
+    let run_pingpong = |pin: Option<usize>, in_callbacks: bool| -> Result<Value> {
         eprintln!(
-            "[bench] bare zenoh ping-pong, {count} round trips{}",
-            pin.map_or(String::new(), |c| format!(", both processes on CPU {c}"))
+            "[bench] bare zenoh ping-pong, {count} round trips{}{}",
+            pin.map_or(String::new(), |c| format!(", both processes on CPU {c}")),
+            if in_callbacks { ", in callbacks" } else { "" }
         );
         let children_cpu_before = children_cpu_s();
         let mut cmd = Command::new(bin_dir(args).join("lfc-pingpong"));
         cmd.args(["--count", &count.to_string(), "--json"])
             .stderr(Stdio::inherit());
+        if in_callbacks {
+            cmd.arg("--in-callbacks");
+        }
         if let Some(c) = pin {
             crate::launch::pin_command(&mut cmd, c);
         }
@@ -1136,16 +1141,25 @@ fn bench_network(
         v["cpu_s_both_processes"] = json!(cpu_s);
         v["cpu_us_per_round_trip"] = json!(cpu_s / count as f64 * 1e6);
         v["pinned_cpu"] = json!(pin);
+        v["in_callbacks"] = json!(in_callbacks);
         Ok(v)
     };
-    let mut pingpong = run_pingpong(None)?;
+    let mut pingpong = run_pingpong(None, false)?;
     let first_cpu = crate::launch::allowed_cpus().first().copied().unwrap_or(0);
-    let pinned = run_pingpong(Some(first_cpu))?;
+    let pinned = run_pingpong(Some(first_cpu), false)?;
+    let callbacks = run_pingpong(None, true)?;
+    let callbacks_pinned = run_pingpong(Some(first_cpu), true)?;
     let rtt_p99 = f(&pingpong, &["rtt_p99_s"]);
-    let rtt_p50 = f(&pingpong, &["rtt_p50_s"]).min(f(&pinned, &["rtt_p50_s"]));
+    let rtt_p50 = [&pingpong, &pinned, &callbacks, &callbacks_pinned]
+        .iter()
+        .map(|v| f(v, &["rtt_p50_s"]))
+        .fold(f64::INFINITY, f64::min);
     let inv_rtt = 1.0 / rtt_p50;
-    let inv_rtt_unpinned = 1.0 / f(&pingpong, &["rtt_p50_s"]);
+    // The unpinned baseline of the same kind as the nodes' lockstep path (in callbacks).
+    let inv_rtt_unpinned = 1.0 / f(&callbacks, &["rtt_p50_s"]);
     pingpong["same_cpu"] = pinned;
+    pingpong["in_callbacks"] = callbacks;
+    pingpong["in_callbacks_same_cpu"] = callbacks_pinned;
     pingpong["inv_rtt_p50_best_per_s"] = json!(inv_rtt);
     report.insert("pingpong".into(), pingpong.clone());
 
@@ -1155,47 +1169,47 @@ fn bench_network(
     let mut cost = serde_json::Map::new();
     let paper_duration = if quick { 100.0 } else { 400.0 };
     // The paper run as configured (full recording, pinned), 16 areas, the lean recordings
-    // (measurements only; measurements in blocks), and the first again unpinned.
-    for (areas, preset, duration, record, pinned) in [
-        (4usize, None, paper_duration, "all", true),
+    // (measurements only; measurements in blocks, stepped in the callbacks and, for the ratio,
+    // on the node threads), and the first again unpinned.
+    let sixteen = if quick { 20.0 } else { 100.0 };
+    for (areas, preset, duration, record, pinned, dispatch) in [
+        (4usize, None, paper_duration, "all", true, "auto"),
+        (16, Some("sparse-random-16"), sixteen, "all", true, "auto"),
         (
             16,
             Some("sparse-random-16"),
-            if quick { 20.0 } else { 100.0 },
-            "all",
-            true,
-        ),
-        (
-            16,
-            Some("sparse-random-16"),
-            if quick { 20.0 } else { 100.0 },
+            sixteen,
             "blocks",
             true,
+            "auto",
         ),
-        (4, None, paper_duration, "measurements", true),
-        (4, None, paper_duration, "blocks", true),
-        (4, None, paper_duration, "all", false),
+        (4, None, paper_duration, "measurements", true, "auto"),
+        (4, None, paper_duration, "blocks", true, "thread"),
+        (4, None, paper_duration, "blocks", true, "auto"),
+        (4, None, paper_duration, "all", false, "auto"),
     ] {
         let mut sets: Vec<String> = vec![format!("time.duration_s={duration}")];
         if let Some(p) = preset {
             sets.push(format!("system.preset=\"{p}\""));
         }
         sets.push(format!("runtime.record=\"{record}\""));
+        sets.push(format!("runtime.dispatch=\"{dispatch}\""));
         let lean = record != "all";
         let affinity = if pinned { "areas" } else { "none" };
         sets.push(format!("runtime.cpu_affinity=\"{affinity}\""));
         eprintln!(
             "[bench] lockstep {areas} areas, {duration} s simulated, runtime.record = {record}, \
-             cpu_affinity = {affinity}"
+             cpu_affinity = {affinity}, dispatch = {dispatch}"
         );
         let out = args.out.join(format!(
-            "lockstep-{areas}{}{}",
+            "lockstep-{areas}{}{}{}",
             if lean {
                 format!("-{record}")
             } else {
                 String::new()
             },
-            if pinned { "" } else { "-unpinned" }
+            if pinned { "" } else { "-unpinned" },
+            if dispatch == "auto" { "" } else { "-thread" }
         ));
         let run = run_distributed_child(args, "lockstep", None, &sets, &out)?;
         let t = &run.summary["transport"];
@@ -1206,6 +1220,7 @@ fn bench_network(
             + f(&procs, &["cpu_s_coordinator"]);
         lockstep.push(json!({
             "areas": areas, "simulated_s": duration, "record": record, "cpu_affinity": affinity,
+            "dispatch": dispatch, "dispatch_in_run": t["dispatch"],
             "control_steps_per_s": sps,
             "cpu_us_per_step_all_processes": all_cpu_s / (duration / scenario.step_s()) * 1e6,
             "fraction_of_inv_rtt_p50": sps / inv_rtt,
@@ -1213,16 +1228,25 @@ fn bench_network(
             "latency_measurement_to_command_s": t["latency_measurement_to_command_s"],
             "wall_s": t["wall_s"], "cost": procs,
         }));
-        if !pinned {
+        if !pinned || dispatch != "auto" {
             // A comparison, not a target.
         } else if lean && areas == 4 {
             targets.push(target(
                 &format!("(record = {record}) lockstep 4 areas >= 5,000 control steps/s"),
                 format!(
-                    "{sps:.0} steps/s = {:.0} % of 1/RTT p50",
-                    100.0 * sps / inv_rtt
+                    "{sps:.0} steps/s = {:.0} % of 1/RTT p50 (same CPU), {:.0} % of the unpinned one",
+                    100.0 * sps / inv_rtt,
+                    100.0 * sps / inv_rtt_unpinned
                 ),
                 Some(sps >= 5000.0),
+            ));
+            targets.push(target(
+                &format!("(record = {record}) lockstep 4 areas >= 50 % of bare ping-pong 1/RTT"),
+                format!(
+                    "{:.0} % of the fastest 1/RTT p50 = {inv_rtt:.0}/s",
+                    100.0 * sps / inv_rtt
+                ),
+                Some(sps >= 0.5 * inv_rtt),
             ));
         } else if areas == 4 {
             targets.push(target(
@@ -1420,7 +1444,21 @@ fn print_table(r: &Value, targets: &[Target]) {
                 format!("both on CPU {}", p["same_cpu"]["pinned_cpu"]),
                 &p["same_cpu"],
             ),
+            (
+                "in callbacks, placed by the scheduler".to_string(),
+                &p["in_callbacks"],
+            ),
+            (
+                format!(
+                    "in callbacks, both on CPU {}",
+                    p["in_callbacks_same_cpu"]["pinned_cpu"]
+                ),
+                &p["in_callbacks_same_cpu"],
+            ),
         ] {
+            if !v.is_object() {
+                continue;
+            }
             println!(
                 "{label}: RTT p50 {:.1} us  p99 {:.1} us  p99.9 {:.1} us  1/RTT(p50) {:.0}/s  CPU {:.0} us per round trip (both processes)",
                 f(v, &["rtt_p50_s"]) * 1e6,
@@ -1435,13 +1473,21 @@ fn print_table(r: &Value, targets: &[Target]) {
         println!("\n== lockstep ==");
         for l in ls {
             println!(
-                "{} areas, record = {}{}: {:.0} steps/s = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes); peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
+                "{} areas, record = {}{}{}: {:.0} steps/s = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes); peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
                 l["areas"],
                 l["record"].as_str().unwrap_or("?"),
                 if l["cpu_affinity"] == "none" {
                     " (unpinned)"
                 } else {
                     ""
+                },
+                match (
+                    l["dispatch_in_run"]["plants_in_callbacks"].as_bool(),
+                    l["dispatch_in_run"]["controllers_in_callbacks"].as_bool()
+                ) {
+                    (Some(true), _) => ", stepped in callbacks",
+                    (_, Some(true)) => ", controllers in callbacks",
+                    _ => ", node threads",
                 },
                 f(l, &["control_steps_per_s"]),
                 100.0 * f(l, &["fraction_of_inv_rtt_p50"]),

@@ -669,6 +669,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             .map(f)
             .sum::<u64>()
     };
+    let (record, dispatch) = (scenario.file.runtime.record, scenario.file.runtime.dispatch);
+    let lockstep = opts.mode == TimeMode::Lockstep;
     let transport = json!({
         "recorded_messages": record_stats.messages,
         "recorded_undecodable": record_stats.undecodable,
@@ -688,7 +690,13 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         "wall_s": wall,
         "control_steps_per_s": if wall > 0.0 { steps as f64 / wall } else { 0.0 },
         "node_events": node_events,
-        "record": scenario.file.runtime.record.name(),
+        "record": record.name(),
+        "dispatch": {
+            "setting": dispatch.name(),
+            // Where the spawned nodes handle their per-step messages in this run.
+            "plants_in_callbacks": lockstep && dispatch.plants_in_callbacks(record),
+            "controllers_in_callbacks": lockstep && dispatch.controllers_in_callbacks(record),
+        },
         "cpu_affinity": cpu_affinity.name(),
         "area_cpus": area_cpus,
         "speed_factor": speed,

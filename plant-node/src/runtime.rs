@@ -947,7 +947,13 @@ fn run_plant(
     let outcome = if speed_factor == 0.0 {
         plant.start_channels(first_step, None);
         drop(guard);
-        let outcome = lockstep(shared, events, end_step, record, config.lockstep_in_callbacks)?;
+        let outcome = lockstep(
+            shared,
+            events,
+            end_step,
+            record,
+            config.lockstep_in_callbacks,
+        )?;
         guard = shared.lock();
         outcome
     } else {

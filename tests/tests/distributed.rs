@@ -40,12 +40,15 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
     let sim: Value = serde_json::from_str(&sim_out).unwrap();
 
     let mut csvs = Vec::new();
-    // The second run records measurements and status only and leaves the processes unpinned,
-    // the third gets the measurements in blocks: the same numbers, fewer topics.
-    for (run, (record, affinity)) in [
-        ("all", "areas"),
-        ("measurements", "none"),
-        ("blocks", "areas"),
+    // The second run records measurements and status only and leaves the processes unpinned
+    // (its controllers answer inside their callbacks), the third gets the measurements in
+    // blocks (every node steps inside its callbacks), the fourth the same on the node threads:
+    // the same numbers, fewer topics.
+    for (run, (record, affinity, dispatch)) in [
+        ("all", "areas", "auto"),
+        ("measurements", "none", "auto"),
+        ("blocks", "areas", "auto"),
+        ("blocks", "areas", "thread"),
     ]
     .into_iter()
     .enumerate()
@@ -53,6 +56,7 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
         let dir = temp_dir(&format!("lockstep{run}"));
         let record_set = format!("runtime.record=\"{record}\"");
         let affinity_set = format!("runtime.cpu_affinity=\"{affinity}\"");
+        let dispatch_set = format!("runtime.dispatch=\"{dispatch}\"");
         let (ok, out, err) = coordinator(
             &[
                 "run",
@@ -67,6 +71,8 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
                 &record_set,
                 "--set",
                 &affinity_set,
+                "--set",
+                &dispatch_set,
             ],
             Duration::from_secs(400),
         );
@@ -101,6 +107,18 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
         assert!(recording.metadata.contains_key("lfc.scenario"));
         assert_eq!(summary["transport"]["record"], record);
         assert_eq!(summary["transport"]["cpu_affinity"], affinity);
+        let d = &summary["transport"]["dispatch"];
+        assert_eq!(d["setting"], dispatch);
+        assert_eq!(
+            d["plants_in_callbacks"],
+            dispatch == "auto" && record == "blocks",
+            "{d}"
+        );
+        assert_eq!(
+            d["controllers_in_callbacks"],
+            dispatch == "auto" && record != "all",
+            "{d}"
+        );
         let cpus = summary["transport"]["area_cpus"].as_array().unwrap();
         assert_eq!(cpus.len(), 4);
         let two_cpus = coordinator::launch::allowed_cpus().len() >= 2;
@@ -411,6 +429,8 @@ fn lockstep_with_every_impairment_equals_simulate_counters_included() {
         "impairments.area.3.command.loss_probability=0.3",
         "resilience.stale_policy=extrapolate",
         "resilience.freeze_integrators_when_stale=true",
+        // Every lockstep node then steps inside its Zenoh callbacks, through the same channels.
+        "runtime.record=\"blocks\"",
     ];
     let mut overrides = Vec::new();
     for s in sets {
@@ -468,4 +488,9 @@ fn lockstep_with_every_impairment_equals_simulate_counters_included() {
             > 0
     );
     assert!(indices(net).iter().all(|v| v.is_finite()));
+    assert_eq!(net["transport"]["dispatch"]["plants_in_callbacks"], true);
+    assert_eq!(
+        net["transport"]["dispatch"]["controllers_in_callbacks"],
+        true
+    );
 }

@@ -9,6 +9,9 @@
 //! plant -> controller -> plant path of one lockstep step. Reports RTT p50/p99/p99.9 and 1/RTT.
 //! `--period-us P` paces the pings like a realtime plant (idle between round trips, so every
 //! message has to wake its receiver): the like-for-like baseline of a realtime run.
+//! `--in-callbacks` answers (ponger) and sends the next ping (pinger) inside the subscriber
+//! callbacks, as lockstep nodes do with `runtime.dispatch = "auto"`: the transport with no
+//! thread hand-off at all, the leanest baseline.
 
 use std::process::{Command, Stdio};
 use std::sync::atomic::AtomicU64;
@@ -19,7 +22,10 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use proto::{GovernorCommand, Header, Measurement, MessageKind, Role, RunId};
-use transport::{open_session, subscribe, RxCounters, Samples, TypedPublisher, ZenohArgs};
+use transport::{
+    open_session, subscribe, subscribe_routed, Delivery, RxCounters, Samples, TypedPublisher,
+    ZenohArgs,
+};
 
 /// Same layout as `coordinator::launch::ZENOH_RUNTIME_HANDOVER` (kept in sync by hand: the
 /// transport crate cannot depend on the coordinator).
@@ -42,6 +48,10 @@ struct Args {
     /// Print one JSON object instead of a line of text.
     #[arg(long)]
     json: bool,
+    /// Answer and ping inside the subscriber callbacks (no hand-off to a thread); back to back
+    /// only.
+    #[arg(long)]
+    in_callbacks: bool,
     /// Run as the ponger (spawned by the pinger).
     #[arg(long, hide = true)]
     pong: bool,
@@ -90,6 +100,34 @@ fn pong(args: &Args) -> Result<()> {
     }
     let session = open_session(&args.zenoh)?;
     let run = run_id();
+    if args.in_callbacks {
+        let publisher = std::sync::Mutex::new(TypedPublisher::<GovernorCommand>::declare(
+            &session,
+            &proto::keys::command(&run, 1),
+            Arc::new(AtomicU64::new(0)),
+        )?);
+        let (tx, rx) = channel::<()>();
+        let _sub = subscribe_routed::<Measurement, (), _>(
+            &session,
+            &proto::keys::measurement(&run, 1),
+            RxCounters::new(),
+            tx,
+            move |m| {
+                let mut publisher = publisher.lock().unwrap_or_else(|p| p.into_inner());
+                let reply =
+                    GovernorCommand::reply_to(&m, Role::Controller, publisher.next_seq(), 0.0);
+                match publisher.put(&reply) {
+                    Ok(()) => Delivery::Handled,
+                    Err(_) => Delivery::Queue(()),
+                }
+            },
+        )?;
+        // Until the pinger goes away (it kills us) or a put fails.
+        return match rx.recv() {
+            Ok(()) => bail!("put failed"),
+            Err(_) => Ok(()),
+        };
+    }
     let (tx, rx) = channel::<Measurement>();
     let _sub = subscribe::<Measurement, _, _>(
         &session,
@@ -117,6 +155,9 @@ fn pong(args: &Args) -> Result<()> {
 }
 
 fn ping(args: &Args) -> Result<()> {
+    if args.in_callbacks && args.period_us > 0 {
+        bail!("--in-callbacks pings back to back: it cannot be combined with --period-us");
+    }
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();
@@ -127,27 +168,50 @@ fn ping(args: &Args) -> Result<()> {
     }
     let session = open_session(&zargs)?;
     let run = run_id();
-    let mut publisher = TypedPublisher::<Measurement>::declare(
+    let publisher = TypedPublisher::<Measurement>::declare(
         &session,
         &proto::keys::measurement(&run, 1),
         Arc::new(AtomicU64::new(0)),
     )?;
     let (tx, rx) = channel::<GovernorCommand>();
-    let _sub = subscribe::<GovernorCommand, _, _>(
-        &session,
-        &proto::keys::command(&run, 1),
-        RxCounters::new(),
-        tx,
-        Some,
-    )?;
+    // With --in-callbacks the timed round trips run inside the reply callback: each reply is
+    // timed and answered with the next ping right there.
+    let inline: Arc<std::sync::Mutex<Option<InlinePings>>> = Arc::new(std::sync::Mutex::new(None));
+    let _sub = {
+        let inline = inline.clone();
+        subscribe_routed::<GovernorCommand, _, _>(
+            &session,
+            &proto::keys::command(&run, 1),
+            RxCounters::new(),
+            tx,
+            move |c| {
+                let mut guard = inline.lock().unwrap_or_else(|p| p.into_inner());
+                match guard.as_mut() {
+                    Some(pings) if c.measurement_step == pings.step => {
+                        if pings.on_reply() {
+                            Delivery::Handled
+                        } else {
+                            Delivery::Queue(c)
+                        }
+                    }
+                    Some(_) => Delivery::Handled,
+                    None => Delivery::Queue(c),
+                }
+            },
+        )?
+    };
+    let mut pong_args = vec!["--pong", "--connect", &endpoint];
+    if args.in_callbacks {
+        pong_args.push("--in-callbacks");
+    }
     let mut child = Command::new(std::env::current_exe()?)
-        .args(["--pong", "--connect", &endpoint])
+        .args(&pong_args)
         .env("ZENOH_RUNTIME", ZENOH_RUNTIME_HANDOVER)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .spawn()
         .context("spawning the ponger")?;
-    let result = measure(args, &mut publisher, &rx);
+    let result = measure(args, publisher, &rx, &inline);
     let _ = child.kill();
     let _ = child.wait();
     let (samples, warmup_s) = result?;
@@ -212,31 +276,103 @@ fn round_trip(
     }
 }
 
+/// The timed round trips of `--in-callbacks`, driven by the reply callback.
+struct InlinePings {
+    publisher: TypedPublisher<Measurement>,
+    samples: Samples,
+    remaining: usize,
+    step: u64,
+    sent_at: Instant,
+    failed: bool,
+}
+
+impl InlinePings {
+    fn send(&mut self) -> bool {
+        self.sent_at = Instant::now();
+        let m = measurement(self.publisher.next_seq(), self.step);
+        self.publisher.put(&m).is_ok()
+    }
+
+    /// Records the reply to `step`; pings again unless done. False = wake the main thread.
+    fn on_reply(&mut self) -> bool {
+        self.samples.record(self.sent_at.elapsed().as_secs_f64());
+        self.remaining -= 1;
+        self.step += 1;
+        if self.remaining == 0 {
+            return false;
+        }
+        if !self.send() {
+            self.failed = true;
+            return false;
+        }
+        true
+    }
+}
+
 fn measure(
     args: &Args,
-    publisher: &mut TypedPublisher<Measurement>,
+    mut publisher: TypedPublisher<Measurement>,
     rx: &std::sync::mpsc::Receiver<GovernorCommand>,
+    inline: &std::sync::Mutex<Option<InlinePings>>,
 ) -> Result<(Samples, f64)> {
     let started = Instant::now();
-    transport::wait_for_matching(publisher, Duration::from_secs(30))?;
+    transport::wait_for_matching(&publisher, Duration::from_secs(30))?;
     // The ponger's command publisher may be matched a little later: ping until one answer.
     let mut step = 0u64;
     loop {
         if started.elapsed() > Duration::from_secs(30) {
             bail!("no answer from the ponger within 30 s");
         }
-        let got = round_trip(publisher, rx, step, Duration::from_millis(100))?;
+        let got = round_trip(&mut publisher, rx, step, Duration::from_millis(100))?;
         step += 1;
         if got.is_some() {
             break;
         }
     }
     for _ in 0..1000 {
-        round_trip(publisher, rx, step, Duration::from_secs(5))?
+        round_trip(&mut publisher, rx, step, Duration::from_secs(5))?
             .context("warm-up round trip lost")?;
         step += 1;
     }
     let warmup_s = started.elapsed().as_secs_f64();
+    if args.in_callbacks {
+        {
+            let mut guard = inline.lock().unwrap_or_else(|p| p.into_inner());
+            let pings = guard.insert(InlinePings {
+                publisher,
+                samples: Samples::with_capacity(args.count),
+                remaining: args.count,
+                step,
+                sent_at: Instant::now(),
+                failed: false,
+            });
+            if !pings.send() {
+                bail!("first timed ping failed");
+            }
+        }
+        // The callback wakes us when done (or when a put failed); a lost reply stalls it.
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match rx.recv_timeout(left) {
+                Ok(_) => {
+                    let mut guard = inline.lock().unwrap_or_else(|p| p.into_inner());
+                    let pings = guard.as_mut().expect("installed above");
+                    if pings.failed {
+                        bail!("a ping failed");
+                    }
+                    if pings.remaining == 0 {
+                        let samples =
+                            std::mem::replace(&mut pings.samples, Samples::with_capacity(0));
+                        return Ok((samples, warmup_s));
+                    }
+                }
+                Err(RecvTimeoutError::Timeout) => bail!("round trips in callbacks stalled"),
+                Err(RecvTimeoutError::Disconnected) => bail!("reply channel closed"),
+            }
+        }
+    }
+    let publisher = &mut publisher;
     let mut samples = Samples::with_capacity(args.count);
     let period = Duration::from_micros(args.period_us);
     let mut deadline = Instant::now() + period;
