@@ -9,6 +9,8 @@
 //! Channel ticks are steps in lockstep and wall nanoseconds in real time. A measurement of a
 //! step already answered (a lockstep plant re-publishing after a stall) is answered from the
 //! cache, without advancing the law. Compute time is reported as the `latency_*` percentiles.
+//! With `lockstep_in_callbacks` a lockstep measurement is answered inside its subscriber
+//! callback (`transport::Shared`), not on the node thread.
 //!
 //! A controller started while a run is in progress (restarted after a crash) fetches the
 //! `Start` it missed from the coordinator's queryable on the clock key, aligns its law to the
@@ -235,11 +237,12 @@ impl Controller {
     /// A measurement answered inside its callback (lockstep, inline): true if the node thread
     /// has something to do (the last step was answered, or answering failed).
     fn answer_inline(&mut self, meas: Measurement) -> bool {
-        if self.inline_failure.is_some() || self.answered_last {
+        if self.inline_failure.is_some() {
             return true;
         }
+        // After the last step too: a re-published measurement is answered from the cache.
         match self.answer(&meas) {
-            Ok(Control::Continue) => false,
+            Ok(Control::Continue) => self.answered_last,
             Ok(_) => {
                 self.answered_last = true;
                 true

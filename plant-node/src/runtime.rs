@@ -11,7 +11,9 @@
 //!   (`applied_command`, `neighbour_coupling` by area index, `AreaStepper::step`); repeat until
 //!   x(end_step) is published. Stalled for a second, the node re-publishes x(k) and df(k) (same
 //!   step, new seq): the controller answers a repeated step from its cache without advancing its
-//!   law, neighbours ignore a df they already hold.
+//!   law, neighbours ignore a df they already hold. With `lockstep_in_callbacks` the step is
+//!   taken inside the callback of the input that completes it (`transport::Shared`), and the
+//!   node thread only sends record blocks, watches for stalls and handles the rest.
 //! - Real time (`speed_factor > 0`): a tick every `step_s / speed_factor` wall seconds (sleep to
 //!   an absolute deadline, no spinning); each tick steps with the latest command,
 //!   the latest df of each neighbour and d(k) (or the last disturbance held, counted `stale`).

@@ -479,7 +479,8 @@ where
 /// same thread), so a node turns inline on only when every subscriber of what it puts per step
 /// is a lockstep partner, which never runs more than a step ahead. The recorder is not one:
 /// with `record = "all"` it lags at full speed, and its queue filled and stalled the run in 5 s
-/// when tried. The node thread must not block (wait for events, sleep) while it holds the lock.
+/// when tried. The node thread must not wait (for events, or sleep) while it holds the lock; what
+/// it puts under the lock goes to the same partners or is the status once a second.
 pub struct Shared<S> {
     state: std::sync::OnceLock<Mutex<S>>,
     inline: AtomicBool,
