@@ -19,18 +19,17 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 
 /// Starts `coordinator run` in real time with a known run id and listen port.
 fn start_run(tag: &str, extra: &[&str]) -> (Guard, std::path::PathBuf, String, u16) {
+    start_run_in("realtime", tag, extra)
+}
+
+fn start_run_in(mode: &str, tag: &str, extra: &[&str]) -> (Guard, std::path::PathBuf, String, u16) {
     let dir = temp_dir(tag);
     let run_id = format!("{tag}-{}", std::process::id());
     let port = free_port();
     let listen = format!("tcp/127.0.0.1:{port}");
     let mut cmd = Command::new(binary("coordinator"));
     cmd.current_dir(workspace())
-        .args([
-            "run",
-            paper_scenario().to_str().unwrap(),
-            "--mode",
-            "realtime",
-        ])
+        .args(["run", paper_scenario().to_str().unwrap(), "--mode", mode])
         .args([
             "--json",
             "--no-plots",
@@ -74,6 +73,130 @@ fn csv_column(path: &std::path::Path, column: &str) -> Vec<f64> {
     lines
         .map(|l| l.split(',').nth(c).unwrap().parse().unwrap())
         .collect()
+}
+
+/// The pid and command line of this run's `controller-<area>` (other tests may run nodes of the
+/// same name).
+fn controller_of_run(dir: &std::path::Path, area: u16) -> (u32, Vec<String>) {
+    let config = dir.join("nodes").join(format!("controller-{area}.json"));
+    let (pid, cmdline) = processes_mentioning(config.to_str().unwrap())
+        .into_iter()
+        .find(|(_, c)| c.contains("controller-node"))
+        .expect("the controller is running");
+    let args: Vec<String> = std::fs::read(format!("/proc/{pid}/cmdline"))
+        .map(|raw| {
+            raw.split(|b| *b == 0)
+                .filter(|a| !a.is_empty())
+                .map(|a| String::from_utf8_lossy(a).into_owned())
+                .collect()
+        })
+        .unwrap_or_else(|_| cmdline.split(' ').map(String::from).collect());
+    (pid, args)
+}
+
+/// Lockstep with `record = "blocks"`: plants step and controllers answer inside their Zenoh
+/// callbacks. A controller killed mid-run leaves its plant stepping on the mu = 0 fallback (the
+/// node thread sees the liveliness loss), and a restarted one rejoins through the Start
+/// queryable and is answered in its callback again; the grid never stops.
+#[test]
+fn lockstep_in_callbacks_survives_a_killed_and_restarted_controller() {
+    let _serial = serial();
+    let (mut coordinator, dir, _run, _port) = start_run_in(
+        "lockstep",
+        "lockstep-restart",
+        &[
+            "--controller",
+            "pi",
+            "--set",
+            "time.duration_s=1000",
+            "--set",
+            "runtime.record=\"blocks\"",
+        ],
+    );
+    let plant_log = dir.join("logs").join("plant-2.log");
+    assert!(
+        wait_for(Duration::from_secs(90), || file_contains(
+            &plant_log,
+            "Start steps"
+        )),
+        "the run did not start"
+    );
+    let (pid, args) = controller_of_run(&dir, 2);
+    // SAFETY: killing the controller process we just found.
+    unsafe {
+        libc::kill(pid as i32, libc::SIGKILL);
+    }
+    assert!(
+        wait_for(Duration::from_secs(60), || file_contains(
+            &plant_log,
+            "mu = 0 fallback"
+        )),
+        "plant-2 never fell back after its controller was killed"
+    );
+    let restarted_log =
+        std::fs::File::create(dir.join("logs").join("controller-2.restarted.log")).unwrap();
+    let mut restarted = Guard::spawn(
+        Command::new(&args[0])
+            .args(&args[1..])
+            .stdin(Stdio::null())
+            .stdout(Stdio::from(restarted_log.try_clone().unwrap()))
+            .stderr(Stdio::from(restarted_log)),
+    );
+    let out = coordinator.wait_bounded(Duration::from_secs(300));
+    restarted.wait_bounded(Duration::from_secs(30));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = summary(&out);
+    let d = &s["transport"]["dispatch"];
+    assert_eq!(d["plants_in_callbacks"], true, "{d}");
+    assert_eq!(d["controllers_in_callbacks"], true, "{d}");
+    let events = s["transport"]["node_events"].as_array().unwrap();
+    let of_c2: Vec<&str> = events
+        .iter()
+        .filter(|e| e["node"] == "controller-2")
+        .map(|e| e["event"].as_str().unwrap())
+        .collect();
+    assert!(of_c2.contains(&"lost"), "{events:?}");
+    eprintln!("controller-2 events: {of_c2:?}");
+    // Area 2 alone fell back. Whether the restarted controller was in time to end the episode
+    // depends on how fast the grid ran meanwhile; if it joined, the episode ended.
+    let fallbacks = s["impairments"]["fallbacks"].as_array().unwrap();
+    for (i, f) in fallbacks.iter().enumerate() {
+        let steps = f["fallback_steps"].as_u64().unwrap();
+        if i == 1 {
+            assert!(steps > 0, "{f}");
+            let episodes = f["episodes"].as_array().unwrap();
+            assert_eq!(episodes.len(), 1, "{f}");
+            if of_c2.contains(&"joined") {
+                assert!(file_contains(&plant_log, "fallback ended"), "{f}");
+                assert!(!episodes[0]["end_s"].is_null(), "{f}");
+            }
+        } else {
+            assert_eq!(steps, 0, "area {} fell back: {f}", i + 1);
+        }
+    }
+    // Every step was taken and recorded (in blocks), and the run is regulated at the end.
+    let c = &node(&s, "plant-2")["counters"];
+    assert_eq!(c["last_step"].as_u64(), Some(100_000), "{c}");
+    assert_eq!(c["decode_errors"].as_u64(), Some(0), "{c}");
+    let rec = coordinator::record::read_recording(dir.join("run.mcap")).unwrap();
+    assert!(rec.finished);
+    let meas = rec
+        .topics
+        .iter()
+        .find(|(t, _)| t.ends_with("/area/2/meas"))
+        .map(|(_, n)| *n);
+    assert_eq!(meas, Some(100_001), "{:?}", rec.topics);
+    let df = csv_column(&dir.join("pi.csv"), "a2_frequency_pu");
+    assert!(
+        df.last().unwrap().abs() < 5e-3,
+        "area 2 df at the end {}",
+        df.last().unwrap()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
