@@ -75,14 +75,24 @@ fn csv_column(path: &std::path::Path, column: &str) -> Vec<f64> {
         .collect()
 }
 
-/// The pid and command line of this run's `controller-<area>` (other tests may run nodes of the
-/// same name).
-fn controller_of_run(dir: &std::path::Path, area: u16) -> (u32, Vec<String>) {
-    let config = dir.join("nodes").join(format!("controller-{area}.json"));
+/// Once the run has started, SIGKILLs this run's controller-2 (other tests may run nodes of the
+/// same name), waits for plant 2 to fall back, and starts the controller again with the same
+/// command line (its log: `logs/controller-2.restarted.log`). Returns the plant's log and the
+/// restarted controller.
+fn kill_and_restart_controller_2(dir: &std::path::Path) -> (std::path::PathBuf, Guard) {
+    let plant_log = dir.join("logs").join("plant-2.log");
+    assert!(
+        wait_for(Duration::from_secs(90), || file_contains(
+            &plant_log,
+            "Start steps"
+        )),
+        "the run did not start"
+    );
+    let config = dir.join("nodes").join("controller-2.json");
     let (pid, cmdline) = processes_mentioning(config.to_str().unwrap())
         .into_iter()
         .find(|(_, c)| c.contains("controller-node"))
-        .expect("the controller is running");
+        .expect("controller-2 is running");
     let args: Vec<String> = std::fs::read(format!("/proc/{pid}/cmdline"))
         .map(|raw| {
             raw.split(|b| *b == 0)
@@ -91,7 +101,27 @@ fn controller_of_run(dir: &std::path::Path, area: u16) -> (u32, Vec<String>) {
                 .collect()
         })
         .unwrap_or_else(|_| cmdline.split(' ').map(String::from).collect());
-    (pid, args)
+    // SAFETY: killing the controller process we just found.
+    unsafe {
+        libc::kill(pid as i32, libc::SIGKILL);
+    }
+    assert!(
+        wait_for(Duration::from_secs(60), || file_contains(
+            &plant_log,
+            "mu = 0 fallback"
+        )),
+        "plant-2 never fell back after its controller was killed"
+    );
+    let restarted_log =
+        std::fs::File::create(dir.join("logs").join("controller-2.restarted.log")).unwrap();
+    let restarted = Guard::spawn(
+        Command::new(&args[0])
+            .args(&args[1..])
+            .stdin(Stdio::null())
+            .stdout(Stdio::from(restarted_log.try_clone().unwrap()))
+            .stderr(Stdio::from(restarted_log)),
+    );
+    (plant_log, restarted)
 }
 
 /// Lockstep with `record = "blocks"`: plants step and controllers answer inside their Zenoh
@@ -113,35 +143,7 @@ fn lockstep_in_callbacks_survives_a_killed_and_restarted_controller() {
             "runtime.record=\"blocks\"",
         ],
     );
-    let plant_log = dir.join("logs").join("plant-2.log");
-    assert!(
-        wait_for(Duration::from_secs(90), || file_contains(
-            &plant_log,
-            "Start steps"
-        )),
-        "the run did not start"
-    );
-    let (pid, args) = controller_of_run(&dir, 2);
-    // SAFETY: killing the controller process we just found.
-    unsafe {
-        libc::kill(pid as i32, libc::SIGKILL);
-    }
-    assert!(
-        wait_for(Duration::from_secs(60), || file_contains(
-            &plant_log,
-            "mu = 0 fallback"
-        )),
-        "plant-2 never fell back after its controller was killed"
-    );
-    let restarted_log =
-        std::fs::File::create(dir.join("logs").join("controller-2.restarted.log")).unwrap();
-    let mut restarted = Guard::spawn(
-        Command::new(&args[0])
-            .args(&args[1..])
-            .stdin(Stdio::null())
-            .stdout(Stdio::from(restarted_log.try_clone().unwrap()))
-            .stderr(Stdio::from(restarted_log)),
-    );
+    let (plant_log, mut restarted) = kill_and_restart_controller_2(&dir);
     let out = coordinator.wait_bounded(Duration::from_secs(300));
     restarted.wait_bounded(Duration::from_secs(30));
     assert!(
@@ -213,48 +215,7 @@ fn a_killed_controller_is_replaced_by_the_fallback_and_a_restarted_one_rejoins_b
             "time.duration_s=100",
         ],
     );
-    let plant_log = dir.join("logs").join("plant-2.log");
-    assert!(
-        wait_for(Duration::from_secs(90), || file_contains(
-            &plant_log,
-            "Start steps"
-        )),
-        "the run did not start"
-    );
-    // This run's controller-2 only (other tests may run nodes of the same name).
-    let config = dir.join("nodes").join("controller-2.json");
-    let (pid, cmdline) = processes_mentioning(config.to_str().unwrap())
-        .into_iter()
-        .find(|(_, c)| c.contains("controller-node"))
-        .expect("controller-2 is running");
-    let args: Vec<String> = std::fs::read(format!("/proc/{pid}/cmdline"))
-        .map(|raw| {
-            raw.split(|b| *b == 0)
-                .filter(|a| !a.is_empty())
-                .map(|a| String::from_utf8_lossy(a).into_owned())
-                .collect()
-        })
-        .unwrap_or_else(|_| cmdline.split(' ').map(String::from).collect());
-    // SAFETY: killing the controller process we just found.
-    unsafe {
-        libc::kill(pid as i32, libc::SIGKILL);
-    }
-    assert!(
-        wait_for(Duration::from_secs(60), || file_contains(
-            &plant_log,
-            "mu = 0 fallback"
-        )),
-        "plant-2 never fell back after its controller was killed"
-    );
-    let restarted_log =
-        std::fs::File::create(dir.join("logs").join("controller-2.restarted.log")).unwrap();
-    let mut restarted = Guard::spawn(
-        Command::new(&args[0])
-            .args(&args[1..])
-            .stdin(Stdio::null())
-            .stdout(Stdio::from(restarted_log.try_clone().unwrap()))
-            .stderr(Stdio::from(restarted_log)),
-    );
+    let (plant_log, mut restarted) = kill_and_restart_controller_2(&dir);
     assert!(
         wait_for(Duration::from_secs(60), || file_contains(
             &plant_log,
