@@ -124,6 +124,29 @@ fn kill_and_restart_controller_2(dir: &std::path::Path) -> (std::path::PathBuf, 
     (plant_log, restarted)
 }
 
+/// What the summary says of controller-2 (`lost`, `exited`, `joined` ...), and area 2's
+/// fallback entry after checking that area 2 alone fell back, in one episode.
+fn controller_2_events_and_its_one_fallback(s: &Value) -> (Vec<String>, Value) {
+    let events = s["transport"]["node_events"].as_array().unwrap();
+    let of_c2: Vec<String> = events
+        .iter()
+        .filter(|e| e["node"] == "controller-2")
+        .map(|e| e["event"].as_str().unwrap().to_string())
+        .collect();
+    assert!(of_c2.iter().any(|e| e == "lost"), "{events:?}");
+    let fallbacks = s["impairments"]["fallbacks"].as_array().unwrap();
+    for (i, f) in fallbacks.iter().enumerate() {
+        let steps = f["fallback_steps"].as_u64().unwrap();
+        if i == 1 {
+            assert!(steps > 0, "{f}");
+            assert_eq!(f["episodes"].as_array().unwrap().len(), 1, "{f}");
+        } else {
+            assert_eq!(steps, 0, "area {} fell back: {f}", i + 1);
+        }
+    }
+    (of_c2, fallbacks[1].clone())
+}
+
 /// Lockstep with `record = "blocks"`: plants step and controllers answer inside their Zenoh
 /// callbacks. A controller killed mid-run leaves its plant stepping on the mu = 0 fallback (the
 /// node thread sees the liveliness loss), and a restarted one rejoins through the Start
@@ -155,30 +178,13 @@ fn lockstep_in_callbacks_survives_a_killed_and_restarted_controller() {
     let d = &s["transport"]["dispatch"];
     assert_eq!(d["plants_in_callbacks"], true, "{d}");
     assert_eq!(d["controllers_in_callbacks"], true, "{d}");
-    let events = s["transport"]["node_events"].as_array().unwrap();
-    let of_c2: Vec<&str> = events
-        .iter()
-        .filter(|e| e["node"] == "controller-2")
-        .map(|e| e["event"].as_str().unwrap())
-        .collect();
-    assert!(of_c2.contains(&"lost"), "{events:?}");
+    let (of_c2, fallback) = controller_2_events_and_its_one_fallback(&s);
     eprintln!("controller-2 events: {of_c2:?}");
-    // Area 2 alone fell back. Whether the restarted controller was in time to end the episode
-    // depends on how fast the grid ran meanwhile; if it joined, the episode ended.
-    let fallbacks = s["impairments"]["fallbacks"].as_array().unwrap();
-    for (i, f) in fallbacks.iter().enumerate() {
-        let steps = f["fallback_steps"].as_u64().unwrap();
-        if i == 1 {
-            assert!(steps > 0, "{f}");
-            let episodes = f["episodes"].as_array().unwrap();
-            assert_eq!(episodes.len(), 1, "{f}");
-            if of_c2.contains(&"joined") {
-                assert!(file_contains(&plant_log, "fallback ended"), "{f}");
-                assert!(!episodes[0]["end_s"].is_null(), "{f}");
-            }
-        } else {
-            assert_eq!(steps, 0, "area {} fell back: {f}", i + 1);
-        }
+    // Whether the restarted controller was in time to end the episode depends on how fast the
+    // grid ran meanwhile; if it joined, the episode ended.
+    if of_c2.iter().any(|e| e == "joined") {
+        assert!(file_contains(&plant_log, "fallback ended"), "{fallback}");
+        assert!(!fallback["episodes"][0]["end_s"].is_null(), "{fallback}");
     }
     // Every step was taken and recorded (in blocks), and the run is regulated at the end.
     let c = &node(&s, "plant-2")["counters"];
@@ -232,43 +238,22 @@ fn a_killed_controller_is_replaced_by_the_fallback_and_a_restarted_one_rejoins_b
     );
     let s = summary(&out);
 
-    // The coordinator saw the controller go and come back; the run went on.
-    let events = s["transport"]["node_events"].as_array().unwrap();
-    let of_c2: Vec<&str> = events
-        .iter()
-        .filter(|e| e["node"] == "controller-2")
-        .map(|e| e["event"].as_str().unwrap())
-        .collect();
-    assert!(
-        of_c2.contains(&"lost") && of_c2.contains(&"joined"),
-        "{events:?}"
-    );
-
-    // Exactly area 2 fell back, in one episode that ended.
-    let fallbacks = s["impairments"]["fallbacks"].as_array().unwrap();
-    for (i, f) in fallbacks.iter().enumerate() {
-        let steps = f["fallback_steps"].as_u64().unwrap();
-        if i == 1 {
-            assert!(steps > 0, "{f}");
-            let episodes = f["episodes"].as_array().unwrap();
-            assert_eq!(episodes.len(), 1, "{f}");
-            assert!(
-                episodes[0]["end_s"].as_f64().unwrap() > episodes[0]["start_s"].as_f64().unwrap()
-            );
-        } else {
-            assert_eq!(steps, 0, "area {} fell back: {f}", i + 1);
-        }
-    }
+    // The coordinator saw the controller go and come back; the run went on. Exactly area 2
+    // fell back, in one episode that ended.
+    let (of_c2, fallback) = controller_2_events_and_its_one_fallback(&s);
+    assert!(of_c2.iter().any(|e| e == "joined"), "{of_c2:?}");
+    let episode = &fallback["episodes"][0];
+    assert!(episode["end_s"].as_f64().unwrap() > episode["start_s"].as_f64().unwrap());
     assert_eq!(
         node(&s, "plant-2")["counters"]["fallbacks"]
             .as_u64()
             .unwrap(),
-        fallbacks[1]["fallback_steps"].as_u64().unwrap()
+        fallback["fallback_steps"].as_u64().unwrap()
     );
 
     // Bumpless: the first command after the fallback continues from mu = 0.
     let mu = csv_column(&dir.join("pi.csv"), "a2_command_pu");
-    let end = (fallbacks[1]["episodes"][0]["end_s"].as_f64().unwrap() / 0.01).round() as usize;
+    let end = (episode["end_s"].as_f64().unwrap() / 0.01).round() as usize;
     assert!(mu[end - 1] == 0.0, "mu before the rejoin {}", mu[end - 1]);
     // The law was aligned (first command = the applied 0) at the step it joined; the plant
     // applies its answers a few steps later in real time. So the first applied command may
