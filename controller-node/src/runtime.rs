@@ -527,6 +527,9 @@ fn run_controller(
             // Never wait with the lock held: inline callbacks need it.
             let event = events.recv_timeout(Duration::from_millis(50));
             let mut ctl = shared.lock();
+            // Inline off while this thread works: what it puts under the lock must not wait
+            // for the I/O thread, which a callback could be holding up on this very lock.
+            shared.set_inline(&mut ctl, false);
             match event {
                 Ok(ev) => match ctl.handle(ev, &mut pending)? {
                     Control::Done => done = true,
@@ -540,6 +543,9 @@ fn run_controller(
             if now >= next_status {
                 ctl.publish_status(NodeState::Running);
                 next_status = now + Duration::from_secs(1);
+            }
+            if !done && inline {
+                shared.set_inline(&mut ctl, true);
             }
         }
         Ok(None)

@@ -1049,27 +1049,48 @@ fn lockstep(
         };
         let x = plant.lockstep.x.clone();
         plant.publish_step(&x)?;
-        if in_callbacks {
-            shared.set_inline(&mut plant, true);
-        }
     }
-    let result = lockstep_loop(shared, events, record);
+    let result = lockstep_loop(shared, events, record, in_callbacks);
     let mut plant = shared.lock();
     shared.set_inline(&mut plant, false);
     result
+}
+
+/// Locks the plant for the node thread's own work. Inline goes off first: whatever this thread
+/// puts while it holds the lock must not wait for the I/O thread, which a callback could be
+/// holding up on this very lock.
+fn work_on(shared: &Shared<Plant>) -> std::sync::MutexGuard<'_, Plant> {
+    let mut plant = shared.lock();
+    shared.set_inline(&mut plant, false);
+    plant
+}
+
+/// Unlocks the plant for the callbacks: inline on only while its controller is there. A plant
+/// whose controller is gone steps without waiting for it, so a controller that (re)joins would
+/// get measurements faster than it paces them; a callback putting to it could then block the
+/// I/O thread (seen in a kill-and-restart test: the plant's link to the restarted controller
+/// filled, and Zenoh closed it after 5 s).
+fn release(
+    shared: &Shared<Plant>,
+    mut plant: std::sync::MutexGuard<'_, Plant>,
+    in_callbacks: bool,
+) {
+    let on = in_callbacks && plant.controller_alive();
+    shared.set_inline(&mut plant, on);
 }
 
 fn lockstep_loop(
     shared: &Shared<Plant>,
     events: &Receiver<Event>,
     record: &mut Option<RecordSender>,
+    in_callbacks: bool,
 ) -> anyhow::Result<Outcome> {
     let mut next_status = Instant::now() + Duration::from_secs(1);
     loop {
         if transport::shutdown_requested() {
             return Ok(Outcome::Interrupted);
         }
-        let mut plant = shared.lock();
+        let mut plant = work_on(shared);
         if let Some(e) = plant.lockstep.failure.take() {
             return Err(e);
         }
@@ -1084,17 +1105,17 @@ fn lockstep_loop(
                 break;
             }
             let blocks = std::mem::take(&mut plant.record_block.outbox);
-            drop(plant);
+            release(shared, plant, in_callbacks);
             if let Some(r) = record.as_mut() {
                 r.send(blocks)?;
             }
-            plant = shared.lock();
+            plant = work_on(shared);
         }
         periodic_status(&mut plant, &mut next_status);
         // Never wait with the lock held: inline callbacks need it.
-        drop(plant);
+        release(shared, plant, in_callbacks);
         let first = events.recv_timeout(Duration::from_millis(50));
-        let mut plant = shared.lock();
+        let mut plant = work_on(shared);
         match first {
             Ok(ev) => {
                 if let Control::Exit(o) = plant.handle(ev) {
@@ -1124,6 +1145,7 @@ fn lockstep_loop(
             }
             Err(RecvTimeoutError::Disconnected) => bail!("event channel closed"),
         }
+        drop(plant);
     }
 }
 

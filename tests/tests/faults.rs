@@ -182,6 +182,9 @@ fn lockstep_in_callbacks_survives_a_killed_and_restarted_controller() {
     eprintln!("controller-2 events: {of_c2:?}");
     // Whether the restarted controller was in time to end the episode depends on how fast the
     // grid ran meanwhile; if it joined, the episode ended.
+    // No link stalled and was closed (a plant stepping in callbacks while its controller was
+    // gone once blocked its I/O thread on the link to the restarted controller).
+    assert!(!file_contains(&plant_log, "Closing transport"));
     if of_c2.iter().any(|e| e == "joined") {
         assert!(file_contains(&plant_log, "fallback ended"), "{fallback}");
         assert!(!fallback["episodes"][0]["end_s"].is_null(), "{fallback}");

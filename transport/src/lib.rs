@@ -479,8 +479,12 @@ where
 /// same thread), so a node turns inline on only when every subscriber of what it puts per step
 /// is a lockstep partner, which never runs more than a step ahead. The recorder is not one:
 /// with `record = "all"` it lags at full speed, and its queue filled and stalled the run in 5 s
-/// when tried. The node thread must not wait (for events, or sleep) while it holds the lock; what
-/// it puts under the lock goes to the same partners or is the status once a second.
+/// when tried. A partner stops being one when it no longer paces us: a plant stepping on the
+/// fallback without its controller floods a controller that rejoins, so plants turn inline off
+/// while their controller is gone (a kill-and-restart test stalled 5 s before that rule). The
+/// node thread must not wait (for events, or sleep) while it holds the lock, and it turns inline
+/// off while it works under the lock: a `put` of its own could otherwise wait for the I/O thread
+/// while a callback on that thread waits for the lock.
 pub struct Shared<S> {
     state: std::sync::OnceLock<Mutex<S>>,
     inline: AtomicBool,
