@@ -410,8 +410,7 @@ pub fn run_with_session(
     };
     shared.install(ctl);
     let result = run_controller(&shared, &events, config, session, &run);
-    let mut ctl = shared.lock();
-    shared.set_inline(&mut ctl, false);
+    let mut ctl = shared.work();
     let state = match &result {
         Ok(o) if o.exit_code() == 0 => NodeState::Finished,
         _ => NodeState::Failed,
@@ -511,13 +510,11 @@ fn run_controller(
             Control::Continue => {}
         }
     }
-    let inline = config.lockstep_in_callbacks && ctl.realtime_t0.is_none();
-    if !done && inline {
-        // From here measurements are answered in their callback; in lockstep the plant sends
-        // x(k+1) only after the answer to x(k), so none can overtake a queued one.
-        shared.set_inline(&mut guard, true);
-    }
-    drop(guard);
+    // From here lockstep measurements are answered in their callback. A measurement queued
+    // just before can be overtaken only while the plant does not wait for us (its fallback);
+    // it is then counted stale and the newer one answered.
+    let inline = config.lockstep_in_callbacks && ctl.realtime_t0.is_none() && !done;
+    shared.release(guard, inline);
     let mut next_status = Instant::now() + Duration::from_secs(1);
     let answered = (|| {
         while !done {
@@ -526,10 +523,7 @@ fn run_controller(
             }
             // Never wait with the lock held: inline callbacks need it.
             let event = events.recv_timeout(Duration::from_millis(50));
-            let mut ctl = shared.lock();
-            // Inline off while this thread works: what it puts under the lock must not wait
-            // for the I/O thread, which a callback could be holding up on this very lock.
-            shared.set_inline(&mut ctl, false);
+            let mut ctl = shared.work();
             match event {
                 Ok(ev) => match ctl.handle(ev, &mut pending)? {
                     Control::Done => done = true,
@@ -544,14 +538,11 @@ fn run_controller(
                 ctl.publish_status(NodeState::Running);
                 next_status = now + Duration::from_secs(1);
             }
-            if !done && inline {
-                shared.set_inline(&mut ctl, true);
-            }
+            shared.release(ctl, inline && !done);
         }
         Ok(None)
     })();
-    let mut guard = shared.lock();
-    shared.set_inline(&mut guard, false);
+    let mut guard = shared.work();
     if let Some(outcome) = answered? {
         return Ok(outcome);
     }

@@ -845,8 +845,7 @@ pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::
     shared.install(plant);
 
     let result = run_plant(&shared, &rx_events, config, &mut record);
-    let mut plant = shared.lock();
-    shared.set_inline(&mut plant, false);
+    let mut plant = shared.work();
     // Whatever ended the run (an error too), the recorder gets what was measured.
     plant.close_record_block();
     if let Err(e) = send_records(&mut plant, &mut record) {
@@ -1051,32 +1050,19 @@ fn lockstep(
         plant.publish_step(&x)?;
     }
     let result = lockstep_loop(shared, events, record, in_callbacks);
-    let mut plant = shared.lock();
-    shared.set_inline(&mut plant, false);
+    // Inline off again for whatever follows.
+    drop(shared.work());
     result
 }
 
-/// Locks the plant for the node thread's own work. Inline goes off first: whatever this thread
-/// puts while it holds the lock must not wait for the I/O thread, which a callback could be
-/// holding up on this very lock.
-fn work_on(shared: &Shared<Plant>) -> std::sync::MutexGuard<'_, Plant> {
-    let mut plant = shared.lock();
-    shared.set_inline(&mut plant, false);
-    plant
-}
-
-/// Unlocks the plant for the callbacks: inline on only while its controller is there. A plant
-/// whose controller is gone steps without waiting for it, so a controller that (re)joins would
-/// get measurements faster than it paces them; a callback putting to it could then block the
-/// I/O thread (seen in a kill-and-restart test: the plant's link to the restarted controller
-/// filled, and Zenoh closed it after 5 s).
-fn release(
-    shared: &Shared<Plant>,
-    mut plant: std::sync::MutexGuard<'_, Plant>,
-    in_callbacks: bool,
-) {
+/// Ends the node thread's work on the plant ([`Shared::work`]): inline on for the callbacks only
+/// while its controller is there. A plant whose controller is gone steps without waiting for it,
+/// so a controller that (re)joins would get measurements faster than it paces them; a callback
+/// putting to it could then block the I/O thread (seen in a kill-and-restart test: the plant's
+/// link to the restarted controller filled, and Zenoh closed it after 5 s).
+fn release(shared: &Shared<Plant>, plant: std::sync::MutexGuard<'_, Plant>, in_callbacks: bool) {
     let on = in_callbacks && plant.controller_alive();
-    shared.set_inline(&mut plant, on);
+    shared.release(plant, on);
 }
 
 fn lockstep_loop(
@@ -1090,7 +1076,7 @@ fn lockstep_loop(
         if transport::shutdown_requested() {
             return Ok(Outcome::Interrupted);
         }
-        let mut plant = work_on(shared);
+        let mut plant = shared.work();
         if let Some(e) = plant.lockstep.failure.take() {
             return Err(e);
         }
@@ -1109,13 +1095,13 @@ fn lockstep_loop(
             if let Some(r) = record.as_mut() {
                 r.send(blocks)?;
             }
-            plant = work_on(shared);
+            plant = shared.work();
         }
         periodic_status(&mut plant, &mut next_status);
         // Never wait with the lock held: inline callbacks need it.
         release(shared, plant, in_callbacks);
         let first = events.recv_timeout(Duration::from_millis(50));
-        let mut plant = work_on(shared);
+        let mut plant = shared.work();
         match first {
             Ok(ev) => {
                 if let Control::Exit(o) = plant.handle(ev) {

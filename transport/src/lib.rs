@@ -521,10 +521,19 @@ impl<S> Shared<S> {
             .unwrap_or_else(|p| p.into_inner())
     }
 
-    /// Turns inline handling on or off. Call with the state locked (`guard` proves it), so a
-    /// callback sees the change no earlier than the state it goes with.
-    pub fn set_inline(&self, _guard: &mut std::sync::MutexGuard<'_, S>, on: bool) {
-        self.inline.store(on, Ordering::Release);
+    /// The node thread's lock: the state, with inline turned off while it is held, so that a
+    /// `put` the node thread makes under it never waits for an I/O thread whose callback waits
+    /// for this lock. Callbacks that come meanwhile queue their messages.
+    pub fn work(&self) -> std::sync::MutexGuard<'_, S> {
+        let guard = self.lock();
+        self.inline.store(false, Ordering::Release);
+        guard
+    }
+
+    /// Ends [`Shared::work`]: inline on or off for the callbacks from here, then unlocks.
+    pub fn release(&self, guard: std::sync::MutexGuard<'_, S>, inline: bool) {
+        self.inline.store(inline, Ordering::Release);
+        drop(guard);
     }
 
     pub fn is_inline(&self) -> bool {
