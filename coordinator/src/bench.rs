@@ -561,6 +561,77 @@ fn best_time<F: FnMut()>(runs: usize, mut f: F) -> f64 {
     best
 }
 
+/// The recorder's cost per message for the per-step mix of a `record = "all"` run (per area and
+/// step one measurement, one command, one frequency share), written as the coordinator writes
+/// them (JSON, zstd chunks, flushed), through the direct writers and through the
+/// `serde_json::Value` reference path, interleaved, best of 3 each; same bytes either way.
+fn bench_recorder(out: &Path, steps: u64) -> Result<Value> {
+    use crate::record::{Recorder, RecorderOptions, RunMetadata};
+    use proto::{
+        CommandStatus, FrequencyShare, GovernorCommand, Header, Measurement, MessageKind, Role,
+    };
+    let areas = 4u16;
+    let mut messages: Vec<(String, Vec<u8>)> = Vec::new();
+    for k in 0..steps {
+        for area in 1..=areas {
+            let t = k as f64 * 0.01;
+            let x = |i: usize| (t * 0.3 + i as f64 + area as f64).sin() * 1e-3;
+            let header = |kind, role| Header::new(kind, role, area, k, k, t);
+            let meas = Measurement {
+                header: header(MessageKind::Measurement, Role::Plant),
+                state: std::array::from_fn(x),
+                sent_wall_ns: 1_797_000_000_000_000_000 + k * 100_000,
+                applied_command_pu: x(9),
+                command_status: CommandStatus::Fresh,
+            };
+            let cmd = GovernorCommand::reply_to(&meas, Role::Controller, k, x(8));
+            let share = FrequencyShare {
+                header: header(MessageKind::FrequencyShare, Role::Plant),
+                frequency_pu: x(1),
+                angle_pu_s: x(7),
+            };
+            messages.push((format!("lfc/bench/area/{area}/meas"), proto::encode(&meas)));
+            messages.push((format!("lfc/bench/area/{area}/cmd"), proto::encode(&cmd)));
+            messages.push((format!("lfc/bench/area/{area}/freq"), proto::encode(&share)));
+        }
+    }
+    std::fs::create_dir_all(out)?;
+    let path = out.join("recorder-bench.mcap");
+    let run = |generic_json: bool| -> Result<(f64, u64)> {
+        let options = RecorderOptions {
+            generic_json,
+            ..RecorderOptions::default()
+        };
+        let started = Instant::now();
+        let mut recorder = Recorder::create_with_options(&path, RunMetadata::default(), options)?;
+        for (key, payload) in &messages {
+            recorder.record(key, payload, 1)?;
+        }
+        recorder.finish()?;
+        let wall = started.elapsed().as_secs_f64();
+        Ok((wall, std::fs::metadata(&path)?.len()))
+    };
+    let (mut direct, mut generic) = (f64::INFINITY, f64::INFINITY);
+    let mut file_bytes = 0;
+    for _ in 0..3 {
+        let (d, bytes) = run(false)?;
+        let (g, _) = run(true)?;
+        direct = direct.min(d);
+        generic = generic.min(g);
+        file_bytes = bytes;
+    }
+    let _ = std::fs::remove_file(&path);
+    let n = messages.len() as f64;
+    Ok(json!({
+        "messages": messages.len(),
+        "mix": "per area and step: Measurement, GovernorCommand, FrequencyShare (4 areas)",
+        "direct_us_per_message": direct / n * 1e6,
+        "generic_us_per_message": generic / n * 1e6,
+        "generic_over_direct": generic / direct,
+        "file_bytes_per_message": file_bytes as f64 / n,
+    }))
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.partial_cmp(b).unwrap());
     v[v.len() / 2]
@@ -1071,7 +1142,17 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
                "compact_prototype_exponent_64_1024_lsq": compact_exponent}),
     );
 
-    // 4. Network: ping-pong, lockstep, realtime, cost.
+    // 4. The recorder: what the coordinator spends per recorded message.
+    let recorder = bench_recorder(&args.out, if quick { 20_000 } else { 60_000 })?;
+    eprintln!(
+        "[bench] recorder: {:.2} us per message direct, {:.2} us through serde_json::Value ({:.2}x)",
+        f(&recorder, &["direct_us_per_message"]),
+        f(&recorder, &["generic_us_per_message"]),
+        f(&recorder, &["generic_over_direct"])
+    );
+    report.insert("recorder".into(), recorder);
+
+    // 5. Network: ping-pong, lockstep, realtime, cost.
     if args.no_network {
         eprintln!("[bench] network parts skipped (--no-network)");
     } else {
@@ -1430,6 +1511,20 @@ fn print_table(r: &Value, targets: &[Target]) {
             f(&r["scaling"], &["exponent_64_1024_lsq"]),
             f(&r["scaling"], &["kernel_exponent_64_1024_lsq"]),
             f(&r["scaling"], &["compact_prototype_exponent_64_1024_lsq"])
+        );
+    }
+    if r["recorder"].is_object() {
+        let rec = &r["recorder"];
+        println!(
+            "\n== recorder ({} messages: measurement, command, frequency share) ==",
+            rec["messages"]
+        );
+        println!(
+            "direct {:.2} us/message, serde_json::Value path {:.2} us/message ({:.2}x); {:.0} B/message in the file",
+            f(rec, &["direct_us_per_message"]),
+            f(rec, &["generic_us_per_message"]),
+            f(rec, &["generic_over_direct"]),
+            f(rec, &["file_bytes_per_message"])
         );
     }
     if r["pingpong"].is_object() {

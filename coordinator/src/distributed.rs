@@ -290,7 +290,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     // What each plant applied over step k (from its measurement of step k + 1).
     let mut trace_applied: Vec<Vec<Option<(f64, CommandStatus)>>> =
         vec![vec![None; steps as usize + 1]; n];
-    let mut channel_counts: BTreeMap<String, u64> = BTreeMap::new();
+    // By key kind, named only for the summary: a name per message was an allocation per message.
+    let mut channel_counts: std::collections::HashMap<KeyKind, u64> = Default::default();
     let mut last_step_seen = vec![None::<u64>; n];
     let stall = Duration::from_secs_f64(opts.stall_timeout_s);
     let mut last_progress = Instant::now();
@@ -316,7 +317,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         let Some(kind) = kind else {
             return Ok(false);
         };
-        *channel_counts.entry(kind.to_string()).or_default() += 1;
+        *channel_counts.entry(kind).or_default() += 1;
         let mut trace_measurement = |area: u16, m: &Measurement| -> bool {
             let i = area as usize - 1;
             let k = m.header.step as usize;
@@ -674,7 +675,10 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     let transport = json!({
         "recorded_messages": record_stats.messages,
         "recorded_undecodable": record_stats.undecodable,
-        "messages_per_channel": channel_counts,
+        "messages_per_channel": channel_counts
+            .iter()
+            .map(|(kind, count)| (kind.to_string(), *count))
+            .collect::<BTreeMap<String, u64>>(),
         "messages_sent": sum_of(&|s| s.counters.messages_sent),
         "messages_received": sum_of(&|s| s.counters.messages_received),
         "decode_errors": sum_of(&|s| s.counters.decode_errors),

@@ -89,6 +89,9 @@ pub struct RunMetadata {
 /// Tuning of the crash-safety trade-off; [`Default`] is what [`Recorder::create`] uses.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct RecorderOptions {
+    /// Write every message through a `serde_json::Value` tree, the reference the direct
+    /// writers are tested against (same bytes, about 2x the CPU): for benchmarks.
+    pub generic_json: bool,
     /// Target uncompressed chunk size in bytes.
     pub chunk_size: u64,
     /// Longest wall time between flushes while messages arrive.
@@ -100,6 +103,7 @@ pub struct RecorderOptions {
 impl Default for RecorderOptions {
     fn default() -> Self {
         RecorderOptions {
+            generic_json: false,
             chunk_size: 64 * 1024,
             flush_interval: Duration::from_millis(250),
             flush_every_messages: 2000,
@@ -157,6 +161,8 @@ pub struct Recorder {
     stats: RecordStats,
     last_flush: Instant,
     since_flush: u64,
+    /// The JSON of the message being written, reused so a message costs no allocation.
+    json: Vec<u8>,
 }
 
 impl Recorder {
@@ -215,6 +221,7 @@ impl Recorder {
             stats: RecordStats::default(),
             last_flush: Instant::now(),
             since_flush: 0,
+            json: Vec::with_capacity(1024),
         })
     }
 
@@ -236,25 +243,36 @@ impl Recorder {
         log_time_ns: u64,
     ) -> Result<(), RecordError> {
         let key_kind = parse_key(key_expr);
+        self.json.clear();
         let decoded = match key_kind {
             None => Err(format!(
                 "{key_expr:?} is not a key of the lfc/<run>/... scheme"
             )),
             Some(kind) => match kind.message_kind() {
                 None => Err(format!("{kind} carries no payload (liveliness token)")),
-                Some(message_kind) => decode_json(message_kind, payload)
-                    .map(|(header, body)| (message_kind, header, body, kind))
-                    .map_err(|err| err.to_string()),
+                Some(message_kind) => {
+                    let write = if self.options.generic_json {
+                        generic_json
+                    } else {
+                        write_json
+                    };
+                    write(message_kind, kind, payload, &mut self.json)
+                }
+                .map(|header| (message_kind, header, kind))
+                .map_err(|err| err.to_string()),
             },
         };
 
-        let (channel_id, sequence, data) = match decoded {
-            Ok((message_kind, header, mut body, kind)) => {
-                body.insert("header".into(), header_json(&header));
-                body.insert("header_matches_key".into(), kind.accepts(&header).into());
+        match decoded {
+            Ok((message_kind, header, kind)) => {
                 let channel_id = self.channel(key_expr, Some(message_kind), Some(kind))?;
-                let data = serde_json::to_vec(&Value::Object(body))?;
-                (channel_id, header.seq as u32, data)
+                self.write_json_message(
+                    key_expr,
+                    channel_id,
+                    header.seq,
+                    log_time_ns,
+                    payload.len(),
+                )
             }
             Err(error) => {
                 let header = decode_header(payload).ok();
@@ -266,38 +284,19 @@ impl Recorder {
                     body.insert("header".into(), header_json(header));
                 }
                 let channel_id = self.channel(key_expr, None, key_kind)?;
-                let data = serde_json::to_vec(&Value::Object(body))?;
+                self.json.clear();
+                serde_json::to_writer(&mut self.json, &Value::Object(body))?;
                 self.stats.undecodable += 1;
-                (channel_id, header.map_or(0, |h| h.seq as u32), data)
+                let topic = format!("{key_expr}{UNDECODABLE_SUFFIX}");
+                self.write_json_message(
+                    &topic,
+                    channel_id,
+                    header.map_or(0, |h| h.seq),
+                    log_time_ns,
+                    payload.len(),
+                )
             }
-        };
-
-        let writer = self.writer_mut()?;
-        writer.write_to_known_channel(
-            &MessageHeader {
-                channel_id,
-                sequence,
-                log_time: log_time_ns,
-                publish_time: log_time_ns,
-            },
-            &data,
-        )?;
-        self.stats.messages += 1;
-        self.stats.bytes += payload.len() as u64;
-        let topic = if self.undecodable_channels.get(key_expr) == Some(&channel_id) {
-            format!("{key_expr}{UNDECODABLE_SUFFIX}")
-        } else {
-            key_expr.to_owned()
-        };
-        *self.stats.channels.entry(topic).or_insert(0) += 1;
-
-        self.since_flush += 1;
-        if self.since_flush >= self.options.flush_every_messages
-            || self.last_flush.elapsed() >= self.options.flush_interval
-        {
-            self.flush()?;
         }
-        Ok(())
     }
 
     /// Records a [`MeasurementBlock`] received on `key_expr` (`lfc/<run>/area/<i>/record`) as
@@ -318,10 +317,59 @@ impl Recorder {
         };
         // parse_key accepted it, so it ends in "/record".
         let meas_key = format!("{}/meas", key_expr.trim_end_matches("/record"));
+        let Some(meas_kind) = parse_key(&meas_key) else {
+            unreachable!("the meas key of a record key parses")
+        };
+        let channel_id =
+            self.channel(&meas_key, Some(MessageKind::Measurement), Some(meas_kind))?;
+        // The block decoded, so each measurement passed the check a measurement received on
+        // its own would pass: write it as `record` would have, without encoding and decoding
+        // it again. `bytes` counts what the measurement would have taken on the wire.
+        let mut wire = [0u8; Measurement::MAX_ENCODED_LEN];
         for m in &block.measurements {
-            self.record(&meas_key, &proto::encode(m), log_time_ns)?;
+            let wire_len = proto::encode_to_slice(m, &mut wire).map_or(0, |b| b.len());
+            self.json.clear();
+            measurement_json(m, meas_kind.accepts(&m.header), &mut self.json)?;
+            self.write_json_message(&meas_key, channel_id, m.header.seq, log_time_ns, wire_len)?;
         }
         Ok(block.measurements)
+    }
+
+    /// Writes `self.json` as one message on `channel_id` (topic `topic`, for the counts).
+    fn write_json_message(
+        &mut self,
+        topic: &str,
+        channel_id: u16,
+        seq: u64,
+        log_time_ns: u64,
+        payload_len: usize,
+    ) -> Result<(), RecordError> {
+        let writer = self.writer.as_mut().ok_or(RecordError::Finished)?;
+        writer.write_to_known_channel(
+            &MessageHeader {
+                channel_id,
+                sequence: seq as u32,
+                log_time: log_time_ns,
+                publish_time: log_time_ns,
+            },
+            &self.json,
+        )?;
+        self.stats.messages += 1;
+        self.stats.bytes += payload_len as u64;
+        match self.stats.channels.get_mut(topic) {
+            Some(count) => *count += 1,
+            None => {
+                self.stats.channels.insert(topic.to_owned(), 1);
+            }
+        }
+
+        self.since_flush += 1;
+        if self.since_flush >= self.options.flush_every_messages
+            || self.last_flush.elapsed() >= self.options.flush_interval
+        {
+            self.flush()?;
+        }
+        Ok(())
     }
 
     /// Closes the open chunk and flushes it to the OS, so a reader of the unfinished file sees
@@ -548,6 +596,204 @@ fn header_json(header: &Header) -> Value {
         "step": header.step,
         "sim_time_s": header.sim_time_s,
     })
+}
+
+/// The JSON [`Recorder::record`] writes for a payload of `kind` on a key of `key_kind`,
+/// appended to `out`; the payload's header.
+///
+/// The per-step kinds (measurement, command, frequency share: nearly every message of a run)
+/// are written field by field, straight from the decoded struct; the others go through a
+/// `serde_json::Value`. Both give the same bytes (keys sorted, as `serde_json::Map` sorts
+/// them; numbers formatted by serde_json; tested against the generic path for each kind): the
+/// generic path built and dropped a tree of maps per message, about half of the recorder's
+/// cost (docs/benchmarks.md).
+fn write_json(
+    kind: MessageKind,
+    key_kind: KeyKind,
+    payload: &[u8],
+    out: &mut Vec<u8>,
+) -> Result<Header, JsonError> {
+    match kind {
+        MessageKind::Measurement => {
+            let m = decode::<Measurement>(payload).map_err(JsonError::Decode)?;
+            measurement_json(&m, key_kind.accepts(&m.header), out).map_err(JsonError::Json)?;
+            Ok(m.header)
+        }
+        MessageKind::GovernorCommand => {
+            let c = decode::<GovernorCommand>(payload).map_err(JsonError::Decode)?;
+            command_json(&c, key_kind.accepts(&c.header), out).map_err(JsonError::Json)?;
+            Ok(c.header)
+        }
+        MessageKind::FrequencyShare => {
+            let f = decode::<FrequencyShare>(payload).map_err(JsonError::Decode)?;
+            frequency_share_json(&f, key_kind.accepts(&f.header), out).map_err(JsonError::Json)?;
+            Ok(f.header)
+        }
+        _ => generic_json(kind, key_kind, payload, out),
+    }
+}
+
+/// The `serde_json::Value` path, for every kind (the reference the direct writers are tested
+/// against).
+fn generic_json(
+    kind: MessageKind,
+    key_kind: KeyKind,
+    payload: &[u8],
+    out: &mut Vec<u8>,
+) -> Result<Header, JsonError> {
+    let (header, mut body) = decode_json(kind, payload)?;
+    body.insert("header".into(), header_json(&header));
+    body.insert(
+        "header_matches_key".into(),
+        key_kind.accepts(&header).into(),
+    );
+    serde_json::to_writer(out, &Value::Object(body)).map_err(JsonError::Json)?;
+    Ok(header)
+}
+
+/// Direct JSON writing. serde_json formats each number (so a float reads back bit-exactly and
+/// a non-finite one becomes `null`, as in a `Value`); keys are written in sorted order.
+mod direct {
+    use std::io::Write;
+
+    pub type Result = std::result::Result<(), serde_json::Error>;
+
+    pub fn raw(out: &mut Vec<u8>, text: &str) {
+        out.extend_from_slice(text.as_bytes());
+    }
+
+    pub fn f64(out: &mut Vec<u8>, value: f64) -> Result {
+        serde_json::to_writer(out, &value)
+    }
+
+    pub fn u64(out: &mut Vec<u8>, value: u64) -> Result {
+        serde_json::to_writer(out, &value)
+    }
+
+    pub fn str(out: &mut Vec<u8>, value: &str) -> Result {
+        serde_json::to_writer(out, value)
+    }
+
+    pub fn bool(out: &mut Vec<u8>, value: bool) {
+        raw(out, if value { "true" } else { "false" });
+    }
+
+    /// `"Name"` of a unit enum variant: its Debug form, serde's name of it (an identifier, so
+    /// nothing to escape).
+    pub fn variant(out: &mut Vec<u8>, value: impl std::fmt::Debug) {
+        write_fmt(out, format_args!("\"{value:?}\""));
+    }
+
+    pub fn write_fmt(out: &mut Vec<u8>, args: std::fmt::Arguments<'_>) {
+        // Writing to a Vec cannot fail.
+        let _ = out.write_fmt(args);
+    }
+}
+
+fn header_json_direct(header: &Header, out: &mut Vec<u8>) -> direct::Result {
+    direct::raw(out, "{\"area\":");
+    direct::u64(out, header.area.into())?;
+    direct::raw(out, ",\"kind\":");
+    direct::str(out, header.kind.name())?;
+    direct::raw(out, ",\"kind_id\":");
+    direct::u64(out, header.kind as u64)?;
+    direct::raw(out, ",\"role\":");
+    direct::str(out, header.role.key_segment())?;
+    direct::raw(out, ",\"role_id\":");
+    direct::u64(out, header.role as u64)?;
+    direct::raw(out, ",\"seq\":");
+    direct::u64(out, header.seq)?;
+    direct::raw(out, ",\"sim_time_s\":");
+    direct::f64(out, header.sim_time_s)?;
+    direct::raw(out, ",\"step\":");
+    direct::u64(out, header.step)?;
+    direct::raw(out, ",\"version\":");
+    direct::u64(out, header.version.into())?;
+    direct::raw(out, "}");
+    Ok(())
+}
+
+/// Indices of [`state_index::NAMES`] in the names' sorted order (the order of `states`).
+fn sorted_state_names() -> &'static [usize; proto::STATE_LEN] {
+    static ORDER: std::sync::OnceLock<[usize; proto::STATE_LEN]> = std::sync::OnceLock::new();
+    ORDER.get_or_init(|| {
+        let mut order = std::array::from_fn(|i| i);
+        order.sort_by_key(|&i| state_index::NAMES[i]);
+        order
+    })
+}
+
+fn measurement_json(m: &Measurement, matches_key: bool, out: &mut Vec<u8>) -> direct::Result {
+    direct::raw(out, "{\"applied_command_pu\":");
+    direct::f64(out, m.applied_command_pu)?;
+    direct::raw(out, ",\"command_status\":");
+    direct::variant(out, m.command_status);
+    direct::raw(out, ",\"command_status_id\":");
+    direct::u64(out, m.command_status as u64)?;
+    direct::raw(out, ",\"header\":");
+    header_json_direct(&m.header, out)?;
+    direct::raw(out, ",\"header_matches_key\":");
+    direct::bool(out, matches_key);
+    direct::raw(out, ",\"sent_wall_ns\":");
+    direct::u64(out, m.sent_wall_ns)?;
+    direct::raw(out, ",\"state\":[");
+    // `states` repeats `state` by name: format each number once, copy it the second time.
+    let mut formatted = [(0usize, 0usize); proto::STATE_LEN];
+    for (i, value) in m.state.iter().enumerate() {
+        if i > 0 {
+            direct::raw(out, ",");
+        }
+        let start = out.len();
+        direct::f64(out, *value)?;
+        formatted[i] = (start, out.len());
+    }
+    direct::raw(out, "],\"states\":{");
+    for (n, &i) in sorted_state_names().iter().enumerate() {
+        if n > 0 {
+            direct::raw(out, ",");
+        }
+        direct::raw(out, "\"");
+        direct::raw(out, state_index::NAMES[i]);
+        direct::raw(out, "\":");
+        let (start, end) = formatted[i];
+        out.extend_from_within(start..end);
+    }
+    direct::raw(out, "}}");
+    Ok(())
+}
+
+fn command_json(c: &GovernorCommand, matches_key: bool, out: &mut Vec<u8>) -> direct::Result {
+    direct::raw(out, "{\"header\":");
+    header_json_direct(&c.header, out)?;
+    direct::raw(out, ",\"header_matches_key\":");
+    direct::bool(out, matches_key);
+    direct::raw(out, ",\"measurement_sent_wall_ns\":");
+    direct::u64(out, c.measurement_sent_wall_ns)?;
+    direct::raw(out, ",\"measurement_seq\":");
+    direct::u64(out, c.measurement_seq)?;
+    direct::raw(out, ",\"measurement_step\":");
+    direct::u64(out, c.measurement_step)?;
+    direct::raw(out, ",\"mu_pu\":");
+    direct::f64(out, c.mu_pu)?;
+    direct::raw(out, "}");
+    Ok(())
+}
+
+fn frequency_share_json(
+    f: &FrequencyShare,
+    matches_key: bool,
+    out: &mut Vec<u8>,
+) -> direct::Result {
+    direct::raw(out, "{\"angle_pu_s\":");
+    direct::f64(out, f.angle_pu_s)?;
+    direct::raw(out, ",\"frequency_pu\":");
+    direct::f64(out, f.frequency_pu)?;
+    direct::raw(out, ",\"header\":");
+    header_json_direct(&f.header, out)?;
+    direct::raw(out, ",\"header_matches_key\":");
+    direct::bool(out, matches_key);
+    direct::raw(out, "}");
+    Ok(())
 }
 
 /// Why a payload could not be turned into JSON.
@@ -845,6 +1091,146 @@ fn undecodable_schema() -> Value {
 mod tests {
     use super::*;
     use proto::{encode, ChannelCounters, CommandStatus, NodeCounters, NodeState, Role};
+
+    /// Values that stress number formatting: both zeros, tiny, huge, subnormal, negative.
+    fn awkward_f64(i: u64) -> f64 {
+        const VALUES: [f64; 12] = [
+            0.0,
+            -0.0,
+            1.0,
+            -0.25,
+            0.1,
+            1.0 / 3.0,
+            1e-300,
+            -1e300,
+            f64::MIN_POSITIVE / 4.0,
+            123_456_789.125,
+            -7.5e-7,
+            f64::EPSILON,
+        ];
+        // A cheap, deterministic scramble so each field gets a different value per case.
+        VALUES[(i.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 60) as usize % VALUES.len()]
+    }
+
+    fn awkward_u64(i: u64) -> u64 {
+        [0, 1, 9, 10, 99_999, u32::MAX as u64 + 1, u64::MAX][(i % 7) as usize]
+    }
+
+    fn both_paths(kind: MessageKind, key: &str, payload: &[u8]) -> (String, String) {
+        let key_kind = parse_key(key).unwrap();
+        let mut direct = Vec::new();
+        let mut generic = Vec::new();
+        let hd = write_json(kind, key_kind, payload, &mut direct).unwrap_or_else(|e| panic!("{e}"));
+        let hg =
+            generic_json(kind, key_kind, payload, &mut generic).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(hd, hg);
+        (
+            String::from_utf8(direct).unwrap(),
+            String::from_utf8(generic).unwrap(),
+        )
+    }
+
+    #[test]
+    fn direct_json_is_byte_identical_to_the_generic_path() {
+        let statuses = [
+            CommandStatus::Fresh,
+            CommandStatus::Held,
+            CommandStatus::Fallback,
+        ];
+        for case in 0..200u64 {
+            let v = |field: u64| awkward_f64(case * 31 + field);
+            let u = |field: u64| awkward_u64(case * 7 + field);
+            let area = (case % 3 + 1) as u16;
+            // Every third case is on another area's key: header_matches_key false.
+            let key_area = if case % 3 == 0 { area + 1 } else { area };
+            let header = |kind, role| Header::new(kind, role, area, u(1), u(2), v(3).abs());
+            let meas = Measurement {
+                header: header(MessageKind::Measurement, Role::Plant),
+                state: std::array::from_fn(|i| v(10 + i as u64)),
+                sent_wall_ns: u(4),
+                applied_command_pu: v(5),
+                command_status: statuses[(case % 3) as usize],
+            };
+            let cmd = GovernorCommand {
+                header: header(MessageKind::GovernorCommand, Role::Controller),
+                mu_pu: v(6),
+                measurement_step: u(5),
+                measurement_seq: u(6),
+                measurement_sent_wall_ns: u(7),
+            };
+            let share = FrequencyShare {
+                header: header(MessageKind::FrequencyShare, Role::Plant),
+                frequency_pu: v(7),
+                angle_pu_s: v(8),
+            };
+            for (kind, key, payload) in [
+                (MessageKind::Measurement, "meas", encode(&meas)),
+                (MessageKind::GovernorCommand, "cmd", encode(&cmd)),
+                (MessageKind::FrequencyShare, "freq", encode(&share)),
+            ] {
+                let key = format!("lfc/run1/area/{key_area}/{key}");
+                let (direct, generic) = both_paths(kind, &key, &payload);
+                assert_eq!(direct, generic, "{kind:?} case {case}");
+                // And it is JSON that reads back to the same numbers.
+                let parsed: Value = serde_json::from_str(&direct).unwrap();
+                assert_eq!(parsed["header_matches_key"], json!(key_area == area));
+            }
+        }
+    }
+
+    #[test]
+    fn a_block_is_recorded_as_its_measurements_would_be() {
+        let dir = std::env::temp_dir().join(format!("lfc-record-block-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let measurements: Vec<Measurement> = (0..5u64)
+            .map(|k| Measurement {
+                header: Header::new(
+                    MessageKind::Measurement,
+                    Role::Plant,
+                    2,
+                    k,
+                    k,
+                    k as f64 * 0.01,
+                ),
+                state: std::array::from_fn(|i| awkward_f64(k * 7 + i as u64)),
+                sent_wall_ns: 1000 + k,
+                applied_command_pu: awkward_f64(k + 3),
+                command_status: CommandStatus::Held,
+            })
+            .collect();
+        let block = MeasurementBlock {
+            header: Header::new(MessageKind::MeasurementBlock, Role::Plant, 2, 0, 4, 0.04),
+            measurements: measurements.clone(),
+        };
+        let messages_of = |path: &Path| -> Vec<(String, u32, Vec<u8>)> {
+            let buf = std::fs::read(path).unwrap();
+            mcap::MessageStream::new(&buf)
+                .unwrap()
+                .map(|m| {
+                    let m = m.unwrap();
+                    (m.channel.topic.clone(), m.sequence, m.data.into_owned())
+                })
+                .collect()
+        };
+        let one_by_one = dir.join("one-by-one.mcap");
+        let mut r = Recorder::create(&one_by_one, RunMetadata::default()).unwrap();
+        for m in &measurements {
+            r.record("lfc/run1/area/2/meas", &encode(m), 5).unwrap();
+        }
+        let stats_one = r.finish().unwrap();
+        let blocked = dir.join("blocked.mcap");
+        let mut r = Recorder::create(&blocked, RunMetadata::default()).unwrap();
+        let got = r
+            .record_block("lfc/run1/area/2/record", &encode(&block), 5)
+            .unwrap();
+        let stats_block = r.finish().unwrap();
+        assert_eq!(got, measurements);
+        assert_eq!(stats_block, stats_one);
+        let (a, b) = (messages_of(&one_by_one), messages_of(&blocked));
+        assert_eq!(a.len(), 5);
+        assert_eq!(a, b);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn hex_is_lowercase_pairs() {

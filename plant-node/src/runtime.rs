@@ -485,7 +485,7 @@ impl Plant {
             self.neighbour_inputs.offer(j, k, k, df, angle);
         }
         self.neighbour_inputs.poll(k);
-        let x = self.lockstep.x.clone();
+        let x = self.lockstep.x;
         let next = step_with_inputs(self, &x, mu, status, &d);
         self.k = k + 1;
         self.publish_step(&next)?;
@@ -1046,7 +1046,7 @@ fn lockstep(
             waiting_since: Instant::now(),
             failure: None,
         };
-        let x = plant.lockstep.x.clone();
+        let x = plant.lockstep.x;
         plant.publish_step(&x)?;
     }
     let result = lockstep_loop(shared, events, record, in_callbacks);
@@ -1124,7 +1124,7 @@ fn lockstep_loop(
                         plant.disturbance_for(k).is_some(),
                         plant.neighbour_df.iter().map(|r| r.get(k).is_some()).collect::<Vec<_>>()
                     );
-                    let x = plant.lockstep.x.clone();
+                    let x = plant.lockstep.x;
                     plant.publish_step(&x)?;
                     plant.lockstep.waiting_since = Instant::now();
                 }
