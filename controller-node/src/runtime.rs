@@ -62,11 +62,16 @@ pub struct ControllerNodeConfig {
     #[serde(default)]
     pub resilience: Resilience,
     /// Lockstep: answer measurements inside the subscriber callback, on the session's I/O
-    /// thread, instead of handing them to the node thread. Only safe when the recorder does not
-    /// subscribe to the commands (`runtime.record` other than `"all"`; see `transport::Shared`),
-    /// so the launcher sets it for those with `runtime.dispatch = "auto"`.
+    /// thread, instead of handing them to the node thread. Safe because a command goes to the
+    /// plant, which waits for it, and to the recorder only while it paces the plants
+    /// (`RunCommand::Recorded`; see `transport::Shared`); the launcher sets it with
+    /// `runtime.dispatch = "auto"`.
     #[serde(default)]
     pub lockstep_in_callbacks: bool,
+    /// Publish without Zenoh's express flag (see the plant's `batched_puts`); the launcher sets
+    /// it with `lockstep_in_callbacks` for lockstep runs.
+    #[serde(default)]
+    pub batched_puts: bool,
 }
 
 impl ControllerNodeConfig {
@@ -280,6 +285,8 @@ impl Controller {
                         self.local_rejected += 1;
                     }
                 }
+                // For the plants' pacing; a controller only answers what they measure.
+                RunCommand::Recorded { .. } => {}
             },
             Event::Liveliness(Role::Coordinator, alive) => {
                 if !alive && self.run_started {
@@ -377,13 +384,20 @@ pub fn run_with_session(
         )?,
     ];
     drop(tx);
-    let mut cmd = TypedPublisher::declare(session, &keys::command(&run, wire), sent.clone())?;
+    let express = !config.batched_puts;
+    let mut cmd = TypedPublisher::declare_with_express(
+        session,
+        &keys::command(&run, wire),
+        sent.clone(),
+        express,
+    )?;
     // Microseconds of wall clock: increasing across a restart of this process.
     cmd.start_seq_at(transport::wall_ns() / 1000);
-    let status = TypedPublisher::declare(
+    let status = TypedPublisher::declare_with_express(
         session,
         &keys::status(&run, Role::Controller, wire),
         sent.clone(),
+        express,
     )?;
     let _token = transport::declare_token(session, &keys::alive(&run, Role::Controller, wire))?;
 

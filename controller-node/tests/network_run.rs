@@ -237,6 +237,8 @@ impl Harness {
             resilience: self.resilience.clone(),
             record_blocks: true,
             lockstep_in_callbacks: self.in_callbacks,
+            recorder_window_steps: 0,
+            batched_puts: self.in_callbacks,
         };
         let child = self.start_node(plant_bin(), "plant-1.json", &plant_cfg);
         ChildGuard(Some(child), "plant-node")
@@ -254,6 +256,7 @@ impl Harness {
             channels: Default::default(),
             resilience: self.resilience.clone(),
             lockstep_in_callbacks: self.in_callbacks,
+            batched_puts: self.in_callbacks,
         };
         let child = self.start_node(controller_bin(), "controller-1.json", &ctl_cfg);
         (plant, ChildGuard(Some(child), "controller-node"))
@@ -615,6 +618,8 @@ fn exit_paths_area_mismatch_startup_timeout_and_sigterm() {
         resilience: Default::default(),
         record_blocks: false,
         lockstep_in_callbacks: false,
+        recorder_window_steps: 0,
+        batched_puts: false,
     };
     let pf = h.dir.join("plant.json");
     std::fs::write(&pf, serde_json::to_string(&plant_cfg).unwrap()).unwrap();
@@ -651,6 +656,7 @@ fn exit_paths_area_mismatch_startup_timeout_and_sigterm() {
         channels: Default::default(),
         resilience: Default::default(),
         lockstep_in_callbacks: false,
+        batched_puts: false,
     };
     let cf = h.dir.join("ctl.json");
     std::fs::write(&cf, serde_json::to_string(&ctl_cfg).unwrap()).unwrap();

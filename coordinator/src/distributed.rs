@@ -99,11 +99,14 @@ pub fn write_node_configs(
     scenario: &Scenario,
     controller: &ControllerConfig,
     run_id: &str,
+    mode: TimeMode,
     dir: &Path,
 ) -> Result<Vec<(PathBuf, PathBuf)>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut out = Vec::new();
     let runtime = &scenario.file.runtime;
+    // Real-time nodes keep express publishers (lowest latency) and their node threads.
+    let lockstep = mode == TimeMode::Lockstep;
     for (i, model) in scenario.system.model.areas.iter().enumerate() {
         let plant = PlantNodeConfig {
             run_id: run_id.to_string(),
@@ -116,6 +119,8 @@ pub fn write_node_configs(
             resilience: scenario.file.resilience.clone(),
             record_blocks: scenario.file.runtime.record == RecordSelection::Blocks,
             lockstep_in_callbacks: runtime.dispatch.plants_in_callbacks(runtime.record),
+            recorder_window_steps: runtime.dispatch.recorder_window_steps(runtime.record),
+            batched_puts: lockstep && runtime.dispatch.plants_in_callbacks(runtime.record),
         };
         let ctrl = ControllerNodeConfig {
             run_id: run_id.to_string(),
@@ -127,6 +132,7 @@ pub fn write_node_configs(
             channels: scenario.file.impairments.for_area(i),
             resilience: scenario.file.resilience.clone(),
             lockstep_in_callbacks: runtime.dispatch.controllers_in_callbacks(runtime.record),
+            batched_puts: lockstep && runtime.dispatch.controllers_in_callbacks(runtime.record),
         };
         let p = dir.join(format!("plant-{}.json", i + 1));
         let c = dir.join(format!("controller-{}.json", i + 1));
@@ -151,7 +157,13 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     std::fs::create_dir_all(&opts.out)?;
     let logs = opts.out.join("logs");
     std::fs::create_dir_all(&logs)?;
-    let configs = write_node_configs(scenario, &opts.controller, &run_id, &opts.out.join("nodes"))?;
+    let configs = write_node_configs(
+        scenario,
+        &opts.controller,
+        &run_id,
+        opts.mode,
+        &opts.out.join("nodes"),
+    )?;
 
     // The coordinator's own session listens where the nodes connect.
     let mut zenoh = opts.zenoh.clone();
@@ -498,6 +510,18 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     }
     let mut done_at: Option<Instant> = None;
     let mut last_housekeeping = Instant::now();
+    // Lockstep plants stepping in callbacks under a recording of per-step messages stay within
+    // a window of what is recorded (scenario::RECORDER_WINDOW_STEPS): tell them how far it is.
+    let pacing = opts.mode == TimeMode::Lockstep
+        && scenario
+            .file
+            .runtime
+            .dispatch
+            .recorder_window_steps(scenario.file.runtime.record)
+            > 0;
+    let mut recorded_sent = 0u64;
+    let mut recorded_sent_at = Instant::now();
+    let mut recorded_messages = 0u64;
     // Controllers lost and rejoined during the run (the run goes on without them).
     let mut node_events: Vec<serde_json::Value> = Vec::new();
     while failure.is_none() && !interrupted {
@@ -525,6 +549,12 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                         .min()
                         .unwrap_or(0);
                     progress.set_position(min);
+                    if pacing && min >= recorded_sent + crate::scenario::RECORDED_EVERY_STEPS {
+                        recorded_sent = min;
+                        recorded_sent_at = Instant::now();
+                        recorded_messages += 1;
+                        publish_recorded(&session, &mut clock, min, scenario.step_s())?;
+                    }
                 }
                 let all_steps = last_step_seen.iter().all(|s| *s == Some(steps));
                 if last_housekeeping.elapsed() < HOUSEKEEPING_PERIOD && !all_steps {
@@ -536,6 +566,13 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             Err(mpsc::RecvTimeoutError::Disconnected) => bail!("subscriber closed"),
         }
         last_housekeeping = Instant::now();
+        // Recorded is dropped rather than waited for on a full link, so say it again while
+        // the plants may be waiting for it.
+        if pacing && recorded_sent > 0 && recorded_sent_at.elapsed() >= RECORDED_REPEAT {
+            recorded_sent_at = Instant::now();
+            recorded_messages += 1;
+            publish_recorded(&session, &mut clock, recorded_sent, scenario.step_s())?;
+        }
         while let Ok((key, alive)) = live_rx.try_recv() {
             if !note_liveliness(&mut alive_nodes, &key, alive) {
                 continue;
@@ -700,6 +737,10 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             // Where the spawned nodes handle their per-step messages in this run.
             "plants_in_callbacks": lockstep && dispatch.plants_in_callbacks(record),
             "controllers_in_callbacks": lockstep && dispatch.controllers_in_callbacks(record),
+            // The plants stay this many steps within what is recorded (0: not paced), told by
+            // this many `Recorded` messages.
+            "recorder_window_steps": if pacing { dispatch.recorder_window_steps(record) } else { 0 },
+            "recorded_messages": recorded_messages,
         },
         "cpu_affinity": cpu_affinity.name(),
         "area_cpus": area_cpus,
@@ -861,4 +902,30 @@ fn fallback_episodes(applied: &[Option<(f64, CommandStatus)>]) -> Vec<(u64, Opti
         open = fallback;
     }
     out
+}
+
+/// How often the coordinator repeats its last `Recorded` while pacing lockstep plants.
+const RECORDED_REPEAT: Duration = Duration::from_millis(50);
+
+/// `RunCommand::Recorded { step }` on the clock key, dropped (not waited for) where a link is
+/// full: the coordinator must never wait on a plant that may be waiting for it.
+fn publish_recorded(
+    session: &zenoh::Session,
+    clock: &mut TypedPublisher<RunControl>,
+    step: u64,
+    step_s: f64,
+) -> Result<()> {
+    let message = RunControl {
+        header: Header::new(
+            MessageKind::RunControl,
+            Role::Coordinator,
+            0,
+            clock.next_seq(),
+            step,
+            step as f64 * step_s,
+        ),
+        command: RunCommand::Recorded { step },
+    };
+    clock.put_or_drop(session, &message)?;
+    Ok(())
 }

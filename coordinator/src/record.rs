@@ -880,6 +880,10 @@ fn decode_json(
                     "type": "stop",
                     "reason": format!("{reason:?}"),
                 }),
+                RunCommand::Recorded { step } => json!({
+                    "type": "recorded",
+                    "step": step,
+                }),
             };
             body.insert("command".into(), command);
             (header, body)
@@ -1004,7 +1008,10 @@ fn schema_for(kind: MessageKind) -> Value {
                 "type": "object",
                 "properties": merge(
                     json!({"type": {"type": "string"}, "reason": {"type": "string"}}),
-                    merge(integers(&["end_step"]), numbers(&["step_s", "speed_factor"])),
+                    merge(
+                        integers(&["end_step", "step"]),
+                        numbers(&["step_s", "speed_factor"]),
+                    ),
                 ),
                 "additionalProperties": true,
             },

@@ -193,16 +193,29 @@ impl Default for RuntimeSection {
 
 /// Where a lockstep node handles the messages that drive its steps (commands and neighbour
 /// shares for a plant, measurements for a controller). Never changes a run's numbers.
+/// The recorder's window under lockstep pacing: what a plant has sent the recorder and the
+/// recorder has not yet handled is then at most this many steps of its measurements and
+/// frequency shares (and of its controller's commands), 66 small messages per link. It has to
+/// fit where a `put` does not wait: Zenoh's link queue holds two express messages, and the
+/// kernel's socket buffers about 150 of these small ones (the default 128 KB receive buffer
+/// counts each segment's allocation, not its payload). 128 steps did not fit under
+/// `record = "all"` (a link stalled and was closed); 32 leaves 2x margin.
+pub const RECORDER_WINDOW_STEPS: u64 = 32;
+
+/// How often (in recorded steps) the coordinator publishes `Recorded` while pacing.
+pub const RECORDED_EVERY_STEPS: u64 = 8;
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Dispatch {
-    /// (The default.) Inside the Zenoh subscriber callback wherever that is safe, else on the
-    /// node thread. Safe means nothing the node puts per step goes to the recorder, which is
-    /// no lockstep partner and may fall behind (a `put` blocked in a callback blocks the
-    /// session's only I/O thread; `transport::Shared`): plants with `record = "blocks"`,
-    /// controllers with `"blocks"` or `"measurements"`. It saves the hand-off to the node
-    /// thread, two context switches per message: lockstep with `"blocks"` about 30 % less CPU
-    /// per step (docs/benchmarks.md).
+    /// (The default.) In lockstep, inside the Zenoh subscriber callback: plants step there and
+    /// controllers answer there. A `put` blocked in a callback blocks the session's only I/O
+    /// thread (`transport::Shared`), so everything a callback puts per step must go to peers
+    /// that cannot fall far behind: the lockstep partners, and the recorder only when it
+    /// paces the plants. With `record = "blocks"` it gets nothing per step; with `"all"` and
+    /// `"measurements"` it publishes `Recorded` and each plant stays within
+    /// [`RECORDER_WINDOW_STEPS`] of it. It saves the hand-off to the node thread, two context
+    /// switches per message (docs/benchmarks.md). Real-time nodes always use their thread.
     #[default]
     Auto,
     /// Every message goes to the node thread (for comparison).
@@ -218,13 +231,24 @@ impl Dispatch {
     }
 
     /// Whether plants step inside their callbacks in lockstep under `record`.
-    pub fn plants_in_callbacks(self, record: RecordSelection) -> bool {
-        self == Dispatch::Auto && record == RecordSelection::Blocks
+    pub fn plants_in_callbacks(self, _record: RecordSelection) -> bool {
+        self == Dispatch::Auto
     }
 
     /// Whether controllers answer inside their callbacks in lockstep under `record`.
-    pub fn controllers_in_callbacks(self, record: RecordSelection) -> bool {
-        self == Dispatch::Auto && record != RecordSelection::All
+    pub fn controllers_in_callbacks(self, _record: RecordSelection) -> bool {
+        self == Dispatch::Auto
+    }
+
+    /// How far (in steps) a lockstep plant may run ahead of what the recorder has recorded;
+    /// 0 = not paced. Pacing is needed where the plants step in callbacks and the recorder
+    /// subscribes to their per-step messages.
+    pub fn recorder_window_steps(self, record: RecordSelection) -> u64 {
+        if self.plants_in_callbacks(record) && record != RecordSelection::Blocks {
+            RECORDER_WINDOW_STEPS
+        } else {
+            0
+        }
     }
 }
 

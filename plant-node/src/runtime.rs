@@ -88,6 +88,20 @@ pub struct PlantNodeConfig {
     /// `runtime.record = "blocks"` with `runtime.dispatch = "auto"`.
     #[serde(default)]
     pub lockstep_in_callbacks: bool,
+    /// Lockstep: publish no step more than this many steps beyond the last
+    /// `RunCommand::Recorded` of the recorder (0: not paced). With a recorder that subscribes
+    /// to the per-step messages (`runtime.record = "all"` or `"measurements"`) this bounds what
+    /// the plant has sent it and it has not yet handled, which is what makes stepping inside
+    /// the callbacks safe there too (see `transport::Shared`); the launcher sets it with
+    /// `lockstep_in_callbacks` for those recordings.
+    #[serde(default)]
+    pub recorder_window_steps: u64,
+    /// Publish without Zenoh's express flag, so that messages put while the link's transmit
+    /// task has not run yet share a batch instead of taking one of the queue's two slots each
+    /// (`transport::TypedPublisher::declare_with_express`). The launcher sets it with
+    /// `lockstep_in_callbacks` for lockstep runs: a callback must never wait for queue space.
+    #[serde(default)]
+    pub batched_puts: bool,
 }
 
 impl PlantNodeConfig {
@@ -244,6 +258,17 @@ struct LockstepProgress {
     waiting_since: Instant,
     /// The first error of a step taken inside a callback, for the node thread to return.
     failure: Option<anyhow::Error>,
+    /// Newest step the recorder reported recorded (`RunCommand::Recorded`), or the first step.
+    recorded_step: u64,
+    /// [`PlantNodeConfig::recorder_window_steps`]; 0 = not paced.
+    recorder_window_steps: u64,
+}
+
+impl LockstepProgress {
+    /// Whether step `k` -> `k + 1` has to wait for the recorder.
+    fn held_by_recorder(&self, k: u64) -> bool {
+        self.recorder_window_steps > 0 && k >= self.recorded_step + self.recorder_window_steps
+    }
 }
 
 struct Plant {
@@ -459,7 +484,10 @@ impl Plant {
     /// Returns whether it stepped.
     fn step_if_ready(&mut self) -> anyhow::Result<bool> {
         let k = self.k;
-        if k >= self.lockstep.end_step || self.record_block.outbox.len() >= RECORD_OUTBOX_MAX {
+        if k >= self.lockstep.end_step
+            || self.record_block.outbox.len() >= RECORD_OUTBOX_MAX
+            || self.lockstep.held_by_recorder(k)
+        {
             return Ok(false);
         }
         let command = self.commands.get(k);
@@ -613,6 +641,10 @@ impl Plant {
                         self.local_rejected += 1;
                     }
                 }
+                RunCommand::Recorded { step } => {
+                    // Only ever forward: a reordered or replayed one cannot hold steps back.
+                    self.lockstep.recorded_step = self.lockstep.recorded_step.max(step);
+                }
             },
             Event::Liveliness(role, index, alive) => {
                 if role == Role::Coordinator {
@@ -757,19 +789,36 @@ pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::
     }
     drop(tx);
 
+    let express = !config.batched_puts;
     let pubs = Publishers {
-        meas: TypedPublisher::declare(session, &keys::measurement(&run, wire), sent.clone())?,
-        freq: TypedPublisher::declare(session, &keys::frequency(&run, wire), sent.clone())?,
-        status: TypedPublisher::declare(
+        meas: TypedPublisher::declare_with_express(
+            session,
+            &keys::measurement(&run, wire),
+            sent.clone(),
+            express,
+        )?,
+        freq: TypedPublisher::declare_with_express(
+            session,
+            &keys::frequency(&run, wire),
+            sent.clone(),
+            express,
+        )?,
+        status: TypedPublisher::declare_with_express(
             session,
             &keys::status(&run, Role::Plant, wire),
             sent.clone(),
+            express,
         )?,
     };
     let mut record = if config.record_blocks {
         Some(RecordSender {
             wire,
-            publisher: TypedPublisher::declare(session, &keys::record(&run, wire), sent.clone())?,
+            publisher: TypedPublisher::declare_with_express(
+                session,
+                &keys::record(&run, wire),
+                sent.clone(),
+                express,
+            )?,
         })
     } else {
         None
@@ -840,6 +889,8 @@ pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::
             end_step: 0,
             waiting_since: Instant::now(),
             failure: None,
+            recorded_step: 0,
+            recorder_window_steps: 0,
         },
     };
     shared.install(plant);
@@ -910,6 +961,7 @@ fn run_plant(
                     speed_factor,
                 } => break (rc.header.step, end_step, step_s, speed_factor),
                 RunCommand::Stop { reason } => return Ok(Outcome::Stopped(reason)),
+                RunCommand::Recorded { .. } => {}
             },
             Ok(ev) => {
                 if let Control::Exit(o) = plant.handle(ev) {
@@ -954,6 +1006,7 @@ fn run_plant(
             end_step,
             record,
             config.lockstep_in_callbacks,
+            config.recorder_window_steps,
         )?;
         guard = shared.lock();
         outcome
@@ -1037,14 +1090,18 @@ fn lockstep(
     end_step: u64,
     record: &mut Option<RecordSender>,
     in_callbacks: bool,
+    recorder_window_steps: u64,
 ) -> anyhow::Result<Outcome> {
     {
         let mut plant = shared.lock();
+        let first_step = plant.k;
         plant.lockstep = LockstepProgress {
             x: PlantState::default(),
             end_step,
             waiting_since: Instant::now(),
             failure: None,
+            recorded_step: plant.lockstep.recorded_step.max(first_step),
+            recorder_window_steps,
         };
         let x = plant.lockstep.x;
         plant.publish_step(&x)?;
@@ -1115,7 +1172,10 @@ fn lockstep_loop(
                 }
             }
             Err(RecvTimeoutError::Timeout) => {
-                if plant.lockstep.waiting_since.elapsed() >= LOCKSTEP_RESEND_AFTER {
+                if plant.lockstep.held_by_recorder(plant.k) {
+                    // Not a lost input: the recorder is behind, and its Recorded will come.
+                    plant.lockstep.waiting_since = Instant::now();
+                } else if plant.lockstep.waiting_since.elapsed() >= LOCKSTEP_RESEND_AFTER {
                     let k = plant.k;
                     tracing::warn!(
                         "area {}: step {k} stalled (command {}, disturbance {}, neighbours {:?}); re-publishing",

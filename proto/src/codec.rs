@@ -243,7 +243,7 @@ impl WireMessage for RunControl {
                 finite(step_s, "command.step_s")?;
                 finite(speed_factor, "command.speed_factor")
             }
-            RunCommand::Stop { .. } => Ok(()),
+            RunCommand::Stop { .. } | RunCommand::Recorded { .. } => Ok(()),
         }
     }
 }

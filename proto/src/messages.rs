@@ -354,6 +354,14 @@ pub enum RunCommand {
     Stop {
         reason: StopReason,
     },
+    /// Lockstep, from the recorder: every measurement up to `step` of every area has been
+    /// recorded. A plant paced by the recorder (its `recorder_window_steps`) publishes no
+    /// step beyond `step + window`, so what it has sent the recorder and the recorder has not
+    /// yet handled stays bounded (the plant may then put inside its Zenoh callbacks: nothing
+    /// it puts can fill a queue to the recorder). Nodes that are not paced ignore it.
+    Recorded {
+        step: u64,
+    },
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]

@@ -165,11 +165,11 @@ fn malformed() {
         );
     }
 
-    // RunCommand has two variants, index 2 is none of them.
+    // RunCommand has three variants, index 3 is none of them.
     let mut run = encode(&run_stop());
     let variant_at = run.len() - 2;
     assert_eq!(run[variant_at], 1, "Stop is variant 1");
-    run[variant_at] = 2;
+    run[variant_at] = 3;
     assert_eq!(decode::<RunControl>(&run), Err(DecodeError::Malformed));
 
     // StopReason has four variants.

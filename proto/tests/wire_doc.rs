@@ -182,6 +182,7 @@ fn all_cases() -> Vec<Case> {
     cases_from::<DisturbanceBlock>(&mut cases, encode(&disturbance_block()));
     cases_from::<RunControl>(&mut cases, encode(&run_start()));
     cases_from::<RunControl>(&mut cases, encode(&run_stop()));
+    cases_from::<RunControl>(&mut cases, encode(&run_recorded()));
     cases_from::<NodeStatus>(&mut cases, encode(&node_status()));
     cases_from::<NodeStatus>(&mut cases, encode(&doc_node_status()));
     cases_from::<MeasurementBlock>(&mut cases, encode(&measurement_block()));

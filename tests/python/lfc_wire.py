@@ -253,9 +253,16 @@ class Stop:
 
 
 @dataclass
+class Recorded:
+    """RunCommand variant 2: every measurement up to `step` has been recorded."""
+
+    step: int
+
+
+@dataclass
 class RunControl:
     header: Header
-    command: Start | Stop
+    command: Start | Stop | Recorded
 
     KIND = MessageKind.RUN_CONTROL
 
@@ -496,6 +503,9 @@ def encode(message: object) -> bytes:
         case RunControl(command=Stop() as stop):
             w.varint(1, 32)
             w.varint(int(stop.reason), 32)
+        case RunControl(command=Recorded() as recorded):
+            w.varint(2, 32)
+            w.varint(recorded.step, 64)
         case NodeStatus():
             w.varint(int(message.state), 32)
             for name in COUNTER_NAMES:
@@ -572,10 +582,14 @@ def _read_body(r: _Reader, cls: type, header: Header) -> object:
         samples = [DisturbanceSample(r.f64(), r.f64(), r.f64()) for _ in range(count)]
         return DisturbanceBlock(header, first_step, samples)
     if cls is RunControl:
-        if r.variant(2) == 0:
-            command: Start | Stop = Start(r.varint(64), r.f64(), r.f64())
-        else:
+        variant = r.variant(3)
+        command: Start | Stop | Recorded
+        if variant == 0:
+            command = Start(r.varint(64), r.f64(), r.f64())
+        elif variant == 1:
             command = Stop(StopReason(r.variant(len(StopReason))))
+        else:
+            command = Recorded(r.varint(64))
         return RunControl(header, command)
     if cls is NodeStatus:
         state = NodeState(r.variant(len(NodeState)))

@@ -40,10 +40,10 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
     let sim: Value = serde_json::from_str(&sim_out).unwrap();
 
     let mut csvs = Vec::new();
-    // The second run records measurements and status only and leaves the processes unpinned
-    // (its controllers answer inside their callbacks), the third gets the measurements in
-    // blocks (every node steps inside its callbacks), the fourth the same on the node threads:
-    // the same numbers, fewer topics.
+    // The first run records every message, the second measurements and status only and leaves
+    // the processes unpinned (both with every node stepping inside its callbacks, paced by the
+    // recorder), the third gets the measurements in blocks (callbacks, not paced), the fourth
+    // the same on the node threads: the same numbers, fewer topics.
     for (run, (record, affinity, dispatch)) in [
         ("all", "areas", "auto"),
         ("measurements", "none", "auto"),
@@ -109,16 +109,22 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
         assert_eq!(summary["transport"]["cpu_affinity"], affinity);
         let d = &summary["transport"]["dispatch"];
         assert_eq!(d["setting"], dispatch);
-        assert_eq!(
-            d["plants_in_callbacks"],
-            dispatch == "auto" && record == "blocks",
-            "{d}"
-        );
-        assert_eq!(
-            d["controllers_in_callbacks"],
-            dispatch == "auto" && record != "all",
-            "{d}"
-        );
+        assert_eq!(d["plants_in_callbacks"], dispatch == "auto", "{d}");
+        assert_eq!(d["controllers_in_callbacks"], dispatch == "auto", "{d}");
+        // Where the recorder subscribes to per-step messages, the plants stepping in callbacks
+        // are paced by it, and it told them how far it had recorded throughout the run.
+        let paced = dispatch == "auto" && record != "blocks";
+        let window = d["recorder_window_steps"].as_u64().unwrap();
+        assert_eq!(window > 0, paced, "{d}");
+        if paced {
+            let steps = summary["steps"].as_u64().unwrap();
+            assert!(
+                d["recorded_messages"].as_u64().unwrap() >= steps / window,
+                "{d}"
+            );
+        } else {
+            assert_eq!(d["recorded_messages"], 0, "{d}");
+        }
         let cpus = summary["transport"]["area_cpus"].as_array().unwrap();
         assert_eq!(cpus.len(), 4);
         let two_cpus = coordinator::launch::allowed_cpus().len() >= 2;

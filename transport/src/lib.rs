@@ -236,10 +236,25 @@ impl<T: WireMessage> TypedPublisher<T> {
         key: &str,
         sent: Arc<AtomicU64>,
     ) -> Result<Self, TransportError> {
+        Self::declare_with_express(session, key, sent, true)
+    }
+
+    /// [`TypedPublisher::declare`], with Zenoh's express flag chosen. Express (the default)
+    /// sends each message in a batch of its own, the lowest latency; but each then takes one
+    /// of the link queue's two slots, so a third put to a link whose transmit task has not run
+    /// yet waits. Without express, messages wait in the link's current batch (up to 64 KB)
+    /// until the transmit task runs, so a burst of small messages never waits. Lockstep nodes
+    /// that put from inside their callbacks use that (see [`Shared`]).
+    pub fn declare_with_express(
+        session: &Session,
+        key: &str,
+        sent: Arc<AtomicU64>,
+        express: bool,
+    ) -> Result<Self, TransportError> {
         let publisher = session
             .declare_publisher(key.to_string())
             .congestion_control(CongestionControl::Block)
-            .express(true)
+            .express(express)
             .wait()
             .map_err(|e| TransportError::Declare {
                 what: "publisher",
@@ -285,6 +300,31 @@ impl<T: WireMessage> TypedPublisher<T> {
         };
         self.publisher
             .put(&self.buf[..len])
+            .wait()
+            .map_err(|e| TransportError::Put {
+                key: self.key.clone(),
+                message: e.to_string(),
+            })?;
+        self.next_seq += 1;
+        self.sent.fetch_add(1, Ordering::Relaxed);
+        Ok(())
+    }
+
+    /// Like [`TypedPublisher::put`], but with `CongestionControl::Drop` for this message: a link
+    /// whose queue is full drops it instead of making the caller wait. For messages a later one
+    /// supersedes (the recorder's `Recorded`), sent to peers that may themselves be waiting.
+    pub fn put_or_drop(&mut self, session: &Session, message: &T) -> Result<(), TransportError> {
+        let len = match proto::encode_to_slice(message, &mut self.buf) {
+            Ok(bytes) => bytes.len(),
+            Err(_) => {
+                self.buf = proto::encode(message);
+                self.buf.len()
+            }
+        };
+        session
+            .put(self.key.clone(), &self.buf[..len])
+            .congestion_control(CongestionControl::Drop)
+            .express(true)
             .wait()
             .map_err(|e| TransportError::Put {
                 key: self.key.clone(),
@@ -476,10 +516,19 @@ where
 ///
 /// The rule that makes it safe: a callback blocks the I/O thread for as long as a `put` inside
 /// it blocks (`CongestionControl::Block` waits for queue space, and the queue drains on that
-/// same thread), so a node turns inline on only when every subscriber of what it puts per step
-/// is a lockstep partner, which never runs more than a step ahead. The recorder is not one:
-/// with `record = "all"` it lags at full speed, and its queue filled and stalled the run in 5 s
-/// when tried. A partner stops being one when it no longer paces us: a plant stepping on the
+/// same thread), so what a callback puts must always find room. Two things bound it:
+/// - every subscriber of what a node puts per step paces it: a lockstep partner never runs
+///   more than a step ahead, and the recorder, which is no partner and lags at full speed,
+///   paces the plants with `RunCommand::Recorded` (a plant stays within a window of 32 steps
+///   of what it has recorded). Without that, with `record = "all"`, its queue filled and
+///   stalled the run in 5 s when tried;
+/// - the puts are batched, not express ([`TypedPublisher::declare_with_express`]): an express
+///   message takes one of the link queue's two slots, so the third put to one link before its
+///   transmit task runs (which it cannot while the callback holds the thread) waits forever; a
+///   batched one waits in a 64 KB batch. Under `"all"` a plant puts two messages per step to
+///   the recorder, and express puts deadlocked within the first steps.
+///
+/// A partner stops being one when it no longer paces us: a plant stepping on the
 /// fallback without its controller floods a controller that rejoins, so plants turn inline off
 /// while their controller is gone (a kill-and-restart test stalled 5 s before that rule). The
 /// node thread must not wait (for events, or sleep) while it holds the lock, and it turns inline

@@ -121,6 +121,20 @@ pub fn run_stop() -> RunControl {
     }
 }
 
+pub fn run_recorded() -> RunControl {
+    RunControl {
+        header: Header::new(
+            MessageKind::RunControl,
+            Role::Coordinator,
+            0,
+            3,
+            40_000,
+            400.0,
+        ),
+        command: RunCommand::Recorded { step: 40_000 },
+    }
+}
+
 pub fn node_status() -> NodeStatus {
     NodeStatus {
         header: Header::new(MessageKind::NodeStatus, Role::Controller, 2, 12, 5000, 50.0),
