@@ -1249,12 +1249,14 @@ fn bench_network(
     let mut lockstep = Vec::new();
     let mut cost = serde_json::Map::new();
     let paper_duration = if quick { 100.0 } else { 400.0 };
-    // The paper run as configured (full recording, pinned), 16 areas, the lean recordings
-    // (measurements only; measurements in blocks, stepped in the callbacks and, for the ratio,
-    // on the node threads), and the first again unpinned.
+    // The paper run as configured (full recording, pinned; first on the node threads for the
+    // ratio), 16 areas, the lean recordings (measurements only; measurements in blocks, stepped
+    // in the callbacks and, for the ratio, on the node threads), and the first again unpinned.
     let sixteen = if quick { 20.0 } else { 100.0 };
     for (areas, preset, duration, record, pinned, dispatch) in [
-        (4usize, None, paper_duration, "all", true, "auto"),
+        // The default recording on the node threads first, for the ratio to the next row.
+        (4usize, None, paper_duration, "all", true, "thread"),
+        (4, None, paper_duration, "all", true, "auto"),
         (16, Some("sparse-random-16"), sixteen, "all", true, "auto"),
         (
             16,
