@@ -13,7 +13,9 @@
 //!   step, new seq): the controller answers a repeated step from its cache without advancing its
 //!   law, neighbours ignore a df they already hold. With `lockstep_in_callbacks` the step is
 //!   taken inside the callback of the input that completes it (`transport::Shared`), and the
-//!   node thread only sends record blocks, watches for stalls and handles the rest.
+//!   node thread only sends record blocks, watches for stalls and handles the rest. With
+//!   `recorder_window_steps` the plant also waits for the recorder: no step beyond its last
+//!   `RunCommand::Recorded` plus the window (a wait that is not a stall).
 //! - Real time (`speed_factor > 0`): a tick every `step_s / speed_factor` wall seconds (sleep to
 //!   an absolute deadline, no spinning); each tick steps with the latest command,
 //!   the latest df of each neighbour and d(k) (or the last disturbance held, counted `stale`).
@@ -83,9 +85,11 @@ pub struct PlantNodeConfig {
     pub record_blocks: bool,
     /// Lockstep: handle commands and neighbour shares inside the subscriber callbacks, on the
     /// session's I/O thread, instead of handing them to the node thread (about 30 % less CPU
-    /// per step). Only safe when nothing this plant puts per step goes to the recorder
-    /// (`record_blocks`; see `transport::Shared`), so the launcher sets it for
-    /// `runtime.record = "blocks"` with `runtime.dispatch = "auto"`.
+    /// per step). Only safe when every put from a callback finds queue room: everything this
+    /// plant puts per step goes to peers that pace it (its controller, its neighbours, and the
+    /// recorder through `recorder_window_steps`, or nothing to the recorder with
+    /// `record_blocks`), and with `batched_puts` (see `transport::Shared`). The launcher sets
+    /// the three together with `runtime.dispatch = "auto"`.
     #[serde(default)]
     pub lockstep_in_callbacks: bool,
     /// Lockstep: publish no step more than this many steps beyond the last
