@@ -118,9 +118,9 @@ pub fn write_node_configs(
             channels: scenario.file.impairments.for_area(i),
             resilience: scenario.file.resilience.clone(),
             record_blocks: scenario.file.runtime.record == RecordSelection::Blocks,
-            lockstep_in_callbacks: runtime.dispatch.plants_in_callbacks(runtime.record),
+            lockstep_in_callbacks: runtime.dispatch.in_callbacks(),
             recorder_window_steps: runtime.dispatch.recorder_window_steps(runtime.record),
-            batched_puts: lockstep && runtime.dispatch.plants_in_callbacks(runtime.record),
+            batched_puts: lockstep && runtime.dispatch.in_callbacks(),
         };
         let ctrl = ControllerNodeConfig {
             run_id: run_id.to_string(),
@@ -131,8 +131,8 @@ pub fn write_node_configs(
             startup_timeout_s: 60.0,
             channels: scenario.file.impairments.for_area(i),
             resilience: scenario.file.resilience.clone(),
-            lockstep_in_callbacks: runtime.dispatch.controllers_in_callbacks(runtime.record),
-            batched_puts: lockstep && runtime.dispatch.controllers_in_callbacks(runtime.record),
+            lockstep_in_callbacks: runtime.dispatch.in_callbacks(),
+            batched_puts: lockstep && runtime.dispatch.in_callbacks(),
         };
         let p = dir.join(format!("plant-{}.json", i + 1));
         let c = dir.join(format!("controller-{}.json", i + 1));
@@ -735,8 +735,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         "dispatch": {
             "setting": dispatch.name(),
             // Where the spawned nodes handle their per-step messages in this run.
-            "plants_in_callbacks": lockstep && dispatch.plants_in_callbacks(record),
-            "controllers_in_callbacks": lockstep && dispatch.controllers_in_callbacks(record),
+            "plants_in_callbacks": lockstep && dispatch.in_callbacks(),
+            "controllers_in_callbacks": lockstep && dispatch.in_callbacks(),
             // The plants stay this many steps within what is recorded (0: not paced), told by
             // this many `Recorded` messages.
             "recorder_window_steps": if pacing { dispatch.recorder_window_steps(record) } else { 0 },

@@ -230,13 +230,9 @@ impl Dispatch {
         }
     }
 
-    /// Whether plants step inside their callbacks in lockstep under `record`.
-    pub fn plants_in_callbacks(self, _record: RecordSelection) -> bool {
-        self == Dispatch::Auto
-    }
-
-    /// Whether controllers answer inside their callbacks in lockstep under `record`.
-    pub fn controllers_in_callbacks(self, _record: RecordSelection) -> bool {
+    /// Whether lockstep plants step, and lockstep controllers answer, inside their callbacks
+    /// (under every recording: pacing and batched puts make it safe).
+    pub fn in_callbacks(self) -> bool {
         self == Dispatch::Auto
     }
 
@@ -244,7 +240,7 @@ impl Dispatch {
     /// 0 = not paced. Pacing is needed where the plants step in callbacks and the recorder
     /// subscribes to their per-step messages.
     pub fn recorder_window_steps(self, record: RecordSelection) -> u64 {
-        if self.plants_in_callbacks(record) && record != RecordSelection::Blocks {
+        if self.in_callbacks() && record != RecordSelection::Blocks {
             RECORDER_WINDOW_STEPS
         } else {
             0

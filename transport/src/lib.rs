@@ -290,14 +290,7 @@ impl<T: WireMessage> TypedPublisher<T> {
     /// Encodes `message` (header as given: build it with [`TypedPublisher::next_seq`]) and
     /// publishes it; advances the seq counter.
     pub fn put(&mut self, message: &T) -> Result<(), TransportError> {
-        let len = match proto::encode_to_slice(message, &mut self.buf) {
-            Ok(bytes) => bytes.len(),
-            Err(_) => {
-                // Cannot happen with MAX_ENCODED_LEN; fall back to an allocating encode.
-                self.buf = proto::encode(message);
-                self.buf.len()
-            }
-        };
+        let len = self.encode(message);
         self.publisher
             .put(&self.buf[..len])
             .wait()
@@ -314,13 +307,8 @@ impl<T: WireMessage> TypedPublisher<T> {
     /// whose queue is full drops it instead of making the caller wait. For messages a later one
     /// supersedes (the recorder's `Recorded`), sent to peers that may themselves be waiting.
     pub fn put_or_drop(&mut self, session: &Session, message: &T) -> Result<(), TransportError> {
-        let len = match proto::encode_to_slice(message, &mut self.buf) {
-            Ok(bytes) => bytes.len(),
-            Err(_) => {
-                self.buf = proto::encode(message);
-                self.buf.len()
-            }
-        };
+        let len = self.encode(message);
+        // Per message, so through the session: a publisher's congestion control is fixed.
         session
             .put(self.key.clone(), &self.buf[..len])
             .congestion_control(CongestionControl::Drop)
@@ -333,6 +321,18 @@ impl<T: WireMessage> TypedPublisher<T> {
         self.next_seq += 1;
         self.sent.fetch_add(1, Ordering::Relaxed);
         Ok(())
+    }
+
+    /// Encodes `message` into the reused buffer; its length.
+    fn encode(&mut self, message: &T) -> usize {
+        match proto::encode_to_slice(message, &mut self.buf) {
+            Ok(bytes) => bytes.len(),
+            Err(_) => {
+                // Cannot happen with MAX_ENCODED_LEN; fall back to an allocating encode.
+                self.buf = proto::encode(message);
+                self.buf.len()
+            }
+        }
     }
 
     /// Publishes raw bytes (for tests injecting garbage); does not touch seq.
