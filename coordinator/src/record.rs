@@ -318,7 +318,9 @@ impl Recorder {
         // parse_key accepted it, so it ends in "/record".
         let meas_key = format!("{}/meas", key_expr.trim_end_matches("/record"));
         let Some(meas_kind) = parse_key(&meas_key) else {
-            unreachable!("the meas key of a record key parses")
+            // Cannot happen (the record key parsed); kept as undecodable rather than a panic.
+            self.record(key_expr, payload, log_time_ns)?;
+            return Ok(Vec::new());
         };
         let channel_id =
             self.channel(&meas_key, Some(MessageKind::Measurement), Some(meas_kind))?;

@@ -291,16 +291,8 @@ impl<T: WireMessage> TypedPublisher<T> {
     /// publishes it; advances the seq counter.
     pub fn put(&mut self, message: &T) -> Result<(), TransportError> {
         let len = self.encode(message);
-        self.publisher
-            .put(&self.buf[..len])
-            .wait()
-            .map_err(|e| TransportError::Put {
-                key: self.key.clone(),
-                message: e.to_string(),
-            })?;
-        self.next_seq += 1;
-        self.sent.fetch_add(1, Ordering::Relaxed);
-        Ok(())
+        let result = self.publisher.put(&self.buf[..len]).wait();
+        self.count_put(result)
     }
 
     /// Like [`TypedPublisher::put`], but with `CongestionControl::Drop` for this message: a link
@@ -309,15 +301,20 @@ impl<T: WireMessage> TypedPublisher<T> {
     pub fn put_or_drop(&mut self, session: &Session, message: &T) -> Result<(), TransportError> {
         let len = self.encode(message);
         // Per message, so through the session: a publisher's congestion control is fixed.
-        session
+        let result = session
             .put(self.key.clone(), &self.buf[..len])
             .congestion_control(CongestionControl::Drop)
             .express(true)
-            .wait()
-            .map_err(|e| TransportError::Put {
-                key: self.key.clone(),
-                message: e.to_string(),
-            })?;
+            .wait();
+        self.count_put(result)
+    }
+
+    /// After a put of a typed message: the error named by key, or the seq and `sent` advanced.
+    fn count_put(&mut self, result: zenoh::Result<()>) -> Result<(), TransportError> {
+        result.map_err(|e| TransportError::Put {
+            key: self.key.clone(),
+            message: e.to_string(),
+        })?;
         self.next_seq += 1;
         self.sent.fetch_add(1, Ordering::Relaxed);
         Ok(())
