@@ -1244,32 +1244,23 @@ fn bench_network(
     pingpong["inv_rtt_p50_best_per_s"] = json!(inv_rtt);
     report.insert("pingpong".into(), pingpong.clone());
 
-    // Lockstep 4 (paper) and 16 areas, then the 4-area run again with the lean recordings right
-    // after, so they are compared on the same machine load.
+    // Lockstep 4 (paper) and 16 areas as configured by default (`record = "auto"`, which is
+    // "blocks" in lockstep; first on the node threads for the ratio), then the recordings of
+    // every message ("all") and of every measurement ("measurements"), and the default again
+    // unpinned.
     let mut lockstep = Vec::new();
     let mut cost = serde_json::Map::new();
     let paper_duration = if quick { 100.0 } else { 400.0 };
-    // The paper run as configured (full recording, pinned; first on the node threads for the
-    // ratio), 16 areas, the lean recordings (measurements only; measurements in blocks, stepped
-    // in the callbacks and, for the ratio, on the node threads), and the first again unpinned.
     let sixteen = if quick { 20.0 } else { 100.0 };
     for (areas, preset, duration, record, pinned, dispatch) in [
-        // The default recording on the node threads first, for the ratio to the next row.
-        (4usize, None, paper_duration, "all", true, "thread"),
-        (4, None, paper_duration, "all", true, "auto"),
+        // On the node threads first, for the ratio to the next row.
+        (4usize, None, paper_duration, "auto", true, "thread"),
+        (4, None, paper_duration, "auto", true, "auto"),
+        (16, Some("sparse-random-16"), sixteen, "auto", true, "auto"),
         (16, Some("sparse-random-16"), sixteen, "all", true, "auto"),
-        (
-            16,
-            Some("sparse-random-16"),
-            sixteen,
-            "blocks",
-            true,
-            "auto",
-        ),
         (4, None, paper_duration, "measurements", true, "auto"),
-        (4, None, paper_duration, "blocks", true, "thread"),
-        (4, None, paper_duration, "blocks", true, "auto"),
-        (4, None, paper_duration, "all", false, "auto"),
+        (4, None, paper_duration, "all", true, "auto"),
+        (4, None, paper_duration, "auto", false, "auto"),
     ] {
         let mut sets: Vec<String> = vec![format!("time.duration_s={duration}")];
         if let Some(p) = preset {
@@ -1277,7 +1268,7 @@ fn bench_network(
         }
         sets.push(format!("runtime.record=\"{record}\""));
         sets.push(format!("runtime.dispatch=\"{dispatch}\""));
-        let lean = record != "all";
+        let default_recording = record == "auto";
         let affinity = if pinned { "areas" } else { "none" };
         sets.push(format!("runtime.cpu_affinity=\"{affinity}\""));
         eprintln!(
@@ -1286,10 +1277,10 @@ fn bench_network(
         );
         let out = args.out.join(format!(
             "lockstep-{areas}{}{}{}",
-            if lean {
-                format!("-{record}")
-            } else {
+            if default_recording {
                 String::new()
+            } else {
+                format!("-{record}")
             },
             if pinned { "" } else { "-unpinned" },
             if dispatch == "auto" { "" } else { "-thread" }
@@ -1302,7 +1293,8 @@ fn bench_network(
             + f(&procs, &["cpu_s_controllers"])
             + f(&procs, &["cpu_s_coordinator"]);
         lockstep.push(json!({
-            "areas": areas, "simulated_s": duration, "record": record, "cpu_affinity": affinity,
+            "areas": areas, "simulated_s": duration, "record": record,
+            "record_in_run": t["record"], "cpu_affinity": affinity,
             "dispatch": dispatch, "dispatch_in_run": t["dispatch"],
             "control_steps_per_s": sps,
             "cpu_us_per_step_all_processes": all_cpu_s / (duration / scenario.step_s()) * 1e6,
@@ -1313,7 +1305,7 @@ fn bench_network(
         }));
         if !pinned || dispatch != "auto" {
             // A comparison, not a target.
-        } else if lean && areas == 4 {
+        } else if !default_recording && areas == 4 {
             targets.push(target(
                 &format!("(record = {record}) lockstep 4 areas >= 5,000 control steps/s"),
                 format!(
@@ -1355,7 +1347,7 @@ fn bench_network(
                 Some(mb < 30.0 && procs["node_processes_seen"].as_u64().unwrap_or(0) > 0),
             ));
             cost.insert("lockstep_4".into(), procs.clone());
-        } else if !lean {
+        } else if default_recording {
             cost.insert(format!("lockstep_{areas}"), procs.clone());
         }
     }
@@ -1570,9 +1562,10 @@ fn print_table(r: &Value, targets: &[Target]) {
         println!("\n== lockstep ==");
         for l in ls {
             println!(
-                "{} areas, record = {}{}{}: {:.0} steps/s = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes); peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
+                "{} areas, record = {} ({}){}{}: {:.0} steps/s = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes); peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
                 l["areas"],
                 l["record"].as_str().unwrap_or("?"),
+                l["record_in_run"].as_str().unwrap_or("?"),
                 if l["cpu_affinity"] == "none" {
                     " (unpinned)"
                 } else {

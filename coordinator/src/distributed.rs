@@ -4,7 +4,8 @@
 //! started elsewhere), waits until every node is ready, publishes each area's whole disturbance
 //! schedule as blocks tagged with their steps, then `Start`. From there the data drive the steps
 //! (lockstep) or the plants' wall clocks do (realtime); the coordinator only listens: it records
-//! every message on `lfc/<run>/**` into MCAP, rebuilds the time series from the plants'
+//! the run into MCAP (`runtime.record`: by default the plants' measurement blocks in lockstep,
+//! every message on `lfc/<run>/**` in realtime), rebuilds the time series from the plants'
 //! measurements, and ends the run when every plant has reported its last step.
 
 use std::collections::BTreeMap;
@@ -107,6 +108,8 @@ pub fn write_node_configs(
     let runtime = &scenario.file.runtime;
     // Real-time nodes keep express publishers (lowest latency) and their node threads.
     let lockstep = mode == TimeMode::Lockstep;
+    // (run_distributed resolves `auto` with its outside plants before it gets here.)
+    let record = runtime.record.resolve(lockstep, false);
     for (i, model) in scenario.system.model.areas.iter().enumerate() {
         let plant = PlantNodeConfig {
             run_id: run_id.to_string(),
@@ -117,9 +120,14 @@ pub fn write_node_configs(
             startup_timeout_s: 60.0,
             channels: scenario.file.impairments.for_area(i),
             resilience: scenario.file.resilience.clone(),
-            record_blocks: scenario.file.runtime.record == RecordSelection::Blocks,
+            record_blocks: record == RecordSelection::Blocks,
             lockstep_in_callbacks: runtime.dispatch.in_callbacks(),
-            recorder_window_steps: runtime.dispatch.recorder_window_steps(runtime.record),
+            // Only lockstep plants wait for the recorder.
+            recorder_window_steps: if lockstep {
+                runtime.dispatch.recorder_window_steps(record)
+            } else {
+                0
+            },
             batched_puts: lockstep && runtime.dispatch.in_callbacks(),
         };
         let ctrl = ControllerNodeConfig {
@@ -144,6 +152,14 @@ pub fn write_node_configs(
 }
 
 pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutcome> {
+    // From here on `record` says what this run records (`auto` resolved for its time mode);
+    // the summary also gives the setting.
+    let record_setting = scenario.file.runtime.record;
+    let mut resolved = scenario.clone();
+    let external_plant = opts.external.iter().any(|name| name.starts_with("plant-"));
+    resolved.file.runtime.record =
+        record_setting.resolve(opts.mode == TimeMode::Lockstep, external_plant);
+    let scenario = &resolved;
     let n = scenario.area_count();
     let steps = scenario.steps;
     let run_id = opts.run_id.clone().unwrap_or_else(|| {
@@ -173,7 +189,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     let session = transport::open_session(&zenoh).context("opening the coordinator's session")?;
     let (tx, rx) = mpsc::channel::<Incoming>();
     let subscribed: Vec<String> = match scenario.file.runtime.record {
-        RecordSelection::All => vec![keys::all(&run)],
+        // (`auto` was resolved above; were it not, recording everything is the safe reading.)
+        RecordSelection::All | RecordSelection::Auto => vec![keys::all(&run)],
         RecordSelection::Measurements => (1..=n as u16)
             .map(|area| keys::measurement(&run, area))
             .chain([keys::all_status(&run)])
@@ -732,6 +749,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         "control_steps_per_s": if wall > 0.0 { steps as f64 / wall } else { 0.0 },
         "node_events": node_events,
         "record": record.name(),
+        "record_setting": record_setting.name(),
         "dispatch": {
             "setting": dispatch.name(),
             // Where the spawned nodes handle their per-step messages in this run.

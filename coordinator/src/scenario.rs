@@ -184,7 +184,7 @@ impl Default for RuntimeSection {
     fn default() -> Self {
         RuntimeSection {
             speed_factor: 1.0,
-            record: RecordSelection::All,
+            record: RecordSelection::Auto,
             cpu_affinity: CpuAffinity::Auto,
             dispatch: Dispatch::Auto,
         }
@@ -240,6 +240,7 @@ impl Dispatch {
     /// 0 = not paced. Pacing is needed where the plants step in callbacks and the recorder
     /// subscribes to their per-step messages.
     pub fn recorder_window_steps(self, record: RecordSelection) -> u64 {
+        debug_assert_ne!(record, RecordSelection::Auto, "resolve the recording first");
         if self.in_callbacks() && record != RecordSelection::Blocks {
             RECORDER_WINDOW_STEPS
         } else {
@@ -293,9 +294,21 @@ impl CpuAffinity {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum RecordSelection {
+    /// (The default.) `blocks` in lockstep, `all` in realtime and with an outside plant
+    /// ([`RecordSelection::resolve`]).
+    /// A lockstep run is deterministic and every step waits for its inputs, so the wire holds
+    /// nothing the plants' measurements do not: each echoes the command the plant applied and
+    /// where it came from, and the frequency shares are the plant emulators' own exchange,
+    /// whose effect is in every recorded tie-line flow. A rerun reproduces the run exactly,
+    /// also what the open block of a plant killed mid-run had not sent yet. Copies
+    /// of the per-step messages to the recorder would cost 12 more deliveries per step of the
+    /// 4-area scenario (1.5-1.8x the CPU per step, docs/benchmarks.md) and add no information
+    /// about the run. In realtime the wire is the experiment (latency, loss, foreign
+    /// publishers), and everything on it is recorded.
+    #[default]
+    Auto,
     /// Every message of the run: measurements, commands, frequency shares, disturbance blocks,
     /// clock and status.
-    #[default]
     All,
     /// Measurements and node status only. The trace, the indices and the report are the same
     /// (each measurement echoes the command the plant applied), but the raw commands and
@@ -313,8 +326,20 @@ pub enum RecordSelection {
 }
 
 impl RecordSelection {
+    /// What `auto` means for a run in `lockstep` (or realtime), with or without a plant that is
+    /// an outside process (`--external plant-<i>`: it speaks the wire contract, but need not
+    /// send `MeasurementBlock`s, so its run records the wire); the other selections stand.
+    pub fn resolve(self, lockstep: bool, external_plant: bool) -> RecordSelection {
+        match self {
+            RecordSelection::Auto if lockstep && !external_plant => RecordSelection::Blocks,
+            RecordSelection::Auto => RecordSelection::All,
+            other => other,
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
+            RecordSelection::Auto => "auto",
             RecordSelection::All => "all",
             RecordSelection::Measurements => "measurements",
             RecordSelection::Blocks => "blocks",

@@ -520,3 +520,53 @@ fn transparent_fast_path_equals_the_channel_path_in_trace_and_counters() {
         }
     }
 }
+
+#[test]
+fn the_default_recording_is_the_plants_blocks_in_lockstep_and_the_wire_in_realtime() {
+    use coordinator::distributed::{write_node_configs, TimeMode};
+    use coordinator::scenario::RecordSelection;
+    // What the node configurations written for a run say, for the default and for an explicit
+    // "all" in both time modes: (record_blocks, recorder_window_steps) of plant 1.
+    let plant_1 = |set: &[&str], mode: TimeMode| {
+        let s = load(set);
+        let dir = std::env::temp_dir().join(format!(
+            "lfc-record-default-{}-{}-{}",
+            std::process::id(),
+            mode.name(),
+            set.len()
+        ));
+        let configs = write_node_configs(&s, &cfg(&s, ControllerKind::Gitsmc), "r1", mode, &dir)
+            .expect("node configs");
+        let plant: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&configs[0].0).unwrap()).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        (
+            s.file.runtime.record,
+            plant["record_blocks"].as_bool().unwrap(),
+            plant["recorder_window_steps"].as_u64().unwrap(),
+        )
+    };
+    let all = ["runtime.record=\"all\""];
+    assert_eq!(
+        plant_1(&[], TimeMode::Lockstep),
+        (RecordSelection::Auto, true, 0)
+    );
+    assert_eq!(
+        plant_1(&[], TimeMode::Realtime),
+        (RecordSelection::Auto, false, 0)
+    );
+    // An explicit "all" in lockstep is paced by the recorder (the plants step in callbacks).
+    assert_eq!(
+        plant_1(&all, TimeMode::Lockstep),
+        (RecordSelection::All, false, 32)
+    );
+    assert_eq!(
+        plant_1(&all, TimeMode::Realtime),
+        (RecordSelection::All, false, 0)
+    );
+    // An outside plant need not send blocks: its lockstep run records the wire.
+    assert_eq!(
+        RecordSelection::Auto.resolve(true, true),
+        RecordSelection::All
+    );
+}

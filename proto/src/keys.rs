@@ -10,7 +10,7 @@
 //! | `lfc/<run>/area/<i>/meas` | [`Measurement`](crate::Measurement) | plant `i` |
 //! | `lfc/<run>/area/<i>/cmd` | [`GovernorCommand`](crate::GovernorCommand) | controller `i` |
 //! | `lfc/<run>/area/<i>/freq` | [`FrequencyShare`](crate::FrequencyShare) | plant `i` |
-//! | `lfc/<run>/area/<i>/record` | [`MeasurementBlock`](crate::MeasurementBlock) | plant `i` (with `runtime.record = "blocks"`) |
+//! | `lfc/<run>/area/<i>/record` | [`MeasurementBlock`](crate::MeasurementBlock) | plant `i` (with `runtime.record = "blocks"`, the lockstep default) |
 //! | `lfc/<run>/disturbance/<i>` | [`DisturbanceBlock`](crate::DisturbanceBlock) | coordinator |
 //! | `lfc/<run>/clock` | [`RunControl`](crate::RunControl) | coordinator |
 //! | `lfc/<run>/status/<role>/<i>` | [`NodeStatus`](crate::NodeStatus) | that node |

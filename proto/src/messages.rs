@@ -257,8 +257,9 @@ impl DisturbanceBlock {
 ///
 /// Why: the coordinator records every step of every area. Subscribed to `meas` it takes one
 /// delivery per area and step (a wake-up of its process, on a 2-vCPU machine often of another
-/// vCPU); with `runtime.record = "blocks"` the plants send it these blocks instead, about one
-/// per 128 steps or 50 ms (`header.step` = the first measurement's step).
+/// vCPU); with `runtime.record = "blocks"` (the lockstep default) the plants send it these
+/// blocks instead, about one per 128 steps or 50 ms (`header.step` = the first measurement's
+/// step).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MeasurementBlock {
     pub header: Header,

@@ -157,6 +157,10 @@ fn attacked_run(acl: bool) -> Attacked {
             "30",
             "--set",
             DURATION,
+            // What reaches the command keys is the point: record the wire, not the plants'
+            // blocks (the lockstep default).
+            "--set",
+            "runtime.record=\"all\"",
             "--out",
             &p(&out),
         ],

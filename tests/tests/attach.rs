@@ -82,6 +82,17 @@ fn attached_nodes_started_by_hand_give_the_simulated_result() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "attached run failed: {stderr}");
     let summary: Value = serde_json::from_slice(&out.stdout).unwrap();
+    // The default recording of a lockstep run: the plants' blocks, which hand-started plants
+    // send because the configurations the coordinator wrote say so.
+    let t = &summary["transport"];
+    assert_eq!(
+        (&t["record_setting"], &t["record"]),
+        (&"auto".into(), &"blocks".into())
+    );
+    assert!(
+        t["messages_per_channel"]["area/1/record"].as_u64().unwrap() > 0,
+        "{t}"
+    );
     for n in summary["nodes"].as_array().unwrap() {
         assert!(n["pid"].is_null(), "an attached run spawns nothing: {n}");
         assert_eq!(n["state"], "Finished", "{n}");
