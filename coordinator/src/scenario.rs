@@ -302,7 +302,7 @@ pub enum RecordSelection {
     /// whose effect is in every recorded tie-line flow. A rerun reproduces the run exactly,
     /// also what the open block of a plant killed mid-run had not sent yet. Copies
     /// of the per-step messages to the recorder would cost 12 more deliveries per step of the
-    /// 4-area scenario (1.5-1.8x the CPU per step, docs/benchmarks.md) and add no information
+    /// 4-area scenario (1.6-1.8x the CPU per step, docs/benchmarks.md) and add no information
     /// about the run. In realtime the wire is the experiment (latency, loss, foreign
     /// publishers), and everything on it is recorded.
     #[default]
