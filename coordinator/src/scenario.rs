@@ -295,16 +295,15 @@ impl CpuAffinity {
 #[serde(rename_all = "lowercase")]
 pub enum RecordSelection {
     /// (The default.) `blocks` in lockstep, `all` in realtime and with an outside plant
-    /// ([`RecordSelection::resolve`]).
-    /// A lockstep run is deterministic and every step waits for its inputs, so the wire holds
-    /// nothing the plants' measurements do not: each echoes the command the plant applied and
-    /// where it came from, and the frequency shares are the plant emulators' own exchange,
-    /// whose effect is in every recorded tie-line flow. A rerun reproduces the run exactly,
-    /// also what the open block of a plant killed mid-run had not sent yet. Copies
-    /// of the per-step messages to the recorder would cost 12 more deliveries per step of the
-    /// 4-area scenario (1.6-1.8x the CPU per step, docs/benchmarks.md) and add no information
-    /// about the run. In realtime the wire is the experiment (latency, loss, foreign
-    /// publishers), and everything on it is recorded.
+    /// ([`RecordSelection::resolve`]). A lockstep run is deterministic and every step waits for
+    /// its inputs, so the wire holds nothing the plants' measurements do not: each echoes the
+    /// command the plant applied and where it came from, and the frequency shares are the
+    /// plant emulators' own exchange, whose effect is in every recorded tie-line flow. A rerun
+    /// reproduces the run exactly, also what the open block of a plant killed mid-run had not
+    /// sent yet. Copies of the per-step messages to the recorder would cost 12 more deliveries
+    /// per step of the 4-area scenario (1.6-1.8x the CPU per step, docs/benchmarks.md) and add
+    /// no information about the run. In realtime the wire is the experiment (latency, loss,
+    /// foreign publishers), and everything on it is recorded.
     #[default]
     Auto,
     /// Every message of the run: measurements, commands, frequency shares, disturbance blocks,

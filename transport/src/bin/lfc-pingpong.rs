@@ -9,6 +9,8 @@
 //! plant -> controller -> plant path of one lockstep step. Reports RTT p50/p99/p99.9 and 1/RTT.
 //! `--period-us P` paces the pings like a realtime plant (idle between round trips, so every
 //! message has to wake its receiver): the like-for-like baseline of a realtime run.
+//! `--listen ENDPOINT` (with a concrete port, e.g. `udp/127.0.0.1:7447`) is where the pinger
+//! listens and the ponger connects, to compare link types.
 //! `--in-callbacks` answers (ponger) and sends the next ping (pinger) inside the subscriber
 //! callbacks, as lockstep nodes do with `runtime.dispatch = "auto"`: the transport with no
 //! thread hand-off at all, the leanest baseline.
