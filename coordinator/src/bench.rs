@@ -57,6 +57,10 @@ pub struct BenchArgs {
     /// Skip the distributed parts (ping-pong, lockstep, realtime).
     #[arg(long)]
     pub no_network: bool,
+    /// Alternating rounds of the 4-area lockstep runs with the default recording and with
+    /// `record = "all"`, each reported as its median run (default 3, 1 with --quick).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=20))]
+    pub lockstep_rounds: Option<u32>,
     /// Python interpreter used to start the peer script (it makes its own venv if needed).
     #[arg(long, default_value = "python3")]
     pub python: String,
@@ -1247,28 +1251,43 @@ fn bench_network(
     // Lockstep 4 (paper) and 16 areas as configured by default (`record = "auto"`, which is
     // "blocks" in lockstep; first on the node threads for the ratio), then the recordings of
     // every message ("all") and of every measurement ("measurements"), and the default again
-    // unpinned.
-    let mut lockstep = Vec::new();
-    let mut cost = serde_json::Map::new();
+    // unpinned. The default and "all" on 4 areas, the target row and its most-asked-for
+    // comparison, run in alternating rounds and are reported as the median run: a single run
+    // moves by 1.5x with the machine's slow spells (docs/benchmarks.md).
     let paper_duration = if quick { 100.0 } else { 400.0 };
     let sixteen = if quick { 20.0 } else { 100.0 };
-    for (areas, preset, duration, record, pinned, dispatch) in [
-        // On the node threads first, for the ratio to the next row.
-        (4usize, None, paper_duration, "auto", true, "thread"),
-        (4, None, paper_duration, "auto", true, "auto"),
-        (16, Some("sparse-random-16"), sixteen, "auto", true, "auto"),
-        (16, Some("sparse-random-16"), sixteen, "all", true, "auto"),
-        (4, None, paper_duration, "measurements", true, "auto"),
-        (4, None, paper_duration, "all", true, "auto"),
-        (4, None, paper_duration, "auto", false, "auto"),
-    ] {
+    let rounds = args.lockstep_rounds.unwrap_or(if quick { 1 } else { 3 });
+    type LockstepConfig = (
+        usize,
+        Option<&'static str>,
+        f64,
+        &'static str,
+        bool,
+        &'static str,
+    );
+    let mut plan: Vec<LockstepConfig> = vec![(4, None, paper_duration, "auto", true, "thread")];
+    for round in 0..rounds {
+        plan.push((4, None, paper_duration, "auto", true, "auto"));
+        plan.push((4, None, paper_duration, "all", true, "auto"));
+        if round == 0 {
+            plan.extend([
+                (16, Some("sparse-random-16"), sixteen, "auto", true, "auto"),
+                (16, Some("sparse-random-16"), sixteen, "all", true, "auto"),
+                (4, None, paper_duration, "measurements", true, "auto"),
+                (4, None, paper_duration, "auto", false, "auto"),
+            ]);
+        }
+    }
+    // Per configuration, in the order first run: (steps/s, row, cost) of each of its runs.
+    let mut runs: Vec<(LockstepConfig, Vec<(f64, Value, Value)>)> = Vec::new();
+    for config in plan {
+        let (areas, preset, duration, record, pinned, dispatch) = config;
         let mut sets: Vec<String> = vec![format!("time.duration_s={duration}")];
         if let Some(p) = preset {
             sets.push(format!("system.preset=\"{p}\""));
         }
         sets.push(format!("runtime.record=\"{record}\""));
         sets.push(format!("runtime.dispatch=\"{dispatch}\""));
-        let default_recording = record == "auto";
         let affinity = if pinned { "areas" } else { "none" };
         sets.push(format!("runtime.cpu_affinity=\"{affinity}\""));
         eprintln!(
@@ -1277,7 +1296,7 @@ fn bench_network(
         );
         let out = args.out.join(format!(
             "lockstep-{areas}{}{}{}",
-            if default_recording {
+            if record == "auto" {
                 String::new()
             } else {
                 format!("-{record}")
@@ -1292,7 +1311,7 @@ fn bench_network(
         let all_cpu_s = f(&procs, &["cpu_s_plants"])
             + f(&procs, &["cpu_s_controllers"])
             + f(&procs, &["cpu_s_coordinator"]);
-        lockstep.push(json!({
+        let row = json!({
             "areas": areas, "simulated_s": duration, "record": record,
             "record_in_run": t["record"], "cpu_affinity": affinity,
             "dispatch": dispatch, "dispatch_in_run": t["dispatch"],
@@ -1302,7 +1321,22 @@ fn bench_network(
             "fraction_of_inv_rtt_p50_unpinned_pingpong": sps / inv_rtt_unpinned,
             "latency_measurement_to_command_s": t["latency_measurement_to_command_s"],
             "wall_s": t["wall_s"], "cost": procs,
-        }));
+        });
+        match runs.iter_mut().find(|(c, _)| *c == config) {
+            Some((_, of_config)) => of_config.push((sps, row, procs)),
+            None => runs.push((config, vec![(sps, row, procs)])),
+        }
+    }
+    let mut lockstep = Vec::new();
+    let mut cost = serde_json::Map::new();
+    for ((areas, _, _, record, pinned, dispatch), mut of_config) in runs {
+        let all_runs: Vec<f64> = of_config.iter().map(|(sps, _, _)| *sps).collect();
+        // The median run (the lower middle one of an even count) stands for the configuration.
+        of_config.sort_by(|x, y| x.0.total_cmp(&y.0));
+        let (sps, mut row, procs) = of_config.swap_remove((of_config.len() - 1) / 2);
+        row["runs_control_steps_per_s"] = json!(all_runs);
+        lockstep.push(row);
+        let default_recording = record == "auto";
         if !pinned || dispatch != "auto" {
             // A comparison, not a target.
         } else if !default_recording && areas == 4 {
@@ -1326,7 +1360,7 @@ fn bench_network(
         } else if areas == 4 {
             targets.push(target(
                 "lockstep 4 areas >= 5,000 control steps/s",
-                format!("{sps:.0} steps/s"),
+                format!("{sps:.0} steps/s (median of the runs {all_runs:.0?})"),
                 Some(sps >= 5000.0),
             ));
             targets.push(target(
@@ -1350,6 +1384,22 @@ fn bench_network(
         } else if default_recording {
             cost.insert(format!("lockstep_{areas}"), procs.clone());
         }
+    }
+    // The recording's price: the default (blocks) against every message on the wire, both
+    // pinned and in callbacks, medians of alternating runs.
+    let median_of = |record: &str| {
+        lockstep
+            .iter()
+            .find(|l| {
+                l["areas"] == 4
+                    && l["record"] == record
+                    && l["cpu_affinity"] == "areas"
+                    && l["dispatch"] == "auto"
+            })
+            .map(|l| f(l, &["control_steps_per_s"]))
+    };
+    if let (Some(default), Some(all)) = (median_of("auto"), median_of("all")) {
+        report.insert("lockstep_4_default_over_all".into(), json!(default / all));
     }
     report.insert("lockstep".into(), Value::Array(lockstep));
 
@@ -1562,7 +1612,7 @@ fn print_table(r: &Value, targets: &[Target]) {
         println!("\n== lockstep ==");
         for l in ls {
             println!(
-                "{} areas, record = {} ({}){}{}: {:.0} steps/s = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes); peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
+                "{} areas, record = {} ({}){}{}: {:.0} steps/s{} = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes); peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
                 l["areas"],
                 l["record"].as_str().unwrap_or("?"),
                 l["record_in_run"].as_str().unwrap_or("?"),
@@ -1580,6 +1630,16 @@ fn print_table(r: &Value, targets: &[Target]) {
                     _ => ", node threads",
                 },
                 f(l, &["control_steps_per_s"]),
+                match l["runs_control_steps_per_s"].as_array() {
+                    Some(runs) if runs.len() > 1 => format!(
+                        " (median of {})",
+                        runs.iter()
+                            .map(|r| format!("{:.0}", r.as_f64().unwrap_or(f64::NAN)))
+                            .collect::<Vec<_>>()
+                            .join(" / ")
+                    ),
+                    _ => String::new(),
+                },
                 100.0 * f(l, &["fraction_of_inv_rtt_p50"]),
                 100.0 * f(l, &["fraction_of_inv_rtt_p50_unpinned_pingpong"]),
                 f(l, &["cpu_us_per_step_all_processes"]),
@@ -1587,6 +1647,9 @@ fn print_table(r: &Value, targets: &[Target]) {
                 f(&l["cost"], &["cpu_s_per_area_per_sim_s"])
             );
         }
+    }
+    if let Some(ratio) = r["lockstep_4_default_over_all"].as_f64() {
+        println!("4 areas: the default recording gives {ratio:.2}x the steps/s of record = all");
     }
     if let Some(rt) = r["realtime"].as_array() {
         println!("\n== realtime ==");
