@@ -1329,6 +1329,8 @@ fn bench_network(
     }
     let mut lockstep = Vec::new();
     let mut cost = serde_json::Map::new();
+    // Steps/s of the 4-area pinned in-callbacks rows (the target row and its comparisons).
+    let mut pinned_4: BTreeMap<&str, f64> = BTreeMap::new();
     for ((areas, _, _, record, pinned, dispatch), mut of_config) in runs {
         let all_runs: Vec<f64> = of_config.iter().map(|(sps, _, _)| *sps).collect();
         // The median run (the lower middle one of an even count) stands for the configuration.
@@ -1337,6 +1339,9 @@ fn bench_network(
         row["runs_control_steps_per_s"] = json!(all_runs);
         lockstep.push(row);
         let default_recording = record == "auto";
+        if pinned && dispatch == "auto" && areas == 4 {
+            pinned_4.insert(record, sps);
+        }
         if !pinned || dispatch != "auto" {
             // A comparison, not a target.
         } else if !default_recording && areas == 4 {
@@ -1385,20 +1390,9 @@ fn bench_network(
             cost.insert(format!("lockstep_{areas}"), procs.clone());
         }
     }
-    // The recording's price: the default (blocks) against every message on the wire, both
-    // pinned and in callbacks, medians of alternating runs.
-    let median_of = |record: &str| {
-        lockstep
-            .iter()
-            .find(|l| {
-                l["areas"] == 4
-                    && l["record"] == record
-                    && l["cpu_affinity"] == "areas"
-                    && l["dispatch"] == "auto"
-            })
-            .map(|l| f(l, &["control_steps_per_s"]))
-    };
-    if let (Some(default), Some(all)) = (median_of("auto"), median_of("all")) {
+    // The recording's price: the default (blocks) against every message on the wire, medians
+    // of alternating runs.
+    if let (Some(default), Some(all)) = (pinned_4.get("auto"), pinned_4.get("all")) {
         report.insert("lockstep_4_default_over_all".into(), json!(default / all));
     }
     report.insert("lockstep".into(), Value::Array(lockstep));

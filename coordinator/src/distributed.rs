@@ -122,12 +122,7 @@ pub fn write_node_configs(
             resilience: scenario.file.resilience.clone(),
             record_blocks: record == RecordSelection::Blocks,
             lockstep_in_callbacks: runtime.dispatch.in_callbacks(),
-            // Only lockstep plants wait for the recorder.
-            recorder_window_steps: if lockstep {
-                runtime.dispatch.recorder_window_steps(record)
-            } else {
-                0
-            },
+            recorder_window_steps: runtime.dispatch.recorder_window_steps(record, lockstep),
             batched_puts: lockstep && runtime.dispatch.in_callbacks(),
         };
         let ctrl = ControllerNodeConfig {
@@ -529,13 +524,11 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     let mut last_housekeeping = Instant::now();
     // Lockstep plants stepping in callbacks under a recording of per-step messages stay within
     // a window of what is recorded (scenario::RECORDER_WINDOW_STEPS): tell them how far it is.
-    let pacing = opts.mode == TimeMode::Lockstep
-        && scenario
-            .file
-            .runtime
-            .dispatch
-            .recorder_window_steps(scenario.file.runtime.record)
-            > 0;
+    let recorder_window_steps = scenario.file.runtime.dispatch.recorder_window_steps(
+        scenario.file.runtime.record,
+        opts.mode == TimeMode::Lockstep,
+    );
+    let pacing = recorder_window_steps > 0;
     let mut recorded_sent = 0u64;
     let mut recorded_sent_at = Instant::now();
     let mut recorded_messages = 0u64;
@@ -757,7 +750,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             "controllers_in_callbacks": lockstep && dispatch.in_callbacks(),
             // The plants stay this many steps within what is recorded (0: not paced), told by
             // this many `Recorded` messages.
-            "recorder_window_steps": if pacing { dispatch.recorder_window_steps(record) } else { 0 },
+            "recorder_window_steps": recorder_window_steps,
             "recorded_messages": recorded_messages,
         },
         "cpu_affinity": cpu_affinity.name(),

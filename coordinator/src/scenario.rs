@@ -236,12 +236,12 @@ impl Dispatch {
         self == Dispatch::Auto
     }
 
-    /// How far (in steps) a lockstep plant may run ahead of what the recorder has recorded;
-    /// 0 = not paced. Pacing is needed where the plants step in callbacks and the recorder
-    /// subscribes to their per-step messages.
-    pub fn recorder_window_steps(self, record: RecordSelection) -> u64 {
+    /// How far (in steps) a plant may run ahead of what the recorder has recorded; 0 = not
+    /// paced. Pacing is needed where lockstep plants step in callbacks and the recorder
+    /// subscribes to their per-step messages; realtime plants never wait for the recorder.
+    pub fn recorder_window_steps(self, record: RecordSelection, lockstep: bool) -> u64 {
         debug_assert_ne!(record, RecordSelection::Auto, "resolve the recording first");
-        if self.in_callbacks() && record != RecordSelection::Blocks {
+        if lockstep && self.in_callbacks() && record != RecordSelection::Blocks {
             RECORDER_WINDOW_STEPS
         } else {
             0

@@ -160,15 +160,17 @@ fn ping(args: &Args) -> Result<()> {
     if args.in_callbacks && args.period_us > 0 {
         bail!("--in-callbacks pings back to back: it cannot be combined with --period-us");
     }
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
     let mut zargs = args.zenoh.clone();
     // The ponger connects to the first --listen endpoint (e.g. udp/127.0.0.1:7447), or to a
     // free TCP loopback port.
     let endpoint = match zargs.listen.first() {
         Some(listen) => listen.clone(),
-        None => format!("tcp/127.0.0.1:{port}"),
+        None => {
+            let port = std::net::TcpListener::bind("127.0.0.1:0")?
+                .local_addr()?
+                .port();
+            format!("tcp/127.0.0.1:{port}")
+        }
     };
     if zargs.listen.is_empty() && zargs.zenoh_config.is_none() {
         zargs.listen = vec![endpoint.clone()];
