@@ -72,6 +72,9 @@ pub struct ControllerNodeConfig {
     /// it with `lockstep_in_callbacks` for lockstep runs.
     #[serde(default)]
     pub batched_puts: bool,
+    /// The process's scheduling class (see the plant's `scheduling`).
+    #[serde(default)]
+    pub scheduling: transport::sched::Scheduling,
 }
 
 impl ControllerNodeConfig {

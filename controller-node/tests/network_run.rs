@@ -239,6 +239,7 @@ impl Harness {
             lockstep_in_callbacks: self.in_callbacks,
             recorder_window_steps: 0,
             batched_puts: self.in_callbacks,
+            scheduling: Default::default(),
         };
         let child = self.start_node(plant_bin(), "plant-1.json", &plant_cfg);
         ChildGuard(Some(child), "plant-node")
@@ -257,6 +258,7 @@ impl Harness {
             resilience: self.resilience.clone(),
             lockstep_in_callbacks: self.in_callbacks,
             batched_puts: self.in_callbacks,
+            scheduling: Default::default(),
         };
         let child = self.start_node(controller_bin(), "controller-1.json", &ctl_cfg);
         (plant, ChildGuard(Some(child), "controller-node"))
@@ -620,6 +622,7 @@ fn exit_paths_area_mismatch_startup_timeout_and_sigterm() {
         lockstep_in_callbacks: false,
         recorder_window_steps: 0,
         batched_puts: false,
+        scheduling: Default::default(),
     };
     let pf = h.dir.join("plant.json");
     std::fs::write(&pf, serde_json::to_string(&plant_cfg).unwrap()).unwrap();
@@ -657,6 +660,7 @@ fn exit_paths_area_mismatch_startup_timeout_and_sigterm() {
         resilience: Default::default(),
         lockstep_in_callbacks: false,
         batched_puts: false,
+        scheduling: Default::default(),
     };
     let cf = h.dir.join("ctl.json");
     std::fs::write(&cf, serde_json::to_string(&ctl_cfg).unwrap()).unwrap();

@@ -89,6 +89,8 @@ struct NodeReport {
     pid: Option<u32>,
     /// The CPU the node was pinned to (only nodes this coordinator spawned are pinned).
     cpu: Option<usize>,
+    /// The node's scheduling class when the run started (nodes this coordinator spawned).
+    scheduling: Option<transport::sched::Policy>,
 }
 
 fn node_name(role: Role, area: usize) -> String {
@@ -110,6 +112,7 @@ pub fn write_node_configs(
     let lockstep = mode == TimeMode::Lockstep;
     // (run_distributed resolves `auto` with its outside plants before it gets here.)
     let record = runtime.record.resolve(lockstep, false);
+    let scheduling = runtime.scheduling.resolve(runtime.fifo_priority);
     for (i, model) in scenario.system.model.areas.iter().enumerate() {
         let plant = PlantNodeConfig {
             run_id: run_id.to_string(),
@@ -124,6 +127,7 @@ pub fn write_node_configs(
             lockstep_in_callbacks: runtime.dispatch.in_callbacks(),
             recorder_window_steps: runtime.dispatch.recorder_window_steps(record, lockstep),
             batched_puts: lockstep && runtime.dispatch.in_callbacks(),
+            scheduling,
         };
         let ctrl = ControllerNodeConfig {
             run_id: run_id.to_string(),
@@ -136,6 +140,7 @@ pub fn write_node_configs(
             resilience: scenario.file.resilience.clone(),
             lockstep_in_callbacks: runtime.dispatch.in_callbacks(),
             batched_puts: lockstep && runtime.dispatch.in_callbacks(),
+            scheduling,
         };
         let p = dir.join(format!("plant-{}.json", i + 1));
         let c = dir.join(format!("controller-{}.json", i + 1));
@@ -175,6 +180,14 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         opts.mode,
         &opts.out.join("nodes"),
     )?;
+
+    // The coordinator takes the nodes' scheduling class too, before its session exists: in
+    // realtime it records every message, and a recorder left behind real-time nodes would
+    // block their puts. Spawned nodes start with it and apply their own configuration again.
+    let runtime = &scenario.file.runtime;
+    let scheduling = runtime.scheduling.resolve(runtime.fifo_priority);
+    let coordinator_policy = transport::sched::apply(scheduling)
+        .context("runtime.scheduling: setting the coordinator's scheduling class")?;
 
     // The coordinator's own session listens where the nodes connect.
     let mut zenoh = opts.zenoh.clone();
@@ -440,6 +453,10 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     while let Ok((key, alive)) = live_rx.try_recv() {
         note_liveliness(&mut alive_nodes, &key, alive);
     }
+    // A node sets its class before it opens its session, so a ready node has it.
+    for r in reports.values_mut() {
+        r.scheduling = r.pid.and_then(|pid| transport::sched::policy_of(pid as i32));
+    }
 
     let mut clock = TypedPublisher::<RunControl>::declare(
         &session,
@@ -697,6 +714,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                 "area": name.rsplit('-').next().and_then(|a| a.parse::<usize>().ok()),
                 "pid": r.pid,
                 "cpu": r.cpu,
+                "scheduling": r.scheduling.map(|p| json!({"policy": p.name(), "priority": p.priority})),
                 "exit_status": proc.and_then(|p| p.exit).map(|s| s.code()),
                 "state": r.status.as_ref().map(|s| format!("{:?}", s.state)),
                 "counters": r.status.as_ref().map(|s| counters_json(&s.counters)),
@@ -755,6 +773,14 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         },
         "cpu_affinity": cpu_affinity.name(),
         "area_cpus": area_cpus,
+        "scheduling": {
+            "setting": scenario.file.runtime.scheduling.name(),
+            "fifo_priority": scenario.file.runtime.fifo_priority,
+            "coordinator": coordinator_policy.name(),
+            // The spawned nodes' classes when the run started (attached nodes are not seen).
+            "nodes_fifo": reports.values().filter(|r| r.scheduling.is_some_and(|p| p.fifo)).count(),
+            "nodes_normal": reports.values().filter(|r| r.scheduling.is_some_and(|p| !p.fifo)).count(),
+        },
         "speed_factor": speed,
         // Realtime plants slip their schedule after an overrun instead of catching up, so the
         // achieved ratio of simulated to wall time can be below the requested speed factor.

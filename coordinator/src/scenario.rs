@@ -178,6 +178,11 @@ pub struct RuntimeSection {
     pub cpu_affinity: CpuAffinity,
     /// Where lockstep nodes handle their per-step messages.
     pub dispatch: Dispatch,
+    /// The scheduling class of the run's processes (`SCHED_FIFO` for realtime with headroom).
+    pub scheduling: SchedulingSetting,
+    /// The `SCHED_FIFO` priority where `scheduling` makes processes real-time (1..=99; wider
+    /// than `u8` here so that any integer gets the range error, not a type error).
+    pub fifo_priority: i64,
 }
 
 impl Default for RuntimeSection {
@@ -187,12 +192,64 @@ impl Default for RuntimeSection {
             record: RecordSelection::Auto,
             cpu_affinity: CpuAffinity::Auto,
             dispatch: Dispatch::Auto,
+            scheduling: SchedulingSetting::Inherit,
+            fifo_priority: DEFAULT_FIFO_PRIORITY,
         }
     }
 }
 
-/// Where a lockstep node handles the messages that drive its steps (commands and neighbour
-/// shares for a plant, measurements for a controller). Never changes a run's numbers.
+/// The default `runtime.fifo_priority`: above every ordinary process, below the kernel's
+/// interrupt threads (50), so the network path that delivers a node's messages still runs.
+pub const DEFAULT_FIFO_PRIORITY: i64 = 10;
+
+/// The scheduling class of the processes of a distributed run (`runtime.scheduling`), applied
+/// by every node to itself before it opens its session (so also by nodes started by hand from
+/// the written configurations) and by the coordinator to itself.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SchedulingSetting {
+    /// (The default.) The class the coordinator was started with (`chrt -f 10 coordinator run
+    /// ...` makes the whole run real-time), for every process.
+    #[default]
+    Inherit,
+    /// `SCHED_OTHER`, also where the coordinator was started real-time.
+    Normal,
+    /// `SCHED_FIFO` at `fifo_priority` for the coordinator and every node; a process that may
+    /// not (not root, no `CAP_SYS_NICE`, `RLIMIT_RTPRIO` too low) fails with an error. For
+    /// realtime runs with headroom: at 1 kHz here it cut the deadline overruns from 22 to 0-3
+    /// per run and the p99 measurement-to-command latency from 0.8-1.0 to 0.54-0.56 ms, since a
+    /// tick or a hop no longer waits behind ordinary work. Not the default, because on a
+    /// saturated machine it is worse than nothing: at speed 20 (not reached: 17-18) the
+    /// kernel's real-time throttling (95 % of each second) stopped the run for tens of
+    /// milliseconds at a time, p99 rose to 14-39 ms and a GITSMC run went unstable
+    /// (docs/benchmarks.md). Lockstep gains nothing from it (no deadline; 3,283-3,466 against
+    /// 3,296-3,449 steps/s).
+    Fifo,
+}
+
+impl SchedulingSetting {
+    pub fn name(self) -> &'static str {
+        match self {
+            SchedulingSetting::Inherit => "inherit",
+            SchedulingSetting::Normal => "normal",
+            SchedulingSetting::Fifo => "fifo",
+        }
+    }
+
+    /// What each process of the run applies to itself (`fifo_priority` as validated:
+    /// 1..=99; anything else is left for [`transport::sched::apply`] to refuse).
+    pub fn resolve(self, fifo_priority: i64) -> transport::sched::Scheduling {
+        use transport::sched::Scheduling;
+        match self {
+            SchedulingSetting::Inherit => Scheduling::Inherit,
+            SchedulingSetting::Normal => Scheduling::Normal,
+            SchedulingSetting::Fifo => Scheduling::Fifo {
+                priority: u8::try_from(fifo_priority).unwrap_or(0),
+            },
+        }
+    }
+}
+
 /// The recorder's window under lockstep pacing: what a plant has sent the recorder and the
 /// recorder has not yet handled is then at most this many steps of its measurements and
 /// frequency shares (and of its controller's commands), 66 small messages per link. It has to
@@ -205,6 +262,8 @@ pub const RECORDER_WINDOW_STEPS: u64 = 32;
 /// How often (in recorded steps) the coordinator publishes `Recorded` while pacing.
 pub const RECORDED_EVERY_STEPS: u64 = 8;
 
+/// Where a lockstep node handles the messages that drive its steps (commands and neighbour
+/// shares for a plant, measurements for a controller). Never changes a run's numbers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Dispatch {
@@ -441,7 +500,10 @@ impl Scenario {
             ScenarioError {
                 file: file.into(),
                 line,
-                field: "-".into(),
+                field: e
+                    .span()
+                    .and_then(|s| field_at(&resolved, s.start))
+                    .unwrap_or_else(|| "-".into()),
                 message: e.message().to_string(),
             }
         })?;
@@ -634,6 +696,14 @@ fn validate(f: &ScenarioFile) -> Vec<(String, String)> {
         0.0,
         1e4,
         true,
+    );
+    let (lo, hi) = transport::sched::FIFO_PRIORITY_RANGE.into_inner();
+    range(
+        "runtime.fifo_priority",
+        f.runtime.fifo_priority as f64,
+        lo as f64,
+        hi as f64,
+        false,
     );
     let g = &f.controller.gitsmc;
     range("controller.gitsmc.lambda1", g.lambda1, 0.0, 1e4, false);
@@ -898,6 +968,28 @@ fn line_of_named_key(text: &str, message: &str) -> Option<usize> {
                 .is_some_and(|rest| rest.trim_start().starts_with('='))
         })
         .map(|i| i + 1)
+}
+
+/// The dotted field whose value starts at `byte` (`table.key` from the nearest table header
+/// above and the key on its line), for errors the TOML parser reports by position only (a value
+/// of the wrong type, an unknown choice).
+fn field_at(text: &str, byte: usize) -> Option<String> {
+    let byte = byte.min(text.len());
+    let start = text[..byte].rfind('\n').map_or(0, |i| i + 1);
+    let (key, _) = text[start..byte].split_once('=')?;
+    let key = key.trim().trim_matches('"');
+    if key.is_empty() {
+        return None;
+    }
+    let table = text[..start].lines().rev().find_map(|l| {
+        let l = l.trim();
+        l.starts_with('[')
+            .then(|| l.trim_matches(|c| c == '[' || c == ']').trim().to_string())
+    });
+    Some(match table {
+        Some(t) if !t.is_empty() => format!("{t}.{key}"),
+        _ => key.to_string(),
+    })
 }
 
 fn line_at(text: &str, byte: usize) -> usize {

@@ -337,11 +337,23 @@ fn bad_scenarios_name_file_line_field_and_range() {
             "resilience.max_commands_per_step",
             "1..=1000",
         ),
+        ("runtime.fifo_priority=0", "runtime.fifo_priority", "[1, 99]"),
     ] {
         let err = Scenario::from_str(&text, "p.toml", &[set.into()]).unwrap_err();
         assert_eq!(err.field, field, "{set}: {err}");
         assert!(err.to_string().contains(range), "{set}: {err}");
     }
+
+    // Values the type cannot hold, and unknown choices, name the field and what is allowed.
+    let err =
+        Scenario::from_str(&text, "p.toml", &["runtime.fifo_priority=300".into()]).unwrap_err();
+    assert_eq!(err.field, "runtime.fifo_priority");
+    assert!(err.to_string().contains("[1, 99]"), "{err}");
+    let err =
+        Scenario::from_str(&text, "p.toml", &["runtime.scheduling=\"rt\"".into()]).unwrap_err();
+    assert_eq!(err.field, "runtime.scheduling");
+    let msg = err.to_string();
+    assert!(msg.contains("inherit") && msg.contains("fifo"), "{msg}");
 
     let unknown = text.replace("[time]", "[time]\nstep_size = 3");
     let err = Scenario::from_str(&unknown, "u.toml", &[]).unwrap_err();
@@ -569,4 +581,50 @@ fn the_default_recording_is_the_plants_blocks_in_lockstep_and_the_wire_in_realti
         RecordSelection::Auto.resolve(true, true),
         RecordSelection::All
     );
+}
+
+#[test]
+fn every_node_configuration_carries_the_runs_scheduling_class() {
+    use coordinator::distributed::{write_node_configs, TimeMode};
+    use transport::sched::Scheduling;
+    let written = |set: &[&str]| {
+        let s = load(set);
+        let dir = std::env::temp_dir().join(format!(
+            "lfc-scheduling-{}-{}",
+            std::process::id(),
+            set.join(",").len()
+        ));
+        let configs = write_node_configs(
+            &s,
+            &cfg(&s, ControllerKind::Gitsmc),
+            "r1",
+            TimeMode::Realtime,
+            &dir,
+        )
+        .expect("node configs");
+        let mut classes = Vec::new();
+        for (plant, controller) in &configs {
+            for path in [plant, controller] {
+                let node: serde_json::Value =
+                    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+                classes.push(serde_json::from_value::<Scheduling>(node["scheduling"].clone()).unwrap());
+            }
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!(classes.len(), 8);
+        classes
+    };
+    assert!(written(&[]).iter().all(|c| *c == Scheduling::Inherit));
+    assert!(written(&["runtime.scheduling=\"normal\""])
+        .iter()
+        .all(|c| *c == Scheduling::Normal));
+    assert!(
+        written(&["runtime.scheduling=\"fifo\"", "runtime.fifo_priority=7"])
+            .iter()
+            .all(|c| *c == Scheduling::Fifo { priority: 7 })
+    );
+    // The default priority when only the class is set.
+    assert!(written(&["runtime.scheduling=\"fifo\""]).iter().all(
+        |c| *c == Scheduling::Fifo { priority: coordinator::scenario::DEFAULT_FIFO_PRIORITY as u8 }
+    ));
 }

@@ -106,6 +106,10 @@ pub struct PlantNodeConfig {
     /// `lockstep_in_callbacks` for lockstep runs: a callback must never wait for queue space.
     #[serde(default)]
     pub batched_puts: bool,
+    /// The process's scheduling class, applied before the session opens (the launcher
+    /// resolves `runtime.scheduling`; `SCHED_FIFO` where permitted in realtime by default).
+    #[serde(default)]
+    pub scheduling: transport::sched::Scheduling,
 }
 
 impl PlantNodeConfig {

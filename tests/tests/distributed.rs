@@ -197,8 +197,16 @@ fn realtime_run(controller: &str, tag: &str) -> Value {
     assert!(ok, "realtime run failed: {err}");
     let s: Value = serde_json::from_str(&out).unwrap();
     assert_eq!(s["mode"], "realtime");
-    // `cpu_affinity = "auto"` leaves realtime nodes to the scheduler.
+    // `cpu_affinity = "auto"` leaves realtime nodes to the scheduler, and `scheduling =
+    // "inherit"` leaves every process in the class it was started with (seen for all eight).
     assert_eq!(s["transport"]["cpu_affinity"], "none");
+    let sched = &s["transport"]["scheduling"];
+    assert_eq!(sched["setting"], "inherit");
+    assert_eq!(
+        sched["nodes_fifo"].as_u64().unwrap() + sched["nodes_normal"].as_u64().unwrap(),
+        8,
+        "{sched}"
+    );
     assert_eq!(s["nodes"].as_array().unwrap().len(), 8);
     let t = &s["transport"];
     assert!(t["deadline_overruns"].as_u64().is_some());
@@ -209,6 +217,55 @@ fn realtime_run(controller: &str, tag: &str) -> Value {
     assert!(p50 > 0.0 && p99 >= p50, "latency percentiles {lat}");
     let _ = std::fs::remove_dir_all(&dir);
     s
+}
+
+#[test]
+fn scheduling_fifo_makes_the_coordinator_and_every_node_real_time() {
+    let _serial = serial();
+    let dir = temp_dir("rt-fifo");
+    let (ok, out, err) = coordinator(
+        &[
+            "run",
+            paper_scenario().to_str().unwrap(),
+            "--mode",
+            "realtime",
+            "--speed",
+            "10",
+            "--set",
+            "time.duration_s=20",
+            "--set",
+            "runtime.scheduling=\"fifo\"",
+            "--set",
+            "runtime.fifo_priority=7",
+            "--json",
+            "--no-plots",
+            "--out",
+            dir.to_str().unwrap(),
+        ],
+        Duration::from_secs(120),
+    );
+    if !ok && err.contains("not permitted") {
+        eprintln!("skipped: SCHED_FIFO is not permitted here (needs root or CAP_SYS_NICE): {err}");
+        let _ = std::fs::remove_dir_all(&dir);
+        return;
+    }
+    assert!(ok, "realtime run with scheduling = fifo failed: {err}");
+    let s: Value = serde_json::from_str(&out).unwrap();
+    let sched = &s["transport"]["scheduling"];
+    assert_eq!(sched["setting"], "fifo");
+    assert_eq!(sched["fifo_priority"], 7);
+    assert_eq!(sched["coordinator"], "fifo");
+    assert_eq!(sched["nodes_fifo"], 8, "{sched}");
+    for node in s["nodes"].as_array().unwrap() {
+        assert_eq!(
+            node["scheduling"],
+            serde_json::json!({"policy": "fifo", "priority": 7}),
+            "{}",
+            node["name"]
+        );
+    }
+    assert_eq!(s["stable"], true, "{}", s["areas"]);
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

@@ -15,6 +15,7 @@
 //!   [`init_tracing`], [`Samples`] (percentiles without allocation per sample).
 //! - [`channel`]: the emulated channel impairments (delay, jitter, loss, duplication,
 //!   reordering) and the never-twice, never-backwards rule; pure, also used in-process.
+//! - [`sched`]: the node process's scheduling class (`SCHED_FIFO` for real-time runs).
 
 use std::marker::PhantomData;
 use std::path::PathBuf;
@@ -33,6 +34,7 @@ use zenoh::{Config, Session, Wait};
 pub use zenoh;
 
 pub mod channel;
+pub mod sched;
 
 /// Largest |command| (pu) a receiver accepts; anything larger is counted as `rejected`.
 pub const MAX_ABS_COMMAND_PU: f64 = 1e3;
@@ -858,6 +860,7 @@ pub fn node_main<C, O: std::fmt::Debug>(
     args: &NodeArgs,
     load: impl FnOnce(&std::path::Path) -> anyhow::Result<C>,
     config_area: impl FnOnce(&C) -> usize,
+    scheduling: impl FnOnce(&C) -> sched::Scheduling,
     run: impl FnOnce(&C, &ZenohArgs) -> anyhow::Result<O>,
     exit_code: impl FnOnce(&O) -> i32,
 ) -> std::process::ExitCode {
@@ -880,6 +883,18 @@ pub fn node_main<C, O: std::fmt::Debug>(
             index + 1
         );
         return ExitCode::from(1);
+    }
+    // Before the session exists, so that its threads inherit the class.
+    match sched::apply(scheduling(&config)) {
+        Ok(policy) => tracing::info!(
+            "scheduling class: {} (priority {})",
+            policy.name(),
+            policy.priority
+        ),
+        Err(e) => {
+            eprintln!("{binary} area {}: {e}", args.area);
+            return ExitCode::from(1);
+        }
     }
     match run(&config, &args.zenoh) {
         Ok(outcome) => {

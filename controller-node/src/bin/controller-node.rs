@@ -23,6 +23,7 @@ fn main() -> ExitCode {
         &cli.node,
         ControllerNodeConfig::from_file,
         |c| c.area,
+        |c| c.scheduling,
         runtime::run,
         |o| o.exit_code(),
     )

@@ -1,0 +1,201 @@
+//! The scheduling class of a node process: Linux `SCHED_FIFO` for real-time runs, so that a
+//! plant's tick and the measurement -> command hops are not queued behind ordinary work.
+//!
+//! A process is switched as a whole: every thread it has (`/proc/self/task`) gets the policy,
+//! and threads created later inherit it from their creator (`PTHREAD_INHERIT_SCHED`). So a node
+//! applies its setting before it opens its Zenoh session, and the session's threads are
+//! real-time too. The kernel's real-time throttling (`/proc/sys/kernel/sched_rt_runtime_us`,
+//! 95 % by default) keeps a runaway real-time thread from taking a CPU whole.
+
+use serde::{Deserialize, Serialize};
+
+/// What a process does with its scheduling class at start-up (resolved by the coordinator from
+/// `runtime.scheduling`; written into each node's configuration).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "policy")]
+pub enum Scheduling {
+    /// Keep what the process was started with.
+    #[default]
+    Inherit,
+    /// `SCHED_OTHER` (the time-sharing default), also if the parent was real-time.
+    Normal,
+    /// `SCHED_FIFO` at `priority`. Permitted to root, with `CAP_SYS_NICE`, or with an
+    /// `RLIMIT_RTPRIO` of at least `priority`; otherwise [`apply`] fails.
+    Fifo { priority: u8 },
+}
+
+/// Lowest and highest `SCHED_FIFO` priority Linux accepts.
+pub const FIFO_PRIORITY_RANGE: std::ops::RangeInclusive<u8> = 1..=99;
+
+/// Errors of [`apply`].
+#[derive(Debug, thiserror::Error)]
+pub enum SchedError {
+    #[error("SCHED_FIFO priority {0} is outside {min}..={max}", min = FIFO_PRIORITY_RANGE.start(), max = FIFO_PRIORITY_RANGE.end())]
+    Priority(u8),
+    #[error(
+        "SCHED_FIFO at priority {priority} is not permitted for this process ({source}); run as \
+         root, grant CAP_SYS_NICE, or raise RLIMIT_RTPRIO (e.g. `rtprio` in \
+         /etc/security/limits.conf, or LimitRTPRIO= in a systemd unit), or set \
+         runtime.scheduling = \"inherit\""
+    )]
+    NotPermitted {
+        priority: u8,
+        source: std::io::Error,
+    },
+    #[error("setting the scheduling class of thread {tid}: {source}")]
+    Thread { tid: i32, source: std::io::Error },
+}
+
+/// A thread's scheduling class as the kernel reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Policy {
+    /// `SCHED_FIFO` (any other class, `SCHED_RR` included, is `false`).
+    pub fifo: bool,
+    /// The real-time priority (0 for the time-sharing classes).
+    pub priority: i32,
+}
+
+impl Policy {
+    /// `"fifo"`, or `"normal"` for the time-sharing classes (other, batch, idle), or
+    /// `"realtime-other"` (`SCHED_RR`), as reported in the run summary.
+    pub fn name(self) -> &'static str {
+        match (self.fifo, self.priority) {
+            (true, _) => "fifo",
+            (false, 0) => "normal",
+            (false, _) => "realtime-other",
+        }
+    }
+}
+
+/// The scheduling class of thread (or process main thread) `tid`; `None` if it is gone.
+pub fn policy_of(tid: i32) -> Option<Policy> {
+    // SAFETY: sched_getscheduler and sched_getparam only read the kernel's record of `tid`
+    // into the sched_param we own.
+    unsafe {
+        let policy = libc::sched_getscheduler(tid);
+        if policy < 0 {
+            return None;
+        }
+        let mut param: libc::sched_param = std::mem::zeroed();
+        if libc::sched_getparam(tid, &mut param) != 0 {
+            return None;
+        }
+        Some(Policy {
+            fifo: policy == libc::SCHED_FIFO,
+            priority: param.sched_priority,
+        })
+    }
+}
+
+fn set_thread(tid: i32, policy: libc::c_int, priority: i32) -> std::io::Result<()> {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: sched_setscheduler reads the sched_param we pass and changes only `tid`.
+    if unsafe { libc::sched_setscheduler(tid, policy, &param) } == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+fn threads() -> Vec<i32> {
+    match std::fs::read_dir("/proc/self/task") {
+        Ok(dir) => dir
+            .filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
+            .collect(),
+        // SAFETY: gettid has no preconditions.
+        Err(_) => vec![unsafe { libc::gettid() }],
+    }
+}
+
+/// Applies `scheduling` to every thread of this process; returns the calling thread's class
+/// afterwards.
+pub fn apply(scheduling: Scheduling) -> Result<Policy, SchedError> {
+    let (policy, priority) = match scheduling {
+        Scheduling::Inherit => return Ok(current()),
+        Scheduling::Normal => (libc::SCHED_OTHER, 0),
+        Scheduling::Fifo { priority } => (libc::SCHED_FIFO, priority),
+    };
+    if policy == libc::SCHED_FIFO && !FIFO_PRIORITY_RANGE.contains(&priority) {
+        return Err(SchedError::Priority(priority));
+    }
+    // SAFETY: gettid has no preconditions.
+    let own = unsafe { libc::gettid() };
+    // The calling thread first: if it is refused, nothing has changed yet.
+    if let Err(source) = set_thread(own, policy, priority as i32) {
+        return Err(if source.raw_os_error() == Some(libc::EPERM) && policy == libc::SCHED_FIFO {
+            SchedError::NotPermitted { priority, source }
+        } else {
+            SchedError::Thread { tid: own, source }
+        });
+    }
+    for tid in threads().into_iter().filter(|&t| t != own) {
+        match set_thread(tid, policy, priority as i32) {
+            Ok(()) => {}
+            // A thread that ended meanwhile.
+            Err(e) if e.raw_os_error() == Some(libc::ESRCH) => {}
+            Err(source) => return Err(SchedError::Thread { tid, source }),
+        }
+    }
+    Ok(current())
+}
+
+/// The calling thread's scheduling class.
+pub fn current() -> Policy {
+    // SAFETY: gettid has no preconditions.
+    policy_of(unsafe { libc::gettid() }).unwrap_or(Policy {
+        fifo: false,
+        priority: 0,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_out_of_range_priority_is_refused_before_anything_changes() {
+        let before = current();
+        for priority in [0, 100, 255] {
+            assert!(matches!(
+                apply(Scheduling::Fifo { priority }),
+                Err(SchedError::Priority(p)) if p == priority
+            ));
+        }
+        assert_eq!(current(), before);
+    }
+
+    #[test]
+    fn fifo_reaches_every_thread_and_new_threads_inherit_it_and_normal_undoes_it() {
+        // In a thread of its own, so the test harness's threads are not switched. (This
+        // process's other threads are switched too, and switched back at the end.)
+        std::thread::spawn(|| {
+            let policy = match apply(Scheduling::Fifo { priority: 3 }) {
+                Ok(policy) => policy,
+                Err(e @ SchedError::NotPermitted { .. }) => {
+                    eprintln!("skipped: {e}");
+                    return;
+                }
+                Err(e) => panic!("{e}"),
+            };
+            assert_eq!(policy, Policy { fifo: true, priority: 3 });
+            let child = std::thread::spawn(current).join().unwrap();
+            assert_eq!(child, Policy { fifo: true, priority: 3 }, "a new thread inherits");
+            for tid in threads() {
+                if let Some(p) = policy_of(tid) {
+                    assert!(p.fifo, "thread {tid} was not switched");
+                }
+            }
+            let back = apply(Scheduling::Normal).unwrap();
+            assert_eq!(back, Policy { fifo: false, priority: 0 });
+            for tid in threads() {
+                if let Some(p) = policy_of(tid) {
+                    assert!(!p.fifo, "thread {tid} was not switched back");
+                }
+            }
+        })
+        .join()
+        .unwrap();
+    }
+}
