@@ -26,6 +26,7 @@ use controller_node::laws::Gitsmc;
 use controller_node::{ControllerConfig, ControllerKind};
 use plant_node::model::{signed_power, state_index, STATE_DIM};
 use serde_json::{json, Value};
+use transport::sched::Scheduling;
 
 use crate::indices::{indices, Indices};
 use crate::scenario::Scenario;
@@ -827,11 +828,19 @@ fn proc_json(procs: &[ProcFigures], areas: usize, sim_s: f64) -> Value {
 }
 
 /// A bare sleep-to-deadline loop with the plant's overrun rule (late by more than one period
-/// counts, the schedule then slips), `threads` of them at once, `periods` each.
-fn bare_sleep_loops(period: Duration, periods: u64, threads: usize) -> Value {
+/// counts, the schedule then slips), `threads` of them at once, `periods` each, each thread in
+/// the scheduling class `scheduling`.
+fn bare_sleep_loops(
+    period: Duration,
+    periods: u64,
+    threads: usize,
+    scheduling: Scheduling,
+) -> Value {
     let handles: Vec<_> = (0..threads)
         .map(|_| {
             std::thread::spawn(move || {
+                // (Permitted: the caller asked before it started the run.)
+                let _ = transport::sched::apply_to_this_thread(scheduling);
                 let mut deadline = Instant::now() + period;
                 let mut overruns = 0u64;
                 let mut late = Vec::with_capacity(periods as usize);
@@ -1400,27 +1409,50 @@ fn bench_network(
     // Realtime at 100 Hz (speed 1) and 1 kHz (speed 10), a bare sleep loop alongside.
     let areas = scenario.area_count();
     let mut realtime = Vec::new();
-    for (hz, speed, sim_s) in [
-        (100.0, 1.0, if quick { 20.0 } else { 100.0 }),
-        (1000.0, 10.0, if quick { 50.0 } else { 100.0 }),
+    // The default (every process in the bench's own class) at 100 Hz and 1 kHz, and 1 kHz with
+    // `runtime.scheduling = "fifo"`, whose baselines then run in SCHED_FIFO too.
+    let fifo_priority = crate::scenario::DEFAULT_FIFO_PRIORITY as u8;
+    let fifo = Scheduling::Fifo {
+        priority: fifo_priority,
+    };
+    for (hz, speed, sim_s, scheduling) in [
+        (100.0, 1.0, if quick { 20.0 } else { 100.0 }, Scheduling::Inherit),
+        (1000.0, 10.0, if quick { 50.0 } else { 100.0 }, Scheduling::Inherit),
+        (1000.0, 10.0, if quick { 50.0 } else { 100.0 }, fifo),
     ] {
+        let fifo_row = scheduling != Scheduling::Inherit;
+        let label = match (hz < 500.0, fifo_row) {
+            (true, _) => "100 Hz".to_string(),
+            (false, false) => "1 kHz".to_string(),
+            (false, true) => format!("1 kHz, scheduling = fifo (priority {fifo_priority})"),
+        };
+        if fifo_row {
+            // Asked on a thread of its own, which then ends: the bench stays as it is.
+            let probe = std::thread::spawn(move || transport::sched::apply_to_this_thread(fifo));
+            if let Err(e) = probe.join().expect("scheduling probe") {
+                eprintln!("[bench] realtime {label}: skipped ({e})");
+                realtime.push(json!({"control_hz": hz, "scheduling": "fifo", "skipped": e.to_string()}));
+                continue;
+            }
+        }
         eprintln!(
-            "[bench] realtime {hz} Hz ({sim_s} s simulated at speed {speed}) + bare sleep loop"
+            "[bench] realtime {label} ({sim_s} s simulated at speed {speed}) + bare sleep loop"
         );
         let period = Duration::from_secs_f64(scenario.step_s() / speed);
         let periods = (sim_s / scenario.step_s()).round() as u64;
-        // The bare loop runs during the realtime run, so both see the same VM stalls.
         // The bare loop and a ping-pong paced at the control period run during the realtime
-        // run, so all three see the same VM stalls.
+        // run, so all three see the same VM stalls, and in the run's scheduling class (the
+        // loop's threads and the ping-pong's processes inherit it from the spawning thread).
         let bare = std::thread::spawn(move || {
             std::thread::sleep(Duration::from_millis(1500)); // past the node start-up
-            bare_sleep_loops(period, periods, 4)
+            bare_sleep_loops(period, periods, 4, scheduling)
         });
         let wall_s = sim_s / speed;
         let paced_count = ((wall_s - 3.0).max(1.0) / period.as_secs_f64()) as usize;
         let pp_exe = bin_dir(args).join("lfc-pingpong");
         let period_us = period.as_micros() as u64;
         let paced = std::thread::spawn(move || -> Result<Value> {
+            transport::sched::apply_to_this_thread(scheduling)?;
             let out = Command::new(pp_exe)
                 .args([
                     "--count",
@@ -1436,14 +1468,17 @@ fn bench_network(
             }
             Ok(serde_json::from_slice(&out.stdout)?)
         });
-        let out = args.out.join(format!("realtime-{}hz", hz as u64));
-        let run = run_distributed_child(
-            args,
-            "realtime",
-            Some(speed),
-            &[format!("time.duration_s={sim_s}")],
-            &out,
-        )?;
+        let out = args.out.join(format!(
+            "realtime-{}hz{}",
+            hz as u64,
+            if fifo_row { "-fifo" } else { "" }
+        ));
+        let mut sets = vec![format!("time.duration_s={sim_s}")];
+        if fifo_row {
+            sets.push("runtime.scheduling=\"fifo\"".into());
+            sets.push(format!("runtime.fifo_priority={fifo_priority}"));
+        }
+        let run = run_distributed_child(args, "realtime", Some(speed), &sets, &out)?;
         let bare = bare.join().expect("bare loop");
         let paced = paced.join().expect("paced ping-pong thread")?;
         let paced_p99 = f(&paced, &["rtt_p99_s"]);
@@ -1455,6 +1490,7 @@ fn bench_network(
         let p99 = f(lat, &["p99_max_over_areas"]);
         let entry = json!({
             "control_hz": hz, "speed_factor": speed, "simulated_s": sim_s, "periods_per_area": periods,
+            "scheduling": run.summary["transport"]["scheduling"],
             "overruns": overruns, "overruns_per_10k_periods": per10k,
             "bare_sleep_loop": bare,
             "overruns_ratio_to_bare": per10k / bare10k.max(1e-9),
@@ -1466,7 +1502,6 @@ fn bench_network(
             "ise": run.summary["indices"]["ISE"],
             "cost": proc_json(&run.procs, areas, sim_s),
         });
-        let label = if hz < 500.0 { "100 Hz" } else { "1 kHz" };
         let ov_pass = per10k <= 2.0 * bare10k;
         targets.push(target(
             &format!("realtime {label}: overruns/10k <= 2x bare sleep loop"),
@@ -1485,7 +1520,7 @@ fn bench_network(
             ),
             Some(p99 <= 2.0 * paced_p99),
         ));
-        if hz < 500.0 {
+        if hz < 500.0 && !fifo_row {
             cost.insert("realtime_100hz".into(), entry["cost"].clone());
         }
         realtime.push(entry);
@@ -1648,10 +1683,15 @@ fn print_table(r: &Value, targets: &[Target]) {
     if let Some(rt) = r["realtime"].as_array() {
         println!("\n== realtime ==");
         for e in rt {
+            if let Some(why) = e["skipped"].as_str() {
+                println!("{} Hz, scheduling = {}: skipped ({why})", e["control_hz"], e["scheduling"]);
+                continue;
+            }
             let lat = &e["latency_measurement_to_command_s"];
             println!(
-                "{} Hz: overruns/10k {:.1} (bare {:.1}); meas->cmd p50 {:.3} p99 {:.3} p99.9 {:.3} ms; paced ping-pong RTT p50 {:.3} p99 {:.3} p99.9 {:.3} ms; p99 ratio {:.2}",
+                "{} Hz, scheduling = {}: overruns/10k {:.1} (bare {:.1}); meas->cmd p50 {:.3} p99 {:.3} p99.9 {:.3} ms; paced ping-pong RTT p50 {:.3} p99 {:.3} p99.9 {:.3} ms; p99 ratio {:.2}",
                 e["control_hz"],
+                e["scheduling"]["setting"].as_str().unwrap_or("?"),
                 f(e, &["overruns_per_10k_periods"]),
                 f(&e["bare_sleep_loop"], &["overruns_per_10k_periods"]),
                 f(lat, &["p50_max_over_areas"]) * 1e3,

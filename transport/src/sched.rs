@@ -33,17 +33,14 @@ pub enum SchedError {
     #[error("SCHED_FIFO priority {0} is outside {min}..={max}", min = FIFO_PRIORITY_RANGE.start(), max = FIFO_PRIORITY_RANGE.end())]
     Priority(u8),
     #[error(
-        "SCHED_FIFO at priority {priority} is not permitted for this process ({source}); run as \
+        "SCHED_FIFO at priority {priority} is not permitted for this process ({error}); run as \
          root, grant CAP_SYS_NICE, or raise RLIMIT_RTPRIO (e.g. `rtprio` in \
          /etc/security/limits.conf, or LimitRTPRIO= in a systemd unit), or set \
          runtime.scheduling = \"inherit\""
     )]
-    NotPermitted {
-        priority: u8,
-        source: std::io::Error,
-    },
-    #[error("setting the scheduling class of thread {tid}: {source}")]
-    Thread { tid: i32, source: std::io::Error },
+    NotPermitted { priority: u8, error: std::io::Error },
+    #[error("setting the scheduling class of thread {tid}: {error}")]
+    Thread { tid: i32, error: std::io::Error },
 }
 
 /// A thread's scheduling class as the kernel reports it.
@@ -112,33 +109,57 @@ fn threads() -> Vec<i32> {
 /// Applies `scheduling` to every thread of this process; returns the calling thread's class
 /// afterwards.
 pub fn apply(scheduling: Scheduling) -> Result<Policy, SchedError> {
-    let (policy, priority) = match scheduling {
-        Scheduling::Inherit => return Ok(current()),
-        Scheduling::Normal => (libc::SCHED_OTHER, 0),
-        Scheduling::Fifo { priority } => (libc::SCHED_FIFO, priority),
+    let Some((policy, priority)) = class(scheduling)? else {
+        return Ok(current());
     };
-    if policy == libc::SCHED_FIFO && !FIFO_PRIORITY_RANGE.contains(&priority) {
-        return Err(SchedError::Priority(priority));
-    }
+    // The calling thread first: if it is refused, nothing has changed yet.
+    apply_to_this_thread(scheduling)?;
     // SAFETY: gettid has no preconditions.
     let own = unsafe { libc::gettid() };
-    // The calling thread first: if it is refused, nothing has changed yet.
-    if let Err(source) = set_thread(own, policy, priority as i32) {
-        return Err(if source.raw_os_error() == Some(libc::EPERM) && policy == libc::SCHED_FIFO {
-            SchedError::NotPermitted { priority, source }
-        } else {
-            SchedError::Thread { tid: own, source }
-        });
-    }
     for tid in threads().into_iter().filter(|&t| t != own) {
-        match set_thread(tid, policy, priority as i32) {
+        match set_thread(tid, policy, priority) {
             Ok(()) => {}
             // A thread that ended meanwhile.
             Err(e) if e.raw_os_error() == Some(libc::ESRCH) => {}
-            Err(source) => return Err(SchedError::Thread { tid, source }),
+            Err(error) => return Err(SchedError::Thread { tid, error }),
         }
     }
     Ok(current())
+}
+
+/// Applies `scheduling` to the calling thread only (threads and processes it starts inherit
+/// it); returns its class afterwards. The bench runs its baselines this way.
+pub fn apply_to_this_thread(scheduling: Scheduling) -> Result<Policy, SchedError> {
+    let Some((policy, priority)) = class(scheduling)? else {
+        return Ok(current());
+    };
+    // SAFETY: gettid has no preconditions.
+    let own = unsafe { libc::gettid() };
+    if let Err(error) = set_thread(own, policy, priority) {
+        return Err(
+            if error.raw_os_error() == Some(libc::EPERM) && policy == libc::SCHED_FIFO {
+                SchedError::NotPermitted {
+                    priority: priority as u8,
+                    error,
+                }
+            } else {
+                SchedError::Thread { tid: own, error }
+            },
+        );
+    }
+    Ok(current())
+}
+
+/// The (policy, priority) `scheduling` sets, or `None` for [`Scheduling::Inherit`].
+fn class(scheduling: Scheduling) -> Result<Option<(libc::c_int, i32)>, SchedError> {
+    Ok(match scheduling {
+        Scheduling::Inherit => None,
+        Scheduling::Normal => Some((libc::SCHED_OTHER, 0)),
+        Scheduling::Fifo { priority } if FIFO_PRIORITY_RANGE.contains(&priority) => {
+            Some((libc::SCHED_FIFO, priority as i32))
+        }
+        Scheduling::Fifo { priority } => return Err(SchedError::Priority(priority)),
+    })
 }
 
 /// The calling thread's scheduling class.
