@@ -1416,8 +1416,18 @@ fn bench_network(
         priority: fifo_priority,
     };
     for (hz, speed, sim_s, scheduling) in [
-        (100.0, 1.0, if quick { 20.0 } else { 100.0 }, Scheduling::Inherit),
-        (1000.0, 10.0, if quick { 50.0 } else { 100.0 }, Scheduling::Inherit),
+        (
+            100.0,
+            1.0,
+            if quick { 20.0 } else { 100.0 },
+            Scheduling::Inherit,
+        ),
+        (
+            1000.0,
+            10.0,
+            if quick { 50.0 } else { 100.0 },
+            Scheduling::Inherit,
+        ),
         (1000.0, 10.0, if quick { 50.0 } else { 100.0 }, fifo),
     ] {
         let fifo_row = scheduling != Scheduling::Inherit;
@@ -1431,7 +1441,9 @@ fn bench_network(
             let probe = std::thread::spawn(move || transport::sched::apply_to_this_thread(fifo));
             if let Err(e) = probe.join().expect("scheduling probe") {
                 eprintln!("[bench] realtime {label}: skipped ({e})");
-                realtime.push(json!({"control_hz": hz, "scheduling": "fifo", "skipped": e.to_string()}));
+                realtime.push(
+                    json!({"control_hz": hz, "scheduling": "fifo", "skipped": e.to_string()}),
+                );
                 continue;
             }
         }
@@ -1684,7 +1696,10 @@ fn print_table(r: &Value, targets: &[Target]) {
         println!("\n== realtime ==");
         for e in rt {
             if let Some(why) = e["skipped"].as_str() {
-                println!("{} Hz, scheduling = {}: skipped ({why})", e["control_hz"], e["scheduling"]);
+                println!(
+                    "{} Hz, scheduling = {}: skipped ({why})",
+                    e["control_hz"], e["scheduling"]
+                );
                 continue;
             }
             let lat = &e["latency_measurement_to_command_s"];

@@ -181,13 +181,20 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         &opts.out.join("nodes"),
     )?;
 
-    // The coordinator takes the nodes' scheduling class too, before its session exists: in
-    // realtime it records every message, and a recorder left behind real-time nodes would
-    // block their puts. Spawned nodes start with it and apply their own configuration again.
+    // The coordinator takes the nodes' class too, before its session exists, one priority
+    // below them under "fifo": in realtime it records every message, and a recorder left
+    // behind real-time nodes would block their puts, but at the nodes' own priority its work
+    // (recording, compressing) ran to completion ahead of ticks and hops, and the p99.9
+    // measurement-to-command latency at 1 kHz was 22-26 ms instead of 1.4-1.5 ms one below
+    // (docs/benchmarks.md). Spawned nodes start in the coordinator's class and then apply
+    // their own.
     let runtime = &scenario.file.runtime;
-    let scheduling = runtime.scheduling.resolve(runtime.fifo_priority);
-    let coordinator_policy = transport::sched::apply(scheduling)
-        .context("runtime.scheduling: setting the coordinator's scheduling class")?;
+    let coordinator_policy = transport::sched::apply(
+        runtime
+            .scheduling
+            .resolve_for_coordinator(runtime.fifo_priority),
+    )
+    .context("runtime.scheduling: setting the coordinator's scheduling class")?;
 
     // The coordinator's own session listens where the nodes connect.
     let mut zenoh = opts.zenoh.clone();
@@ -455,7 +462,9 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     }
     // A node sets its class before it opens its session, so a ready node has it.
     for r in reports.values_mut() {
-        r.scheduling = r.pid.and_then(|pid| transport::sched::policy_of(pid as i32));
+        r.scheduling = r
+            .pid
+            .and_then(|pid| transport::sched::policy_of(pid as i32));
     }
 
     let mut clock = TypedPublisher::<RunControl>::declare(
@@ -777,6 +786,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             "setting": scenario.file.runtime.scheduling.name(),
             "fifo_priority": scenario.file.runtime.fifo_priority,
             "coordinator": coordinator_policy.name(),
+            "coordinator_priority": coordinator_policy.priority,
             // The spawned nodes' classes when the run started (attached nodes are not seen).
             "nodes_fifo": reports.values().filter(|r| r.scheduling.is_some_and(|p| p.fifo)).count(),
             "nodes_normal": reports.values().filter(|r| r.scheduling.is_some_and(|p| !p.fifo)).count(),
@@ -786,6 +796,14 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         // achieved ratio of simulated to wall time can be below the requested speed factor.
         "effective_speed_factor": if wall > 0.0 { steps as f64 * scenario.step_s() / wall } else { 0.0 },
     });
+    let effective = transport["effective_speed_factor"].as_f64().unwrap_or(0.0);
+    if opts.mode == TimeMode::Realtime && coordinator_policy.fifo && effective < 0.9 * speed {
+        tracing::warn!(
+            "the run reached speed {effective:.2} of {speed}: the machine was saturated, and \
+             under runtime.scheduling = \"fifo\" a saturated machine stalls the loop (real-time \
+             throttling, a starved recorder); lower the speed factor or use \"inherit\""
+        );
+    }
 
     // Rebuild the time series (held values fill steps a realtime run did not deliver).
     let mut areas = Vec::with_capacity(n);

@@ -180,8 +180,9 @@ pub struct RuntimeSection {
     pub dispatch: Dispatch,
     /// The scheduling class of the run's processes (`SCHED_FIFO` for realtime with headroom).
     pub scheduling: SchedulingSetting,
-    /// The `SCHED_FIFO` priority where `scheduling` makes processes real-time (1..=99; wider
-    /// than `u8` here so that any integer gets the range error, not a type error).
+    /// The nodes' `SCHED_FIFO` priority where `scheduling` makes the run real-time (2..=99; the
+    /// coordinator runs one below; wider than `u8` here so that any integer gets the range
+    /// error, not a type error).
     pub fifo_priority: i64,
 }
 
@@ -202,6 +203,10 @@ impl Default for RuntimeSection {
 /// interrupt threads (50), so the network path that delivers a node's messages still runs.
 pub const DEFAULT_FIFO_PRIORITY: i64 = 10;
 
+/// `runtime.fifo_priority`: what `SCHED_FIFO` accepts (1..=99), less the lowest, which is the
+/// coordinator's when the nodes are at 2.
+pub const FIFO_PRIORITY_RANGE: std::ops::RangeInclusive<i64> = 2..=99;
+
 /// The scheduling class of the processes of a distributed run (`runtime.scheduling`), applied
 /// by every node to itself before it opens its session (so also by nodes started by hand from
 /// the written configurations) and by the coordinator to itself.
@@ -214,16 +219,16 @@ pub enum SchedulingSetting {
     Inherit,
     /// `SCHED_OTHER`, also where the coordinator was started real-time.
     Normal,
-    /// `SCHED_FIFO` at `fifo_priority` for the coordinator and every node; a process that may
-    /// not (not root, no `CAP_SYS_NICE`, `RLIMIT_RTPRIO` too low) fails with an error. For
-    /// realtime runs with headroom: at 1 kHz here it cut the deadline overruns from 22 to 0-3
-    /// per run and the p99 measurement-to-command latency from 0.8-1.0 to 0.54-0.56 ms, since a
-    /// tick or a hop no longer waits behind ordinary work. Not the default, because on a
-    /// saturated machine it is worse than nothing: at speed 20 (not reached: 17-18) the
-    /// kernel's real-time throttling (95 % of each second) stopped the run for tens of
-    /// milliseconds at a time, p99 rose to 14-39 ms and a GITSMC run went unstable
-    /// (docs/benchmarks.md). Lockstep gains nothing from it (no deadline; 3,283-3,466 against
-    /// 3,296-3,449 steps/s).
+    /// `SCHED_FIFO` at `fifo_priority` for every node and one below for the coordinator; a
+    /// process that may not (not root, no `CAP_SYS_NICE`, `RLIMIT_RTPRIO` too low) fails with
+    /// an error. For realtime runs with CPU headroom: at 1 kHz here it cut the deadline
+    /// overruns from 21-31 to 5-14 per run and the p99 / p99.9 measurement-to-command latency
+    /// from 0.92-0.95 / 2.9-3.2 ms to 0.31-0.54 / 1.4-1.5 ms, since a tick or a hop no longer
+    /// waits behind ordinary work. Not the default, because on a saturated machine it is worse
+    /// than nothing: at speed 20 (not reached: 16-18) the kernel's real-time throttling (95 %
+    /// of each second) or a starved recorder stopped the loop for up to 200 ms, and GITSMC
+    /// runs went unstable (docs/benchmarks.md). Lockstep gains nothing from it (no deadline;
+    /// 3,283-3,466 against 3,296-3,449 steps/s).
     Fifo,
 }
 
@@ -236,8 +241,9 @@ impl SchedulingSetting {
         }
     }
 
-    /// What each process of the run applies to itself (`fifo_priority` as validated:
-    /// 1..=99; anything else is left for [`transport::sched::apply`] to refuse).
+    /// What each node of the run applies to itself (`fifo_priority` as validated, in
+    /// [`FIFO_PRIORITY_RANGE`]; anything else is left for [`transport::sched::apply`] to
+    /// refuse).
     pub fn resolve(self, fifo_priority: i64) -> transport::sched::Scheduling {
         use transport::sched::Scheduling;
         match self {
@@ -247,6 +253,12 @@ impl SchedulingSetting {
                 priority: u8::try_from(fifo_priority).unwrap_or(0),
             },
         }
+    }
+
+    /// What the coordinator applies to itself: the nodes' class, one priority below them under
+    /// `fifo`, so that recording never runs ahead of a tick or a hop of the control loop.
+    pub fn resolve_for_coordinator(self, fifo_priority: i64) -> transport::sched::Scheduling {
+        self.resolve(fifo_priority - 1)
     }
 }
 
@@ -697,7 +709,7 @@ fn validate(f: &ScenarioFile) -> Vec<(String, String)> {
         1e4,
         true,
     );
-    let (lo, hi) = transport::sched::FIFO_PRIORITY_RANGE.into_inner();
+    let (lo, hi) = FIFO_PRIORITY_RANGE.into_inner();
     range(
         "runtime.fifo_priority",
         f.runtime.fifo_priority as f64,

@@ -337,7 +337,11 @@ fn bad_scenarios_name_file_line_field_and_range() {
             "resilience.max_commands_per_step",
             "1..=1000",
         ),
-        ("runtime.fifo_priority=0", "runtime.fifo_priority", "[1, 99]"),
+        (
+            "runtime.fifo_priority=1",
+            "runtime.fifo_priority",
+            "[2, 99]",
+        ),
     ] {
         let err = Scenario::from_str(&text, "p.toml", &[set.into()]).unwrap_err();
         assert_eq!(err.field, field, "{set}: {err}");
@@ -348,7 +352,7 @@ fn bad_scenarios_name_file_line_field_and_range() {
     let err =
         Scenario::from_str(&text, "p.toml", &["runtime.fifo_priority=300".into()]).unwrap_err();
     assert_eq!(err.field, "runtime.fifo_priority");
-    assert!(err.to_string().contains("[1, 99]"), "{err}");
+    assert!(err.to_string().contains("[2, 99]"), "{err}");
     let err =
         Scenario::from_str(&text, "p.toml", &["runtime.scheduling=\"rt\"".into()]).unwrap_err();
     assert_eq!(err.field, "runtime.scheduling");
@@ -607,7 +611,9 @@ fn every_node_configuration_carries_the_runs_scheduling_class() {
             for path in [plant, controller] {
                 let node: serde_json::Value =
                     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-                classes.push(serde_json::from_value::<Scheduling>(node["scheduling"].clone()).unwrap());
+                classes.push(
+                    serde_json::from_value::<Scheduling>(node["scheduling"].clone()).unwrap(),
+                );
             }
         }
         let _ = std::fs::remove_dir_all(&dir);
@@ -623,8 +629,20 @@ fn every_node_configuration_carries_the_runs_scheduling_class() {
             .iter()
             .all(|c| *c == Scheduling::Fifo { priority: 7 })
     );
+    // The coordinator one below its nodes, so that recording never delays the control loop.
+    let s = load(&["runtime.scheduling=\"fifo\"", "runtime.fifo_priority=7"]);
+    let r = &s.file.runtime;
+    assert_eq!(
+        r.scheduling.resolve_for_coordinator(r.fifo_priority),
+        Scheduling::Fifo { priority: 6 }
+    );
+    assert_eq!(
+        coordinator::scenario::SchedulingSetting::Inherit.resolve_for_coordinator(r.fifo_priority),
+        Scheduling::Inherit
+    );
     // The default priority when only the class is set.
-    assert!(written(&["runtime.scheduling=\"fifo\""]).iter().all(
-        |c| *c == Scheduling::Fifo { priority: coordinator::scenario::DEFAULT_FIFO_PRIORITY as u8 }
-    ));
+    assert!(written(&["runtime.scheduling=\"fifo\""]).iter().all(|c| *c
+        == Scheduling::Fifo {
+            priority: coordinator::scenario::DEFAULT_FIFO_PRIORITY as u8
+        }));
 }

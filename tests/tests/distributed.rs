@@ -255,6 +255,8 @@ fn scheduling_fifo_makes_the_coordinator_and_every_node_real_time() {
     assert_eq!(sched["setting"], "fifo");
     assert_eq!(sched["fifo_priority"], 7);
     assert_eq!(sched["coordinator"], "fifo");
+    // One below the nodes: recording never runs ahead of a tick or a hop.
+    assert_eq!(sched["coordinator_priority"], 6);
     assert_eq!(sched["nodes_fifo"], 8, "{sched}");
     for node in s["nodes"].as_array().unwrap() {
         assert_eq!(

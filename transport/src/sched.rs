@@ -200,16 +200,35 @@ mod tests {
                 }
                 Err(e) => panic!("{e}"),
             };
-            assert_eq!(policy, Policy { fifo: true, priority: 3 });
+            assert_eq!(
+                policy,
+                Policy {
+                    fifo: true,
+                    priority: 3
+                }
+            );
             let child = std::thread::spawn(current).join().unwrap();
-            assert_eq!(child, Policy { fifo: true, priority: 3 }, "a new thread inherits");
+            assert_eq!(
+                child,
+                Policy {
+                    fifo: true,
+                    priority: 3
+                },
+                "a new thread inherits"
+            );
             for tid in threads() {
                 if let Some(p) = policy_of(tid) {
                     assert!(p.fifo, "thread {tid} was not switched");
                 }
             }
             let back = apply(Scheduling::Normal).unwrap();
-            assert_eq!(back, Policy { fifo: false, priority: 0 });
+            assert_eq!(
+                back,
+                Policy {
+                    fifo: false,
+                    priority: 0
+                }
+            );
             for tid in threads() {
                 if let Some(p) = policy_of(tid) {
                     assert!(!p.fifo, "thread {tid} was not switched back");
