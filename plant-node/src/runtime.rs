@@ -107,7 +107,7 @@ pub struct PlantNodeConfig {
     #[serde(default)]
     pub batched_puts: bool,
     /// The process's scheduling class, applied before the session opens (the launcher
-    /// resolves `runtime.scheduling`; `SCHED_FIFO` where permitted in realtime by default).
+    /// resolves `runtime.scheduling`: by default the class the node was started with).
     #[serde(default)]
     pub scheduling: transport::sched::Scheduling,
 }

@@ -1,4 +1,4 @@
-//! The scheduling class of a node process: Linux `SCHED_FIFO` for real-time runs, so that a
+//! The scheduling class of a run's processes: Linux `SCHED_FIFO` for real-time runs, so that a
 //! plant's tick and the measurement -> command hops are not queued behind ordinary work.
 //!
 //! A process is switched as a whole: every thread it has (`/proc/self/task`) gets the policy,
@@ -175,8 +175,12 @@ pub fn current() -> Policy {
 mod tests {
     use super::*;
 
+    // `apply` switches every thread of the test process, the other tests' too: one at a time.
+    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
     #[test]
     fn an_out_of_range_priority_is_refused_before_anything_changes() {
+        let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
         let before = current();
         for priority in [0, 100, 255] {
             assert!(matches!(
@@ -189,8 +193,9 @@ mod tests {
 
     #[test]
     fn fifo_reaches_every_thread_and_new_threads_inherit_it_and_normal_undoes_it() {
-        // In a thread of its own, so the test harness's threads are not switched. (This
-        // process's other threads are switched too, and switched back at the end.)
+        let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+        // From a thread of its own, to see that `apply` reaches the others too; every thread
+        // of the process ends in SCHED_OTHER, where `cargo test` starts them.
         std::thread::spawn(|| {
             let policy = match apply(Scheduling::Fifo { priority: 3 }) {
                 Ok(policy) => policy,
