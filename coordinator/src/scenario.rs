@@ -225,7 +225,7 @@ pub enum SchedulingSetting {
     /// overruns from 21-31 to 5-14 per run and the p99 / p99.9 measurement-to-command latency
     /// from 0.92-0.95 / 2.9-3.2 ms to 0.31-0.54 / 1.4-1.5 ms, since a tick or a hop no longer
     /// waits behind ordinary work. Not the default, because on a saturated machine it is worse
-    /// than nothing: at speed 20 (not reached: 16-18) the kernel's real-time throttling (95 %
+    /// than nothing: at speed 20 (not reached: 15.4-18.1) the kernel's real-time throttling (95 %
     /// of each second) or a starved recorder stopped the loop for up to 200 ms, and GITSMC
     /// runs went unstable (docs/benchmarks.md). Lockstep gains nothing from it (no deadline;
     /// 3,283-3,466 against 3,296-3,449 steps/s).
