@@ -174,24 +174,38 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
     assert!(csvs[0] == std::fs::read(sim_dir.join("gitsmc.csv")).unwrap());
 }
 
+/// `coordinator run` of the paper scenario in real time at `speed`, with `extra` options, into
+/// `dir`: (succeeded, stdout, stderr).
+fn run_realtime(
+    dir: &std::path::Path,
+    speed: &str,
+    extra: &[&str],
+    limit: Duration,
+) -> (bool, String, String) {
+    let scenario = paper_scenario();
+    let mut args = vec![
+        "run",
+        scenario.to_str().unwrap(),
+        "--mode",
+        "realtime",
+        "--speed",
+        speed,
+        "--json",
+        "--no-plots",
+        "--out",
+        dir.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    coordinator(&args, limit)
+}
+
 fn realtime_run(controller: &str, tag: &str) -> Value {
     let _serial = serial();
     let dir = temp_dir(tag);
-    let (ok, out, err) = coordinator(
-        &[
-            "run",
-            paper_scenario().to_str().unwrap(),
-            "--mode",
-            "realtime",
-            "--speed",
-            "20",
-            "--controller",
-            controller,
-            "--json",
-            "--no-plots",
-            "--out",
-            dir.to_str().unwrap(),
-        ],
+    let (ok, out, err) = run_realtime(
+        &dir,
+        "20",
+        &["--controller", controller],
         Duration::from_secs(240),
     );
     assert!(ok, "realtime run failed: {err}");
@@ -223,24 +237,16 @@ fn realtime_run(controller: &str, tag: &str) -> Value {
 fn scheduling_fifo_makes_the_coordinator_and_every_node_real_time() {
     let _serial = serial();
     let dir = temp_dir("rt-fifo");
-    let (ok, out, err) = coordinator(
+    let (ok, out, err) = run_realtime(
+        &dir,
+        "10",
         &[
-            "run",
-            paper_scenario().to_str().unwrap(),
-            "--mode",
-            "realtime",
-            "--speed",
-            "10",
             "--set",
             "time.duration_s=20",
             "--set",
             "runtime.scheduling=\"fifo\"",
             "--set",
             "runtime.fifo_priority=7",
-            "--json",
-            "--no-plots",
-            "--out",
-            dir.to_str().unwrap(),
         ],
         Duration::from_secs(120),
     );
