@@ -1,0 +1,90 @@
+//! The default session configuration gives every pair of peers exactly one TCP connection.
+//!
+//! Like a run: one session listens (the coordinator), the others listen on their own ports and
+//! connect to it, and gossip tells them about each other. With Zenoh's default autoconnect
+//! strategy both peers of a pair dial each other and many pairs keep two connections; the
+//! configuration from `transport::build_config` lets only one side dial.
+
+use std::collections::HashSet;
+use std::time::{Duration, Instant};
+
+use transport::zenoh::Wait;
+use transport::{open_session, ZenohArgs};
+
+const SESSIONS: usize = 6;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free loopback port")
+}
+
+/// Established IPv4 connections whose local end is 127.0.0.1:<one of `ports`>, i.e. the
+/// accepted side of every connection made to one of these listeners.
+fn accepted_connections(ports: &HashSet<u16>) -> usize {
+    let table = std::fs::read_to_string("/proc/net/tcp").expect("/proc/net/tcp is readable");
+    table
+        .lines()
+        .skip(1)
+        .filter(|line| {
+            let fields: Vec<&str> = line.split_whitespace().collect();
+            let (Some(local), Some(state)) = (fields.get(1), fields.get(3)) else {
+                return false;
+            };
+            let Some((address, port)) = local.split_once(':') else {
+                return false;
+            };
+            // 0100007F is 127.0.0.1 in the kernel's byte order; state 01 is ESTABLISHED.
+            address == "0100007F"
+                && *state == "01"
+                && u16::from_str_radix(port, 16).is_ok_and(|p| ports.contains(&p))
+        })
+        .count()
+}
+
+#[test]
+fn every_pair_of_peers_shares_exactly_one_connection() {
+    let ports: Vec<u16> = (0..SESSIONS).map(|_| free_port()).collect();
+    let hub = format!("tcp/127.0.0.1:{}", ports[0]);
+    let sessions: Vec<_> = ports
+        .iter()
+        .enumerate()
+        .map(|(i, port)| {
+            let args = ZenohArgs {
+                listen: vec![format!("tcp/127.0.0.1:{port}")],
+                connect: if i == 0 { vec![] } else { vec![hub.clone()] },
+                ..Default::default()
+            };
+            open_session(&args).expect("session opens")
+        })
+        .collect();
+
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let peers: Vec<usize> = sessions
+            .iter()
+            .map(|s| s.info().peers_zid().wait().count())
+            .collect();
+        if peers.iter().all(|&p| p == SESSIONS - 1) {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the {SESSIONS} sessions did not all see each other within 30 s: peers per session {peers:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+
+    let listening: HashSet<u16> = ports.iter().copied().collect();
+    let connections = accepted_connections(&listening);
+    for s in sessions {
+        transport::close_session(s);
+    }
+    assert_eq!(
+        connections,
+        SESSIONS * (SESSIONS - 1) / 2,
+        "{SESSIONS} peers in a full mesh need {} connections, one per pair",
+        SESSIONS * (SESSIONS - 1) / 2
+    );
+}
