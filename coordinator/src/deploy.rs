@@ -546,7 +546,14 @@ pub fn write_deployment(scenario: &Scenario, opts: &DeployOptions) -> Result<Dep
     let common = |mode: &str| {
         json!({
             "mode": mode,
-            "scouting": {"multicast": {"enabled": false}, "gossip": {"enabled": true}},
+            "scouting": {
+                "multicast": {"enabled": false},
+                // One link per pair of peers, not two racing ones (transport's reason).
+                "gossip": {
+                    "enabled": true,
+                    "autoconnect_strategy": transport::gossip_autoconnect_strategy(),
+                },
+            },
         })
     };
     let mut router = common("router");

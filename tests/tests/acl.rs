@@ -117,10 +117,13 @@ fn attacked_run(acl: bool) -> Attacked {
     }
     let (ok, _, err) = coordinator(&args, Duration::from_secs(60));
     assert!(ok, "deploy-config: {err}");
+    let controller_cfg = std::fs::read_to_string(dep.join("controller-2.json5")).unwrap();
+    assert!(
+        controller_cfg.contains(r#""to_peer": "greater-zid""#),
+        "a peer's deployment file lets only one side of a pair dial:\n{controller_cfg}"
+    );
     // The unknown-name rogue: controller-2's config with the "rogue" certificate.
-    let rogue_cfg = std::fs::read_to_string(dep.join("controller-2.json5"))
-        .unwrap()
-        .replace("certs/controller-2.", "certs/rogue.");
+    let rogue_cfg = controller_cfg.replace("certs/controller-2.", "certs/rogue.");
     std::fs::write(dep.join("rogue.json5"), rogue_cfg).unwrap();
 
     let _router = spawn(

@@ -36,11 +36,13 @@ pub use zenoh;
 pub mod channel;
 pub mod sched;
 
-/// Which of two peers that learn about each other by gossip opens the link between them, in
-/// the configuration [`build_config`] writes when no `--zenoh-config` is given: only the one with
-/// the greater Zenoh id, so that every pair has exactly one link. Routers are always connected.
-pub const GOSSIP_AUTOCONNECT_STRATEGY: &str =
-    r#"{ peer: { to_router: "always", to_peer: "greater-zid" } }"#;
+/// Which of two peers that learn about each other by gossip opens the link between them
+/// (`scouting/gossip/autoconnect_strategy`): only the one with the greater Zenoh id, so that
+/// every pair has exactly one link; routers are always dialled. [`build_config`] sets it when no
+/// `--zenoh-config` is given, and `coordinator deploy-config` writes it into every peer's file.
+pub fn gossip_autoconnect_strategy() -> serde_json::Value {
+    serde_json::json!({ "peer": { "to_router": "always", "to_peer": "greater-zid" } })
+}
 
 /// Largest |command| (pu) a receiver accepts; anything larger is counted as `rejected`.
 pub const MAX_ABS_COMMAND_PU: f64 = 1e3;
@@ -76,7 +78,7 @@ pub enum TransportError {
 ///
 /// Without `--zenoh-config` the session is a peer with multicast scouting off, gossip scouting
 /// on (zenoh's default, so peers that connect to a common node learn each other's locators and
-/// connect directly, only the peer with the greater id dialling: [`GOSSIP_AUTOCONNECT_STRATEGY`]),
+/// connect directly, only the peer with the greater id dialling: [`gossip_autoconnect_strategy`]),
 /// listening on `tcp/127.0.0.1:0` unless `--listen` is given.
 #[derive(clap::Args, Debug, Clone, Default, PartialEq, Eq)]
 pub struct ZenohArgs {
@@ -152,12 +154,13 @@ pub fn build_config(args: &ZenohArgs) -> Result<Config, TransportError> {
             // end up with a second TCP connection that stays open for the whole run: 56-62
             // connections instead of 36 among the 9 processes of a 4-area run, 839 instead of
             // 528 among 33. Letting only the peer with the greater id connect gives exactly one
-            // per pair (two file descriptors fewer per duplicate, no racing opens); steps/s did
-            // not measurably change (docs/benchmarks.md).
+            // per pair, and no racing opens: a 1 s lockstep run, start-up included, took 15-25 %
+            // less wall time with 4 areas and 20-35 % less with 16; steps/s did not measurably
+            // change (docs/benchmarks.md).
             insert(
                 &mut c,
                 "scouting/gossip/autoconnect_strategy",
-                GOSSIP_AUTOCONNECT_STRATEGY.to_string(),
+                gossip_autoconnect_strategy().to_string(),
             )?;
             let listen = if args.listen.is_empty() {
                 vec!["tcp/127.0.0.1:0".to_string()]
