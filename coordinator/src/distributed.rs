@@ -162,6 +162,20 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     let scenario = &resolved;
     let n = scenario.area_count();
     let steps = scenario.steps;
+    // Nodes this run starts connect to the coordinator's --listen when it chose the
+    // configuration, and to --connect when a file did (it may listen on 0.0.0.0 or port 0, so
+    // no address of the coordinator's can be derived from it). With neither they would wait
+    // for a Start that never reaches them, and the run would fail only after startup_timeout_s.
+    let spawns_nodes = !opts.attach && opts.external.len() < 2 * n;
+    if let Some(path) = &opts.zenoh.zenoh_config {
+        if spawns_nodes && opts.zenoh.connect.is_empty() {
+            anyhow::bail!(
+                "--zenoh-config {}: the nodes this run starts need an endpoint to connect to: \
+                 give --connect ENDPOINT (e.g. the router's), or start them yourself (--attach)",
+                path.display()
+            );
+        }
+    }
     let run_id = opts.run_id.clone().unwrap_or_else(|| {
         let t = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)

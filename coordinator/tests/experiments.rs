@@ -309,6 +309,17 @@ fn the_commands_refuse_bad_input_with_the_argument_named() {
             vec!["montecarlo", scenario, "--controller", "x", "--out", out],
             "--controller x",
         ),
+        (
+            vec![
+                "run",
+                scenario,
+                "--zenoh-config",
+                "peer.json5",
+                "--out",
+                out,
+            ],
+            "--zenoh-config peer.json5: the nodes this run starts need an endpoint",
+        ),
     ] {
         let (ok, stderr) = coordinator(&args);
         assert!(!ok, "{args:?} succeeded");
