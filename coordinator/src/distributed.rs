@@ -726,6 +726,11 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     }
     let record_stats = recorder.finish()?;
     let wall = started.elapsed().as_secs_f64();
+    let effective = if wall > 0.0 {
+        steps as f64 * scenario.step_s() / wall
+    } else {
+        0.0
+    };
 
     let nodes: Vec<serde_json::Value> = reports
         .iter()
@@ -808,9 +813,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         "speed_factor": speed,
         // Realtime plants slip their schedule after an overrun instead of catching up, so the
         // achieved ratio of simulated to wall time can be below the requested speed factor.
-        "effective_speed_factor": if wall > 0.0 { steps as f64 * scenario.step_s() / wall } else { 0.0 },
+        "effective_speed_factor": effective,
     });
-    let effective = transport["effective_speed_factor"].as_f64().unwrap_or(0.0);
     if opts.mode == TimeMode::Realtime && coordinator_policy.fifo && effective < 0.9 * speed {
         tracing::warn!(
             "the run reached speed {effective:.2} of {speed}: the machine was saturated, and \
