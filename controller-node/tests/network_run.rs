@@ -121,7 +121,8 @@ fn reference(model: &AreaModel, cc: &ControllerConfig) -> Vec<[f64; 7]> {
 enum Ev {
     Meas(Measurement),
     Block(MeasurementBlock),
-    Status(NodeStatus),
+    // Boxed: a status is ten times a measurement, and the channel carries mostly measurements.
+    Status(Box<NodeStatus>),
 }
 
 struct Harness {
@@ -174,7 +175,7 @@ impl Harness {
                 &keys::status(&run, Role::Plant, 1),
                 rx.clone(),
                 tx.clone(),
-                |s| Some(Ev::Status(s)),
+                |s| Some(Ev::Status(Box::new(s))),
             )
             .unwrap(),
             transport::subscribe::<NodeStatus, _, _>(
@@ -182,7 +183,7 @@ impl Harness {
                 &keys::status(&run, Role::Controller, 1),
                 rx.clone(),
                 tx.clone(),
-                |s| Some(Ev::Status(s)),
+                |s| Some(Ev::Status(Box::new(s))),
             )
             .unwrap(),
         ];
@@ -364,7 +365,7 @@ impl Harness {
                 Err(_) => {}
             }
         }
-        (meas, plant.unwrap(), ctl.unwrap())
+        (meas, *plant.unwrap(), *ctl.unwrap())
     }
 }
 
@@ -399,13 +400,13 @@ fn assert_bit_identical(meas: &[Option<Measurement>], reference: &[[f64; 7]]) {
         let m = m
             .as_ref()
             .unwrap_or_else(|| panic!("measurement {k} missing"));
-        for i in 0..7 {
+        for (i, r_i) in r.iter().enumerate() {
             assert_eq!(
                 m.state[i].to_bits(),
-                r[i].to_bits(),
+                r_i.to_bits(),
                 "step {k} state {i}: network {} vs in-process {}",
                 m.state[i],
-                r[i]
+                r_i
             );
         }
     }

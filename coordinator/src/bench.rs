@@ -1288,7 +1288,8 @@ fn bench_network(
         }
     }
     // Per configuration, in the order first run: (steps/s, row, cost) of each of its runs.
-    let mut runs: Vec<(LockstepConfig, Vec<(f64, Value, Value)>)> = Vec::new();
+    type Runs = Vec<(LockstepConfig, Vec<(f64, Value, Value)>)>;
+    let mut runs: Runs = Vec::new();
     for config in plan {
         let (areas, preset, duration, record, pinned, dispatch) = config;
         let mut sets: Vec<String> = vec![format!("time.duration_s={duration}")];

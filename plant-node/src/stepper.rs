@@ -208,7 +208,7 @@ impl AreaStepper {
             }
             z
         } else {
-            &self.phi * z + &self.gamma * u
+            self.phi * z + self.gamma * u
         };
         PlantState {
             x: next.fixed_view::<STATE_DIM, 1>(0, 0).into_owned(),
@@ -223,7 +223,7 @@ impl AreaStepper {
         u: &SMatrix<f64, INPUT_DIM, 1>,
     ) -> SMatrix<f64, PLANT_DIM, 1> {
         use state_index::{FREQUENCY, GOVERNOR};
-        let mut dz = &self.a8 * z + &self.g8 * u;
+        let mut dz = self.a8 * z + self.g8 * u;
         if let Some(band) = self.nonlinear.governor_deadband_pu {
             // Replace the governor's view of df by its dead-banded value (no jump at the edges).
             let df = z[FREQUENCY];

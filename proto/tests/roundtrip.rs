@@ -107,7 +107,8 @@ fn channel_counters_sit_at_the_end_in_channel_kind_order() {
     let bytes = encode(&status);
     assert_eq!(bytes[tail], 5, "fallback_episodes follows latency_p999_s");
 
-    let set: [(fn(&mut ChannelCounters), usize); 8] = [
+    type SetOneCounter = fn(&mut ChannelCounters);
+    let set: [(SetOneCounter, usize); 8] = [
         (|c| c.offered = 9, 0),
         (|c| c.dropped = 9, 1),
         (|c| c.duplicated = 9, 2),

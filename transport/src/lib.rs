@@ -876,6 +876,9 @@ pub struct NodeArgs {
 
 /// The body of a node binary: logging, signals, loading and checking the configuration, running
 /// the node, and turning its outcome into the process exit code.
+// Each closure is one step of a node's life that differs between the two binaries; a struct of
+// them would only rename the arguments.
+#[allow(clippy::too_many_arguments)]
 pub fn node_main<C, O: std::fmt::Debug>(
     binary: &str,
     log_target: &str,

@@ -189,7 +189,7 @@ fn main() {
             puts.fetch_add(1, Ordering::Relaxed);
         }
         step = (step + 1) % cli.steps.max(1);
-        if puts.load(Ordering::Relaxed) % 256 == 0
+        if puts.load(Ordering::Relaxed).is_multiple_of(256)
             && publisher
                 .matching_status()
                 .wait()
