@@ -766,6 +766,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     let (record, dispatch) = (scenario.file.runtime.record, scenario.file.runtime.dispatch);
     let lockstep = opts.mode == TimeMode::Lockstep;
     let transport = json!({
+        // The key prefix lfc/<run_id>/ of every message: what names the run on a shared router.
+        "run_id": run_id,
         "recorded_messages": record_stats.messages,
         "recorded_undecodable": record_stats.undecodable,
         "messages_per_channel": channel_counts
