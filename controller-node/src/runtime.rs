@@ -174,6 +174,7 @@ impl Controller {
             ),
             state,
             counters: self.counters(),
+            process: transport::sched::process_report(),
         };
         if let Err(e) = self.status.put(&msg) {
             tracing::warn!("status: {e}");

@@ -89,7 +89,8 @@ struct NodeReport {
     pid: Option<u32>,
     /// The CPU the node was pinned to (only nodes this coordinator spawned are pinned).
     cpu: Option<usize>,
-    /// The node's scheduling class when the run started (nodes this coordinator spawned).
+    /// The node's scheduling class when the run started: read from /proc for the nodes this
+    /// coordinator spawned, else as the node reported it in its status.
     scheduling: Option<transport::sched::Policy>,
 }
 
@@ -474,11 +475,13 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     while let Ok((key, alive)) = live_rx.try_recv() {
         note_liveliness(&mut alive_nodes, &key, alive);
     }
-    // A node sets its class before it opens its session, so a ready node has it.
+    // A node sets its class before it opens its session, so a ready node has it. A node this
+    // coordinator did not start (attached, on another host, a client) says it in its status.
     for r in reports.values_mut() {
-        r.scheduling = r
-            .pid
-            .and_then(|pid| transport::sched::policy_of(pid as i32));
+        r.scheduling = match r.pid {
+            Some(pid) => transport::sched::policy_of(pid as i32),
+            None => r.status.as_ref().and_then(|s| reported_policy(&s.process)),
+        };
     }
 
     let mut clock = TypedPublisher::<RunControl>::declare(
@@ -743,6 +746,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                 "pid": r.pid,
                 "cpu": r.cpu,
                 "scheduling": r.scheduling.map(|p| json!({"policy": p.name(), "priority": p.priority})),
+                // The node's own figures from its last status (any host).
+                "process": r.status.as_ref().map(|s| process_json(&s.process)),
                 "exit_status": proc.and_then(|p| p.exit).map(|s| s.code()),
                 "state": r.status.as_ref().map(|s| format!("{:?}", s.state)),
                 "counters": r.status.as_ref().map(|s| counters_json(&s.counters)),
@@ -765,9 +770,12 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     };
     let (record, dispatch) = (scenario.file.runtime.record, scenario.file.runtime.dispatch);
     let lockstep = opts.mode == TimeMode::Lockstep;
+    let all_statuses: Vec<&NodeStatus> =
+        reports.values().filter_map(|r| r.status.as_ref()).collect();
     let transport = json!({
         // The key prefix lfc/<run_id>/ of every message: what names the run on a shared router.
         "run_id": run_id,
+        "cost": cost_json(&all_statuses, n, steps as f64 * scenario.step_s()),
         "recorded_messages": record_stats.messages,
         "recorded_undecodable": record_stats.undecodable,
         "messages_per_channel": channel_counts
@@ -935,6 +943,60 @@ impl std::fmt::Display for RunFailed {
 }
 
 impl std::error::Error for RunFailed {}
+
+/// A node's reported class as the coordinator's own reading of a child would give it.
+fn reported_policy(p: &proto::ProcessReport) -> Option<transport::sched::Policy> {
+    use proto::SchedulingClass as C;
+    let priority = i32::from(p.priority);
+    match p.scheduling {
+        C::Unknown => None,
+        C::Fifo => Some(transport::sched::Policy {
+            fifo: true,
+            priority,
+        }),
+        C::TimeSharing => Some(transport::sched::Policy {
+            fifo: false,
+            priority: 0,
+        }),
+        // Reported as "realtime-other", like a spawned SCHED_RR child.
+        C::RoundRobin | C::Deadline => Some(transport::sched::Policy {
+            fifo: false,
+            priority: priority.max(1),
+        }),
+    }
+}
+
+fn process_json(p: &proto::ProcessReport) -> serde_json::Value {
+    json!({
+        "scheduling": p.scheduling.name(),
+        "priority": p.priority,
+        "peak_rss_mb": p.peak_rss_kib as f64 / 1024.0,
+        "cpu_user_s": p.cpu_user_s,
+        "cpu_system_s": p.cpu_system_s,
+    })
+}
+
+/// The run's cost from the nodes' own reports: the largest peak RSS, CPU seconds of all nodes,
+/// and that per area per simulated second (the bench's figure, for any deployment).
+fn cost_json(statuses: &[&NodeStatus], areas: usize, simulated_s: f64) -> serde_json::Value {
+    let reported: Vec<&proto::ProcessReport> = statuses
+        .iter()
+        .map(|s| &s.process)
+        .filter(|p| p.peak_rss_kib > 0)
+        .collect();
+    let cpu_s: f64 = reported.iter().map(|p| p.cpu_user_s + p.cpu_system_s).sum();
+    let peak_kib = reported.iter().map(|p| p.peak_rss_kib).max().unwrap_or(0);
+    json!({
+        "nodes_reporting": reported.len(),
+        "peak_rss_max_node_mb": peak_kib as f64 / 1024.0,
+        "cpu_s_nodes": cpu_s,
+        "cpu_s_per_area_per_sim_s": if areas > 0 && simulated_s > 0.0 {
+            cpu_s / (areas as f64 * simulated_s)
+        } else {
+            0.0
+        },
+    })
+}
 
 fn counters_json(c: &proto::NodeCounters) -> serde_json::Value {
     json!({

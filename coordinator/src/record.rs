@@ -903,6 +903,13 @@ fn decode_json(
             if let Some(Value::Object(counters)) = body.get_mut("counters") {
                 counters.insert("channels".into(), Value::Object(channels));
             }
+            // The class by the name the run summary uses ("normal", "fifo", ...).
+            if let Some(Value::Object(process)) = body.get_mut("process") {
+                process.insert(
+                    "scheduling".into(),
+                    Value::String(message.process.scheduling.name().into()),
+                );
+            }
             (header, body)
         }
     })
@@ -1048,6 +1055,17 @@ fn schema_for(kind: MessageKind) -> Value {
                 ),
                 "additionalProperties": true,
             },
+            "process": {
+                "type": "object",
+                "properties": merge(
+                    json!({"scheduling": {"type": "string"}}),
+                    merge(
+                        integers(&["priority", "peak_rss_kib"]),
+                        numbers(&["cpu_user_s", "cpu_system_s"]),
+                    ),
+                ),
+                "additionalProperties": true,
+            },
         }),
     };
     object_schema(&format!("lfc.{}", kind.name()), merge(common, own))
@@ -1099,7 +1117,10 @@ fn undecodable_schema() -> Value {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use proto::{encode, ChannelCounters, CommandStatus, NodeCounters, NodeState, Role};
+    use proto::{
+        encode, ChannelCounters, CommandStatus, NodeCounters, NodeState, ProcessReport, Role,
+        SchedulingClass,
+    };
 
     /// Values that stress number formatting: both zeros, tiny, huge, subnormal, negative.
     fn awkward_f64(i: u64) -> f64 {
@@ -1301,9 +1322,21 @@ mod tests {
             header: Header::new(MessageKind::NodeStatus, Role::Plant, 1, 3, 50, 0.5),
             state: NodeState::Running,
             counters,
+            process: ProcessReport {
+                scheduling: SchedulingClass::Fifo,
+                priority: 10,
+                peak_rss_kib: 14_336,
+                cpu_user_s: 1.25,
+                cpu_system_s: 0.5,
+            },
         };
         let (_, body) = decode_json(MessageKind::NodeStatus, &encode(&status))
             .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(
+            body["process"],
+            json!({"scheduling": "fifo", "priority": 10, "peak_rss_kib": 14_336,
+                   "cpu_user_s": 1.25, "cpu_system_s": 0.5})
+        );
         let c = &body["counters"];
         assert_eq!(c["fallback_episodes"], json!(4));
         let channels = c["channels"].as_object().unwrap();

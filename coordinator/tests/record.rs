@@ -124,6 +124,12 @@ fn traffic(steps: u64) -> Vec<(String, Vec<u8>, u64)> {
                         channels: channels(role, step),
                         ..NodeCounters::default()
                     },
+                    process: proto::ProcessReport {
+                        scheduling: proto::SchedulingClass::TimeSharing,
+                        peak_rss_kib: 10_000 + step,
+                        cpu_user_s: step as f64 * 1e-3,
+                        ..Default::default()
+                    },
                 };
                 out.push((key(&run, K::Status { role, index }), encode(&status), t + 3));
             }
@@ -254,7 +260,7 @@ fn records_every_kind_and_reads_back_with_the_official_reader() {
     assert_eq!(json["header"]["seq"], 0);
     assert_eq!(json["header"]["step"], 0);
     assert_eq!(json["header"]["version"], FORMAT_VERSION);
-    assert_eq!(json["header"]["version"], 2);
+    assert_eq!(json["header"]["version"], 3);
     assert_eq!(json["header_matches_key"], true);
     assert_eq!(json["state"].as_array().unwrap().len(), 7);
     assert_eq!(json["states"]["mechanical_pu"], 0.0);
@@ -286,6 +292,10 @@ fn records_every_kind_and_reads_back_with_the_official_reader() {
     let counters = &status["counters"];
     assert_eq!(counters["fallback_episodes"], 40 / 13);
     assert_eq!(counters["last_step"], 40);
+    // The process report, the class by its summary name.
+    assert_eq!(status["process"]["scheduling"], "normal");
+    assert_eq!(status["process"]["peak_rss_kib"], 10_040);
+    assert_eq!(status["process"]["cpu_user_s"], 0.04);
     let channels = counters["channels"].as_object().unwrap();
     let mut names: Vec<&str> = channels.keys().map(String::as_str).collect();
     names.sort_unstable();

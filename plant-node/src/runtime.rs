@@ -408,6 +408,7 @@ impl Plant {
             header,
             state,
             counters,
+            process: transport::sched::process_report(),
         };
         if let Err(e) = self.pubs.status.put(&msg) {
             tracing::warn!("status: {e}");

@@ -250,19 +250,24 @@ impl WireMessage for RunControl {
 
 impl WireMessage for NodeStatus {
     const KIND: MessageKind = MessageKind::NodeStatus;
-    // state, 8 counters, 4 latencies, fallback_episodes, then 8 counters per channel.
+    // state, 8 counters, 4 latencies, fallback_episodes, then 8 counters per channel; the
+    // process: class, priority byte, peak RSS, two CPU times.
     const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN
         + VARIANT_LEN
         + 8 * U64_MAX_LEN
         + 4 * F64_LEN
         + U64_MAX_LEN
-        + CHANNEL_KINDS * CHANNEL_COUNTERS * U64_MAX_LEN;
+        + CHANNEL_KINDS * CHANNEL_COUNTERS * U64_MAX_LEN
+        + VARIANT_LEN
+        + 1
+        + U64_MAX_LEN
+        + 2 * F64_LEN;
 
     fn header(&self) -> &Header {
         &self.header
     }
 
-    /// The four latency/jitter floats finite. The integer counters (`fallback_episodes` and
+    /// The four latency/jitter floats and the two CPU times finite. The integer counters (`fallback_episodes` and
     /// every [`crate::ChannelCounters`] field included) are cumulative counts for which any
     /// `u64` is a possible value, and they are read at different moments of a running node, so
     /// no relation between them (e.g. `delivered <= offered + duplicated`) is checked either.
@@ -272,7 +277,9 @@ impl WireMessage for NodeStatus {
         finite(c.jitter_p99_s, "counters.jitter_p99_s")?;
         finite(c.latency_p50_s, "counters.latency_p50_s")?;
         finite(c.latency_p99_s, "counters.latency_p99_s")?;
-        finite(c.latency_p999_s, "counters.latency_p999_s")
+        finite(c.latency_p999_s, "counters.latency_p999_s")?;
+        finite(self.process.cpu_user_s, "process.cpu_user_s")?;
+        finite(self.process.cpu_system_s, "process.cpu_system_s")
     }
 }
 

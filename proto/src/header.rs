@@ -10,7 +10,7 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 /// A receiver accepts exactly this version and drops everything else: there
 /// is no negotiation, so every node of a run must be built from the same
 /// contract.
-pub const FORMAT_VERSION: u16 = 2;
+pub const FORMAT_VERSION: u16 = 3;
 
 /// Which message type a payload holds.
 ///

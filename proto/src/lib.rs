@@ -46,6 +46,6 @@ pub use keys::{parse_key, validate_run_id, InvalidRunId, KeyKind, RunId};
 pub use messages::{
     state_index, AreaState, ChannelCounters, ChannelKind, CommandStatus, DisturbanceBlock,
     DisturbanceSample, FrequencyShare, GovernorCommand, Measurement, MeasurementBlock,
-    NodeCounters, NodeState, NodeStatus, RunCommand, RunControl, StopReason, CHANNEL_KINDS,
-    MAX_BLOCK_MEASUREMENTS, MAX_DISTURBANCE_SAMPLES, STATE_LEN,
+    NodeCounters, NodeState, NodeStatus, ProcessReport, RunCommand, RunControl, SchedulingClass,
+    StopReason, CHANNEL_KINDS, MAX_BLOCK_MEASUREMENTS, MAX_DISTURBANCE_SAMPLES, STATE_LEN,
 };

@@ -384,6 +384,55 @@ pub struct NodeStatus {
     pub header: Header,
     pub state: NodeState,
     pub counters: NodeCounters,
+    /// What the node's process costs and how it is scheduled (version 3): the coordinator
+    /// cannot read another host's `/proc`, so every node reports its own.
+    pub process: ProcessReport,
+}
+
+/// The node's own process as its kernel reports it, when the status is sent. Zero (and
+/// [`SchedulingClass::Unknown`]) where the platform does not tell.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ProcessReport {
+    /// Scheduling class of the node's main thread (its Zenoh threads inherit it).
+    pub scheduling: SchedulingClass,
+    /// Real-time priority (1..=99 for FIFO and round-robin; 0 for time-sharing).
+    pub priority: u8,
+    /// Peak resident set size since the process started (Linux `ru_maxrss`, `VmHWM`), KiB.
+    pub peak_rss_kib: u64,
+    /// CPU time in user mode since the process started, seconds, all threads.
+    pub cpu_user_s: f64,
+    /// CPU time in the kernel since the process started, seconds, all threads.
+    pub cpu_system_s: f64,
+}
+
+/// The kernel's scheduling class of a thread, as [`ProcessReport`] carries it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum SchedulingClass {
+    /// Not reported (another platform, or the call failed).
+    #[default]
+    Unknown,
+    /// `SCHED_OTHER`, `SCHED_BATCH` or `SCHED_IDLE`: the time-sharing classes.
+    TimeSharing,
+    /// `SCHED_FIFO`.
+    Fifo,
+    /// `SCHED_RR`.
+    RoundRobin,
+    /// `SCHED_DEADLINE`.
+    Deadline,
+}
+
+impl SchedulingClass {
+    /// As the run summary names it: `"unknown"`, `"normal"`, `"fifo"`, `"round-robin"`,
+    /// `"deadline"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            SchedulingClass::Unknown => "unknown",
+            SchedulingClass::TimeSharing => "normal",
+            SchedulingClass::Fifo => "fifo",
+            SchedulingClass::RoundRobin => "round-robin",
+            SchedulingClass::Deadline => "deadline",
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -396,7 +445,7 @@ pub enum NodeState {
 }
 
 /// Cumulative since the node started. A plain struct rather than a map so
-/// its layout is fixed; version 2 may append fields.
+/// its layout is fixed; a new field makes a new version.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct NodeCounters {
     pub messages_sent: u64,

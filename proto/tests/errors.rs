@@ -18,14 +18,18 @@ fn empty() {
 
 #[test]
 fn unsupported_version_even_if_the_rest_does_not_parse() {
-    assert_eq!(FORMAT_VERSION, 2);
+    assert_eq!(FORMAT_VERSION, 3);
     assert_eq!(
         decode::<Measurement>(&[1]),
         Err(DecodeError::UnsupportedVersion { got: 1 })
     );
     assert_eq!(
-        decode::<Measurement>(&[3]),
-        Err(DecodeError::UnsupportedVersion { got: 3 })
+        decode::<Measurement>(&[2]),
+        Err(DecodeError::UnsupportedVersion { got: 2 })
+    );
+    assert_eq!(
+        decode::<Measurement>(&[4]),
+        Err(DecodeError::UnsupportedVersion { got: 4 })
     );
     assert_eq!(
         decode::<Measurement>(&[0, 0xff, 0xff]),
@@ -36,11 +40,11 @@ fn unsupported_version_even_if_the_rest_does_not_parse() {
         decode::<NodeStatus>(&[0xac, 0x02]),
         Err(DecodeError::UnsupportedVersion { got: 300 })
     );
-    let mut v3 = doc_measurement();
-    v3.header.version = 3;
+    let mut v4 = doc_measurement();
+    v4.header.version = 4;
     assert_eq!(
-        decode::<Measurement>(&encode(&v3)),
-        Err(DecodeError::UnsupportedVersion { got: 3 })
+        decode::<Measurement>(&encode(&v4)),
+        Err(DecodeError::UnsupportedVersion { got: 4 })
     );
 }
 
@@ -64,7 +68,7 @@ fn version_1_peers_are_refused_with_the_version_error() {
         decode::<NodeStatus>(&v1_status),
         Err(DecodeError::UnsupportedVersion { got: 1 })
     );
-    // The same bytes relabelled as version 2 do not parse: the layouts differ.
+    // The same bytes relabelled as this version do not parse: the layouts differ.
     for (bytes, what) in [(v1_meas, "Measurement"), (v1_status, "NodeStatus")] {
         let mut relabelled = bytes.clone();
         relabelled[0] = FORMAT_VERSION as u8;
@@ -74,6 +78,38 @@ fn version_1_peers_are_refused_with_the_version_error() {
         };
         assert_eq!(result, Err(DecodeError::Malformed), "{what}");
     }
+}
+
+/// A version-2 node (the last before the process report) is refused with the version error on
+/// every key; its NodeStatus relabelled as version 3 is 20 bytes short and does not parse, while
+/// its other messages kept their layout (only the version byte changed).
+#[test]
+fn version_2_peers_are_refused_with_the_version_error() {
+    let v2_status = unhex(V2_NODE_STATUS_HEX);
+    assert_eq!(v2_status.len(), encode(&doc_node_status()).len() - 20);
+    assert_eq!(
+        decode::<NodeStatus>(&v2_status),
+        Err(DecodeError::UnsupportedVersion { got: 2 })
+    );
+    let mut relabelled = v2_status.clone();
+    relabelled[0] = FORMAT_VERSION as u8;
+    assert_eq!(
+        decode::<NodeStatus>(&relabelled),
+        Err(DecodeError::Malformed)
+    );
+    let v3 = encode(&doc_node_status());
+    assert_eq!(
+        &relabelled[1..],
+        &v3[1..v3.len() - 20],
+        "v2 = v3 without the process"
+    );
+
+    let mut v2_meas = encode(&doc_measurement());
+    v2_meas[0] = 2;
+    assert_eq!(
+        decode::<Measurement>(&v2_meas),
+        Err(DecodeError::UnsupportedVersion { got: 2 })
+    );
 }
 
 #[test]
@@ -322,6 +358,12 @@ fn non_finite_names_the_field() {
     let mut status = node_status();
     status.counters.latency_p999_s = f64::NAN;
     check(status, "counters.latency_p999_s");
+    let mut status = node_status();
+    status.process.cpu_user_s = f64::INFINITY;
+    check(status, "process.cpu_user_s");
+    let mut status = node_status();
+    status.process.cpu_system_s = f64::NAN;
+    check(status, "process.cpu_system_s");
 }
 
 #[test]

@@ -377,6 +377,8 @@ fn corruptions_reach_every_check_of_every_decoder() {
             vec![
                 "NonFinite counters.jitter_p99_s",
                 "NonFinite counters.latency_p999_s",
+                "NonFinite process.cpu_user_s",
+                "NonFinite process.cpu_system_s",
             ],
         ),
     ];

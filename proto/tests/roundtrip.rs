@@ -8,9 +8,9 @@ use proto::{
     decode, decode_header, encode, encode_to_slice, parse_key, state_index, AreaState,
     BufferTooSmall, ChannelCounters, ChannelKind, CommandStatus, DecodeError, DisturbanceBlock,
     DisturbanceSample, FrequencyShare, GovernorCommand, Header, KeyKind, Measurement,
-    MeasurementBlock, MessageKind, NodeCounters, NodeState, NodeStatus, Role, RunCommand,
-    RunControl, RunId, WireMessage, CHANNEL_KINDS, FORMAT_VERSION, MAX_BLOCK_MEASUREMENTS,
-    MAX_DISTURBANCE_SAMPLES,
+    MeasurementBlock, MessageKind, NodeCounters, NodeState, NodeStatus, ProcessReport, Role,
+    RunCommand, RunControl, RunId, SchedulingClass, WireMessage, CHANNEL_KINDS, FORMAT_VERSION,
+    MAX_BLOCK_MEASUREMENTS, MAX_DISTURBANCE_SAMPLES,
 };
 
 fn assert_round_trip<T: WireMessage + PartialEq + std::fmt::Debug>(message: &T) {
@@ -97,9 +97,11 @@ fn channel_counters_sit_at_the_end_in_channel_kind_order() {
     // All-zero counters but one: its varint is the only non-zero byte after the latencies.
     let mut status = node_status();
     status.counters = NodeCounters::default();
+    status.process = ProcessReport::default();
     let zero = encode(&status);
-    // header 15 bytes, state 1, 8 counters, 4 f64, fallback_episodes 1, 3 * 8 counters.
-    assert_eq!(zero.len(), 15 + 1 + 8 + 32 + 1 + 24);
+    // header 15 bytes, state 1, 8 counters, 4 f64, fallback_episodes 1, 3 * 8 counters, then
+    // the process: class 1, priority 1, peak RSS 1, 2 f64.
+    assert_eq!(zero.len(), 15 + 1 + 8 + 32 + 1 + 24 + 3 + 16);
     let tail = 15 + 1 + 8 + 32;
     assert!(zero[tail..].iter().all(|b| *b == 0));
 
@@ -122,6 +124,7 @@ fn channel_counters_sit_at_the_end_in_channel_kind_order() {
         for (setter, field) in set {
             let mut status = node_status();
             status.counters = NodeCounters::default();
+            status.process = ProcessReport::default();
             setter(&mut status.counters.channels[kind.index()]);
             let bytes = encode(&status);
             let at = tail + 1 + 8 * kind.index() + field;
@@ -162,17 +165,55 @@ fn hot_path_messages_are_small() {
     assert_eq!(encode(&smallest).len(), 80);
 }
 
-// NodeStatus: 80 to 397 bytes (docs/wire-format.md); the documented example is 88.
+// NodeStatus: 99 to 425 bytes (docs/wire-format.md); the documented example is 108.
 #[test]
 fn node_status_sizes() {
     let smallest = NodeStatus {
         header: Header::new(MessageKind::NodeStatus, Role::Plant, 0, 0, 0, 0.0),
         state: NodeState::Starting,
         counters: NodeCounters::default(),
+        process: ProcessReport::default(),
     };
-    assert_eq!(encode(&smallest).len(), 80);
-    assert_eq!(NodeStatus::MAX_ENCODED_LEN, 397);
-    assert_eq!(encode(&doc_node_status()).len(), 88);
+    assert_eq!(encode(&smallest).len(), 99);
+    assert_eq!(NodeStatus::MAX_ENCODED_LEN, 425);
+    assert_eq!(encode(&doc_node_status()).len(), 108);
+}
+
+/// The process report closes a NodeStatus: the class (a variant index in declaration order),
+/// the priority as one raw byte, the peak RSS varint, user then system CPU seconds.
+#[test]
+fn the_process_report_follows_the_channels() {
+    let mut status = node_status();
+    status.counters = NodeCounters::default();
+    let classes = [
+        SchedulingClass::Unknown,
+        SchedulingClass::TimeSharing,
+        SchedulingClass::Fifo,
+        SchedulingClass::RoundRobin,
+        SchedulingClass::Deadline,
+    ];
+    for (index, scheduling) in classes.into_iter().enumerate() {
+        status.process = ProcessReport {
+            scheduling,
+            priority: 99,
+            peak_rss_kib: 300,
+            cpu_user_s: 2.0,
+            cpu_system_s: -0.0,
+        };
+        let bytes = encode(&status);
+        let process = &bytes[bytes.len() - 20..];
+        assert_eq!(process[0] as usize, index, "{scheduling:?}");
+        assert_eq!(process[1], 99, "priority, one raw byte");
+        assert_eq!(&process[2..4], &[0xac, 0x02], "300 as a varint");
+        assert_eq!(process[4..12], 2.0f64.to_le_bytes());
+        assert_eq!(process[12..20], (-0.0f64).to_le_bytes());
+        assert_round_trip(&status);
+    }
+    let names: Vec<&str> = classes.iter().map(|c| c.name()).collect();
+    assert_eq!(
+        names,
+        ["unknown", "normal", "fifo", "round-robin", "deadline"]
+    );
 }
 
 // FrequencyShare: header + df + angle; 32 bytes for the documented example,
@@ -282,6 +323,13 @@ fn max_encoded_len_is_reached_by_widest_messages() {
             }; CHANNEL_KINDS],
             ..NodeCounters::default()
         },
+        process: ProcessReport {
+            scheduling: SchedulingClass::Deadline,
+            priority: u8::MAX,
+            peak_rss_kib: u64::MAX,
+            cpu_user_s: 0.0,
+            cpu_system_s: 0.0,
+        },
     });
 }
 
@@ -367,7 +415,7 @@ fn decode_header_reads_any_kind() {
         Ok(node_status().header)
     );
     assert_eq!(decode_header(&[]), Err(DecodeError::Empty));
-    for old_or_new in [1, 3] {
+    for old_or_new in [1, 2, 4] {
         assert_eq!(
             decode_header(&[old_or_new]),
             Err(DecodeError::UnsupportedVersion {
@@ -394,7 +442,7 @@ fn decode_header_reads_any_kind() {
         decode_header(&encode(&doc_measurement())),
         Ok(doc_measurement().header)
     );
-    assert_eq!(FORMAT_VERSION, 2);
+    assert_eq!(FORMAT_VERSION, 3);
 }
 
 fn run() -> RunId {

@@ -80,6 +80,16 @@ fn documented_examples_are_what_the_encoder_writes() {
         decode::<Measurement>(&v1),
         Err(DecodeError::UnsupportedVersion { got: 1 })
     );
+    // Likewise the version-2 NodeStatus of the section on version 2.
+    let v2 = documented_example(&doc, "node-status-v2");
+    assert_eq!(
+        hex(&v2),
+        V2_NODE_STATUS_HEX.replace(char::is_whitespace, "")
+    );
+    assert_eq!(
+        decode::<NodeStatus>(&v2),
+        Err(DecodeError::UnsupportedVersion { got: 2 })
+    );
 }
 
 /// The string literal pieces of `NAME = ( "..." "..." )` in the Python file.
@@ -197,10 +207,13 @@ fn all_cases() -> Vec<Case> {
     cases.push(case::<Measurement>(unhex(V1_MEASUREMENT_HEX)));
     cases.push(case::<GovernorCommand>(unhex(V1_MEASUREMENT_HEX)));
     cases.push(case::<NodeStatus>(unhex(V1_NODE_STATUS_HEX)));
-    // The v1 bytes relabelled as the current version: too short, not misread.
+    // A version-2 peer's status (the last version before the process report).
+    cases.push(case::<NodeStatus>(unhex(V2_NODE_STATUS_HEX)));
+    // The old bytes relabelled as the current version: too short, not misread.
     for (v1, decoder) in [
         (V1_MEASUREMENT_HEX, MessageKind::Measurement),
         (V1_NODE_STATUS_HEX, MessageKind::NodeStatus),
+        (V2_NODE_STATUS_HEX, MessageKind::NodeStatus),
     ] {
         let mut bytes = unhex(v1);
         bytes[0] = FORMAT_VERSION as u8;

@@ -330,6 +330,7 @@ class Controller:
             ),
             state=state,
             counters=self.node_counters(),
+            process=wire.ProcessReport.of_this_process(),
         )
         try:
             self.status_pub.put(wire.encode(message))

@@ -1,4 +1,4 @@
-"""LFC testbed wire format, version 2, in plain Python 3.11 (no dependencies).
+"""LFC testbed wire format, version 3, in plain Python 3.11 (no dependencies).
 
 Encodes and decodes the messages exactly as docs/wire-format.md describes
 them (postcard as produced by the Rust `proto` crate), with the same checks
@@ -19,7 +19,7 @@ import sys
 from dataclasses import dataclass, field
 from enum import IntEnum
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 STATE_LEN = 7
 MAX_DISTURBANCE_SAMPLES = 4096
 MAX_BLOCK_MEASUREMENTS = 256
@@ -90,6 +90,16 @@ class ChannelKind(IntEnum):
 
 
 CHANNEL_KINDS = len(ChannelKind)
+
+
+class SchedulingClass(IntEnum):
+    """ProcessReport.scheduling: the kernel's class of the node's main thread."""
+
+    UNKNOWN = 0
+    TIME_SHARING = 1  # SCHED_OTHER, SCHED_BATCH, SCHED_IDLE
+    FIFO = 2
+    ROUND_ROBIN = 3
+    DEADLINE = 4
 
 
 # --- errors: one class per Rust DecodeError variant -------------------------
@@ -328,10 +338,44 @@ class NodeCounters:
 
 
 @dataclass
+class ProcessReport:
+    """The sending process as its kernel reports it (version 3); zeros where unknown."""
+
+    scheduling: SchedulingClass = SchedulingClass.UNKNOWN
+    priority: int = 0  # u8: real-time priority, 0 for time-sharing
+    peak_rss_kib: int = 0
+    cpu_user_s: float = 0.0
+    cpu_system_s: float = 0.0
+
+    @classmethod
+    def of_this_process(cls) -> ProcessReport:
+        """This Python process's report (Linux: ru_maxrss is in KiB)."""
+        import os
+        import resource
+
+        usage = resource.getrusage(resource.RUSAGE_SELF)
+        scheduling, priority = SchedulingClass.UNKNOWN, 0
+        try:
+            policy = os.sched_getscheduler(0)
+            scheduling = {
+                os.SCHED_OTHER: SchedulingClass.TIME_SHARING,
+                os.SCHED_BATCH: SchedulingClass.TIME_SHARING,
+                os.SCHED_IDLE: SchedulingClass.TIME_SHARING,
+                os.SCHED_FIFO: SchedulingClass.FIFO,
+                os.SCHED_RR: SchedulingClass.ROUND_ROBIN,
+            }.get(policy, SchedulingClass.UNKNOWN)
+            priority = os.sched_getparam(0).sched_priority
+        except (AttributeError, OSError):
+            pass
+        return cls(scheduling, priority, usage.ru_maxrss, usage.ru_utime, usage.ru_stime)
+
+
+@dataclass
 class NodeStatus:
     header: Header
     state: NodeState
     counters: NodeCounters = field(default_factory=NodeCounters)
+    process: ProcessReport = field(default_factory=ProcessReport)
 
     KIND = MessageKind.NODE_STATUS
 
@@ -518,6 +562,11 @@ def encode(message: object) -> bytes:
             for channel in message.counters.channels:
                 for name in CHANNEL_COUNTER_NAMES:
                     w.varint(getattr(channel, name), 64)
+            w.varint(int(SchedulingClass(message.process.scheduling)), 32)
+            w.u8(message.process.priority)
+            w.varint(message.process.peak_rss_kib, 64)
+            w.f64(message.process.cpu_user_s)
+            w.f64(message.process.cpu_system_s)
         case _:
             raise TypeError(f"cannot encode {message!r}")
     return bytes(w.out)
@@ -600,7 +649,10 @@ def _read_body(r: _Reader, cls: type, header: Header) -> object:
             ChannelCounters(*(r.varint(64) for _ in CHANNEL_COUNTER_NAMES)) for _ in ChannelKind
         ]
         counters = NodeCounters(*counts, *latencies, fallback_episodes, channels)
-        return NodeStatus(header, state, counters)
+        process = ProcessReport(
+            SchedulingClass(r.variant(len(SchedulingClass))), r.u8(), r.varint(64), r.f64(), r.f64()
+        )
+        return NodeStatus(header, state, counters, process)
     raise TypeError(f"not a wire message type: {cls!r}")
 
 
@@ -650,6 +702,10 @@ def _validate(message: object) -> DecodeError | None:
             ]
         case NodeStatus():
             fields += [(getattr(message.counters, n), f"counters.{n}") for n in LATENCY_NAMES]
+            fields += [
+                (message.process.cpu_user_s, "process.cpu_user_s"),
+                (message.process.cpu_system_s, "process.cpu_system_s"),
+            ]
     for value, name in fields:
         if not math.isfinite(value):
             return NonFinite(name)
@@ -729,20 +785,21 @@ def alive_key(run: str, role: Role, index: int) -> str:
 # The worked examples of docs/wire-format.md; a Rust test checks that these
 # strings are what the Rust encoder produces.
 EXAMPLE_MEASUREMENT_HEX = (
-    "02010002ac02fa01000000000000044000000000000080bf00000000000050bf"
+    "03010002ac02fa01000000000000044000000000000080bf00000000000050bf"
     "000000000000903f00000000000060bf000000000000983f000000000000c03f"
     "000000000000b0bf959a97ece39fe7cb17000000000000a4bf01"
 )
 EXAMPLE_GOVERNOR_COMMAND_HEX = (
-    "02030102ab02fa010000000000000440000000000000a8bffa01ac02959a97ece39fe7cb17"
+    "03030102ab02fa010000000000000440000000000000a8bffa01ac02959a97ece39fe7cb17"
 )
 EXAMPLE_FREQUENCY_SHARE_HEX = (
-    "02020002fa01fa01000000000000044000000000000050bf00000000000040bf"
+    "03020002fa01fa01000000000000044000000000000050bf00000000000040bf"
 )
 EXAMPLE_NODE_STATUS_HEX = (
-    "02060002299003000000000000104003b309ac0c000103000690030000000000"
+    "03060002299003000000000000104003b309ac0c000103000690030000000000"
     "000000000000000000803f000000000000903f000000000000a03f0200000000"
     "0000000090030c04148803040113a006000000a006000000"
+    "01008074000000000000d83f000000000000d03f"
 )
 # The Measurement example of version 1, as a version-1 plant sends it: refused by version.
 V1_MEASUREMENT_HEX = (
@@ -786,6 +843,7 @@ EXAMPLE_NODE_STATUS = NodeStatus(
             ChannelCounters(offered=800, delivered=800),
         ],
     ),
+    process=ProcessReport(SchedulingClass.TIME_SHARING, 0, 14848, 0.375, 0.25),
 )
 
 
@@ -827,7 +885,7 @@ def _self_check() -> int:
     check(share == EXAMPLE_FREQUENCY_SHARE, f"FrequencyShare decodes to {share}")
     check(encode(share) == share_bytes, "FrequencyShare re-encodes")
     status_bytes = bytes.fromhex(EXAMPLE_NODE_STATUS_HEX)
-    check(len(status_bytes) == 88, "NodeStatus example is 88 bytes")
+    check(len(status_bytes) == 108, "NodeStatus example is 108 bytes")
     status = decode(status_bytes, NodeStatus)
     check(status == EXAMPLE_NODE_STATUS, f"NodeStatus decodes to {status}")
     check(encode(status) == status_bytes, "NodeStatus re-encodes")
@@ -836,12 +894,18 @@ def _self_check() -> int:
         and ChannelKind.FREQUENCY.channel_name == "frequency",
         "channels indexed by ChannelKind",
     )
+    mine = ProcessReport.of_this_process()
+    check(mine.peak_rss_kib > 0 and mine.cpu_user_s > 0, f"this process's report {mine}")
 
     refuses(b"", Measurement, Empty)
-    refuses(b"\x03" + meas_bytes[1:], Measurement, UnsupportedVersion)
+    refuses(b"\x04" + meas_bytes[1:], Measurement, UnsupportedVersion)
+    refuses(b"\x02" + meas_bytes[1:], Measurement, UnsupportedVersion)  # a version-2 plant
+    refuses(b"\x02" + status_bytes[1:-20], NodeStatus, UnsupportedVersion)  # its status
+    refuses(b"\x03" + status_bytes[1:-20], NodeStatus, Malformed)  # v2 layout, relabelled
+    refuses(status_bytes[:-16] + _F64.pack(math.nan) + status_bytes[-8:], NodeStatus, NonFinite)
     v1_bytes = bytes.fromhex(V1_MEASUREMENT_HEX)
     refuses(v1_bytes, Measurement, UnsupportedVersion)  # a version-1 plant
-    refuses(b"\x02" + v1_bytes[1:], Measurement, Malformed)  # v1 layout, relabelled
+    refuses(b"\x03" + v1_bytes[1:], Measurement, Malformed)  # v1 layout, relabelled
     refuses(meas_bytes[:-1] + b"\x03", Measurement, Malformed)  # no CommandStatus 3
     refuses(meas_bytes[:-9] + _F64.pack(math.nan) + meas_bytes[-1:], Measurement, NonFinite)
     refuses(status_bytes[:-1], NodeStatus, Malformed)

@@ -222,6 +222,28 @@ fn realtime_run(controller: &str, tag: &str) -> Value {
         "{sched}"
     );
     assert_eq!(s["nodes"].as_array().unwrap().len(), 8);
+    for node in s["nodes"].as_array().unwrap() {
+        // Each node's own report of its class (wire version 3) is what the coordinator read
+        // from its /proc, and its cost is there.
+        assert_eq!(
+            node["process"]["scheduling"], node["scheduling"]["policy"],
+            "{node}"
+        );
+        assert!(
+            node["process"]["peak_rss_mb"].as_f64().unwrap() > 1.0,
+            "{node}"
+        );
+        assert!(
+            node["process"]["cpu_user_s"].as_f64().unwrap() > 0.0,
+            "{node}"
+        );
+    }
+    let cost = &s["transport"]["cost"];
+    assert_eq!(cost["nodes_reporting"], 8, "{cost}");
+    assert!(
+        cost["cpu_s_per_area_per_sim_s"].as_f64().unwrap() > 0.0,
+        "{cost}"
+    );
     let t = &s["transport"];
     assert!(t["deadline_overruns"].as_u64().is_some());
     assert!(t["jitter_p99_max_over_areas_s"].as_f64().is_some());
@@ -271,6 +293,11 @@ fn scheduling_fifo_makes_the_coordinator_and_every_node_real_time() {
             "{}",
             node["name"]
         );
+        // What the node says of itself (wire version 3) agrees with the coordinator's reading
+        // of its /proc.
+        let process = &node["process"];
+        assert_eq!(process["scheduling"], "fifo", "{node}");
+        assert_eq!(process["priority"], 7, "{node}");
     }
     assert_eq!(s["stable"], true, "{}", s["areas"]);
     let _ = std::fs::remove_dir_all(&dir);

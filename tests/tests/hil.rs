@@ -221,6 +221,15 @@ fn python_pi_controller_replaces_controller_one_and_matches_simulate() {
         "external node has a pid or a CPU: {external}"
     );
     assert_eq!(external["state"], "Finished", "{external}");
+    // The Python client reports its own process (lfc_wire.ProcessReport, wire version 3): the
+    // summary has its class and cost although the coordinator has no pid of it.
+    assert_eq!(external["scheduling"]["policy"], "normal", "{external}");
+    assert_eq!(external["process"]["scheduling"], "normal", "{external}");
+    assert!(
+        external["process"]["peak_rss_mb"].as_f64().unwrap() > 1.0
+            && external["process"]["cpu_user_s"].as_f64().unwrap() > 0.0,
+        "{external}"
+    );
     for n in nodes.iter().filter(|n| n["name"] != "controller-1") {
         assert!(n["pid"].as_u64().is_some(), "spawned node without pid: {n}");
         assert_eq!(n["exit_status"], 0, "node did not exit cleanly: {n}");

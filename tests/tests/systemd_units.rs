@@ -141,6 +141,12 @@ fn command_of(
         .collect();
     let mut cmd = Command::new(&words[0]);
     cmd.args(&words[1..]);
+    // A service starts with systemd's environment, not its caller's: only PATH and what the
+    // unit sets, so a variable the unit forgets is missing here too.
+    cmd.env_clear().env(
+        "PATH",
+        "/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin",
+    );
     for (k, v) in &environment {
         cmd.env(k, relocate(v, root));
     }
@@ -346,6 +352,16 @@ fn a_deployment_started_from_the_units_runs_the_scenario_and_its_nodes_exit_with
         Some(run_id.as_str()),
         "the run the coordinator unit was told to run"
     );
+    // Nodes the coordinator did not start report their class and cost themselves.
+    for node in summary["nodes"].as_array().unwrap() {
+        assert!(node["pid"].is_null(), "{node}");
+        assert_eq!(node["scheduling"]["policy"], "normal", "{node}");
+        assert!(
+            node["process"]["peak_rss_mb"].as_f64().unwrap() > 1.0,
+            "{node}"
+        );
+    }
+    assert_eq!(summary["transport"]["cost"]["nodes_reporting"], 8);
 
     let sim_dir = root.join("simulate");
     let (ok, sim, err) = coordinator(

@@ -244,3 +244,38 @@ mod tests {
         .unwrap();
     }
 }
+
+/// This process's scheduling class (of the calling thread's process, i.e. its main thread),
+/// peak resident set and CPU time so far, as every node reports them in its `NodeStatus`: the
+/// coordinator of a multi-host or attached run cannot read the node's `/proc`.
+pub fn process_report() -> proto::ProcessReport {
+    let mut report = proto::ProcessReport::default();
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: getpid has no preconditions; getrusage writes only the rusage we own.
+        let pid = unsafe { libc::getpid() };
+        let class = unsafe { libc::sched_getscheduler(pid) };
+        report.scheduling = match class {
+            libc::SCHED_OTHER | libc::SCHED_BATCH | libc::SCHED_IDLE => {
+                proto::SchedulingClass::TimeSharing
+            }
+            libc::SCHED_FIFO => proto::SchedulingClass::Fifo,
+            libc::SCHED_RR => proto::SchedulingClass::RoundRobin,
+            // SCHED_DEADLINE (6) has no libc constant on every target.
+            6 => proto::SchedulingClass::Deadline,
+            _ => proto::SchedulingClass::Unknown,
+        };
+        if let Some(policy) = policy_of(pid) {
+            report.priority = u8::try_from(policy.priority).unwrap_or(0);
+        }
+        let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+        if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } == 0 {
+            let seconds = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+            // ru_maxrss is in KiB on Linux.
+            report.peak_rss_kib = u64::try_from(usage.ru_maxrss).unwrap_or(0);
+            report.cpu_user_s = seconds(usage.ru_utime);
+            report.cpu_system_s = seconds(usage.ru_stime);
+        }
+    }
+    report
+}

@@ -8,7 +8,8 @@ pub mod strategies;
 use proto::{
     ChannelCounters, ChannelKind, CommandStatus, DisturbanceBlock, DisturbanceSample,
     FrequencyShare, GovernorCommand, Header, Measurement, MeasurementBlock, MessageKind,
-    NodeCounters, NodeState, NodeStatus, Role, RunCommand, RunControl, StopReason, CHANNEL_KINDS,
+    NodeCounters, NodeState, NodeStatus, ProcessReport, Role, RunCommand, RunControl,
+    SchedulingClass, StopReason, CHANNEL_KINDS,
 };
 
 /// The Measurement of docs/wire-format.md. Values are powers of two (or
@@ -155,6 +156,13 @@ pub fn node_status() -> NodeStatus {
             fallback_episodes: 2,
             channels: node_status_channels(),
         },
+        process: ProcessReport {
+            scheduling: SchedulingClass::Fifo,
+            priority: 10,
+            peak_rss_kib: 15_104,
+            cpu_user_s: 2.75,
+            cpu_system_s: 1.5,
+        },
     }
 }
 
@@ -217,6 +225,14 @@ pub fn doc_node_status() -> NodeStatus {
                 },
             ],
         },
+        // Time-sharing, 14.5 MiB at its peak, CPU times that are exact binary fractions.
+        process: ProcessReport {
+            scheduling: SchedulingClass::TimeSharing,
+            priority: 0,
+            peak_rss_kib: 14_848,
+            cpu_user_s: 0.375,
+            cpu_system_s: 0.25,
+        },
     }
 }
 
@@ -244,3 +260,9 @@ pub fn unhex(text: &str) -> Vec<u8> {
         .map(|pair| u8::from_str_radix(std::str::from_utf8(pair).unwrap(), 16).unwrap())
         .collect()
 }
+
+/// [`doc_node_status`] as a version-2 node sends it (no process report): the NodeStatus
+/// example of docs/wire-format.md before version 3.
+pub const V2_NODE_STATUS_HEX: &str = "02060002299003000000000000104003b309ac0c0001030006900300\
+    00000000000000000000000000803f000000000000903f000000000000a03f02000000000000000090030c\
+    04148803040113a006000000a006000000";

@@ -4,7 +4,7 @@ use proptest::prelude::*;
 use proto::{
     ChannelCounters, CommandStatus, DisturbanceBlock, DisturbanceSample, FrequencyShare,
     GovernorCommand, Header, KeyKind, Measurement, MessageKind, NodeCounters, NodeState,
-    NodeStatus, Role, RunCommand, RunControl, StopReason,
+    NodeStatus, ProcessReport, Role, RunCommand, RunControl, SchedulingClass, StopReason,
 };
 
 pub fn finite() -> impl Strategy<Value = f64> {
@@ -155,13 +155,30 @@ pub fn node_status() -> impl Strategy<Value = NodeStatus> {
             fallback_episodes,
             channels,
         });
-    (header(MessageKind::NodeStatus), state, counters).prop_map(|(header, state, counters)| {
-        NodeStatus {
+    let class = prop::sample::select(vec![
+        SchedulingClass::Unknown,
+        SchedulingClass::TimeSharing,
+        SchedulingClass::Fifo,
+        SchedulingClass::RoundRobin,
+        SchedulingClass::Deadline,
+    ]);
+    let process = (class, any::<u8>(), counter(), finite(), finite()).prop_map(
+        |(scheduling, priority, peak_rss_kib, cpu_user_s, cpu_system_s)| ProcessReport {
+            scheduling,
+            priority,
+            peak_rss_kib,
+            cpu_user_s,
+            cpu_system_s,
+        },
+    );
+    (header(MessageKind::NodeStatus), state, counters, process).prop_map(
+        |(header, state, counters, process)| NodeStatus {
             header,
             state,
             counters,
-        }
-    })
+            process,
+        },
+    )
 }
 
 /// Mostly small counts (one- and two-byte varints, as in a real run), sometimes any `u64`.

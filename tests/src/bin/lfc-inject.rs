@@ -140,6 +140,7 @@ fn bad_payload(kind: &str, area: u16, variant: u64, seq: u64, rng: &mut Bytes) -
             header: header(MessageKind::NodeStatus, Role::Plant, area, seq, step),
             state: NodeState::Failed,
             counters: NodeCounters::default(),
+            process: Default::default(),
         }),
     };
     match variant % 6 {
@@ -227,6 +228,7 @@ fn bad_payload(kind: &str, area: u16, variant: u64, seq: u64, rng: &mut Bytes) -
                         latency_p50_s: bad,
                         ..Default::default()
                     },
+                    process: Default::default(),
                 }),
             }
         }
@@ -329,6 +331,7 @@ fn run(cli: &Cli) -> anyhow::Result<()> {
                     header: header(MessageKind::NodeStatus, Role::Controller, area, n, 0),
                     state: NodeState::Running,
                     counters: NodeCounters::default(),
+                    process: Default::default(),
                 };
                 let _ = p.put(proto::encode(&status)).wait();
             }
