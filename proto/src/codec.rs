@@ -267,10 +267,11 @@ impl WireMessage for NodeStatus {
         &self.header
     }
 
-    /// The four latency/jitter floats and the two CPU times finite. The integer counters (`fallback_episodes` and
-    /// every [`crate::ChannelCounters`] field included) are cumulative counts for which any
-    /// `u64` is a possible value, and they are read at different moments of a running node, so
-    /// no relation between them (e.g. `delivered <= offered + duplicated`) is checked either.
+    /// The four latency/jitter floats and the two CPU times finite. The integer counters
+    /// (`fallback_episodes` and every [`crate::ChannelCounters`] field included) are
+    /// cumulative counts for which any `u64` is a possible value, and they are read at
+    /// different moments of a running node, so no relation between them (e.g. `delivered <=
+    /// offered + duplicated`) is checked either; nor is the peak RSS or the priority.
     fn validate(&self) -> Result<(), DecodeError> {
         validate_header(&self.header)?;
         let c = &self.counters;
