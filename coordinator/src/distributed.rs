@@ -817,15 +817,15 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             "coordinator": coordinator_policy.name(),
             "coordinator_priority": coordinator_policy.priority,
             // The spawned nodes' classes when the run started (attached nodes are not seen).
-            "nodes_fifo": reports.values().filter(|r| r.scheduling.is_some_and(|p| p.fifo)).count(),
-            "nodes_normal": reports.values().filter(|r| r.scheduling.is_some_and(|p| !p.fifo)).count(),
+            "nodes_fifo": reports.values().filter(|r| r.scheduling.is_some_and(|p| p.is_fifo())).count(),
+            "nodes_normal": reports.values().filter(|r| r.scheduling.is_some_and(|p| p == transport::sched::Policy::NORMAL)).count(),
         },
         "speed_factor": speed,
         // Realtime plants slip their schedule after an overrun instead of catching up, so the
         // achieved ratio of simulated to wall time can be below the requested speed factor.
         "effective_speed_factor": effective,
     });
-    if opts.mode == TimeMode::Realtime && coordinator_policy.fifo && effective < 0.9 * speed {
+    if opts.mode == TimeMode::Realtime && coordinator_policy.is_fifo() && effective < 0.9 * speed {
         tracing::warn!(
             "the run reached speed {effective:.2} of {speed}: the machine was saturated, and \
              under runtime.scheduling = \"fifo\" a saturated machine stalls the loop (real-time \
@@ -944,26 +944,12 @@ impl std::fmt::Display for RunFailed {
 
 impl std::error::Error for RunFailed {}
 
-/// A node's reported class as the coordinator's own reading of a child would give it.
+/// A node's reported class, as the coordinator's own reading of a child would give it.
 fn reported_policy(p: &proto::ProcessReport) -> Option<transport::sched::Policy> {
-    use proto::SchedulingClass as C;
-    let priority = i32::from(p.priority);
-    match p.scheduling {
-        C::Unknown => None,
-        C::Fifo => Some(transport::sched::Policy {
-            fifo: true,
-            priority,
-        }),
-        C::TimeSharing => Some(transport::sched::Policy {
-            fifo: false,
-            priority: 0,
-        }),
-        // Reported as "realtime-other", like a spawned SCHED_RR child.
-        C::RoundRobin | C::Deadline => Some(transport::sched::Policy {
-            fifo: false,
-            priority: priority.max(1),
-        }),
-    }
+    (p.scheduling != proto::SchedulingClass::Unknown).then_some(transport::sched::Policy {
+        class: p.scheduling,
+        priority: i32::from(p.priority),
+    })
 }
 
 fn process_json(p: &proto::ProcessReport) -> serde_json::Value {

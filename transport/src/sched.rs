@@ -43,24 +43,51 @@ pub enum SchedError {
     Thread { tid: i32, error: std::io::Error },
 }
 
-/// A thread's scheduling class as the kernel reports it.
+/// A thread's scheduling class as the kernel reports it, in the wire contract's terms (what a
+/// node reports of itself in its `NodeStatus` is the same value).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Policy {
-    /// `SCHED_FIFO` (any other class, `SCHED_RR` included, is `false`).
-    pub fifo: bool,
+    pub class: proto::SchedulingClass,
     /// The real-time priority (0 for the time-sharing classes).
     pub priority: i32,
 }
 
 impl Policy {
-    /// `"fifo"`, or `"normal"` for the time-sharing classes (other, batch, idle), or
-    /// `"realtime-other"` (`SCHED_RR`), as reported in the run summary.
-    pub fn name(self) -> &'static str {
-        match (self.fifo, self.priority) {
-            (true, _) => "fifo",
-            (false, 0) => "normal",
-            (false, _) => "realtime-other",
+    /// `SCHED_OTHER` (the time-sharing classes) at priority 0.
+    pub const NORMAL: Policy = Policy {
+        class: proto::SchedulingClass::TimeSharing,
+        priority: 0,
+    };
+
+    /// `SCHED_FIFO` at `priority`.
+    pub fn fifo(priority: i32) -> Policy {
+        Policy {
+            class: proto::SchedulingClass::Fifo,
+            priority,
         }
+    }
+
+    pub fn is_fifo(self) -> bool {
+        self.class == proto::SchedulingClass::Fifo
+    }
+
+    /// As reported in the run summary: `"normal"` for the time-sharing classes (other, batch,
+    /// idle), `"fifo"`, `"round-robin"`, `"deadline"` ([`proto::SchedulingClass::name`]).
+    pub fn name(self) -> &'static str {
+        self.class.name()
+    }
+}
+
+/// The wire contract's name for a kernel scheduling policy.
+fn class_of(policy: libc::c_int) -> proto::SchedulingClass {
+    use proto::SchedulingClass as C;
+    match policy {
+        libc::SCHED_OTHER | libc::SCHED_BATCH | libc::SCHED_IDLE => C::TimeSharing,
+        libc::SCHED_FIFO => C::Fifo,
+        libc::SCHED_RR => C::RoundRobin,
+        // SCHED_DEADLINE has no libc constant on every target.
+        6 => C::Deadline,
+        _ => C::Unknown,
     }
 }
 
@@ -78,7 +105,7 @@ pub fn policy_of(tid: i32) -> Option<Policy> {
             return None;
         }
         Some(Policy {
-            fifo: policy == libc::SCHED_FIFO,
+            class: class_of(policy),
             priority: param.sched_priority,
         })
     }
@@ -166,9 +193,33 @@ fn class(scheduling: Scheduling) -> Result<Option<(libc::c_int, i32)>, SchedErro
 pub fn current() -> Policy {
     // SAFETY: gettid has no preconditions.
     policy_of(unsafe { libc::gettid() }).unwrap_or(Policy {
-        fifo: false,
+        class: proto::SchedulingClass::Unknown,
         priority: 0,
     })
+}
+
+/// This process's scheduling class (of the calling thread's process, i.e. its main thread),
+/// peak resident set and CPU time so far, as every node reports them in its `NodeStatus`: the
+/// coordinator of a multi-host or attached run cannot read the node's `/proc`.
+pub fn process_report() -> proto::ProcessReport {
+    let mut report = proto::ProcessReport::default();
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: getpid has no preconditions; getrusage writes only the rusage we own.
+        if let Some(policy) = policy_of(unsafe { libc::getpid() }) {
+            report.scheduling = policy.class;
+            report.priority = u8::try_from(policy.priority).unwrap_or(0);
+        }
+        let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+        if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } == 0 {
+            let seconds = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+            // ru_maxrss is in KiB on Linux.
+            report.peak_rss_kib = u64::try_from(usage.ru_maxrss).unwrap_or(0);
+            report.cpu_user_s = seconds(usage.ru_utime);
+            report.cpu_system_s = seconds(usage.ru_stime);
+        }
+    }
+    report
 }
 
 #[cfg(test)]
@@ -205,77 +256,23 @@ mod tests {
                 }
                 Err(e) => panic!("{e}"),
             };
-            assert_eq!(
-                policy,
-                Policy {
-                    fifo: true,
-                    priority: 3
-                }
-            );
+            assert_eq!(policy, Policy::fifo(3));
             let child = std::thread::spawn(current).join().unwrap();
-            assert_eq!(
-                child,
-                Policy {
-                    fifo: true,
-                    priority: 3
-                },
-                "a new thread inherits"
-            );
+            assert_eq!(child, Policy::fifo(3), "a new thread inherits");
             for tid in threads() {
                 if let Some(p) = policy_of(tid) {
-                    assert!(p.fifo, "thread {tid} was not switched");
+                    assert!(p.is_fifo(), "thread {tid} was not switched");
                 }
             }
             let back = apply(Scheduling::Normal).unwrap();
-            assert_eq!(
-                back,
-                Policy {
-                    fifo: false,
-                    priority: 0
-                }
-            );
+            assert_eq!(back, Policy::NORMAL);
             for tid in threads() {
                 if let Some(p) = policy_of(tid) {
-                    assert!(!p.fifo, "thread {tid} was not switched back");
+                    assert!(!p.is_fifo(), "thread {tid} was not switched back");
                 }
             }
         })
         .join()
         .unwrap();
     }
-}
-
-/// This process's scheduling class (of the calling thread's process, i.e. its main thread),
-/// peak resident set and CPU time so far, as every node reports them in its `NodeStatus`: the
-/// coordinator of a multi-host or attached run cannot read the node's `/proc`.
-pub fn process_report() -> proto::ProcessReport {
-    let mut report = proto::ProcessReport::default();
-    #[cfg(target_os = "linux")]
-    {
-        // SAFETY: getpid has no preconditions; getrusage writes only the rusage we own.
-        let pid = unsafe { libc::getpid() };
-        let class = unsafe { libc::sched_getscheduler(pid) };
-        report.scheduling = match class {
-            libc::SCHED_OTHER | libc::SCHED_BATCH | libc::SCHED_IDLE => {
-                proto::SchedulingClass::TimeSharing
-            }
-            libc::SCHED_FIFO => proto::SchedulingClass::Fifo,
-            libc::SCHED_RR => proto::SchedulingClass::RoundRobin,
-            // SCHED_DEADLINE (6) has no libc constant on every target.
-            6 => proto::SchedulingClass::Deadline,
-            _ => proto::SchedulingClass::Unknown,
-        };
-        if let Some(policy) = policy_of(pid) {
-            report.priority = u8::try_from(policy.priority).unwrap_or(0);
-        }
-        let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-        if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } == 0 {
-            let seconds = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
-            // ru_maxrss is in KiB on Linux.
-            report.peak_rss_kib = u64::try_from(usage.ru_maxrss).unwrap_or(0);
-            report.cpu_user_s = seconds(usage.ru_utime);
-            report.cpu_system_s = seconds(usage.ru_stime);
-        }
-    }
-    report
 }
