@@ -134,6 +134,37 @@ pub fn processes_mentioning(needle: &str) -> Vec<(u32, String)> {
     out
 }
 
+/// `coordinator simulate SCENARIO --json --no-plots ARGS --out OUT` (bounded to 60 s): the
+/// in-process reference a distributed run is compared with. Panics with stderr on failure.
+pub fn simulate_json(scenario: &Path, args: &[&str], out: &Path) -> serde_json::Value {
+    let scenario = scenario.to_str().expect("a UTF-8 scenario path");
+    let out = out.to_str().expect("a UTF-8 output path");
+    let mut all = vec!["simulate", scenario, "--json", "--no-plots"];
+    all.extend_from_slice(args);
+    all.extend(["--out", out]);
+    let (ok, stdout, stderr) = coordinator(&all, Duration::from_secs(60));
+    assert!(ok, "simulate failed: {stderr}");
+    serde_json::from_str(&stdout).unwrap_or_else(|e| panic!("simulate --json: {e}: {stdout}"))
+}
+
+/// The four performance indices of two summaries agree to 1e-9 relative (a lockstep run gives
+/// `simulate`'s bits; the bound only allows for the JSON round trip).
+pub fn assert_indices_match_simulate(run: &serde_json::Value, sim: &serde_json::Value, what: &str) {
+    for index in ["ITAE", "IAE", "ITSE", "ISE"] {
+        let a = run["indices"][index]
+            .as_f64()
+            .expect("an index in the run's summary");
+        let b = sim["indices"][index]
+            .as_f64()
+            .expect("an index in simulate's summary");
+        assert!(
+            rel_diff(a, b) <= 1e-9,
+            "{index}: {what} {a} vs simulate {b} (rel diff {:e})",
+            rel_diff(a, b)
+        );
+    }
+}
+
 pub fn rel_diff(a: f64, b: f64) -> f64 {
     if a == b {
         0.0

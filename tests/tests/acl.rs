@@ -283,21 +283,7 @@ fn channel(summary: &Value, key: &str) -> u64 {
 fn only_the_right_controller_commands_an_area() {
     let sim_dir = temp_dir("acl-sim");
     let scenario = paper_scenario();
-    let (ok, sim, err) = coordinator(
-        &[
-            "simulate",
-            scenario.to_str().unwrap(),
-            "--json",
-            "--no-plots",
-            "--set",
-            DURATION,
-            "--out",
-            sim_dir.to_str().unwrap(),
-        ],
-        Duration::from_secs(60),
-    );
-    assert!(ok, "{err}");
-    let sim: Value = serde_json::from_str(&sim).unwrap();
+    let sim = simulate_json(&scenario, &["--set", DURATION], &sim_dir);
     let _ = std::fs::remove_dir_all(&sim_dir);
 
     // Access control on.

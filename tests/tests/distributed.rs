@@ -1,5 +1,6 @@
 //! The distributed runtime end to end: nine processes over Zenoh on loopback.
 
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -25,19 +26,7 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
     let scenario = paper_scenario();
     let scenario = scenario.to_str().unwrap();
     let sim_dir = temp_dir("sim");
-    let (ok, sim_out, err) = coordinator(
-        &[
-            "simulate",
-            scenario,
-            "--json",
-            "--no-plots",
-            "--out",
-            sim_dir.to_str().unwrap(),
-        ],
-        Duration::from_secs(60),
-    );
-    assert!(ok, "simulate failed: {err}");
-    let sim: Value = serde_json::from_str(&sim_out).unwrap();
+    let sim = simulate_json(Path::new(scenario), &[], &sim_dir);
 
     let mut csvs = Vec::new();
     // The first run records every message, the second measurements and status only and leaves

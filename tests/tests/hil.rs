@@ -67,23 +67,11 @@ fn python_pi_controller_replaces_controller_one_and_matches_simulate() {
     let duration = "time.duration_s=60";
 
     let sim_dir = temp_dir("hil-sim");
-    let (ok, sim_out, err) = coordinator(
-        &[
-            "simulate",
-            scenario,
-            "--controller",
-            "pi",
-            "--set",
-            duration,
-            "--json",
-            "--no-plots",
-            "--out",
-            sim_dir.to_str().unwrap(),
-        ],
-        Duration::from_secs(60),
+    let sim = simulate_json(
+        Path::new(scenario),
+        &["--controller", "pi", "--set", duration],
+        &sim_dir,
     );
-    assert!(ok, "simulate failed: {err}");
-    let sim: Value = serde_json::from_str(&sim_out).unwrap();
 
     let dir = temp_dir("hil");
     let out = dir.join("run");

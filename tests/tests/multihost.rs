@@ -83,27 +83,8 @@ fn paper_scenario_across_namespaces_through_the_router_matches_simulate() {
     assert!(layout.contains(&format!("{prefix}-h1")) && layout.contains(&format!("{prefix}-h2")));
 
     let sim_dir = temp_dir("multihost-sim");
-    let (ok, sim, err) = coordinator(
-        &[
-            "simulate",
-            scenario.to_str().unwrap(),
-            "--json",
-            "--no-plots",
-            "--out",
-            sim_dir.to_str().unwrap(),
-        ],
-        Duration::from_secs(60),
-    );
-    assert!(ok, "{err}");
-    let sim: Value = serde_json::from_str(&sim).unwrap();
-    for index in ["ITAE", "IAE", "ITSE", "ISE"] {
-        let a = summary["indices"][index].as_f64().unwrap();
-        let b = sim["indices"][index].as_f64().unwrap();
-        assert!(
-            rel_diff(a, b) <= 1e-9,
-            "{index}: multi-host {a} vs simulate {b}"
-        );
-    }
+    let sim = simulate_json(&scenario, &[], &sim_dir);
+    assert_indices_match_simulate(&summary, &sim, "multi-host");
     eprintln!(
         "multi-host paper run: {} control steps/s, {} s wall, indices {}",
         summary["transport"]["control_steps_per_s"],

@@ -296,11 +296,11 @@ fn a_deployment_started_from_the_units_runs_the_scenario_and_its_nodes_exit_with
     let mut node_units = Vec::new();
     for area in ["1", "2", "3", "4"] {
         for (role, u) in [("plant", &plant), ("controller", &controller)] {
-            let log = logs.join(format!("{role}-{area}.log"));
-            node_units.push((
-                format!("{role}@{area}"),
-                logged(command_of(u, Some(area), &loopback, &root), &log),
-            ));
+            // The unit instance (lfc-plant@1) and its log, logs/plant-1.log.
+            let name = format!("{role}-{area}");
+            let log = logs.join(format!("{name}.log"));
+            let node = logged(command_of(u, Some(area), &loopback, &root), &log);
+            node_units.push((name, node));
         }
     }
 
@@ -314,7 +314,7 @@ fn a_deployment_started_from_the_units_runs_the_scenario_and_its_nodes_exit_with
                 assert!(
                     status.success(),
                     "{name} ended with {status} during the run:\n{}",
-                    log(&format!("{}.log", name.replace('@', "-")))
+                    log(&format!("{name}.log"))
                 );
             }
         }
@@ -335,12 +335,11 @@ fn a_deployment_started_from_the_units_runs_the_scenario_and_its_nodes_exit_with
     // One run per start: each node ends with the run, by itself and successfully.
     for (name, mut node) in node_units {
         let end = node.wait_bounded(Duration::from_secs(30));
-        let role = name.replace('@', "-");
         assert!(
             end.status.success(),
             "{name} ended with {}:\n{}",
             end.status,
-            log(&format!("{role}.log"))
+            log(&format!("{name}.log"))
         );
     }
     let summary: Value = serde_json::from_slice(
@@ -363,28 +362,8 @@ fn a_deployment_started_from_the_units_runs_the_scenario_and_its_nodes_exit_with
     }
     assert_eq!(summary["transport"]["cost"]["nodes_reporting"], 8);
 
-    let sim_dir = root.join("simulate");
-    let (ok, sim, err) = coordinator(
-        &[
-            "simulate",
-            scenario.to_str().unwrap(),
-            "--json",
-            "--no-plots",
-            "--out",
-            sim_dir.to_str().unwrap(),
-        ],
-        Duration::from_secs(60),
-    );
-    assert!(ok, "{err}");
-    let sim: Value = serde_json::from_str(&sim).unwrap();
-    for index in ["ITAE", "IAE", "ITSE", "ISE"] {
-        let a = summary["indices"][index].as_f64().unwrap();
-        let b = sim["indices"][index].as_f64().unwrap();
-        assert!(
-            rel_diff(a, b) <= 1e-9,
-            "{index}: units' run {a} vs simulate {b}"
-        );
-    }
+    let sim = simulate_json(&scenario, &[], &root.join("simulate"));
+    assert_indices_match_simulate(&summary, &sim, "the units' run");
 
     // SAFETY: signalling a child this test started.
     unsafe {
