@@ -198,3 +198,45 @@ pub fn free_port() -> u16 {
         .map(|a| a.port())
         .expect("a free loopback port")
 }
+
+/// A Python interpreter that imports every module in `modules`: `$LFC_PYTHON` if set, else
+/// `python3`, else the venv `scripts/peers/scipy_baseline.py` makes (`target/peers-venv`).
+/// `Err` says why none does, for the test's skip message (`.ci/run` installs what the tests
+/// import, so on CI they run).
+pub fn python_with(modules: &[&str]) -> Result<PathBuf, String> {
+    let mut candidates = Vec::new();
+    if let Some(p) = std::env::var_os("LFC_PYTHON") {
+        candidates.push(PathBuf::from(p));
+    }
+    candidates.push(PathBuf::from("python3"));
+    candidates.push(workspace().join("target/peers-venv/bin/python"));
+    let probe = format!("import {}", modules.join(", "));
+    let mut why = Vec::new();
+    for python in candidates {
+        match Command::new(&python)
+            .args(["-c", &probe])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .output()
+        {
+            Ok(out) if out.status.success() => return Ok(python),
+            Ok(out) => why.push(format!(
+                "{}: {}",
+                python.display(),
+                String::from_utf8_lossy(&out.stderr)
+                    .lines()
+                    .rev()
+                    .find(|l| !l.trim().is_empty())
+                    .unwrap_or("no message")
+                    .trim()
+            )),
+            Err(e) => why.push(format!("{}: {e}", python.display())),
+        }
+    }
+    Err(format!(
+        "no Python imports {}: {}",
+        modules.join(", "),
+        why.join("; ")
+    ))
+}

@@ -17,34 +17,6 @@ fn indices(v: &Value) -> [f64; 4] {
     ["ITAE", "IAE", "ITSE", "ISE"].map(|k| ix[k].as_f64().expect(k))
 }
 
-/// Why the test cannot run here, if it cannot: no python3 or no zenoh module.
-fn python_zenoh_missing() -> Option<String> {
-    match Command::new("python3")
-        .args(["-c", "import zenoh"])
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .output()
-    {
-        Ok(out) if out.status.success() => None,
-        Ok(out) => Some(format!(
-            "python3 cannot import zenoh (pip install eclipse-zenoh): {}",
-            String::from_utf8_lossy(&out.stderr)
-                .lines()
-                .rev()
-                .find(|l| !l.trim().is_empty())
-                .unwrap_or("no message")
-                .trim()
-        )),
-        Err(e) => Some(format!("no python3: {e}")),
-    }
-}
-
-fn free_port() -> u16 {
-    let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind 127.0.0.1:0");
-    listener.local_addr().unwrap().port()
-}
-
 fn read_lossy(path: &Path) -> String {
     std::fs::read(path)
         .map(|b| String::from_utf8_lossy(&b).into_owned())
@@ -58,10 +30,13 @@ fn json_file(path: &Path) -> Option<Value> {
 
 #[test]
 fn python_pi_controller_replaces_controller_one_and_matches_simulate() {
-    if let Some(why) = python_zenoh_missing() {
-        eprintln!("skipping: {why}");
-        return;
-    }
+    let python = match python_with(&["zenoh"]) {
+        Ok(python) => python,
+        Err(why) => {
+            eprintln!("skipping: {why} (pip install eclipse-zenoh; .ci/run does)");
+            return;
+        }
+    };
     let scenario = paper_scenario();
     let scenario = scenario.to_str().unwrap();
     let duration = "time.duration_s=60";
@@ -130,7 +105,7 @@ fn python_pi_controller_replaces_controller_one_and_matches_simulate() {
     }
 
     let log = File::create(&py_log).unwrap();
-    let mut py = Command::new("python3");
+    let mut py = Command::new(&python);
     py.arg(workspace().join("tests/python/hil_pi_controller.py"))
         .args(["--area", "1", "--config"])
         .arg(&config)

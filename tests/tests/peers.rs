@@ -1,0 +1,263 @@
+//! The peer baselines of issue 6 agree with the simulator, and the bench harness that compares
+//! against them works end to end.
+//!
+//! `scripts/peers/scipy_baseline.py` re-implements the discrete-time hybrid model (scipy's
+//! `expm` for the exact ZOH matrices, `solve_ivp` RK45 and LSODA over each step) and both
+//! control laws in Python, from the continuous-time matrices and law parameters that
+//! `coordinator export-model` writes. Its indices are compared here with `coordinator
+//! simulate`'s own summary, not only with the reference the export carries. The exact loop must
+//! agree to rounding, the adaptive solvers to the issue's 1e-4. A model with one area's governor
+//! gain off by 1 % must not agree, so the comparison can fail.
+//!
+//! Needs Python with numpy and scipy (`.ci/run` installs them); skips with a message without.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use lfc_tests::*;
+use serde_json::Value;
+
+const INDICES: [&str; 4] = ["ISE", "IAE", "ITSE", "ITAE"];
+/// The issue's matched accuracy for the adaptive solvers (relative, every index).
+const SOLVER_AGREEMENT: f64 = 1e-4;
+/// The numpy loop integrates the same discrete-time system exactly: only rounding differs.
+const EXACT_AGREEMENT: f64 = 1e-9;
+
+fn python_or_skip() -> Option<PathBuf> {
+    match python_with(&["numpy", "scipy"]) {
+        Ok(python) => Some(python),
+        Err(why) => {
+            eprintln!("skipping: {why} (pip install numpy scipy; .ci/run does)");
+            None
+        }
+    }
+}
+
+fn read_json(path: &Path) -> Value {
+    let text =
+        std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// Runs the peer script on `model`, bounded in time; returns its JSON.
+fn run_peers(python: &Path, model: &Path, out: &Path, extra: &[&str]) -> Value {
+    let mut cmd = std::process::Command::new(python);
+    cmd.arg(workspace().join("scripts/peers/scipy_baseline.py"))
+        .arg("--model")
+        .arg(model)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped());
+    let output = Guard::spawn(&mut cmd).wait_bounded(Duration::from_secs(300));
+    assert!(
+        output.status.success(),
+        "scipy_baseline.py failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    read_json(out)
+}
+
+/// Largest relative difference over the four indices between a peer run and a summary.
+fn worst_index_diff(peer: &Value, summary: &Value) -> f64 {
+    INDICES
+        .iter()
+        .map(|k| {
+            let a = peer["indices"][k].as_f64().expect("a peer index");
+            let b = summary["indices"][k].as_f64().expect("a summary index");
+            rel_diff(a, b)
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Every peer run of `peers` (controller -> method -> run) agrees with `simulate`'s summary of
+/// that controller, within the bound for its method; returns how many runs were checked.
+fn assert_peers_agree(peers: &Value, simulated: &[(&str, &Value)], what: &str) -> usize {
+    let mut checked = 0;
+    for (controller, summary) in simulated {
+        let runs = peers["runs"][controller]
+            .as_object()
+            .unwrap_or_else(|| panic!("{what}: no peer runs for {controller}: {peers}"));
+        for (method, run) in runs {
+            let bound = if method == "numpy_expm" {
+                EXACT_AGREEMENT
+            } else {
+                SOLVER_AGREEMENT
+            };
+            let diff = worst_index_diff(run, summary);
+            assert!(
+                diff <= bound,
+                "{what}: {controller} {method} indices differ from simulate's by {diff:e} \
+                 (allowed {bound:e}): {run}"
+            );
+            // The script's own figure is against the export's reference, which must be
+            // simulate's numbers too.
+            let own = run["max_rel_diff"].as_f64().expect("max_rel_diff");
+            assert!(
+                own <= bound,
+                "{what}: {controller} {method} reports {own:e}"
+            );
+            checked += 1;
+        }
+    }
+    checked
+}
+
+#[test]
+fn bench_in_process_part_runs_against_the_scipy_peers_and_they_agree() {
+    let Some(python) = python_or_skip() else {
+        return;
+    };
+    let dir = temp_dir("bench-peers");
+    let out = dir.join("bench");
+    let (ok, stdout, stderr) = coordinator(
+        &[
+            "bench",
+            "--quick",
+            "--no-network",
+            "--python",
+            python.to_str().expect("a UTF-8 interpreter path"),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        Duration::from_secs(600),
+    );
+    assert!(ok, "bench failed:\n{stderr}\n{stdout}");
+    let bench = read_json(&out.join("bench.json"));
+    assert_eq!(bench["schema"], "lfc-bench/1");
+    assert_eq!(bench["quick"], true);
+
+    // The peers ran (the bench skips them with a message when the script fails).
+    let inprocess = &bench["inprocess"];
+    let peers = &inprocess["peers"];
+    assert!(
+        peers.is_object(),
+        "the peers did not run: {inprocess}\n{stderr}"
+    );
+    assert_eq!(peers["areas"], 4);
+    assert_eq!(peers["steps"], inprocess["steps"]);
+    assert_eq!(peers["scenario"], "paper");
+
+    let scenario = paper_scenario();
+    let gitsmc = simulate_json(
+        &scenario,
+        &["--controller", "gitsmc"],
+        &dir.join("sim-gitsmc"),
+    );
+    let pi = simulate_json(&scenario, &["--controller", "pi"], &dir.join("sim-pi"));
+    let checked = assert_peers_agree(peers, &[("gitsmc", &gitsmc), ("pi", &pi)], "bench");
+    // --quick: GITSMC with RK45 and PI with LSODA (the targets' pairs) and both numpy loops.
+    assert_eq!(checked, 4, "peer runs: {peers}");
+    for pair in [
+        "gitsmc_RK45",
+        "pi_LSODA",
+        "gitsmc_numpy_expm",
+        "pi_numpy_expm",
+    ] {
+        let ratio = inprocess["peer_over_ours"][format!("{pair}_over_ours")]
+            .as_f64()
+            .unwrap_or_else(|| panic!("no ratio for {pair}: {inprocess}"));
+        assert!(ratio.is_finite() && ratio > 0.0, "{pair}: {ratio}");
+    }
+
+    // Every in-process target was measured (pass is true or false, never null): whether it
+    // passes is the bench's figure, not this test's.
+    let targets = bench["targets"].as_array().expect("targets");
+    assert_eq!(targets.len(), 3, "{targets:?}");
+    for target in targets {
+        assert!(target["pass"].is_boolean(), "not measured: {target}");
+    }
+
+    // Scaling: every grid size ran and stayed stable, and the compact prototype computed the
+    // product path's numbers.
+    let scaling = &bench["scaling"];
+    let runs = scaling["runs"].as_array().expect("scaling runs");
+    let sizes: Vec<u64> = runs.iter().filter_map(|r| r["areas"].as_u64()).collect();
+    assert_eq!(sizes, [4, 16, 64, 256, 1024], "{scaling}");
+    for run in runs {
+        assert_eq!(run["stable"], true, "{run}");
+        let ise_diff = run["compact_ise_rel_diff_to_simulate"]
+            .as_f64()
+            .expect("compact ISE diff");
+        assert!(ise_diff <= 1e-12, "{run}");
+    }
+    assert!(scaling["exponent_64_1024_lsq"]
+        .as_f64()
+        .is_some_and(f64::is_finite));
+
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn peers_reproduce_a_sixteen_area_grid_and_notice_a_wrong_model() {
+    let Some(python) = python_or_skip() else {
+        return;
+    };
+    let dir = temp_dir("peers-16");
+    // Heterogeneous areas (parameters within +-10 % of the paper's), a random sparse tie-line
+    // graph, the paper's disturbances: more coupling paths than the 4-area ring.
+    let sets = [
+        "--set",
+        "system.preset=\"sparse-random-16\"",
+        "--set",
+        "time.duration_s=60",
+    ];
+    let scenario = paper_scenario();
+    let model = dir.join("model.json");
+    let mut export = sets.to_vec();
+    export.extend(["export-model", scenario.to_str().unwrap(), "--out"]);
+    export.push(model.to_str().unwrap());
+    let (ok, _, stderr) = coordinator(&export, Duration::from_secs(120));
+    assert!(ok, "export-model failed: {stderr}");
+
+    let peers = run_peers(&python, &model, &dir.join("peers.json"), &[]);
+    assert_eq!(peers["areas"], 16);
+    let mut simulated = Vec::new();
+    for controller in ["gitsmc", "pi"] {
+        let mut args = vec!["--controller", controller];
+        args.extend_from_slice(&sets);
+        simulated.push(simulate_json(
+            &scenario,
+            &args,
+            &dir.join(format!("sim-{controller}")),
+        ));
+    }
+    let pairs = [("gitsmc", &simulated[0]), ("pi", &simulated[1])];
+    let checked = assert_peers_agree(&peers, &pairs, "16 areas");
+    assert_eq!(checked, 6, "two controllers x RK45, LSODA, numpy: {peers}");
+
+    // The same comparison must fail for a model that is slightly wrong: area 3's governor
+    // input gain (the b column of mu) 1 % high.
+    let mut wrong = read_json(&model);
+    let b = wrong["areas"][2]["b"]
+        .as_array_mut()
+        .expect("area 3's b vector");
+    let mut scaled = 0;
+    for v in b.iter_mut() {
+        let x = v.as_f64().expect("a number in b");
+        if x != 0.0 {
+            *v = Value::from(x * 1.01);
+            scaled += 1;
+        }
+    }
+    assert!(scaled > 0, "area 3 has no governor input");
+    let wrong_path = dir.join("wrong-model.json");
+    std::fs::write(&wrong_path, serde_json::to_string(&wrong).unwrap()).unwrap();
+    let off = run_peers(
+        &python,
+        &wrong_path,
+        &dir.join("peers-wrong.json"),
+        &["--methods", "numpy_expm"],
+    );
+    for (controller, summary) in pairs {
+        let diff = worst_index_diff(&off["runs"][controller]["numpy_expm"], summary);
+        assert!(
+            diff > 1e3 * EXACT_AGREEMENT,
+            "{controller}: a 1 % wrong governor gain in area 3 still agrees to {diff:e}"
+        );
+    }
+
+    let _ = std::fs::remove_dir_all(&dir);
+}
