@@ -1331,8 +1331,10 @@ fn bench_network(
             "fraction_of_inv_rtt_p50_unpinned_pingpong": sps / inv_rtt_unpinned,
             "latency_measurement_to_command_s": t["latency_measurement_to_command_s"],
             "wall_s": t["wall_s"], "cost": procs,
-            // The nodes' own reports (NodeStatus, at their last status), beside the polling.
-            "cost_reported_by_nodes": t["cost"],
+            // The summary's cost (the kernel's figures at exit of each node the coordinator
+            // reaped, and the nodes' own last reports under reported_by_nodes), beside the
+            // polling.
+            "cost_in_summary": t["cost"],
         });
         match runs.iter_mut().find(|(c, _)| *c == config) {
             Some((_, of_config)) => of_config.push((sps, row, procs)),

@@ -748,6 +748,12 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                 "scheduling": r.scheduling.map(|p| json!({"policy": p.name(), "priority": p.priority})),
                 // The node's own figures from its last status (any host).
                 "process": r.status.as_ref().map(|s| process_json(&s.process)),
+                // The kernel's, when this coordinator started and reaped the node: complete.
+                "process_at_exit": proc.and_then(|p| p.usage_at_exit).map(|u| json!({
+                    "peak_rss_mb": u.peak_rss_kib as f64 / 1024.0,
+                    "cpu_user_s": u.cpu_user_s,
+                    "cpu_system_s": u.cpu_system_s,
+                })),
                 "exit_status": proc.and_then(|p| p.exit).map(|s| s.code()),
                 "state": r.status.as_ref().map(|s| format!("{:?}", s.state)),
                 "counters": r.status.as_ref().map(|s| counters_json(&s.counters)),
@@ -770,12 +776,27 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     };
     let (record, dispatch) = (scenario.file.runtime.record, scenario.file.runtime.dispatch);
     let lockstep = opts.mode == TimeMode::Lockstep;
-    let all_statuses: Vec<&NodeStatus> =
-        reports.values().filter_map(|r| r.status.as_ref()).collect();
+    let costs: Vec<NodeCost> = reports
+        .iter()
+        .filter_map(|(name, r)| {
+            let at_exit = children
+                .nodes
+                .iter()
+                .find(|p| &p.name == name)
+                .and_then(|p| p.usage_at_exit);
+            NodeCost::of(at_exit, r.status.as_ref().map(|s| &s.process))
+        })
+        .collect();
+    let reported: Vec<&proto::ProcessReport> = reports
+        .values()
+        .filter_map(|r| r.status.as_ref())
+        .map(|s| &s.process)
+        .filter(|p| p.peak_rss_kib > 0)
+        .collect();
     let transport = json!({
         // The key prefix lfc/<run_id>/ of every message: what names the run on a shared router.
         "run_id": run_id,
-        "cost": cost_json(&all_statuses, n, steps as f64 * scenario.step_s()),
+        "cost": cost_json(&costs, &reported, n, steps as f64 * scenario.step_s()),
         "recorded_messages": record_stats.messages,
         "recorded_undecodable": record_stats.undecodable,
         "messages_per_channel": channel_counts
@@ -962,18 +983,59 @@ fn process_json(p: &proto::ProcessReport) -> serde_json::Value {
     })
 }
 
-/// The run's cost from the nodes' own reports: the largest peak RSS, CPU seconds of all nodes,
-/// and that per area per simulated second (the bench's figure, for any deployment).
-fn cost_json(statuses: &[&NodeStatus], areas: usize, simulated_s: f64) -> serde_json::Value {
-    let reported: Vec<&proto::ProcessReport> = statuses
-        .iter()
-        .map(|s| &s.process)
-        .filter(|p| p.peak_rss_kib > 0)
-        .collect();
-    let cpu_s: f64 = reported.iter().map(|p| p.cpu_user_s + p.cpu_system_s).sum();
-    let peak_kib = reported.iter().map(|p| p.peak_rss_kib).max().unwrap_or(0);
+/// One node's cost: the kernel's figures at exit where this coordinator reaped it, else the
+/// node's own last report (attached, external and remote nodes).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct NodeCost {
+    peak_rss_kib: u64,
+    cpu_s: f64,
+    at_exit: bool,
+}
+
+impl NodeCost {
+    fn of(
+        at_exit: Option<launch::ExitUsage>,
+        report: Option<&proto::ProcessReport>,
+    ) -> Option<Self> {
+        match (at_exit, report) {
+            (Some(u), _) => Some(NodeCost {
+                peak_rss_kib: u.peak_rss_kib,
+                cpu_s: u.cpu_user_s + u.cpu_system_s,
+                at_exit: true,
+            }),
+            // A report without figures (peak 0) is a client that could not read its own.
+            (None, Some(p)) if p.peak_rss_kib > 0 => Some(NodeCost {
+                peak_rss_kib: p.peak_rss_kib,
+                cpu_s: p.cpu_user_s + p.cpu_system_s,
+                at_exit: false,
+            }),
+            _ => None,
+        }
+    }
+}
+
+/// The run's cost: the largest peak RSS of a node, CPU seconds of all nodes, and that per area
+/// per simulated second (the bench's figure, for any deployment).
+fn cost_json(
+    costs: &[NodeCost],
+    reported: &[&proto::ProcessReport],
+    areas: usize,
+    simulated_s: f64,
+) -> serde_json::Value {
+    let cpu_s: f64 = costs.iter().map(|c| c.cpu_s).sum();
+    let peak_kib = costs.iter().map(|c| c.peak_rss_kib).max().unwrap_or(0);
     json!({
-        "nodes_reporting": reported.len(),
+        // What the nodes' last statuses say, for comparison: they miss what a node spends
+        // closing its session.
+        "reported_by_nodes": {
+            "nodes": reported.len(),
+            "peak_rss_max_node_mb":
+                reported.iter().map(|p| p.peak_rss_kib).max().unwrap_or(0) as f64 / 1024.0,
+            "cpu_s_nodes": reported.iter().map(|p| p.cpu_user_s + p.cpu_system_s).sum::<f64>(),
+        },
+        "nodes_reporting": costs.len(),
+        // Of those, how many figures are the kernel's at exit (the rest: the node's last status).
+        "nodes_at_exit": costs.iter().filter(|c| c.at_exit).count(),
         "peak_rss_max_node_mb": peak_kib as f64 / 1024.0,
         "cpu_s_nodes": cpu_s,
         "cpu_s_per_area_per_sim_s": if areas > 0 && simulated_s > 0.0 {
@@ -1051,4 +1113,51 @@ fn publish_recorded(
     };
     clock.put_or_drop(session, &message)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(peak_rss_kib: u64, cpu_user_s: f64) -> proto::ProcessReport {
+        proto::ProcessReport {
+            peak_rss_kib,
+            cpu_user_s,
+            cpu_system_s: 0.5,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_node_costs_what_the_kernel_counted_at_exit_else_what_it_reported() {
+        let exit = launch::ExitUsage {
+            peak_rss_kib: 20_480,
+            cpu_user_s: 3.0,
+            cpu_system_s: 1.0,
+        };
+        let late = report(19_456, 2.5);
+        let spawned = NodeCost::of(Some(exit), Some(&late)).unwrap();
+        assert_eq!(
+            (spawned.peak_rss_kib, spawned.cpu_s, spawned.at_exit),
+            (20_480, 4.0, true)
+        );
+        let attached = NodeCost::of(None, Some(&late)).unwrap();
+        assert_eq!(
+            (attached.peak_rss_kib, attached.cpu_s, attached.at_exit),
+            (19_456, 3.0, false)
+        );
+        // A client that could not read its own figures says 0: no cost rather than a wrong one.
+        assert_eq!(NodeCost::of(None, Some(&report(0, 0.0))), None);
+        assert_eq!(NodeCost::of(None, None), None);
+
+        let cost = cost_json(&[spawned, attached], &[&late, &late], 2, 10.0);
+        assert_eq!(cost["nodes_reporting"], 2);
+        assert_eq!(cost["nodes_at_exit"], 1);
+        assert_eq!(cost["peak_rss_max_node_mb"], 20.0);
+        assert_eq!(cost["cpu_s_nodes"], 7.0);
+        assert_eq!(cost["cpu_s_per_area_per_sim_s"], 0.35);
+        assert_eq!(cost["reported_by_nodes"]["nodes"], 2);
+        assert_eq!(cost["reported_by_nodes"]["peak_rss_max_node_mb"], 19.0);
+        assert_eq!(cost["reported_by_nodes"]["cpu_s_nodes"], 6.0);
+    }
 }

@@ -73,7 +73,68 @@ pub struct NodeProcess {
     pub area: usize,
     pub child: Child,
     pub exit: Option<ExitStatus>,
+    /// What the kernel counted for the process over its whole life, read when it was reaped.
+    pub usage_at_exit: Option<ExitUsage>,
     pub log: PathBuf,
+}
+
+/// A reaped child's resource usage (`wait4`'s rusage): complete, unlike the node's last status,
+/// which it sends before it closes its Zenoh session.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ExitUsage {
+    pub peak_rss_kib: u64,
+    pub cpu_user_s: f64,
+    pub cpu_system_s: f64,
+}
+
+impl NodeProcess {
+    /// Reaps the child if it has exited (waits for it when `block`), keeping its exit status
+    /// and resource usage. True once it is reaped.
+    fn reap(&mut self, block: bool) -> bool {
+        if self.exit.is_some() {
+            return true;
+        }
+        #[cfg(target_os = "linux")]
+        {
+            use std::os::unix::process::ExitStatusExt;
+            let pid = self.child.id() as libc::pid_t;
+            let mut status = 0;
+            // SAFETY: wait4 writes the status and the rusage it is given; rusage is plain data.
+            let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+            let options = if block { 0 } else { libc::WNOHANG };
+            let reaped = loop {
+                let r = unsafe { libc::wait4(pid, &mut status, options, &mut usage) };
+                if r == -1
+                    && std::io::Error::last_os_error().kind() == std::io::ErrorKind::Interrupted
+                {
+                    continue;
+                }
+                break r;
+            };
+            if reaped == pid {
+                let seconds = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+                self.exit = Some(ExitStatus::from_raw(status));
+                self.usage_at_exit = Some(ExitUsage {
+                    // ru_maxrss is in KiB on Linux.
+                    peak_rss_kib: u64::try_from(usage.ru_maxrss).unwrap_or(0),
+                    cpu_user_s: seconds(usage.ru_utime),
+                    cpu_system_s: seconds(usage.ru_stime),
+                });
+                return true;
+            }
+            if reaped == 0 {
+                return false;
+            }
+            // -1 (not our child any more, say): std's bookkeeping below still knows its status.
+        }
+        let status = if block {
+            self.child.wait().ok()
+        } else {
+            self.child.try_wait().ok().flatten()
+        };
+        self.exit = status;
+        self.exit.is_some()
+    }
 }
 
 #[derive(Default)]
@@ -138,6 +199,7 @@ impl Children {
             area,
             child,
             exit: None,
+            usage_at_exit: None,
             log: log.to_path_buf(),
         });
         Ok(pid)
@@ -148,9 +210,8 @@ impl Children {
     pub fn poll(&mut self) -> Vec<(String, ExitStatus)> {
         let mut ended = Vec::new();
         for n in &mut self.nodes {
-            if n.exit.is_none() {
-                if let Ok(Some(status)) = n.child.try_wait() {
-                    n.exit = Some(status);
+            if n.exit.is_none() && n.reap(false) {
+                if let Some(status) = n.exit {
                     ended.push((n.name.clone(), status));
                 }
             }
@@ -190,7 +251,7 @@ impl Children {
         for n in &mut self.nodes {
             if n.exit.is_none() {
                 let _ = n.child.kill();
-                n.exit = n.child.wait().ok();
+                n.reap(true);
             }
         }
     }
@@ -279,5 +340,66 @@ mod tests {
             Some(cpu.to_string().as_str()),
             "{out}"
         );
+    }
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_reaped_child_leaves_its_exit_status_and_whole_life_usage() {
+        let dir = std::env::temp_dir().join(format!("lfc-usage-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut children = Children::default();
+        let spawn = |children: &mut Children, name: &str, script: &str| {
+            children
+                .spawn(
+                    name,
+                    "probe",
+                    1,
+                    Path::new("/bin/sh"),
+                    &["-c".into(), script.into()],
+                    &dir.join(format!("{name}.log")),
+                    None,
+                )
+                .unwrap()
+        };
+        // dd holds a 24 MiB block in memory; the shell loop burns CPU in user space.
+        spawn(
+            &mut children,
+            "memory",
+            "exec dd if=/dev/zero of=/dev/null bs=24M count=2 status=none",
+        );
+        spawn(
+            &mut children,
+            "cpu",
+            "i=0; while [ $i -lt 200000 ]; do i=$((i+1)); done; exit 3",
+        );
+        // Left running: stop_all's SIGTERM reaps it, with its usage too.
+        spawn(&mut children, "sleeper", "exec sleep 60");
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while children.nodes[..2].iter().any(|n| n.exit.is_none()) && Instant::now() < deadline {
+            children.poll();
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        assert!(children.nodes[2].exit.is_none(), "sleep 60 ended early");
+        children.stop_all(Duration::from_millis(100));
+        let _ = std::fs::remove_dir_all(&dir);
+
+        let [memory, cpu, sleeper] = &children.nodes[..] else {
+            panic!("three children")
+        };
+        assert_eq!(memory.exit.and_then(|s| s.code()), Some(0));
+        let usage = memory.usage_at_exit.expect("dd's usage");
+        assert!(usage.peak_rss_kib >= 24 * 1024, "{usage:?}");
+        assert_eq!(cpu.exit.and_then(|s| s.code()), Some(3));
+        let usage = cpu.usage_at_exit.expect("the loop's usage");
+        assert!(usage.cpu_user_s + usage.cpu_system_s > 0.05, "{usage:?}");
+        assert!(usage.peak_rss_kib < 24 * 1024, "{usage:?}");
+        use std::os::unix::process::ExitStatusExt;
+        assert_eq!(
+            sleeper.exit.and_then(|s| s.signal()),
+            Some(libc::SIGTERM),
+            "{:?}",
+            sleeper.exit
+        );
+        assert!(sleeper.usage_at_exit.is_some());
     }
 }

@@ -226,9 +226,21 @@ fn realtime_run(controller: &str, tag: &str) -> Value {
             node["process"]["cpu_user_s"].as_f64().unwrap() > 0.0,
             "{node}"
         );
+        // The kernel's figures when the coordinator reaped it include the node's last status
+        // and what came after it (closing the session).
+        let at_exit = &node["process_at_exit"];
+        for field in ["peak_rss_mb", "cpu_user_s", "cpu_system_s"] {
+            let (exit, reported) = (at_exit[field].as_f64(), node["process"][field].as_f64());
+            assert!(
+                exit.unwrap_or(f64::NAN) >= reported.unwrap(),
+                "{field}: at exit {exit:?} < reported {reported:?}: {node}"
+            );
+        }
     }
     let cost = &s["transport"]["cost"];
     assert_eq!(cost["nodes_reporting"], 8, "{cost}");
+    assert_eq!(cost["nodes_at_exit"], 8, "{cost}");
+    assert_eq!(cost["reported_by_nodes"]["nodes"], 8, "{cost}");
     assert!(
         cost["cpu_s_per_area_per_sim_s"].as_f64().unwrap() > 0.0,
         "{cost}"

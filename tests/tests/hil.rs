@@ -193,10 +193,19 @@ fn python_pi_controller_replaces_controller_one_and_matches_simulate() {
             && external["process"]["cpu_user_s"].as_f64().unwrap() > 0.0,
         "{external}"
     );
+    assert!(external["process_at_exit"].is_null(), "{external}");
     for n in nodes.iter().filter(|n| n["name"] != "controller-1") {
         assert!(n["pid"].as_u64().is_some(), "spawned node without pid: {n}");
         assert_eq!(n["exit_status"], 0, "node did not exit cleanly: {n}");
+        assert!(
+            n["process_at_exit"]["peak_rss_mb"].as_f64().unwrap() > 1.0,
+            "{n}"
+        );
     }
+    // Seven figures from the kernel at exit, the Python controller's from its own report.
+    let cost = &summary["transport"]["cost"];
+    assert_eq!(cost["nodes_reporting"], 8, "{cost}");
+    assert_eq!(cost["nodes_at_exit"], 7, "{cost}");
     assert_eq!(summary["transport"]["decode_errors"], 0);
 
     let run = indices(&summary);

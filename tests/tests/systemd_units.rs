@@ -361,6 +361,8 @@ fn a_deployment_started_from_the_units_runs_the_scenario_and_its_nodes_exit_with
         );
     }
     assert_eq!(summary["transport"]["cost"]["nodes_reporting"], 8);
+    // Started by the units, not by the coordinator: no figures at exit.
+    assert_eq!(summary["transport"]["cost"]["nodes_at_exit"], 0);
 
     let sim = simulate_json(&scenario, &[], &root.join("simulate"));
     assert_indices_match_simulate(&summary, &sim, "the units' run");
