@@ -1,5 +1,5 @@
-//! The peer baselines of issue 6 agree with the simulator, and the bench harness that compares
-//! against them works end to end.
+//! The bench harness of issue 6 works end to end, and its peer baselines agree with the
+//! simulator.
 //!
 //! `scripts/peers/scipy_baseline.py` re-implements the discrete-time hybrid model (scipy's
 //! `expm` for the exact ZOH matrices, `solve_ivp` RK45 and LSODA over each step) and both
@@ -9,7 +9,8 @@
 //! agree to rounding, the adaptive solvers to the issue's 1e-4. A model with one area's governor
 //! gain off by 1 % must not agree, so the comparison can fail.
 //!
-//! Needs Python with numpy and scipy (`.ci/run` installs them); skips with a message without.
+//! The peers need Python with numpy and scipy (`.ci/run` installs them): without, the bench
+//! runs `--no-python` and the 16-area check skips, each with a message.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -105,69 +106,76 @@ fn assert_peers_agree(peers: &Value, simulated: &[(&str, &Value)], what: &str) -
     checked
 }
 
+fn finite(v: &Value, what: &str) -> f64 {
+    let x = v
+        .as_f64()
+        .unwrap_or_else(|| panic!("{what}: not a number: {v}"));
+    assert!(x.is_finite() && x >= 0.0, "{what}: {x}");
+    x
+}
+
+/// p50 <= p99 <= p99.9 of a latency object with the given key names.
+fn assert_ordered(v: &Value, keys: [&str; 3], what: &str) {
+    let [a, b, c] = keys.map(|k| finite(&v[k], &format!("{what} {k}")));
+    assert!(a <= b && b <= c, "{what}: percentiles out of order: {v}");
+}
+
+/// `coordinator bench --quick`, every part: the harness runs end to end and measures every
+/// target, and the peers (where Python has numpy and scipy) agree with `simulate`. Whether a
+/// speed target passes is the bench's figure, not this test's (no wall-clock assertions).
 #[test]
-fn bench_in_process_part_runs_against_the_scipy_peers_and_they_agree() {
-    let Some(python) = python_or_skip() else {
-        return;
-    };
-    let dir = temp_dir("bench-peers");
+fn bench_quick_measures_every_target_and_its_peers_agree() {
+    let python = python_with(&["numpy", "scipy"]);
+    if let Err(why) = &python {
+        eprintln!("note: the bench runs without its Python peers: {why}");
+    }
+    let dir = temp_dir("bench");
     let out = dir.join("bench");
-    let (ok, stdout, stderr) = coordinator(
-        &[
-            "bench",
-            "--quick",
-            "--no-network",
-            "--python",
-            python.to_str().expect("a UTF-8 interpreter path"),
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        Duration::from_secs(600),
-    );
+    let mut args = vec!["bench", "--quick", "--out", out.to_str().unwrap()];
+    match &python {
+        Ok(p) => args.extend(["--python", p.to_str().expect("a UTF-8 interpreter path")]),
+        Err(_) => args.push("--no-python"),
+    }
+    let (ok, stdout, stderr) = coordinator(&args, Duration::from_secs(900));
     assert!(ok, "bench failed:\n{stderr}\n{stdout}");
     let bench = read_json(&out.join("bench.json"));
     assert_eq!(bench["schema"], "lfc-bench/1");
     assert_eq!(bench["quick"], true);
 
-    // The peers ran (the bench skips them with a message when the script fails).
+    // In-process, and the peers.
     let inprocess = &bench["inprocess"];
-    let peers = &inprocess["peers"];
-    assert!(
-        peers.is_object(),
-        "the peers did not run: {inprocess}\n{stderr}"
-    );
-    assert_eq!(peers["areas"], 4);
-    assert_eq!(peers["steps"], inprocess["steps"]);
-    assert_eq!(peers["scenario"], "paper");
-
-    let scenario = paper_scenario();
-    let gitsmc = simulate_json(
-        &scenario,
-        &["--controller", "gitsmc"],
-        &dir.join("sim-gitsmc"),
-    );
-    let pi = simulate_json(&scenario, &["--controller", "pi"], &dir.join("sim-pi"));
-    let checked = assert_peers_agree(peers, &[("gitsmc", &gitsmc), ("pi", &pi)], "bench");
-    // --quick: GITSMC with RK45 and PI with LSODA (the targets' pairs) and both numpy loops.
-    assert_eq!(checked, 4, "peer runs: {peers}");
-    for pair in [
-        "gitsmc_RK45",
-        "pi_LSODA",
-        "gitsmc_numpy_expm",
-        "pi_numpy_expm",
-    ] {
-        let ratio = inprocess["peer_over_ours"][format!("{pair}_over_ours")]
-            .as_f64()
-            .unwrap_or_else(|| panic!("no ratio for {pair}: {inprocess}"));
-        assert!(ratio.is_finite() && ratio > 0.0, "{pair}: {ratio}");
+    if python.is_ok() {
+        let peers = &inprocess["peers"];
+        // The bench skips the peers with a message when the script fails: not here.
+        assert!(
+            peers.is_object(),
+            "the peers did not run: {inprocess}\n{stderr}"
+        );
+        assert_eq!(peers["areas"], 4);
+        assert_eq!(peers["steps"], inprocess["steps"]);
+        assert_eq!(peers["scenario"], "paper");
+        let scenario = paper_scenario();
+        let gitsmc = simulate_json(
+            &scenario,
+            &["--controller", "gitsmc"],
+            &dir.join("sim-gitsmc"),
+        );
+        let pi = simulate_json(&scenario, &["--controller", "pi"], &dir.join("sim-pi"));
+        let checked = assert_peers_agree(peers, &[("gitsmc", &gitsmc), ("pi", &pi)], "bench");
+        // --quick: GITSMC with RK45 and PI with LSODA (the targets' pairs), both numpy loops.
+        assert_eq!(checked, 4, "peer runs: {peers}");
+        for pair in [
+            "gitsmc_RK45",
+            "pi_LSODA",
+            "gitsmc_numpy_expm",
+            "pi_numpy_expm",
+        ] {
+            let ratio = &inprocess["peer_over_ours"][format!("{pair}_over_ours")];
+            assert!(finite(ratio, pair) > 0.0, "{pair}: {inprocess}");
+        }
     }
-
-    // Every in-process target was measured (pass is true or false, never null): whether it
-    // passes is the bench's figure, not this test's.
-    let targets = bench["targets"].as_array().expect("targets");
-    assert_eq!(targets.len(), 3, "{targets:?}");
-    for target in targets {
-        assert!(target["pass"].is_boolean(), "not measured: {target}");
+    for kind in ["gitsmc_s", "pi_s", "none_s"] {
+        assert!(finite(&inprocess["times"][kind], kind) > 0.0);
     }
 
     // Scaling: every grid size ran and stayed stable, and the compact prototype computed the
@@ -178,14 +186,103 @@ fn bench_in_process_part_runs_against_the_scipy_peers_and_they_agree() {
     assert_eq!(sizes, [4, 16, 64, 256, 1024], "{scaling}");
     for run in runs {
         assert_eq!(run["stable"], true, "{run}");
-        let ise_diff = run["compact_ise_rel_diff_to_simulate"]
-            .as_f64()
-            .expect("compact ISE diff");
+        let ise_diff = finite(&run["compact_ise_rel_diff_to_simulate"], "compact ISE diff");
         assert!(ise_diff <= 1e-12, "{run}");
     }
-    assert!(scaling["exponent_64_1024_lsq"]
-        .as_f64()
-        .is_some_and(f64::is_finite));
+    finite(&scaling["exponent_64_1024_lsq"], "scaling exponent");
+
+    // The bare ping-pong, four ways, with the project's message sizes.
+    let pingpong = &bench["pingpong"];
+    for (variant, ping) in [
+        ("placed by the scheduler", pingpong),
+        ("same CPU", &pingpong["same_cpu"]),
+        ("in callbacks", &pingpong["in_callbacks"]),
+        ("in callbacks, same CPU", &pingpong["in_callbacks_same_cpu"]),
+    ] {
+        assert_eq!(ping["round_trips"], 5000, "{variant}: {ping}");
+        assert!(
+            ping["payload_bytes"].as_u64().is_some_and(|b| b > 0),
+            "{variant}"
+        );
+        assert_ordered(ping, ["rtt_p50_s", "rtt_p99_s", "rtt_p999_s"], variant);
+        assert!(finite(&ping["cpu_us_per_round_trip"], variant) > 0.0);
+    }
+
+    // Lockstep: every configuration ran, each node was seen by the poller and reaped by the
+    // coordinator.
+    let lockstep = bench["lockstep"].as_array().expect("lockstep rows");
+    assert_eq!(lockstep.len(), 7, "{lockstep:?}");
+    for row in lockstep {
+        let nodes = 2 * row["areas"].as_u64().expect("areas");
+        let what = format!(
+            "lockstep {} areas {} {}",
+            row["areas"], row["record"], row["cpu_affinity"]
+        );
+        assert!(finite(&row["control_steps_per_s"], &what) > 0.0);
+        finite(&row["fraction_of_inv_rtt_p50"], &what);
+        assert!(finite(&row["cpu_us_per_step_all_processes"], &what) > 0.0);
+        assert_eq!(row["cost"]["node_processes_seen"], nodes, "{what}");
+        let summary_cost = &row["cost_in_summary"];
+        assert_eq!(
+            summary_cost["nodes_at_exit"], nodes,
+            "{what}: {summary_cost}"
+        );
+        assert_eq!(summary_cost["reported_by_nodes"]["nodes"], nodes, "{what}");
+    }
+    finite(&bench["lockstep_4_default_over_all"], "default over all");
+
+    // Realtime: 100 Hz and 1 kHz with their bare baselines at the same time; 1 kHz in
+    // SCHED_FIFO too where the bench may (root, CAP_SYS_NICE or RLIMIT_RTPRIO).
+    let realtime = bench["realtime"].as_array().expect("realtime rows");
+    assert!((2..=3).contains(&realtime.len()), "{realtime:?}");
+    for row in realtime {
+        let what = format!(
+            "realtime {} Hz {}",
+            row["control_hz"], row["scheduling"]["setting"]
+        );
+        assert!(
+            row["bare_sleep_loop"]["periods_per_thread"]
+                .as_u64()
+                .is_some_and(|p| p > 0),
+            "{what}"
+        );
+        finite(&row["overruns_per_10k_periods"], &what);
+        finite(&row["bare_sleep_loop"]["overruns_per_10k_periods"], &what);
+        assert_ordered(
+            &row["latency_measurement_to_command_s"],
+            [
+                "p50_max_over_areas",
+                "p99_max_over_areas",
+                "p999_max_over_areas",
+            ],
+            &what,
+        );
+        assert_ordered(
+            &row["paced_pingpong"],
+            ["rtt_p50_s", "rtt_p99_s", "rtt_p999_s"],
+            &what,
+        );
+        finite(&row["latency_p99_ratio_to_paced_pingpong_p99"], &what);
+        if row["scheduling"]["setting"] == "fifo" {
+            assert_eq!(row["scheduling"]["nodes_fifo"], 8, "{what}");
+        }
+    }
+
+    // Every target was measured (pass is true or false), but the two against scipy without
+    // the peers: 2 peers, 1 scaling, 7 lockstep (3 default, 2 "all", 2 "measurements"), 2 per
+    // realtime row.
+    let targets = bench["targets"].as_array().expect("targets");
+    assert_eq!(targets.len(), 10 + 2 * realtime.len(), "{targets:?}");
+    for target in targets {
+        let against_scipy = target["target"]
+            .as_str()
+            .is_some_and(|t| t.contains("scipy"));
+        if against_scipy && python.is_err() {
+            assert!(target["pass"].is_null(), "{target}");
+        } else {
+            assert!(target["pass"].is_boolean(), "not measured: {target}");
+        }
+    }
 
     let _ = std::fs::remove_dir_all(&dir);
 }
