@@ -735,10 +735,12 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         0.0
     };
 
+    // The process of a node this coordinator started (None: attached, external, remote).
+    let spawned = |name: &str| children.nodes.iter().find(|p| p.name == name);
     let nodes: Vec<serde_json::Value> = reports
         .iter()
         .map(|(name, r)| {
-            let proc = children.nodes.iter().find(|p| &p.name == name);
+            let proc = spawned(name);
             json!({
                 "name": name,
                 "role": name.split('-').next().unwrap_or(""),
@@ -779,11 +781,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     let costs: Vec<NodeCost> = reports
         .iter()
         .filter_map(|(name, r)| {
-            let at_exit = children
-                .nodes
-                .iter()
-                .find(|p| &p.name == name)
-                .and_then(|p| p.usage_at_exit);
+            let at_exit = spawned(name).and_then(|p| p.usage_at_exit);
             NodeCost::of(at_exit, r.status.as_ref().map(|s| &s.process))
         })
         .collect();
