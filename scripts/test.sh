@@ -4,4 +4,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --workspace --bins
+# The benches are not run by cargo test; built here so they cannot rot (`cargo bench` runs them).
+cargo bench --workspace --no-run
 cargo test --release --workspace
