@@ -11,7 +11,8 @@
 //!   misdescribed.
 //! - [`cmd_bench`]: in-process paper scenario (GITSMC, PI) against the scipy/numpy peers
 //!   (`scripts/peers/scipy_baseline.py`, same invocation), in-process scaling on
-//!   `sparse-random-<N>` grids, the bare Zenoh ping-pong (`lfc-pingpong`), lockstep steps/s for
+//!   `sparse-random-<N>` grids, the recorder's cost per message, a Monte Carlo batch on one
+//!   thread and on every CPU, the bare Zenoh ping-pong (`lfc-pingpong`), lockstep steps/s for
 //!   4 and 16 areas as a fraction of 1/RTT, realtime at 100 Hz and 1 kHz beside a bare
 //!   sleep-to-deadline loop run at the same time, peak RSS and CPU of every node process (polled
 //!   from /proc). Writes `results/bench/bench.json` and prints a table with pass/fail per target.
@@ -1165,7 +1166,19 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
     );
     report.insert("recorder".into(), recorder);
 
-    // 5. Network: ping-pong, lockstep, realtime, cost.
+    // 5. Batch studies: a Monte Carlo on one thread and on every CPU.
+    let batch = bench_batch(&scenario, quick, g_s)?;
+    eprintln!(
+        "[bench] batch: {:.1} runs/s on 1 thread, {:.1} on {} ({:.2}x, identical results: {})",
+        f(&batch, &["runs_per_s_one_thread"]),
+        f(&batch, &["runs_per_s_all_threads"]),
+        batch["threads"],
+        f(&batch, &["speedup"]),
+        batch["identical_results"]
+    );
+    report.insert("batch".into(), batch);
+
+    // 6. Network: ping-pong, lockstep, realtime, cost.
     if args.no_network {
         eprintln!("[bench] network parts skipped (--no-network)");
     } else {
@@ -1195,6 +1208,60 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
         started.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+/// Throughput of a batch study: `coordinator montecarlo` of the paper scenario (GITSMC, +-10 %
+/// parameters), on one thread and on every CPU, in alternating rounds (best of 2 each). The two
+/// must give the same numbers (the CSV byte for byte); a run's cost is also set against one
+/// plain `simulate` of the nominal scenario (`single_run_s`, measured above).
+fn bench_batch(scenario: &Scenario, quick: bool, single_run_s: f64) -> Result<Value> {
+    use crate::experiments::montecarlo::{run_montecarlo, MonteCarloSpec};
+    let threads = crate::experiments::jobs_or_default(None)?;
+    let samples = if quick { 16 } else { 64 };
+    eprintln!(
+        "[bench] batch: Monte Carlo of {samples} paper runs (GITSMC), 1 thread and {threads}"
+    );
+    let spec = |jobs| MonteCarloSpec {
+        samples,
+        spread_percent: 10.0,
+        controllers: vec![ControllerKind::Gitsmc],
+        seed: 1,
+        jobs,
+    };
+    let bar = indicatif::ProgressBar::hidden();
+    let (mut one, mut all) = (f64::INFINITY, f64::INFINITY);
+    let mut csv: [Option<String>; 2] = [None, None];
+    for _round in 0..2 {
+        for (slot, jobs) in [(0, 1), (1, threads)] {
+            let started = Instant::now();
+            let result = run_montecarlo(scenario, &spec(jobs), &bar)?;
+            let wall = started.elapsed().as_secs_f64();
+            if slot == 0 {
+                one = one.min(wall);
+            } else {
+                all = all.min(wall);
+            }
+            csv[slot] = Some(result.csv());
+        }
+    }
+    let per_run_one = one / samples as f64;
+    Ok(json!({
+        "study": "montecarlo, paper scenario, GITSMC, +-10 % plant parameters, seed 1",
+        "samples": samples,
+        "threads": threads,
+        "best_of": 2,
+        "wall_s_one_thread": one,
+        "wall_s_all_threads": all,
+        "runs_per_s_one_thread": samples as f64 / one,
+        "runs_per_s_all_threads": samples as f64 / all,
+        "speedup": one / all,
+        "parallel_efficiency": one / all / threads as f64,
+        // The study's own work per run (perturbing, discretising, the nominal runs) beside a
+        // bare simulate of the nominal scenario.
+        "per_run_s_one_thread": per_run_one,
+        "per_run_over_single_simulate": per_run_one / single_run_s,
+        "identical_results": csv[0].is_some() && csv[0] == csv[1],
+    }))
 }
 
 fn bench_network(
@@ -1615,6 +1682,25 @@ fn print_table(r: &Value, targets: &[Target]) {
             f(rec, &["generic_us_per_message"]),
             f(rec, &["generic_over_direct"]),
             f(rec, &["file_bytes_per_message"])
+        );
+    }
+    if r["batch"].is_object() {
+        let b = &r["batch"];
+        println!(
+            "\n== batch ({} Monte Carlo runs of the paper scenario, GITSMC) ==",
+            b["samples"]
+        );
+        println!(
+            "1 thread {:.1} runs/s ({:.1} ms per run, {:.2}x a bare simulate); {} threads {:.1} runs/s: \
+             {:.2}x, efficiency {:.0} %; identical results: {}",
+            f(b, &["runs_per_s_one_thread"]),
+            f(b, &["per_run_s_one_thread"]) * 1e3,
+            f(b, &["per_run_over_single_simulate"]),
+            b["threads"],
+            f(b, &["runs_per_s_all_threads"]),
+            f(b, &["speedup"]),
+            f(b, &["parallel_efficiency"]) * 100.0,
+            b["identical_results"]
         );
     }
     if r["pingpong"].is_object() {

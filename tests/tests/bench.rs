@@ -191,6 +191,14 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     }
     finite(&scaling["exponent_64_1024_lsq"], "scaling exponent");
 
+    // Batch throughput: the Monte Carlo gives the same numbers on one thread and on all.
+    let batch = &bench["batch"];
+    assert_eq!(batch["samples"], 16, "{batch}");
+    assert_eq!(batch["identical_results"], true, "{batch}");
+    assert!(batch["threads"].as_u64().is_some_and(|t| t >= 1), "{batch}");
+    assert!(finite(&batch["speedup"], "batch speedup") > 0.0);
+    assert!(finite(&batch["per_run_over_single_simulate"], "batch per run") > 0.0);
+
     // The bare ping-pong, four ways, with the project's message sizes.
     let pingpong = &bench["pingpong"];
     for (variant, ping) in [
