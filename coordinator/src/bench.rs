@@ -1230,18 +1230,14 @@ fn bench_batch(scenario: &Scenario, quick: bool, single_run_s: f64) -> Result<Va
     };
     let bar = indicatif::ProgressBar::hidden();
     let (mut one, mut all) = (f64::INFINITY, f64::INFINITY);
-    let mut csv: [Option<String>; 2] = [None, None];
+    let mut csvs = Vec::new();
     for _round in 0..2 {
-        for (slot, jobs) in [(0, 1), (1, threads)] {
+        for (jobs, best) in [(1, &mut one), (threads, &mut all)] {
             let started = Instant::now();
             let result = run_montecarlo(scenario, &spec(jobs), &bar)?;
             let wall = started.elapsed().as_secs_f64();
-            if slot == 0 {
-                one = one.min(wall);
-            } else {
-                all = all.min(wall);
-            }
-            csv[slot] = Some(result.csv());
+            *best = best.min(wall);
+            csvs.push(result.csv());
         }
     }
     let per_run_one = one / samples as f64;
@@ -1260,7 +1256,8 @@ fn bench_batch(scenario: &Scenario, quick: bool, single_run_s: f64) -> Result<Va
         // bare simulate of the nominal scenario.
         "per_run_s_one_thread": per_run_one,
         "per_run_over_single_simulate": per_run_one / single_run_s,
-        "identical_results": csv[0].is_some() && csv[0] == csv[1],
+        // Every run of the study, on either thread count, gave the same CSV.
+        "identical_results": csvs.windows(2).all(|w| w[0] == w[1]),
     }))
 }
 
