@@ -42,6 +42,40 @@ pub struct ExportArgs {
     pub out: PathBuf,
 }
 
+/// The parts of `coordinator bench`, in the order they run.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BenchPart {
+    /// The paper scenario in-process, and the scipy/numpy peers.
+    InProcess,
+    Scaling,
+    Recorder,
+    Batch,
+    Lockstep,
+    Realtime,
+}
+
+impl BenchPart {
+    pub const ALL: [BenchPart; 6] = [
+        BenchPart::InProcess,
+        BenchPart::Scaling,
+        BenchPart::Recorder,
+        BenchPart::Batch,
+        BenchPart::Lockstep,
+        BenchPart::Realtime,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            BenchPart::InProcess => "in-process",
+            BenchPart::Scaling => "scaling",
+            BenchPart::Recorder => "recorder",
+            BenchPart::Batch => "batch",
+            BenchPart::Lockstep => "lockstep",
+            BenchPart::Realtime => "realtime",
+        }
+    }
+}
+
 /// Arguments of `coordinator bench`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct BenchArgs {
@@ -59,6 +93,11 @@ pub struct BenchArgs {
     /// Skip the distributed parts (ping-pong, lockstep, realtime).
     #[arg(long)]
     pub no_network: bool,
+    /// Run only these parts (comma-separated; default all): in-process (with the peers),
+    /// scaling, recorder, batch, lockstep, realtime. The ping-pong runs with lockstep or
+    /// realtime, whose figures are ratios to it.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub only: Vec<BenchPart>,
     /// Alternating rounds of the 4-area lockstep runs with the default recording and with
     /// `record = "all"`, each reported as its median run (default 3, 1 with --quick).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=20))]
@@ -916,6 +955,20 @@ fn target(name: &str, value: String, pass: Option<bool>) -> Target {
     }
 }
 
+impl BenchArgs {
+    /// The parts this invocation runs: `--only` (all when empty) without the network ones under
+    /// `--no-network`.
+    pub fn parts(&self) -> Vec<BenchPart> {
+        BenchPart::ALL
+            .into_iter()
+            .filter(|p| self.only.is_empty() || self.only.contains(p))
+            .filter(|p| {
+                !(self.no_network && matches!(p, BenchPart::Lockstep | BenchPart::Realtime))
+            })
+            .collect()
+    }
+}
+
 /// `coordinator bench`.
 pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
     let started = Instant::now();
@@ -930,7 +983,94 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
     // Other work on the machine slows every wall-clock figure: record how busy it was.
     report.insert("loadavg_start".into(), json!(loadavg()));
 
-    // 1. In-process paper scenario.
+    let parts = args.parts();
+    report.insert(
+        "parts".into(),
+        json!(parts.iter().map(|p| p.name()).collect::<Vec<_>>()),
+    );
+    let wants = |part| parts.contains(&part);
+
+    // 1-2. In-process paper scenario, and the peers.
+    let single_run_s = if wants(BenchPart::InProcess) {
+        Some(bench_inprocess(args, &scenario, &mut report, &mut targets)?)
+    } else {
+        None
+    };
+
+    // 3. Scaling.
+    if wants(BenchPart::Scaling) {
+        bench_scaling(args, set, quick, &mut report, &mut targets)?;
+    }
+
+    // 4. The recorder: what the coordinator spends per recorded message.
+    if wants(BenchPart::Recorder) {
+        let recorder = bench_recorder(&args.out, if quick { 20_000 } else { 60_000 })?;
+        eprintln!(
+            "[bench] recorder: {:.2} us per message direct, {:.2} us through serde_json::Value ({:.2}x)",
+            f(&recorder, &["direct_us_per_message"]),
+            f(&recorder, &["generic_us_per_message"]),
+            f(&recorder, &["generic_over_direct"])
+        );
+        report.insert("recorder".into(), recorder);
+    }
+
+    // 5. Batch studies: a Monte Carlo on one thread and on every CPU.
+    if wants(BenchPart::Batch) {
+        let batch = bench_batch(&scenario, quick, single_run_s)?;
+        eprintln!(
+            "[bench] batch: {:.1} runs/s on 1 thread, {:.1} on {} ({:.2}x, identical results: {})",
+            f(&batch, &["runs_per_s_one_thread"]),
+            f(&batch, &["runs_per_s_all_threads"]),
+            batch["threads"],
+            f(&batch, &["speedup"]),
+            batch["identical_results"]
+        );
+        report.insert("batch".into(), batch);
+    }
+
+    // 6. Network: ping-pong, then lockstep and realtime, with the cost of their processes.
+    let (lockstep, realtime) = (wants(BenchPart::Lockstep), wants(BenchPart::Realtime));
+    if lockstep || realtime {
+        let which = (lockstep, realtime);
+        bench_network(args, &scenario, quick, which, &mut report, &mut targets)?;
+    } else {
+        eprintln!("[bench] network parts skipped");
+    }
+
+    report.insert("wall_s".into(), json!(started.elapsed().as_secs_f64()));
+    report.insert("loadavg_end".into(), json!(loadavg()));
+    report.insert(
+        "targets".into(),
+        Value::Array(
+            targets
+                .iter()
+                .map(|t| json!({"target": t.name, "measured": t.value, "pass": t.pass}))
+                .collect(),
+        ),
+    );
+    let path = args.out.join("bench.json");
+    std::fs::write(
+        &path,
+        serde_json::to_string_pretty(&Value::Object(report.clone()))?,
+    )?;
+    print_table(&Value::Object(report), &targets);
+    println!(
+        "\nwritten: {} ({:.0} s)",
+        path.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// Parts 1 and 2: the paper scenario in-process (GITSMC, PI, none), and the scipy/numpy peers on
+/// the exported model; returns the time of one GITSMC run.
+fn bench_inprocess(
+    args: &BenchArgs,
+    scenario: &Scenario,
+    report: &mut serde_json::Map<String, Value>,
+    targets: &mut Vec<Target>,
+) -> Result<f64> {
+    let quick = args.quick;
     let runs = if quick { 5 } else { 15 };
     eprintln!("[bench] in-process paper scenario, best of {runs}");
     let mut inproc = serde_json::Map::new();
@@ -939,9 +1079,9 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
         ControllerKind::Pi,
         ControllerKind::None,
     ] {
-        let cfg = config_for(&scenario, kind);
+        let cfg = config_for(scenario, kind);
         let t = best_time(runs, || {
-            std::hint::black_box(simulate(&scenario, &cfg).expect("simulate"));
+            std::hint::black_box(simulate(scenario, &cfg).expect("simulate"));
         });
         inproc.insert(format!("{}_s", kind.name()), json!(t));
     }
@@ -952,7 +1092,7 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
 
     // 2. Peers.
     let model_path = args.out.join("model.json");
-    let model = export_model(&scenario)?;
+    let model = export_model(scenario)?;
     std::fs::write(&model_path, serde_json::to_string(&model)?)?;
     let peers = if args.no_python {
         eprintln!("[bench] python peers skipped (--no-python)");
@@ -1042,7 +1182,17 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
         json!({"best_of": runs, "steps": scenario.steps, "times": inproc, "peers": peers, "peer_over_ours": ratios}),
     );
 
-    // 3. Scaling.
+    Ok(g_s)
+}
+
+/// Part 3: GITSMC on `sparse-random-<N>` grids and the fitted exponent of time against N.
+fn bench_scaling(
+    args: &BenchArgs,
+    set: &[String],
+    quick: bool,
+    report: &mut serde_json::Map<String, Value>,
+    targets: &mut Vec<Target>,
+) -> Result<()> {
     let scale_duration = if quick { 5.0 } else { 10.0 };
     let sizes = [4usize, 16, 64, 256, 1024];
     eprintln!("[bench] scaling on sparse-random-N, {scale_duration} s simulated");
@@ -1156,66 +1306,25 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
                "compact_prototype_exponent_64_1024_lsq": compact_exponent}),
     );
 
-    // 4. The recorder: what the coordinator spends per recorded message.
-    let recorder = bench_recorder(&args.out, if quick { 20_000 } else { 60_000 })?;
-    eprintln!(
-        "[bench] recorder: {:.2} us per message direct, {:.2} us through serde_json::Value ({:.2}x)",
-        f(&recorder, &["direct_us_per_message"]),
-        f(&recorder, &["generic_us_per_message"]),
-        f(&recorder, &["generic_over_direct"])
-    );
-    report.insert("recorder".into(), recorder);
-
-    // 5. Batch studies: a Monte Carlo on one thread and on every CPU.
-    let batch = bench_batch(&scenario, quick, g_s)?;
-    eprintln!(
-        "[bench] batch: {:.1} runs/s on 1 thread, {:.1} on {} ({:.2}x, identical results: {})",
-        f(&batch, &["runs_per_s_one_thread"]),
-        f(&batch, &["runs_per_s_all_threads"]),
-        batch["threads"],
-        f(&batch, &["speedup"]),
-        batch["identical_results"]
-    );
-    report.insert("batch".into(), batch);
-
-    // 6. Network: ping-pong, lockstep, realtime, cost.
-    if args.no_network {
-        eprintln!("[bench] network parts skipped (--no-network)");
-    } else {
-        bench_network(args, &scenario, quick, &mut report, &mut targets)?;
-    }
-
-    report.insert("wall_s".into(), json!(started.elapsed().as_secs_f64()));
-    report.insert("loadavg_end".into(), json!(loadavg()));
-    report.insert(
-        "targets".into(),
-        Value::Array(
-            targets
-                .iter()
-                .map(|t| json!({"target": t.name, "measured": t.value, "pass": t.pass}))
-                .collect(),
-        ),
-    );
-    let path = args.out.join("bench.json");
-    std::fs::write(
-        &path,
-        serde_json::to_string_pretty(&Value::Object(report.clone()))?,
-    )?;
-    print_table(&Value::Object(report), &targets);
-    println!(
-        "\nwritten: {} ({:.0} s)",
-        path.display(),
-        started.elapsed().as_secs_f64()
-    );
     Ok(())
 }
 
 /// Throughput of a batch study: `coordinator montecarlo` of the paper scenario (GITSMC, +-10 %
 /// parameters), on one thread and on every CPU, in alternating rounds (best of 2 each). The two
 /// must give the same numbers (the CSV byte for byte); a run's cost is also set against one
-/// plain `simulate` of the nominal scenario (`single_run_s`, measured above).
-fn bench_batch(scenario: &Scenario, quick: bool, single_run_s: f64) -> Result<Value> {
+/// plain `simulate` of the nominal scenario (`single_run_s`: part 1's, or timed here, best of 3,
+/// when part 1 did not run).
+fn bench_batch(scenario: &Scenario, quick: bool, single_run_s: Option<f64>) -> Result<Value> {
     use crate::experiments::montecarlo::{run_montecarlo, MonteCarloSpec};
+    let single_run_s = match single_run_s {
+        Some(t) => t,
+        None => {
+            let cfg = config_for(scenario, ControllerKind::Gitsmc);
+            best_time(3, || {
+                std::hint::black_box(simulate(scenario, &cfg).expect("simulate"));
+            })
+        }
+    };
     let threads = crate::experiments::jobs_or_default(None)?;
     let samples = if quick { 16 } else { 64 };
     eprintln!(
@@ -1261,10 +1370,13 @@ fn bench_batch(scenario: &Scenario, quick: bool, single_run_s: f64) -> Result<Va
     }))
 }
 
+/// Part 6: the bare Zenoh ping-pong, then (as asked) lockstep and realtime, which are judged
+/// against it, and the cost of their processes.
 fn bench_network(
     args: &BenchArgs,
     scenario: &Scenario,
     quick: bool,
+    (lockstep, realtime): (bool, bool),
     report: &mut serde_json::Map<String, Value>,
     targets: &mut Vec<Target>,
 ) -> Result<()> {
@@ -1321,6 +1433,29 @@ fn bench_network(
     pingpong["inv_rtt_p50_best_per_s"] = json!(inv_rtt);
     report.insert("pingpong".into(), pingpong.clone());
 
+    let mut cost = serde_json::Map::new();
+    if lockstep {
+        let baselines = (inv_rtt, inv_rtt_unpinned);
+        bench_lockstep(args, scenario, quick, baselines, &mut cost, report, targets)?;
+    }
+    if realtime {
+        bench_realtime(args, scenario, quick, rtt_p99, &mut cost, report, targets)?;
+    }
+    report.insert("cost".into(), Value::Object(cost));
+    Ok(())
+}
+
+/// Lockstep runs, as fractions of the ping-pong's 1/RTT (the fastest and the unpinned
+/// in-callbacks one).
+fn bench_lockstep(
+    args: &BenchArgs,
+    scenario: &Scenario,
+    quick: bool,
+    (inv_rtt, inv_rtt_unpinned): (f64, f64),
+    cost: &mut serde_json::Map<String, Value>,
+    report: &mut serde_json::Map<String, Value>,
+    targets: &mut Vec<Target>,
+) -> Result<()> {
     // Lockstep 4 (paper) and 16 areas as configured by default (`record = "auto"`, which is
     // "blocks" in lockstep; first on the node threads for the ratio), then the recordings of
     // every message ("all") and of every measurement ("measurements"), and the default again
@@ -1406,7 +1541,6 @@ fn bench_network(
         }
     }
     let mut lockstep = Vec::new();
-    let mut cost = serde_json::Map::new();
     // Steps/s of the 4-area pinned in-callbacks rows (the target row and its comparisons).
     let mut pinned_4: BTreeMap<&str, f64> = BTreeMap::new();
     for ((areas, _, _, record, pinned, dispatch), mut of_config) in runs {
@@ -1475,6 +1609,19 @@ fn bench_network(
     }
     report.insert("lockstep".into(), Value::Array(lockstep));
 
+    Ok(())
+}
+
+/// Realtime runs beside a bare sleep loop and a paced ping-pong running at the same time.
+fn bench_realtime(
+    args: &BenchArgs,
+    scenario: &Scenario,
+    quick: bool,
+    rtt_p99: f64,
+    cost: &mut serde_json::Map<String, Value>,
+    report: &mut serde_json::Map<String, Value>,
+    targets: &mut Vec<Target>,
+) -> Result<()> {
     // Realtime at 100 Hz (speed 1) and 1 kHz (speed 10), a bare sleep loop alongside.
     let areas = scenario.area_count();
     let mut realtime = Vec::new();
@@ -1607,7 +1754,6 @@ fn bench_network(
         realtime.push(entry);
     }
     report.insert("realtime".into(), Value::Array(realtime));
-    report.insert("cost".into(), Value::Object(cost));
     Ok(())
 }
 
@@ -1812,6 +1958,9 @@ fn print_table(r: &Value, targets: &[Target]) {
         r["loadavg_start"], r["loadavg_end"]
     );
     println!("\n== targets ==");
+    if targets.is_empty() {
+        println!("(none among the parts run: {})", r["parts"]);
+    }
     for t in targets {
         let mark = match t.pass {
             Some(true) => "PASS",

@@ -141,6 +141,17 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     let bench = read_json(&out.join("bench.json"));
     assert_eq!(bench["schema"], "lfc-bench/1");
     assert_eq!(bench["quick"], true);
+    assert_eq!(
+        bench["parts"],
+        serde_json::json!([
+            "in-process",
+            "scaling",
+            "recorder",
+            "batch",
+            "lockstep",
+            "realtime"
+        ])
+    );
 
     // In-process, and the peers.
     let inprocess = &bench["inprocess"];
@@ -292,6 +303,56 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         }
     }
 
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bench_only_runs_the_parts_asked_for() {
+    let dir = temp_dir("bench-only");
+    let out = dir.join("bench");
+    let out_arg = out.to_str().unwrap();
+    let (ok, stdout, stderr) = coordinator(
+        &[
+            "bench",
+            "--quick",
+            "--only",
+            "batch,recorder",
+            "--out",
+            out_arg,
+        ],
+        Duration::from_secs(300),
+    );
+    assert!(ok, "bench --only failed:\n{stderr}\n{stdout}");
+    let bench = read_json(&out.join("bench.json"));
+    // In the order the bench runs them, whatever the order asked.
+    assert_eq!(bench["parts"], serde_json::json!(["recorder", "batch"]));
+    assert_eq!(
+        bench["batch"]["identical_results"], true,
+        "{}",
+        bench["batch"]
+    );
+    assert!(bench["recorder"]["messages"]
+        .as_u64()
+        .is_some_and(|m| m > 0));
+    for skipped in ["inprocess", "scaling", "pingpong", "lockstep", "realtime"] {
+        assert!(
+            bench.get(skipped).is_none(),
+            "{skipped} ran: {}",
+            bench[skipped]
+        );
+    }
+    assert_eq!(bench["targets"], serde_json::json!([]));
+
+    // A part that does not exist is refused with the ones that do.
+    let (ok, _, stderr) = coordinator(
+        &["bench", "--only", "lockstp", "--out", out_arg],
+        Duration::from_secs(30),
+    );
+    assert!(!ok);
+    assert!(
+        stderr.contains("lockstp") && stderr.contains("lockstep") && stderr.contains("in-process"),
+        "{stderr}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
