@@ -55,24 +55,12 @@ pub enum BenchPart {
 }
 
 impl BenchPart {
-    pub const ALL: [BenchPart; 6] = [
-        BenchPart::InProcess,
-        BenchPart::Scaling,
-        BenchPart::Recorder,
-        BenchPart::Batch,
-        BenchPart::Lockstep,
-        BenchPart::Realtime,
-    ];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            BenchPart::InProcess => "in-process",
-            BenchPart::Scaling => "scaling",
-            BenchPart::Recorder => "recorder",
-            BenchPart::Batch => "batch",
-            BenchPart::Lockstep => "lockstep",
-            BenchPart::Realtime => "realtime",
-        }
+    /// The name `--only` takes and bench.json lists (clap's, so the two cannot differ).
+    pub fn name(self) -> String {
+        use clap::ValueEnum;
+        self.to_possible_value()
+            .map(|v| v.get_name().to_string())
+            .unwrap_or_default()
     }
 }
 
@@ -959,8 +947,10 @@ impl BenchArgs {
     /// The parts this invocation runs: `--only` (all when empty) without the network ones under
     /// `--no-network`.
     pub fn parts(&self) -> Vec<BenchPart> {
-        BenchPart::ALL
-            .into_iter()
+        use clap::ValueEnum;
+        BenchPart::value_variants()
+            .iter()
+            .copied()
             .filter(|p| self.only.is_empty() || self.only.contains(p))
             .filter(|p| {
                 !(self.no_network && matches!(p, BenchPart::Lockstep | BenchPart::Realtime))
