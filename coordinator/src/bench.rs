@@ -1374,19 +1374,42 @@ fn bench_network(
     // `runtime.cpu_affinity = "areas"` places a plant and its controller; each with the answer
     // handed to a thread (as the nodes did before `runtime.dispatch`) and given inside the
     // callbacks (as lockstep nodes now do). The lockstep figures are judged against the fastest.
+    // The same round trip over a raw TCP socket (no Zenoh) is the operating system's floor: the
+    // share of a delivery that is Zenoh's own, and the ceiling a cheaper transport could reach.
     let count = if quick { 5000 } else { 20000 };
-    let run_pingpong = |pin: Option<usize>, in_callbacks: bool| -> Result<Value> {
+    #[derive(Clone, Copy, PartialEq)]
+    enum Way {
+        Thread,
+        InCallbacks,
+        RawTcp,
+    }
+    let run_pingpong = |pin: Option<usize>, way: Way| -> Result<Value> {
         eprintln!(
-            "[bench] bare zenoh ping-pong, {count} round trips{}{}",
+            "[bench] bare {} ping-pong, {count} round trips{}{}",
+            if way == Way::RawTcp {
+                "TCP socket"
+            } else {
+                "zenoh"
+            },
             pin.map_or(String::new(), |c| format!(", both processes on CPU {c}")),
-            if in_callbacks { ", in callbacks" } else { "" }
+            if way == Way::InCallbacks {
+                ", in callbacks"
+            } else {
+                ""
+            }
         );
         let children_cpu_before = children_cpu_s();
         let mut cmd = Command::new(bin_dir(args).join("lfc-pingpong"));
         cmd.args(["--count", &count.to_string(), "--json"])
             .stderr(Stdio::inherit());
-        if in_callbacks {
-            cmd.arg("--in-callbacks");
+        match way {
+            Way::Thread => {}
+            Way::InCallbacks => {
+                cmd.arg("--in-callbacks");
+            }
+            Way::RawTcp => {
+                cmd.arg("--raw-tcp");
+            }
         }
         if let Some(c) = pin {
             crate::launch::pin_command(&mut cmd, c);
@@ -1401,14 +1424,24 @@ fn bench_network(
         v["cpu_s_both_processes"] = json!(cpu_s);
         v["cpu_us_per_round_trip"] = json!(cpu_s / count as f64 * 1e6);
         v["pinned_cpu"] = json!(pin);
-        v["in_callbacks"] = json!(in_callbacks);
+        v["in_callbacks"] = json!(way == Way::InCallbacks);
         Ok(v)
     };
-    let mut pingpong = run_pingpong(None, false)?;
+    let mut pingpong = run_pingpong(None, Way::Thread)?;
     let first_cpu = crate::launch::allowed_cpus().first().copied().unwrap_or(0);
-    let pinned = run_pingpong(Some(first_cpu), false)?;
-    let callbacks = run_pingpong(None, true)?;
-    let callbacks_pinned = run_pingpong(Some(first_cpu), true)?;
+    let pinned = run_pingpong(Some(first_cpu), Way::Thread)?;
+    let callbacks = run_pingpong(None, Way::InCallbacks)?;
+    let callbacks_pinned = run_pingpong(Some(first_cpu), Way::InCallbacks)?;
+    let raw = run_pingpong(None, Way::RawTcp)?;
+    let raw_pinned = run_pingpong(Some(first_cpu), Way::RawTcp)?;
+    // CPU per delivery (half a round trip, both processes, timed round trips only).
+    let delivery_us = |v: &Value| f(v, &["cpu_us_per_round_trip_timed"]) / 2.0;
+    let delivery_cost = DeliveryCost {
+        zenoh_same_cpu_us: delivery_us(&callbacks_pinned),
+        zenoh_placed_us: delivery_us(&callbacks),
+        raw_same_cpu_us: delivery_us(&raw_pinned),
+        raw_placed_us: delivery_us(&raw),
+    };
     let rtt_p99 = f(&pingpong, &["rtt_p99_s"]);
     let rtt_p50 = [&pingpong, &pinned, &callbacks, &callbacks_pinned]
         .iter()
@@ -1420,13 +1453,25 @@ fn bench_network(
     pingpong["same_cpu"] = pinned;
     pingpong["in_callbacks"] = callbacks;
     pingpong["in_callbacks_same_cpu"] = callbacks_pinned;
+    pingpong["raw_socket"] = raw;
+    pingpong["raw_socket_same_cpu"] = raw_pinned;
     pingpong["inv_rtt_p50_best_per_s"] = json!(inv_rtt);
+    pingpong["delivery_cpu_us"] = delivery_cost.to_json();
     report.insert("pingpong".into(), pingpong.clone());
 
     let mut cost = serde_json::Map::new();
     if lockstep {
         let baselines = (inv_rtt, inv_rtt_unpinned);
-        bench_lockstep(args, scenario, quick, baselines, &mut cost, report, targets)?;
+        bench_lockstep(
+            args,
+            scenario,
+            quick,
+            baselines,
+            delivery_cost,
+            &mut cost,
+            report,
+            targets,
+        )?;
     }
     if realtime {
         bench_realtime(args, scenario, quick, rtt_p99, &mut cost, report, targets)?;
@@ -1435,13 +1480,57 @@ fn bench_network(
     Ok(())
 }
 
+/// CPU per delivery (one message from one process to another, both ends' CPU) of the bare
+/// ping-pongs, in microseconds: Zenoh answered in callbacks (the lockstep nodes' path) and the
+/// raw TCP socket, each with both processes on one CPU and as the scheduler placed them.
+#[derive(Clone, Copy, Debug)]
+struct DeliveryCost {
+    zenoh_same_cpu_us: f64,
+    zenoh_placed_us: f64,
+    raw_same_cpu_us: f64,
+    raw_placed_us: f64,
+}
+
+impl DeliveryCost {
+    fn to_json(self) -> Value {
+        json!({
+            "zenoh_in_callbacks_same_cpu": self.zenoh_same_cpu_us,
+            "zenoh_in_callbacks_placed_by_scheduler": self.zenoh_placed_us,
+            "raw_tcp_same_cpu": self.raw_same_cpu_us,
+            "raw_tcp_placed_by_scheduler": self.raw_placed_us,
+            "zenoh_over_raw_same_cpu": self.zenoh_same_cpu_us / self.raw_same_cpu_us,
+            "zenoh_over_raw_placed_by_scheduler": self.zenoh_placed_us / self.raw_placed_us,
+        })
+    }
+}
+
+/// Messages from one process to another in one lockstep control step: each area's measurement
+/// to its controller and command back, each plant's frequency share to each neighbour, and what
+/// the recorder subscribes to (`record_in_run`: the resolved recording).
+pub fn deliveries_per_step(system: &plant_node::PlantSystem, record_in_run: &str) -> f64 {
+    let areas = system.model.areas.len() as f64;
+    let shares: usize = system.model.areas.iter().map(|a| a.neighbours.len()).sum();
+    let recorder = match record_in_run {
+        // Measurements, commands and one share publication per area.
+        "all" => 3.0 * areas,
+        "measurements" => areas,
+        // One block per area per up to 128 steps.
+        "blocks" => areas / 128.0,
+        _ => f64::NAN,
+    };
+    2.0 * areas + shares as f64 + recorder
+}
+
 /// Lockstep runs, as fractions of the ping-pong's 1/RTT (the fastest and the unpinned
-/// in-callbacks one).
+/// in-callbacks one), and of the steps/s the machine's CPUs allow at the ping-pongs' cost per
+/// delivery.
+#[allow(clippy::too_many_arguments)]
 fn bench_lockstep(
     args: &BenchArgs,
     scenario: &Scenario,
     quick: bool,
     (inv_rtt, inv_rtt_unpinned): (f64, f64),
+    delivery_cost: DeliveryCost,
     cost: &mut serde_json::Map<String, Value>,
     report: &mut serde_json::Map<String, Value>,
     targets: &mut Vec<Target>,
@@ -1510,12 +1599,26 @@ fn bench_lockstep(
         let all_cpu_s = f(&procs, &["cpu_s_plants"])
             + f(&procs, &["cpu_s_controllers"])
             + f(&procs, &["cpu_s_coordinator"]);
+        // What the CPUs allow if every delivery cost what a same-CPU ping-pong delivery costs
+        // and nothing else did: the transport's ceiling, with Zenoh and with a raw socket.
+        let system = Scenario::load(&args.scenario, &sets)
+            .map_err(anyhow::Error::new)?
+            .system;
+        let deliveries = deliveries_per_step(&system, t["record"].as_str().unwrap_or("?"));
+        let cpus = crate::launch::allowed_cpus().len().max(1) as f64;
+        let ceiling = |per_delivery_us: f64| cpus * 1e6 / (deliveries * per_delivery_us);
+        let cpu_us_per_step = all_cpu_s / (duration / scenario.step_s()) * 1e6;
         let row = json!({
             "areas": areas, "simulated_s": duration, "record": record,
             "record_in_run": t["record"], "cpu_affinity": affinity,
             "dispatch": dispatch, "dispatch_in_run": t["dispatch"],
             "control_steps_per_s": sps,
-            "cpu_us_per_step_all_processes": all_cpu_s / (duration / scenario.step_s()) * 1e6,
+            "cpu_us_per_step_all_processes": cpu_us_per_step,
+            "deliveries_per_step": deliveries,
+            "cpu_us_per_delivery": cpu_us_per_step / deliveries,
+            "steps_per_s_ceiling_at_zenoh_delivery_cost": ceiling(delivery_cost.zenoh_same_cpu_us),
+            "steps_per_s_ceiling_at_raw_tcp_delivery_cost": ceiling(delivery_cost.raw_same_cpu_us),
+            "fraction_of_zenoh_ceiling": sps / ceiling(delivery_cost.zenoh_same_cpu_us),
             "fraction_of_inv_rtt_p50": sps / inv_rtt,
             "fraction_of_inv_rtt_p50_unpinned_pingpong": sps / inv_rtt_unpinned,
             "latency_measurement_to_command_s": t["latency_measurement_to_command_s"],
@@ -1859,6 +1962,17 @@ fn print_table(r: &Value, targets: &[Target]) {
                 ),
                 &p["in_callbacks_same_cpu"],
             ),
+            (
+                "raw TCP socket (no zenoh), placed by the scheduler".to_string(),
+                &p["raw_socket"],
+            ),
+            (
+                format!(
+                    "raw TCP socket (no zenoh), both on CPU {}",
+                    p["raw_socket_same_cpu"]["pinned_cpu"]
+                ),
+                &p["raw_socket_same_cpu"],
+            ),
         ] {
             if !v.is_object() {
                 continue;
@@ -1869,7 +1983,19 @@ fn print_table(r: &Value, targets: &[Target]) {
                 f(v, &["rtt_p99_s"]) * 1e6,
                 f(v, &["rtt_p999_s"]) * 1e6,
                 1.0 / f(v, &["rtt_p50_s"]),
-                f(v, &["cpu_us_per_round_trip"])
+                f(v, &["cpu_us_per_round_trip_timed"])
+            );
+        }
+        let d = &p["delivery_cpu_us"];
+        if d.is_object() {
+            println!(
+                "CPU per delivery: zenoh in callbacks {:.1} us on one CPU, {:.1} us placed by the scheduler; raw TCP {:.1} / {:.1} us (zenoh {:.2}x / {:.2}x the raw socket)",
+                f(d, &["zenoh_in_callbacks_same_cpu"]),
+                f(d, &["zenoh_in_callbacks_placed_by_scheduler"]),
+                f(d, &["raw_tcp_same_cpu"]),
+                f(d, &["raw_tcp_placed_by_scheduler"]),
+                f(d, &["zenoh_over_raw_same_cpu"]),
+                f(d, &["zenoh_over_raw_placed_by_scheduler"])
             );
         }
     }
@@ -1877,7 +2003,7 @@ fn print_table(r: &Value, targets: &[Target]) {
         println!("\n== lockstep ==");
         for l in ls {
             println!(
-                "{} areas, record = {} ({}){}{}: {:.0} steps/s{} = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes); peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
+                "{} areas, record = {} ({}){}{}: {:.0} steps/s{} = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes), {:.1} us per delivery ({:.0} per step; {:.0} % of the {:.0}/s the CPUs allow at a zenoh delivery's cost, {:.0}/s at a raw socket's); peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
                 l["areas"],
                 l["record"].as_str().unwrap_or("?"),
                 l["record_in_run"].as_str().unwrap_or("?"),
@@ -1908,6 +2034,11 @@ fn print_table(r: &Value, targets: &[Target]) {
                 100.0 * f(l, &["fraction_of_inv_rtt_p50"]),
                 100.0 * f(l, &["fraction_of_inv_rtt_p50_unpinned_pingpong"]),
                 f(l, &["cpu_us_per_step_all_processes"]),
+                f(l, &["cpu_us_per_delivery"]),
+                f(l, &["deliveries_per_step"]),
+                100.0 * f(l, &["fraction_of_zenoh_ceiling"]),
+                f(l, &["steps_per_s_ceiling_at_zenoh_delivery_cost"]),
+                f(l, &["steps_per_s_ceiling_at_raw_tcp_delivery_cost"]),
                 f(&l["cost"], &["peak_rss_max_node_mb"]),
                 f(&l["cost"], &["cpu_s_per_area_per_sim_s"])
             );
@@ -1968,6 +2099,26 @@ mod tests {
     fn paper() -> Scenario {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper.toml");
         Scenario::load(&path, &["time.duration_s=20".to_string()]).unwrap()
+    }
+
+    #[test]
+    fn a_lockstep_step_is_counted_in_deliveries_between_processes() {
+        // Paper: 4 areas, tie lines T13, T23, T24, T34, so 8 share ends.
+        let system = paper().system;
+        assert_eq!(deliveries_per_step(&system, "blocks"), 16.0 + 4.0 / 128.0);
+        assert_eq!(deliveries_per_step(&system, "measurements"), 20.0);
+        assert_eq!(deliveries_per_step(&system, "all"), 28.0);
+        assert!(deliveries_per_step(&system, "auto").is_nan());
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper.toml");
+        let sixteen = Scenario::load(&path, &["system.preset=\"sparse-random-16\"".to_string()])
+            .unwrap()
+            .system;
+        let ends: usize = sixteen.model.areas.iter().map(|a| a.neighbours.len()).sum();
+        assert_eq!(ends, 2 * sixteen.tie_lines.len());
+        assert_eq!(
+            deliveries_per_step(&sixteen, "measurements"),
+            (3 * 16 + ends) as f64
+        );
     }
 
     #[test]

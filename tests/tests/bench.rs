@@ -210,21 +210,47 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     assert!(finite(&batch["speedup"], "batch speedup") > 0.0);
     assert!(finite(&batch["per_run_over_single_simulate"], "batch per run") > 0.0);
 
-    // The bare ping-pong, four ways, with the project's message sizes.
+    // The bare ping-pong, four ways over Zenoh and two over a raw TCP socket, with the
+    // project's message sizes.
     let pingpong = &bench["pingpong"];
-    for (variant, ping) in [
-        ("placed by the scheduler", pingpong),
-        ("same CPU", &pingpong["same_cpu"]),
-        ("in callbacks", &pingpong["in_callbacks"]),
-        ("in callbacks, same CPU", &pingpong["in_callbacks_same_cpu"]),
+    for (variant, ping, raw) in [
+        ("placed by the scheduler", pingpong, false),
+        ("same CPU", &pingpong["same_cpu"], false),
+        ("in callbacks", &pingpong["in_callbacks"], false),
+        (
+            "in callbacks, same CPU",
+            &pingpong["in_callbacks_same_cpu"],
+            false,
+        ),
+        ("raw TCP", &pingpong["raw_socket"], true),
+        ("raw TCP, same CPU", &pingpong["raw_socket_same_cpu"], true),
     ] {
         assert_eq!(ping["round_trips"], 5000, "{variant}: {ping}");
+        assert_eq!(ping["raw_tcp"], raw, "{variant}: {ping}");
+        assert_eq!(
+            ping["payload_bytes"], pingpong["payload_bytes"],
+            "{variant}"
+        );
         assert!(
             ping["payload_bytes"].as_u64().is_some_and(|b| b > 0),
             "{variant}"
         );
         assert_ordered(ping, ["rtt_p50_s", "rtt_p99_s", "rtt_p999_s"], variant);
-        assert!(finite(&ping["cpu_us_per_round_trip"], variant) > 0.0);
+        // The timed round trips' CPU is part of the whole processes' (start-up included).
+        let whole = finite(&ping["cpu_us_per_round_trip"], variant);
+        let timed = finite(&ping["cpu_us_per_round_trip_timed"], variant);
+        assert!(timed > 0.0 && timed <= whole * 1.02, "{variant}: {ping}");
+    }
+    let delivery = &pingpong["delivery_cpu_us"];
+    for field in [
+        "zenoh_in_callbacks_same_cpu",
+        "zenoh_in_callbacks_placed_by_scheduler",
+        "raw_tcp_same_cpu",
+        "raw_tcp_placed_by_scheduler",
+        "zenoh_over_raw_same_cpu",
+        "zenoh_over_raw_placed_by_scheduler",
+    ] {
+        assert!(finite(&delivery[field], field) > 0.0, "{delivery}");
     }
 
     // Lockstep: every configuration ran, each node was seen by the poller and reaped by the
@@ -240,6 +266,25 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         assert!(finite(&row["control_steps_per_s"], &what) > 0.0);
         finite(&row["fraction_of_inv_rtt_p50"], &what);
         assert!(finite(&row["cpu_us_per_step_all_processes"], &what) > 0.0);
+        // Per area a measurement and a command, a share per tie-line end, and the recorder's:
+        // paper 4 areas and 4 lines, sparse-random-16 16 areas and 23 lines.
+        let areas = row["areas"].as_f64().expect("areas");
+        let shares = if areas == 4.0 { 8.0 } else { 46.0 };
+        let recorder = match row["record_in_run"].as_str() {
+            Some("all") => 3.0 * areas,
+            Some("measurements") => areas,
+            Some("blocks") => areas / 128.0,
+            other => panic!("{what}: recording {other:?}"),
+        };
+        assert_eq!(
+            row["deliveries_per_step"].as_f64(),
+            Some(2.0 * areas + shares + recorder),
+            "{what}"
+        );
+        let zenoh_ceiling = finite(&row["steps_per_s_ceiling_at_zenoh_delivery_cost"], &what);
+        let raw_ceiling = finite(&row["steps_per_s_ceiling_at_raw_tcp_delivery_cost"], &what);
+        assert!(zenoh_ceiling > 0.0 && raw_ceiling > 0.0, "{what}");
+        finite(&row["fraction_of_zenoh_ceiling"], &what);
         assert_eq!(row["cost"]["node_processes_seen"], nodes, "{what}");
         let summary_cost = &row["cost_in_summary"];
         assert_eq!(

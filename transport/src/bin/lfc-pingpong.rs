@@ -14,6 +14,14 @@
 //! `--in-callbacks` answers (ponger) and sends the next ping (pinger) inside the subscriber
 //! callbacks, as lockstep nodes do with `runtime.dispatch = "auto"`: the transport with no
 //! thread hand-off at all, the leanest baseline.
+//! `--raw-tcp` makes the same round trip (same codec, same 2-byte length framing as Zenoh's
+//! stream links) over a plain blocking TCP loopback socket with no Zenoh at all: the operating
+//! system's own floor, which tells how much of a delivery is Zenoh and how much the kernel and
+//! the VM.
+//!
+//! Besides the latencies, every mode reports the CPU both processes spent in the timed round
+//! trips alone (`cpu_us_per_round_trip_timed`, from the kernel's per-thread nanosecond
+//! accounting), so start-up does not blur the comparison between modes.
 
 use std::process::{Command, Stdio};
 use std::sync::atomic::AtomicU64;
@@ -54,9 +62,15 @@ struct Args {
     /// only.
     #[arg(long)]
     in_callbacks: bool,
+    /// No Zenoh: the same messages over a plain TCP loopback socket (the OS's floor).
+    #[arg(long, conflicts_with_all = ["in_callbacks", "zenoh_config", "connect", "listen"])]
+    raw_tcp: bool,
     /// Run as the ponger (spawned by the pinger).
     #[arg(long, hide = true)]
     pong: bool,
+    /// The raw ponger's peer address (spawned by the pinger).
+    #[arg(long, hide = true)]
+    raw_peer: Option<String>,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -66,7 +80,12 @@ fn main() {
         std::env::set_var("ZENOH_RUNTIME", ZENOH_RUNTIME_HANDOVER);
     }
     let args = Args::parse();
-    let result = if args.pong { pong(&args) } else { ping(&args) };
+    let result = match (args.raw_tcp, args.pong) {
+        (true, true) => raw_pong(&args),
+        (true, false) => raw_ping(&args),
+        (false, true) => pong(&args),
+        (false, false) => ping(&args),
+    };
     if let Err(e) = result {
         eprintln!("lfc-pingpong: error: {e:#}");
         std::process::exit(1);
@@ -220,10 +239,27 @@ fn ping(args: &Args) -> Result<()> {
         .stdout(Stdio::null())
         .spawn()
         .context("spawning the ponger")?;
-    let result = measure(args, publisher, &rx, &inline);
+    let result = measure(args, publisher, &rx, &inline, child.id());
     let _ = child.kill();
     let _ = child.wait();
-    let (samples, warmup_s) = result?;
+    let (samples, warmup_s, timed_cpu_s) = result?;
+    report(
+        args,
+        &samples,
+        warmup_s,
+        timed_cpu_s,
+        "transport::open_session defaults (peer, scouting off, tcp 127.0.0.1), ZENOH_RUNTIME handover, TypedPublisher (reliable, Block, express) and transport::subscribe, two processes",
+    )
+}
+
+/// Prints the figures of one ping-pong (JSON with `--json`).
+fn report(
+    args: &Args,
+    samples: &Samples,
+    warmup_s: f64,
+    timed_cpu_s: Option<f64>,
+    transport_used: &str,
+) -> Result<()> {
     let (p50, p99, p999) = samples.percentiles();
     let payload = proto::encode(&measurement(0, 0)).len();
     let reply = proto::encode(&GovernorCommand::reply_to(
@@ -245,19 +281,27 @@ fn ping(args: &Args) -> Result<()> {
         "inv_rtt_p50_per_s": 1.0 / p50,
         "period_us": args.period_us,
         "connect_and_warmup_s": warmup_s,
-        "zenoh": "transport::open_session defaults (peer, scouting off, tcp 127.0.0.1), ZENOH_RUNTIME handover, TypedPublisher (reliable, Block, express) and transport::subscribe, two processes",
+        "cpu_s_timed_both_processes": timed_cpu_s,
+        "cpu_us_per_round_trip_timed": timed_cpu_s.map(|c| c / samples.len().max(1) as f64 * 1e6),
+        "raw_tcp": args.raw_tcp,
+        "transport": transport_used,
     });
     if args.json {
         println!("{out}");
     } else {
         println!(
-            "{} round trips, {payload} B measurement / {reply} B command: RTT p50 {:.1} us p99 {:.1} us p99.9 {:.1} us max {:.1} us; 1/RTT(p50) = {:.0} /s",
+            "{} round trips{}, {payload} B measurement / {reply} B command: RTT p50 {:.1} us p99 {:.1} us p99.9 {:.1} us max {:.1} us; 1/RTT(p50) = {:.0} /s; CPU {} per round trip (both processes)",
             samples.len(),
+            if args.raw_tcp { " over a raw TCP socket" } else { "" },
             p50 * 1e6,
             p99 * 1e6,
             p999 * 1e6,
             samples.max() * 1e6,
-            1.0 / p50
+            1.0 / p50,
+            timed_cpu_s.map_or("unknown".to_string(), |c| format!(
+                "{:.1} us",
+                c / samples.len().max(1) as f64 * 1e6
+            ))
         );
     }
     Ok(())
@@ -323,7 +367,8 @@ fn measure(
     mut publisher: TypedPublisher<Measurement>,
     rx: &std::sync::mpsc::Receiver<GovernorCommand>,
     inline: &std::sync::Mutex<Option<InlinePings>>,
-) -> Result<(Samples, f64)> {
+    ponger: u32,
+) -> Result<(Samples, f64, Option<f64>)> {
     let started = Instant::now();
     transport::wait_for_matching(&publisher, Duration::from_secs(30))?;
     // The ponger's command publisher may be matched a little later: ping until one answer.
@@ -344,6 +389,7 @@ fn measure(
         step += 1;
     }
     let warmup_s = started.elapsed().as_secs_f64();
+    let cpu = TimedCpu::start(ponger);
     if args.in_callbacks {
         {
             let mut guard = inline.lock().unwrap_or_else(|p| p.into_inner());
@@ -373,7 +419,7 @@ fn measure(
                     if pings.remaining == 0 {
                         let samples =
                             std::mem::replace(&mut pings.samples, Samples::with_capacity(0));
-                        return Ok((samples, warmup_s));
+                        return Ok((samples, warmup_s, cpu.stop()));
                     }
                 }
                 Err(RecvTimeoutError::Timeout) => bail!("round trips in callbacks stalled"),
@@ -402,5 +448,178 @@ fn measure(
         samples.record(rtt.as_secs_f64());
         step += 1;
     }
-    Ok((samples, warmup_s))
+    Ok((samples, warmup_s, cpu.stop()))
+}
+
+/// CPU seconds of every live thread of process `pid`, from the scheduler's nanosecond
+/// accounting (`/proc/PID/task/*/schedstat`). A window's difference needs only the threads
+/// that live through it, which a ping-pong's do.
+fn threads_cpu_s(pid: u32) -> Option<f64> {
+    let mut ns: u64 = 0;
+    for task in std::fs::read_dir(format!("/proc/{pid}/task"))
+        .ok()?
+        .flatten()
+    {
+        let stat = std::fs::read_to_string(task.path().join("schedstat")).ok()?;
+        ns += stat.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(ns as f64 * 1e-9)
+}
+
+/// The CPU both processes spend between `start` and `stop`.
+struct TimedCpu {
+    ponger: u32,
+    before: Option<f64>,
+}
+
+impl TimedCpu {
+    fn start(ponger: u32) -> Self {
+        let before = threads_cpu_s(std::process::id())
+            .zip(threads_cpu_s(ponger))
+            .map(|(a, b)| a + b);
+        TimedCpu { ponger, before }
+    }
+
+    fn stop(&self) -> Option<f64> {
+        let after = threads_cpu_s(std::process::id())? + threads_cpu_s(self.ponger)?;
+        Some(after - self.before?)
+    }
+}
+
+/// Writes one frame: a 2-byte little-endian length, then the encoded message (the framing of
+/// Zenoh's stream links).
+fn write_frame(stream: &mut std::net::TcpStream, frame: &mut Vec<u8>, body: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let len = u16::try_from(body.len()).context("message longer than a frame")?;
+    frame.clear();
+    frame.extend_from_slice(&len.to_le_bytes());
+    frame.extend_from_slice(body);
+    stream.write_all(frame)?;
+    Ok(())
+}
+
+/// Reads one frame into `body`; `Ok(false)` at a clean end of stream.
+fn read_frame(stream: &mut std::net::TcpStream, body: &mut Vec<u8>) -> Result<bool> {
+    use std::io::{ErrorKind, Read};
+    let mut len = [0u8; 2];
+    match stream.read_exact(&mut len) {
+        Ok(()) => {}
+        Err(e) if e.kind() == ErrorKind::UnexpectedEof => return Ok(false),
+        Err(e) => return Err(e.into()),
+    }
+    body.resize(u16::from_le_bytes(len) as usize, 0);
+    stream.read_exact(body)?;
+    Ok(true)
+}
+
+fn raw_pong(args: &Args) -> Result<()> {
+    // SAFETY: prctl(PR_SET_PDEATHSIG) only sets a flag of this process.
+    unsafe {
+        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+    }
+    let peer = args.raw_peer.as_deref().context("--raw-peer is required")?;
+    let mut stream =
+        std::net::TcpStream::connect(peer).with_context(|| format!("connecting to {peer}"))?;
+    stream.set_nodelay(true)?;
+    let (mut body, mut frame) = (Vec::new(), Vec::new());
+    let mut seq = 0u64;
+    while read_frame(&mut stream, &mut body)? {
+        let m: Measurement = proto::decode(&body).context("decoding a measurement")?;
+        let reply = GovernorCommand::reply_to(&m, Role::Controller, seq, 0.0);
+        seq += 1;
+        write_frame(&mut stream, &mut frame, &proto::encode(&reply))?;
+    }
+    Ok(())
+}
+
+fn raw_ping(args: &Args) -> Result<()> {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
+    let addr = listener.local_addr()?.to_string();
+    let mut child = Command::new(std::env::current_exe()?)
+        .args(["--pong", "--raw-tcp", "--raw-peer", &addr])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .spawn()
+        .context("spawning the raw ponger")?;
+    let result = raw_measure(args, &listener, &mut child);
+    let _ = child.kill();
+    let _ = child.wait();
+    let (samples, warmup_s, timed_cpu_s) = result?;
+    report(
+        args,
+        &samples,
+        warmup_s,
+        timed_cpu_s,
+        "raw TCP loopback socket (std::net, TCP_NODELAY, blocking), 2-byte length framing, proto codec, two processes, no Zenoh",
+    )
+}
+
+fn raw_measure(
+    args: &Args,
+    listener: &std::net::TcpListener,
+    child: &mut std::process::Child,
+) -> Result<(Samples, f64, Option<f64>)> {
+    let started = Instant::now();
+    listener.set_nonblocking(true)?;
+    // Poll for the ponger's connection so a ponger that died is noticed, not waited for.
+    let mut stream = loop {
+        match listener.accept() {
+            Ok((stream, _)) => break stream,
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                if let Some(status) = child.try_wait()? {
+                    bail!("the raw ponger exited before connecting: {status}");
+                }
+                if started.elapsed() > Duration::from_secs(30) {
+                    bail!("the raw ponger did not connect within 30 s");
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            Err(e) => return Err(e.into()),
+        }
+    };
+    stream.set_nonblocking(false)?;
+    stream.set_nodelay(true)?;
+    stream.set_read_timeout(Some(Duration::from_secs(5)))?;
+    let (mut body, mut frame) = (Vec::new(), Vec::new());
+    let mut round_trip = |step: u64| -> Result<Duration> {
+        let t0 = Instant::now();
+        write_frame(
+            &mut stream,
+            &mut frame,
+            &proto::encode(&measurement(step, step)),
+        )?;
+        if !read_frame(&mut stream, &mut body)? {
+            bail!("the raw ponger closed the connection");
+        }
+        let reply: GovernorCommand = proto::decode(&body).context("decoding a command")?;
+        if reply.measurement_step != step {
+            bail!("reply to step {} for step {step}", reply.measurement_step);
+        }
+        Ok(t0.elapsed())
+    };
+    let mut step = 0u64;
+    for _ in 0..1000 {
+        round_trip(step)?;
+        step += 1;
+    }
+    let warmup_s = started.elapsed().as_secs_f64();
+    let cpu = TimedCpu::start(child.id());
+    let mut samples = Samples::with_capacity(args.count);
+    let period = Duration::from_micros(args.period_us);
+    let mut deadline = Instant::now() + period;
+    for _ in 0..args.count {
+        if args.period_us > 0 {
+            let now = Instant::now();
+            if deadline > now {
+                std::thread::sleep(deadline - now);
+            }
+            deadline += period;
+            if Instant::now() > deadline {
+                deadline = Instant::now() + period;
+            }
+        }
+        samples.record(round_trip(step)?.as_secs_f64());
+        step += 1;
+    }
+    Ok((samples, warmup_s, cpu.stop()))
 }
