@@ -1434,13 +1434,21 @@ fn bench_network(
     let callbacks_pinned = run_pingpong(Some(first_cpu), Way::InCallbacks)?;
     let raw = run_pingpong(None, Way::RawTcp)?;
     let raw_pinned = run_pingpong(Some(first_cpu), Way::RawTcp)?;
+    // A lone pair has its CPU's caches to itself; a lockstep run's nodes share each CPU with
+    // three others. The like-for-like baseline: pairs on every CPU at once, as many per CPU as
+    // `cpu_affinity = "areas"` puts plant-controller pairs on one in the 4-area run.
+    let cpus = crate::launch::allowed_cpus();
+    let crowded_zenoh = crowded_pingpong(args, &cpus, PAIRS_PER_CPU, count, "--in-callbacks")?;
+    let crowded_raw = crowded_pingpong(args, &cpus, PAIRS_PER_CPU, count, "--raw-tcp")?;
     // CPU per delivery (half a round trip, both processes, timed round trips only).
     let delivery_us = |v: &Value| f(v, &["cpu_us_per_round_trip_timed"]) / 2.0;
     let delivery_cost = DeliveryCost {
         zenoh_same_cpu_us: delivery_us(&callbacks_pinned),
         zenoh_placed_us: delivery_us(&callbacks),
+        zenoh_crowded_us: delivery_us(&crowded_zenoh),
         raw_same_cpu_us: delivery_us(&raw_pinned),
         raw_placed_us: delivery_us(&raw),
+        raw_crowded_us: delivery_us(&crowded_raw),
     };
     let rtt_p99 = f(&pingpong, &["rtt_p99_s"]);
     let rtt_p50 = [&pingpong, &pinned, &callbacks, &callbacks_pinned]
@@ -1455,6 +1463,8 @@ fn bench_network(
     pingpong["in_callbacks_same_cpu"] = callbacks_pinned;
     pingpong["raw_socket"] = raw;
     pingpong["raw_socket_same_cpu"] = raw_pinned;
+    pingpong["crowded_in_callbacks"] = crowded_zenoh;
+    pingpong["crowded_raw_socket"] = crowded_raw;
     pingpong["inv_rtt_p50_best_per_s"] = json!(inv_rtt);
     pingpong["delivery_cpu_us"] = delivery_cost.to_json();
     report.insert("pingpong".into(), pingpong.clone());
@@ -1480,15 +1490,87 @@ fn bench_network(
     Ok(())
 }
 
+/// Ping-pong pairs per CPU in the crowded baseline: a 4-area lockstep run pinned with
+/// `cpu_affinity = "areas"` has two plant-controller pairs on each of two CPUs.
+const PAIRS_PER_CPU: usize = 2;
+
+/// `pairs_per_cpu` ping-pongs (`lfc-pingpong --json` with `way`, i.e. `--in-callbacks` or
+/// `--raw-tcp`) pinned to every allowed CPU, all at once; the pairs' figures and their means.
+fn crowded_pingpong(
+    args: &BenchArgs,
+    cpus: &[usize],
+    pairs_per_cpu: usize,
+    count: usize,
+    way: &str,
+) -> Result<Value> {
+    /// Kills and reaps whatever pinger is still running when the bench leaves early.
+    struct Pingers(Vec<std::process::Child>);
+    impl Drop for Pingers {
+        fn drop(&mut self) {
+            for child in &mut self.0 {
+                let _ = child.kill();
+                let _ = child.wait();
+            }
+        }
+    }
+    let cpus: Vec<usize> = if cpus.is_empty() {
+        vec![0]
+    } else {
+        cpus.to_vec()
+    };
+    eprintln!(
+        "[bench] {} ping-pong pairs {way} at once, {pairs_per_cpu} on each of CPUs {cpus:?}, \
+         {count} round trips each",
+        pairs_per_cpu * cpus.len()
+    );
+    let mut pingers = Pingers(Vec::new());
+    for &cpu in cpus.iter().cycle().take(pairs_per_cpu * cpus.len()) {
+        let mut cmd = Command::new(bin_dir(args).join("lfc-pingpong"));
+        cmd.args(["--count", &count.to_string(), "--json", way])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit());
+        crate::launch::pin_command(&mut cmd, cpu);
+        pingers
+            .0
+            .push(cmd.spawn().context("spawning lfc-pingpong")?);
+    }
+    let mut pairs = Vec::new();
+    while let Some(child) = pingers.0.pop() {
+        let out = child
+            .wait_with_output()
+            .context("waiting for lfc-pingpong")?;
+        if !out.status.success() {
+            bail!("crowded lfc-pingpong {way} failed: {}", out.status);
+        }
+        let v: Value = serde_json::from_slice(&out.stdout).context("lfc-pingpong JSON")?;
+        pairs.push(v);
+    }
+    let mean = |field: &str| pairs.iter().map(|v| f(v, &[field])).sum::<f64>() / pairs.len() as f64;
+    Ok(json!({
+        "pairs": pairs.len(),
+        "pairs_per_cpu": pairs_per_cpu,
+        "cpus": cpus,
+        "raw_tcp": way == "--raw-tcp",
+        "round_trips": count,
+        "rtt_p50_s": mean("rtt_p50_s"),
+        "rtt_p99_s": mean("rtt_p99_s"),
+        "cpu_us_per_round_trip_timed": mean("cpu_us_per_round_trip_timed"),
+        "each_pair": pairs,
+    }))
+}
+
 /// CPU per delivery (one message from one process to another, both ends' CPU) of the bare
 /// ping-pongs, in microseconds: Zenoh answered in callbacks (the lockstep nodes' path) and the
-/// raw TCP socket, each with both processes on one CPU and as the scheduler placed them.
+/// raw TCP socket, each with both processes on one CPU, as the scheduler placed them, and
+/// crowded (pairs on every CPU at once, as many per CPU as the 4-area lockstep run has).
 #[derive(Clone, Copy, Debug)]
 struct DeliveryCost {
     zenoh_same_cpu_us: f64,
     zenoh_placed_us: f64,
+    zenoh_crowded_us: f64,
     raw_same_cpu_us: f64,
     raw_placed_us: f64,
+    raw_crowded_us: f64,
 }
 
 impl DeliveryCost {
@@ -1496,10 +1578,13 @@ impl DeliveryCost {
         json!({
             "zenoh_in_callbacks_same_cpu": self.zenoh_same_cpu_us,
             "zenoh_in_callbacks_placed_by_scheduler": self.zenoh_placed_us,
+            "zenoh_in_callbacks_crowded": self.zenoh_crowded_us,
             "raw_tcp_same_cpu": self.raw_same_cpu_us,
             "raw_tcp_placed_by_scheduler": self.raw_placed_us,
+            "raw_tcp_crowded": self.raw_crowded_us,
             "zenoh_over_raw_same_cpu": self.zenoh_same_cpu_us / self.raw_same_cpu_us,
             "zenoh_over_raw_placed_by_scheduler": self.zenoh_placed_us / self.raw_placed_us,
+            "zenoh_over_raw_crowded": self.zenoh_crowded_us / self.raw_crowded_us,
         })
     }
 }
@@ -1599,8 +1684,9 @@ fn bench_lockstep(
         let all_cpu_s = f(&procs, &["cpu_s_plants"])
             + f(&procs, &["cpu_s_controllers"])
             + f(&procs, &["cpu_s_coordinator"]);
-        // What the CPUs allow if every delivery cost what a same-CPU ping-pong delivery costs
-        // and nothing else did: the transport's ceiling, with Zenoh and with a raw socket.
+        // What the CPUs allow if every delivery cost what a ping-pong delivery costs and
+        // nothing else did: the transport's ceiling, with Zenoh and with a raw socket, for a
+        // lone pair on one CPU and for pairs crowded as the run's nodes are.
         let system = Scenario::load(&args.scenario, &sets)
             .map_err(anyhow::Error::new)?
             .system;
@@ -1619,6 +1705,9 @@ fn bench_lockstep(
             "steps_per_s_ceiling_at_zenoh_delivery_cost": ceiling(delivery_cost.zenoh_same_cpu_us),
             "steps_per_s_ceiling_at_raw_tcp_delivery_cost": ceiling(delivery_cost.raw_same_cpu_us),
             "fraction_of_zenoh_ceiling": sps / ceiling(delivery_cost.zenoh_same_cpu_us),
+            "steps_per_s_ceiling_at_crowded_zenoh_delivery_cost": ceiling(delivery_cost.zenoh_crowded_us),
+            "steps_per_s_ceiling_at_crowded_raw_tcp_delivery_cost": ceiling(delivery_cost.raw_crowded_us),
+            "fraction_of_crowded_zenoh_ceiling": sps / ceiling(delivery_cost.zenoh_crowded_us),
             "fraction_of_inv_rtt_p50": sps / inv_rtt,
             "fraction_of_inv_rtt_p50_unpinned_pingpong": sps / inv_rtt_unpinned,
             "latency_measurement_to_command_s": t["latency_measurement_to_command_s"],
@@ -1642,6 +1731,11 @@ fn bench_lockstep(
         of_config.sort_by(|x, y| x.0.total_cmp(&y.0));
         let (sps, mut row, procs) = of_config.swap_remove((of_config.len() - 1) / 2);
         row["runs_control_steps_per_s"] = json!(all_runs);
+        let zenoh_ceiling = f(&row, &["steps_per_s_ceiling_at_zenoh_delivery_cost"]);
+        let crowded_ceiling = f(
+            &row,
+            &["steps_per_s_ceiling_at_crowded_zenoh_delivery_cost"],
+        );
         lockstep.push(row);
         let default_recording = record == "auto";
         if pinned && dispatch == "auto" && areas == 4 {
@@ -1668,16 +1762,26 @@ fn bench_lockstep(
                 Some(sps >= 0.5 * inv_rtt),
             ));
         } else if areas == 4 {
+            // What the transport leaves room for: the CPUs' steps/s if every delivery cost
+            // what the cheapest ping-pong delivery costs and nothing else cost anything.
+            let ceiling = zenoh_ceiling;
             targets.push(target(
                 "lockstep 4 areas >= 5,000 control steps/s",
-                format!("{sps:.0} steps/s (median of the runs {all_runs:.0?})"),
+                format!(
+                    "{sps:.0} steps/s (median of the runs {all_runs:.0?}); the CPUs allow \
+                     {ceiling:.0} at a lone same-CPU zenoh delivery's cost, \
+                     {crowded_ceiling:.0} at a crowded one's"
+                ),
                 Some(sps >= 5000.0),
             ));
             targets.push(target(
                 "lockstep 4 areas >= 50 % of bare ping-pong 1/RTT",
                 format!(
-                    "{:.0} % of 1/RTT p50 = {inv_rtt:.0}/s",
-                    100.0 * sps / inv_rtt
+                    "{:.0} % of 1/RTT p50 = {inv_rtt:.0}/s; the CPUs allow {:.0} % at a \
+                     lone same-CPU zenoh delivery's cost, {:.0} % at a crowded one's",
+                    100.0 * sps / inv_rtt,
+                    100.0 * ceiling / inv_rtt,
+                    100.0 * crowded_ceiling / inv_rtt
                 ),
                 Some(sps >= 0.5 * inv_rtt),
             ));
@@ -1989,13 +2093,17 @@ fn print_table(r: &Value, targets: &[Target]) {
         let d = &p["delivery_cpu_us"];
         if d.is_object() {
             println!(
-                "CPU per delivery: zenoh in callbacks {:.1} us on one CPU, {:.1} us placed by the scheduler; raw TCP {:.1} / {:.1} us (zenoh {:.2}x / {:.2}x the raw socket)",
+                "CPU per delivery: zenoh in callbacks {:.1} us on one CPU, {:.1} us placed by the scheduler, {:.1} us crowded ({} pairs per CPU on every CPU); raw TCP {:.1} / {:.1} / {:.1} us (zenoh {:.2}x / {:.2}x / {:.2}x the raw socket)",
                 f(d, &["zenoh_in_callbacks_same_cpu"]),
                 f(d, &["zenoh_in_callbacks_placed_by_scheduler"]),
+                f(d, &["zenoh_in_callbacks_crowded"]),
+                p["crowded_in_callbacks"]["pairs_per_cpu"],
                 f(d, &["raw_tcp_same_cpu"]),
                 f(d, &["raw_tcp_placed_by_scheduler"]),
+                f(d, &["raw_tcp_crowded"]),
                 f(d, &["zenoh_over_raw_same_cpu"]),
-                f(d, &["zenoh_over_raw_placed_by_scheduler"])
+                f(d, &["zenoh_over_raw_placed_by_scheduler"]),
+                f(d, &["zenoh_over_raw_crowded"])
             );
         }
     }
@@ -2003,7 +2111,7 @@ fn print_table(r: &Value, targets: &[Target]) {
         println!("\n== lockstep ==");
         for l in ls {
             println!(
-                "{} areas, record = {} ({}){}{}: {:.0} steps/s{} = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes), {:.1} us per delivery ({:.0} per step; {:.0} % of the {:.0}/s the CPUs allow at a zenoh delivery's cost, {:.0}/s at a raw socket's); peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
+                "{} areas, record = {} ({}){}{}: {:.0} steps/s{} = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes), {:.1} us per delivery ({:.0} per step); the CPUs allow {:.0}/s at a lone zenoh delivery's cost, {:.0}/s at a crowded one's (reached: {:.0} %), {:.0}/s at a crowded raw socket's; peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
                 l["areas"],
                 l["record"].as_str().unwrap_or("?"),
                 l["record_in_run"].as_str().unwrap_or("?"),
@@ -2036,9 +2144,10 @@ fn print_table(r: &Value, targets: &[Target]) {
                 f(l, &["cpu_us_per_step_all_processes"]),
                 f(l, &["cpu_us_per_delivery"]),
                 f(l, &["deliveries_per_step"]),
-                100.0 * f(l, &["fraction_of_zenoh_ceiling"]),
                 f(l, &["steps_per_s_ceiling_at_zenoh_delivery_cost"]),
-                f(l, &["steps_per_s_ceiling_at_raw_tcp_delivery_cost"]),
+                f(l, &["steps_per_s_ceiling_at_crowded_zenoh_delivery_cost"]),
+                100.0 * f(l, &["fraction_of_crowded_zenoh_ceiling"]),
+                f(l, &["steps_per_s_ceiling_at_crowded_raw_tcp_delivery_cost"]),
                 f(&l["cost"], &["peak_rss_max_node_mb"]),
                 f(&l["cost"], &["cpu_s_per_area_per_sim_s"])
             );

@@ -241,14 +241,35 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         let timed = finite(&ping["cpu_us_per_round_trip_timed"], variant);
         assert!(timed > 0.0 && timed <= whole * 1.02, "{variant}: {ping}");
     }
+    // Crowded: two pairs on every CPU at once, each pair's own figures kept.
+    for (way, crowded, raw) in [
+        ("in callbacks", &pingpong["crowded_in_callbacks"], false),
+        ("raw TCP", &pingpong["crowded_raw_socket"], true),
+    ] {
+        let cpus = crowded["cpus"].as_array().map_or(0, |c| c.len());
+        assert!(cpus >= 1, "{way}: {crowded}");
+        assert_eq!(crowded["pairs_per_cpu"], 2, "{way}: {crowded}");
+        assert_eq!(crowded["pairs"], 2 * cpus, "{way}: {crowded}");
+        let pairs = crowded["each_pair"].as_array().expect("each pair");
+        assert_eq!(pairs.len(), 2 * cpus, "{way}");
+        for pair in pairs {
+            assert_eq!(pair["round_trips"], 5000, "{way}: {pair}");
+            assert_eq!(pair["raw_tcp"], raw, "{way}: {pair}");
+            assert!(finite(&pair["cpu_us_per_round_trip_timed"], way) > 0.0);
+        }
+        assert!(finite(&crowded["cpu_us_per_round_trip_timed"], way) > 0.0);
+    }
     let delivery = &pingpong["delivery_cpu_us"];
     for field in [
         "zenoh_in_callbacks_same_cpu",
         "zenoh_in_callbacks_placed_by_scheduler",
+        "zenoh_in_callbacks_crowded",
         "raw_tcp_same_cpu",
         "raw_tcp_placed_by_scheduler",
+        "raw_tcp_crowded",
         "zenoh_over_raw_same_cpu",
         "zenoh_over_raw_placed_by_scheduler",
+        "zenoh_over_raw_crowded",
     ] {
         assert!(finite(&delivery[field], field) > 0.0, "{delivery}");
     }
@@ -281,10 +302,16 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
             Some(2.0 * areas + shares + recorder),
             "{what}"
         );
-        let zenoh_ceiling = finite(&row["steps_per_s_ceiling_at_zenoh_delivery_cost"], &what);
-        let raw_ceiling = finite(&row["steps_per_s_ceiling_at_raw_tcp_delivery_cost"], &what);
-        assert!(zenoh_ceiling > 0.0 && raw_ceiling > 0.0, "{what}");
+        for ceiling in [
+            "steps_per_s_ceiling_at_zenoh_delivery_cost",
+            "steps_per_s_ceiling_at_raw_tcp_delivery_cost",
+            "steps_per_s_ceiling_at_crowded_zenoh_delivery_cost",
+            "steps_per_s_ceiling_at_crowded_raw_tcp_delivery_cost",
+        ] {
+            assert!(finite(&row[ceiling], &what) > 0.0, "{what}: {ceiling}");
+        }
         finite(&row["fraction_of_zenoh_ceiling"], &what);
+        finite(&row["fraction_of_crowded_zenoh_ceiling"], &what);
         assert_eq!(row["cost"]["node_processes_seen"], nodes, "{what}");
         let summary_cost = &row["cost_in_summary"];
         assert_eq!(

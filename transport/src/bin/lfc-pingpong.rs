@@ -228,9 +228,14 @@ fn ping(args: &Args) -> Result<()> {
             },
         )?
     };
-    let mut pong_args = vec!["--pong", "--connect", &endpoint];
+    let mut pong_args: Vec<String> = vec!["--pong".into(), "--connect".into(), endpoint.clone()];
+    // Both ends run with the configuration asked for, so that it is what is measured.
+    if let Some(file) = &args.zenoh.zenoh_config {
+        pong_args.push("--zenoh-config".into());
+        pong_args.push(file.display().to_string());
+    }
     if args.in_callbacks {
-        pong_args.push("--in-callbacks");
+        pong_args.push("--in-callbacks".into());
     }
     let mut child = Command::new(std::env::current_exe()?)
         .args(&pong_args)
