@@ -1214,13 +1214,17 @@ fn bench_scaling(
         let st = steppers(&s)?;
         let _ = laws(&s, &cfg)?;
         let setup_s = setup_t.elapsed().as_secs_f64();
-        // Best of several: this VM's stalls and neighbours only ever make a run slower.
-        let reps = if n <= 64 {
-            9
-        } else if n <= 256 {
-            7
-        } else {
-            5
+        // Best of several: this VM's stalls and neighbours only ever make a run slower. Its
+        // slow spells last seconds, so the full bench gives every size enough rounds for one of
+        // them to land in a quiet moment (best of 5 at 1024 areas still gave exponents of
+        // 1.04-1.11 within an hour on 2026-12-19).
+        let reps = match (n, quick) {
+            (..=64, false) => 15,
+            (..=256, false) => 13,
+            (_, false) => 11,
+            (..=64, true) => 9,
+            (..=256, true) => 7,
+            (_, true) => 5,
         };
         runs_by_size.push(SizeRun {
             n,
