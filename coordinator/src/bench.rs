@@ -1381,12 +1381,6 @@ fn bench_network(
     // The same round trip over a raw TCP socket (no Zenoh) is the operating system's floor: the
     // share of a delivery that is Zenoh's own, and the ceiling a cheaper transport could reach.
     let count = if quick { 5000 } else { 20000 };
-    #[derive(Clone, Copy, PartialEq)]
-    enum Way {
-        Thread,
-        InCallbacks,
-        RawTcp,
-    }
     let run_pingpong = |pin: Option<usize>, way: Way| -> Result<Value> {
         eprintln!(
             "[bench] bare {} ping-pong, {count} round trips{}{}",
@@ -1406,15 +1400,7 @@ fn bench_network(
         let mut cmd = Command::new(bin_dir(args).join("lfc-pingpong"));
         cmd.args(["--count", &count.to_string(), "--json"])
             .stderr(Stdio::inherit());
-        match way {
-            Way::Thread => {}
-            Way::InCallbacks => {
-                cmd.arg("--in-callbacks");
-            }
-            Way::RawTcp => {
-                cmd.arg("--raw-tcp");
-            }
-        }
+        cmd.args(way.arg());
         if let Some(c) = pin {
             crate::launch::pin_command(&mut cmd, c);
         }
@@ -1442,8 +1428,8 @@ fn bench_network(
     // three others. The like-for-like baseline: pairs on every CPU at once, as many per CPU as
     // `cpu_affinity = "areas"` puts plant-controller pairs on one in the 4-area run.
     let cpus = crate::launch::allowed_cpus();
-    let crowded_zenoh = crowded_pingpong(args, &cpus, PAIRS_PER_CPU, count, "--in-callbacks")?;
-    let crowded_raw = crowded_pingpong(args, &cpus, PAIRS_PER_CPU, count, "--raw-tcp")?;
+    let crowded_zenoh = crowded_pingpong(args, &cpus, PAIRS_PER_CPU, count, Way::InCallbacks)?;
+    let crowded_raw = crowded_pingpong(args, &cpus, PAIRS_PER_CPU, count, Way::RawTcp)?;
     // CPU per delivery (half a round trip, both processes, timed round trips only).
     let delivery_us = |v: &Value| f(v, &["cpu_us_per_round_trip_timed"]) / 2.0;
     let delivery_cost = DeliveryCost {
@@ -1494,18 +1480,37 @@ fn bench_network(
     Ok(())
 }
 
+/// How `lfc-pingpong` answers: Zenoh with the answer handed to a thread, Zenoh answered in
+/// the callbacks, or the raw TCP socket.
+#[derive(Clone, Copy, PartialEq, Debug)]
+enum Way {
+    Thread,
+    InCallbacks,
+    RawTcp,
+}
+
+impl Way {
+    fn arg(self) -> Option<&'static str> {
+        match self {
+            Way::Thread => None,
+            Way::InCallbacks => Some("--in-callbacks"),
+            Way::RawTcp => Some("--raw-tcp"),
+        }
+    }
+}
+
 /// Ping-pong pairs per CPU in the crowded baseline: a 4-area lockstep run pinned with
 /// `cpu_affinity = "areas"` has two plant-controller pairs on each of two CPUs.
 const PAIRS_PER_CPU: usize = 2;
 
-/// `pairs_per_cpu` ping-pongs (`lfc-pingpong --json` with `way`, i.e. `--in-callbacks` or
-/// `--raw-tcp`) pinned to every allowed CPU, all at once; the pairs' figures and their means.
+/// `pairs_per_cpu` ping-pongs (`lfc-pingpong --json`, answered `way`) pinned to every allowed
+/// CPU, all at once; the pairs' figures and their means.
 fn crowded_pingpong(
     args: &BenchArgs,
     cpus: &[usize],
     pairs_per_cpu: usize,
     count: usize,
-    way: &str,
+    way: Way,
 ) -> Result<Value> {
     /// Kills and reaps whatever pinger is still running when the bench leaves early.
     struct Pingers(Vec<std::process::Child>);
@@ -1523,14 +1528,15 @@ fn crowded_pingpong(
         cpus.to_vec()
     };
     eprintln!(
-        "[bench] {} ping-pong pairs {way} at once, {pairs_per_cpu} on each of CPUs {cpus:?}, \
-         {count} round trips each",
+        "[bench] {} ping-pong pairs ({way:?}) at once, {pairs_per_cpu} on each of CPUs \
+         {cpus:?}, {count} round trips each",
         pairs_per_cpu * cpus.len()
     );
     let mut pingers = Pingers(Vec::new());
     for &cpu in cpus.iter().cycle().take(pairs_per_cpu * cpus.len()) {
         let mut cmd = Command::new(bin_dir(args).join("lfc-pingpong"));
-        cmd.args(["--count", &count.to_string(), "--json", way])
+        cmd.args(["--count", &count.to_string(), "--json"])
+            .args(way.arg())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit());
         crate::launch::pin_command(&mut cmd, cpu);
@@ -1544,7 +1550,7 @@ fn crowded_pingpong(
             .wait_with_output()
             .context("waiting for lfc-pingpong")?;
         if !out.status.success() {
-            bail!("crowded lfc-pingpong {way} failed: {}", out.status);
+            bail!("crowded lfc-pingpong ({way:?}) failed: {}", out.status);
         }
         let v: Value = serde_json::from_slice(&out.stdout).context("lfc-pingpong JSON")?;
         pairs.push(v);
@@ -1554,7 +1560,7 @@ fn crowded_pingpong(
         "pairs": pairs.len(),
         "pairs_per_cpu": pairs_per_cpu,
         "cpus": cpus,
-        "raw_tcp": way == "--raw-tcp",
+        "raw_tcp": way == Way::RawTcp,
         "round_trips": count,
         "rtt_p50_s": mean("rtt_p50_s"),
         "rtt_p99_s": mean("rtt_p99_s"),

@@ -434,26 +434,47 @@ fn measure(
     }
     let publisher = &mut publisher;
     let mut samples = Samples::with_capacity(args.count);
-    let period = Duration::from_micros(args.period_us);
-    let mut deadline = Instant::now() + period;
+    let mut pacer = Pacer::new(args.period_us);
     for _ in 0..args.count {
-        if args.period_us > 0 {
-            let now = Instant::now();
-            if deadline > now {
-                std::thread::sleep(deadline - now);
-            }
-            deadline += period;
-            if Instant::now() > deadline {
-                // Late by more than a period (a VM stall): slip, as the realtime plant does.
-                deadline = Instant::now() + period;
-            }
-        }
+        pacer.wait();
         let rtt =
             round_trip(publisher, rx, step, Duration::from_secs(5))?.context("round trip lost")?;
         samples.record(rtt.as_secs_f64());
         step += 1;
     }
     Ok((samples, warmup_s, cpu.stop()))
+}
+
+/// `--period-us`: sleeps to the next absolute deadline, as a realtime plant does (no pacing
+/// at 0).
+struct Pacer {
+    period: Duration,
+    deadline: Instant,
+}
+
+impl Pacer {
+    fn new(period_us: u64) -> Self {
+        let period = Duration::from_micros(period_us);
+        Pacer {
+            period,
+            deadline: Instant::now() + period,
+        }
+    }
+
+    fn wait(&mut self) {
+        if self.period.is_zero() {
+            return;
+        }
+        let now = Instant::now();
+        if self.deadline > now {
+            std::thread::sleep(self.deadline - now);
+        }
+        self.deadline += self.period;
+        if Instant::now() > self.deadline {
+            // Late by more than a period (a VM stall): slip, as the realtime plant does.
+            self.deadline = Instant::now() + self.period;
+        }
+    }
 }
 
 /// CPU seconds of every live thread of process `pid`, from the scheduler's nanosecond
@@ -610,19 +631,9 @@ fn raw_measure(
     let warmup_s = started.elapsed().as_secs_f64();
     let cpu = TimedCpu::start(child.id());
     let mut samples = Samples::with_capacity(args.count);
-    let period = Duration::from_micros(args.period_us);
-    let mut deadline = Instant::now() + period;
+    let mut pacer = Pacer::new(args.period_us);
     for _ in 0..args.count {
-        if args.period_us > 0 {
-            let now = Instant::now();
-            if deadline > now {
-                std::thread::sleep(deadline - now);
-            }
-            deadline += period;
-            if Instant::now() > deadline {
-                deadline = Instant::now() + period;
-            }
-        }
+        pacer.wait();
         samples.record(round_trip(step)?.as_secs_f64());
         step += 1;
     }
