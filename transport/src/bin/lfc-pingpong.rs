@@ -237,24 +237,37 @@ fn ping(args: &Args) -> Result<()> {
     if args.in_callbacks {
         pong_args.push("--in-callbacks".into());
     }
+    with_ponger(
+        args,
+        &pong_args,
+        |ponger| measure(args, publisher, &rx, &inline, ponger.id()),
+        "transport::open_session defaults (peer, scouting off, tcp 127.0.0.1), ZENOH_RUNTIME handover, TypedPublisher (reliable, Block, express) and transport::subscribe, two processes",
+    )
+}
+
+/// The timed round trips, the connect-and-warm-up time, and both processes' CPU while timed.
+type Measured = (Samples, f64, Option<f64>);
+
+/// Spawns this binary as the ponger with `pong_args`, runs `measure` against it, kills and
+/// reaps the ponger whatever `measure` returned, then reports.
+fn with_ponger(
+    args: &Args,
+    pong_args: &[String],
+    measure: impl FnOnce(&mut std::process::Child) -> Result<Measured>,
+    transport_used: &str,
+) -> Result<()> {
     let mut child = Command::new(std::env::current_exe()?)
-        .args(&pong_args)
+        .args(pong_args)
         .env("ZENOH_RUNTIME", ZENOH_RUNTIME_HANDOVER)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .spawn()
         .context("spawning the ponger")?;
-    let result = measure(args, publisher, &rx, &inline, child.id());
+    let result = measure(&mut child);
     let _ = child.kill();
     let _ = child.wait();
     let (samples, warmup_s, timed_cpu_s) = result?;
-    report(
-        args,
-        &samples,
-        warmup_s,
-        timed_cpu_s,
-        "transport::open_session defaults (peer, scouting off, tcp 127.0.0.1), ZENOH_RUNTIME handover, TypedPublisher (reliable, Block, express) and transport::subscribe, two processes",
-    )
+    report(args, &samples, warmup_s, timed_cpu_s, transport_used)
 }
 
 /// Prints the figures of one ping-pong (JSON with `--json`).
@@ -373,7 +386,7 @@ fn measure(
     rx: &std::sync::mpsc::Receiver<GovernorCommand>,
     inline: &std::sync::Mutex<Option<InlinePings>>,
     ponger: u32,
-) -> Result<(Samples, f64, Option<f64>)> {
+) -> Result<Measured> {
     let started = Instant::now();
     transport::wait_for_matching(&publisher, Duration::from_secs(30))?;
     // The ponger's command publisher may be matched a little later: ping until one answer.
@@ -561,21 +574,11 @@ fn raw_pong(args: &Args) -> Result<()> {
 fn raw_ping(args: &Args) -> Result<()> {
     let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
     let addr = listener.local_addr()?.to_string();
-    let mut child = Command::new(std::env::current_exe()?)
-        .args(["--pong", "--raw-tcp", "--raw-peer", &addr])
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .spawn()
-        .context("spawning the raw ponger")?;
-    let result = raw_measure(args, &listener, &mut child);
-    let _ = child.kill();
-    let _ = child.wait();
-    let (samples, warmup_s, timed_cpu_s) = result?;
-    report(
+    let pong_args = ["--pong", "--raw-tcp", "--raw-peer", &addr].map(String::from);
+    with_ponger(
         args,
-        &samples,
-        warmup_s,
-        timed_cpu_s,
+        &pong_args,
+        |ponger| raw_measure(args, &listener, ponger),
         "raw TCP loopback socket (std::net, TCP_NODELAY, blocking), 2-byte length framing, proto codec, two processes, no Zenoh",
     )
 }
@@ -584,7 +587,7 @@ fn raw_measure(
     args: &Args,
     listener: &std::net::TcpListener,
     child: &mut std::process::Child,
-) -> Result<(Samples, f64, Option<f64>)> {
+) -> Result<Measured> {
     let started = Instant::now();
     listener.set_nonblocking(true)?;
     // Poll for the ponger's connection so a ponger that died is noticed, not waited for.
