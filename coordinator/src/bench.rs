@@ -972,6 +972,21 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
     report.insert("scenario".into(), json!(scenario.name()));
     // Other work on the machine slows every wall-clock figure: record how busy it was.
     report.insert("loadavg_start".into(), json!(loadavg()));
+    // The VM does not always land on the same host: figures from two hosts are not one series.
+    let machine = crate::machine::Machine::probe();
+    eprintln!("[bench] machine: {}", machine.summary_line());
+    report.insert("machine_summary".into(), json!(machine.summary_line()));
+    report.insert("machine".into(), json!(machine));
+    let checkout = crate::machine::checkout_commit();
+    report.insert(
+        "build".into(),
+        json!({
+            "package_version": env!("CARGO_PKG_VERSION"),
+            "debug_assertions": cfg!(debug_assertions),
+            "git_commit_of_working_directory": checkout.as_ref().map(|c| &c.0),
+            "git_uncommitted_changes": checkout.as_ref().map(|c| c.1),
+        }),
+    );
 
     let parts = args.parts();
     report.insert(
@@ -1425,20 +1440,40 @@ fn bench_network(
     let raw = run_pingpong(None, Way::RawTcp)?;
     let raw_pinned = run_pingpong(Some(first_cpu), Way::RawTcp)?;
     // A lone pair has its CPU's caches to itself; a lockstep run's nodes share each CPU with
-    // three others. The like-for-like baseline: pairs on every CPU at once, as many per CPU as
-    // `cpu_affinity = "areas"` puts plant-controller pairs on one in the 4-area run.
+    // others. The like-for-like baseline: pairs on every CPU at once, as many per CPU as
+    // `cpu_affinity = "areas"` puts plant-controller pairs on one: in the 4-area run and, when
+    // lockstep runs, in the 16-area one (8 per CPU on two CPUs, where a 2-per-CPU baseline
+    // would flatter its ceiling).
     let cpus = crate::launch::allowed_cpus();
-    let crowded_zenoh = crowded_pingpong(args, &cpus, PAIRS_PER_CPU, count, Way::InCallbacks)?;
-    let crowded_raw = crowded_pingpong(args, &cpus, PAIRS_PER_CPU, count, Way::RawTcp)?;
+    let mut densities = vec![(4, pairs_per_cpu(4, cpus.len()))];
+    if lockstep {
+        let sixteen = pairs_per_cpu(16, cpus.len());
+        if sixteen != densities[0].1 {
+            densities.push((16, sixteen));
+        }
+    }
     // CPU per delivery (half a round trip, both processes, timed round trips only).
     let delivery_us = |v: &Value| f(v, &["cpu_us_per_round_trip_timed"]) / 2.0;
+    let mut crowded_costs = Vec::new();
+    let mut crowded_runs = Vec::new();
+    for &(areas, pairs) in &densities {
+        // The same round trips per CPU at every density (a denser run's pairs each make fewer).
+        let round_trips = (count * PAIRS_PER_CPU / pairs.max(PAIRS_PER_CPU)).max(1000);
+        let zenoh = crowded_pingpong(args, &cpus, pairs, round_trips, Way::InCallbacks)?;
+        let raw = crowded_pingpong(args, &cpus, pairs, round_trips, Way::RawTcp)?;
+        crowded_costs.push(CrowdedCost {
+            pairs_per_cpu: pairs,
+            zenoh_us: delivery_us(&zenoh),
+            raw_us: delivery_us(&raw),
+        });
+        crowded_runs.push((areas, pairs, zenoh, raw));
+    }
     let delivery_cost = DeliveryCost {
         zenoh_same_cpu_us: delivery_us(&callbacks_pinned),
         zenoh_placed_us: delivery_us(&callbacks),
-        zenoh_crowded_us: delivery_us(&crowded_zenoh),
         raw_same_cpu_us: delivery_us(&raw_pinned),
         raw_placed_us: delivery_us(&raw),
-        raw_crowded_us: delivery_us(&crowded_raw),
+        crowded: crowded_costs,
     };
     let rtt_p99 = f(&pingpong, &["rtt_p99_s"]);
     let rtt_p50 = [&pingpong, &pinned, &callbacks, &callbacks_pinned]
@@ -1453,8 +1488,17 @@ fn bench_network(
     pingpong["in_callbacks_same_cpu"] = callbacks_pinned;
     pingpong["raw_socket"] = raw;
     pingpong["raw_socket_same_cpu"] = raw_pinned;
-    pingpong["crowded_in_callbacks"] = crowded_zenoh;
-    pingpong["crowded_raw_socket"] = crowded_raw;
+    let mut crowded_runs = crowded_runs.into_iter();
+    if let Some((_, _, zenoh, raw)) = crowded_runs.next() {
+        // The 4-area run's density.
+        pingpong["crowded_in_callbacks"] = zenoh;
+        pingpong["crowded_raw_socket"] = raw;
+    }
+    pingpong["crowded_denser"] = crowded_runs
+        .map(|(areas, pairs, zenoh, raw)| {
+            json!({"for_areas": areas, "pairs_per_cpu": pairs, "in_callbacks": zenoh, "raw_socket": raw})
+        })
+        .collect();
     pingpong["inv_rtt_p50_best_per_s"] = json!(inv_rtt);
     pingpong["delivery_cpu_us"] = delivery_cost.to_json();
     report.insert("pingpong".into(), pingpong.clone());
@@ -1499,9 +1543,25 @@ impl Way {
     }
 }
 
-/// Ping-pong pairs per CPU in the crowded baseline: a 4-area lockstep run pinned with
-/// `cpu_affinity = "areas"` has two plant-controller pairs on each of two CPUs.
+/// Ping-pong pairs per CPU of the crowded baseline on a two-CPU machine for the 4-area run, and
+/// the density whose round trips per pair are the full count (denser baselines make fewer per
+/// pair, so that every density makes as many per CPU).
 const PAIRS_PER_CPU: usize = 2;
+
+/// Plant-controller pairs on the busiest CPU when `cpu_affinity = "areas"` places `areas` areas
+/// on `cpus` CPUs ([`crate::launch::area_cpus`]: consecutive areas per CPU; everything on one CPU
+/// when there are fewer than two).
+fn pairs_per_cpu(areas: usize, cpus: usize) -> usize {
+    if cpus < 2 {
+        return areas.max(1);
+    }
+    let placed = crate::launch::area_cpus(areas, &(0..cpus).collect::<Vec<_>>());
+    (0..cpus)
+        .map(|c| placed.iter().filter(|p| **p == Some(c)).count())
+        .max()
+        .unwrap_or(1)
+        .max(1)
+}
 
 /// `pairs_per_cpu` ping-pongs (`lfc-pingpong --json`, answered `way`) pinned to every allowed
 /// CPU, all at once; the pairs' figures and their means.
@@ -1572,29 +1632,59 @@ fn crowded_pingpong(
 /// CPU per delivery (one message from one process to another, both ends' CPU) of the bare
 /// ping-pongs, in microseconds: Zenoh answered in callbacks (the lockstep nodes' path) and the
 /// raw TCP socket, each with both processes on one CPU, as the scheduler placed them, and
-/// crowded (pairs on every CPU at once, as many per CPU as the 4-area lockstep run has).
-#[derive(Clone, Copy, Debug)]
+/// crowded (pairs on every CPU at once, as many per CPU as a lockstep run has).
+#[derive(Clone, Debug)]
 struct DeliveryCost {
     zenoh_same_cpu_us: f64,
     zenoh_placed_us: f64,
-    zenoh_crowded_us: f64,
     raw_same_cpu_us: f64,
     raw_placed_us: f64,
-    raw_crowded_us: f64,
+    /// The 4-area run's density first.
+    crowded: Vec<CrowdedCost>,
+}
+
+/// The crowded ping-pongs' CPU per delivery at one density.
+#[derive(Clone, Copy, Debug)]
+struct CrowdedCost {
+    pairs_per_cpu: usize,
+    zenoh_us: f64,
+    raw_us: f64,
+}
+
+impl CrowdedCost {
+    fn to_json(self) -> Value {
+        json!({
+            "pairs_per_cpu": self.pairs_per_cpu,
+            "zenoh_in_callbacks": self.zenoh_us,
+            "raw_tcp": self.raw_us,
+            "zenoh_over_raw": self.zenoh_us / self.raw_us,
+        })
+    }
 }
 
 impl DeliveryCost {
-    fn to_json(self) -> Value {
+    /// The crowded cost measured at `pairs_per_cpu`, or else at the nearest density measured.
+    fn crowded_at(&self, pairs_per_cpu: usize) -> CrowdedCost {
+        *self
+            .crowded
+            .iter()
+            .min_by_key(|c| c.pairs_per_cpu.abs_diff(pairs_per_cpu))
+            .expect("at least the 4-area density is measured")
+    }
+
+    fn to_json(&self) -> Value {
+        let four = self.crowded[0];
         json!({
             "zenoh_in_callbacks_same_cpu": self.zenoh_same_cpu_us,
             "zenoh_in_callbacks_placed_by_scheduler": self.zenoh_placed_us,
-            "zenoh_in_callbacks_crowded": self.zenoh_crowded_us,
+            "zenoh_in_callbacks_crowded": four.zenoh_us,
             "raw_tcp_same_cpu": self.raw_same_cpu_us,
             "raw_tcp_placed_by_scheduler": self.raw_placed_us,
-            "raw_tcp_crowded": self.raw_crowded_us,
+            "raw_tcp_crowded": four.raw_us,
             "zenoh_over_raw_same_cpu": self.zenoh_same_cpu_us / self.raw_same_cpu_us,
             "zenoh_over_raw_placed_by_scheduler": self.zenoh_placed_us / self.raw_placed_us,
-            "zenoh_over_raw_crowded": self.zenoh_crowded_us / self.raw_crowded_us,
+            "zenoh_over_raw_crowded": four.zenoh_us / four.raw_us,
+            "crowded_by_density": self.crowded.iter().map(|c| c.to_json()).collect::<Vec<_>>(),
         })
     }
 }
@@ -1701,8 +1791,10 @@ fn bench_lockstep(
             .map_err(anyhow::Error::new)?
             .system;
         let deliveries = deliveries_per_step(&system, t["record"].as_str().unwrap_or("?"));
-        let cpus = crate::launch::allowed_cpus().len().max(1) as f64;
+        let allowed = crate::launch::allowed_cpus().len();
+        let cpus = allowed.max(1) as f64;
         let ceiling = |per_delivery_us: f64| cpus * 1e6 / (deliveries * per_delivery_us);
+        let crowded = delivery_cost.crowded_at(pairs_per_cpu(areas, allowed));
         let cpu_us_per_step = all_cpu_s / (duration / scenario.step_s()) * 1e6;
         let row = json!({
             "areas": areas, "simulated_s": duration, "record": record,
@@ -1715,9 +1807,10 @@ fn bench_lockstep(
             "steps_per_s_ceiling_at_zenoh_delivery_cost": ceiling(delivery_cost.zenoh_same_cpu_us),
             "steps_per_s_ceiling_at_raw_tcp_delivery_cost": ceiling(delivery_cost.raw_same_cpu_us),
             "fraction_of_zenoh_ceiling": sps / ceiling(delivery_cost.zenoh_same_cpu_us),
-            "steps_per_s_ceiling_at_crowded_zenoh_delivery_cost": ceiling(delivery_cost.zenoh_crowded_us),
-            "steps_per_s_ceiling_at_crowded_raw_tcp_delivery_cost": ceiling(delivery_cost.raw_crowded_us),
-            "fraction_of_crowded_zenoh_ceiling": sps / ceiling(delivery_cost.zenoh_crowded_us),
+            "crowded_pairs_per_cpu": crowded.pairs_per_cpu,
+            "steps_per_s_ceiling_at_crowded_zenoh_delivery_cost": ceiling(crowded.zenoh_us),
+            "steps_per_s_ceiling_at_crowded_raw_tcp_delivery_cost": ceiling(crowded.raw_us),
+            "fraction_of_crowded_zenoh_ceiling": sps / ceiling(crowded.zenoh_us),
             "fraction_of_inv_rtt_p50": sps / inv_rtt,
             "fraction_of_inv_rtt_p50_unpinned_pingpong": sps / inv_rtt_unpinned,
             "latency_measurement_to_command_s": t["latency_measurement_to_command_s"],
@@ -2115,13 +2208,27 @@ fn print_table(r: &Value, targets: &[Target]) {
                 f(d, &["zenoh_over_raw_placed_by_scheduler"]),
                 f(d, &["zenoh_over_raw_crowded"])
             );
+            for c in d["crowded_by_density"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .skip(1)
+            {
+                println!(
+                    "  crowded at {} pairs per CPU: zenoh {:.1} us, raw TCP {:.1} us per delivery ({:.2}x)",
+                    c["pairs_per_cpu"],
+                    f(c, &["zenoh_in_callbacks"]),
+                    f(c, &["raw_tcp"]),
+                    f(c, &["zenoh_over_raw"])
+                );
+            }
         }
     }
     if let Some(ls) = r["lockstep"].as_array() {
         println!("\n== lockstep ==");
         for l in ls {
             println!(
-                "{} areas, record = {} ({}){}{}: {:.0} steps/s{} = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes), {:.1} us per delivery ({:.0} per step); the CPUs allow {:.0}/s at a lone zenoh delivery's cost, {:.0}/s at a crowded one's (reached: {:.0} %), {:.0}/s at a crowded raw socket's; peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
+                "{} areas, record = {} ({}){}{}: {:.0} steps/s{} = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes), {:.1} us per delivery ({:.0} per step); the CPUs allow {:.0}/s at a lone zenoh delivery's cost, {:.0}/s at a crowded one's ({} pairs per CPU; reached: {:.0} %), {:.0}/s at a crowded raw socket's; peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
                 l["areas"],
                 l["record"].as_str().unwrap_or("?"),
                 l["record_in_run"].as_str().unwrap_or("?"),
@@ -2156,6 +2263,7 @@ fn print_table(r: &Value, targets: &[Target]) {
                 f(l, &["deliveries_per_step"]),
                 f(l, &["steps_per_s_ceiling_at_zenoh_delivery_cost"]),
                 f(l, &["steps_per_s_ceiling_at_crowded_zenoh_delivery_cost"]),
+                l["crowded_pairs_per_cpu"],
                 100.0 * f(l, &["fraction_of_crowded_zenoh_ceiling"]),
                 f(l, &["steps_per_s_ceiling_at_crowded_raw_tcp_delivery_cost"]),
                 f(&l["cost"], &["peak_rss_max_node_mb"]),
@@ -2197,6 +2305,18 @@ fn print_table(r: &Value, targets: &[Target]) {
         "\nload average at start {} and end {} (2 vCPUs: above 2 means other work competed)",
         r["loadavg_start"], r["loadavg_end"]
     );
+    println!(
+        "machine: {}; code: {} {}",
+        r["machine_summary"].as_str().unwrap_or("?"),
+        r["build"]["git_commit_of_working_directory"]
+            .as_str()
+            .unwrap_or("(not a git checkout)"),
+        if r["build"]["git_uncommitted_changes"] == json!(true) {
+            "with uncommitted changes"
+        } else {
+            ""
+        }
+    );
     println!("\n== targets ==");
     if targets.is_empty() {
         println!("(none among the parts run: {})", r["parts"]);
@@ -2218,6 +2338,18 @@ mod tests {
     fn paper() -> Scenario {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper.toml");
         Scenario::load(&path, &["time.duration_s=20".to_string()]).unwrap()
+    }
+
+    #[test]
+    fn the_crowded_baseline_has_as_many_pairs_per_cpu_as_the_busiest_cpu_of_the_run() {
+        assert_eq!(pairs_per_cpu(4, 2), 2);
+        assert_eq!(pairs_per_cpu(16, 2), 8);
+        assert_eq!(pairs_per_cpu(5, 2), 3);
+        assert_eq!(pairs_per_cpu(4, 4), 1);
+        assert_eq!(pairs_per_cpu(16, 3), 6);
+        // Fewer than two CPUs: nothing is pinned and every pair shares the one CPU.
+        assert_eq!(pairs_per_cpu(4, 1), 4);
+        assert_eq!(pairs_per_cpu(4, 0), 4);
     }
 
     #[test]

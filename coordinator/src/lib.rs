@@ -11,6 +11,7 @@
 //! - [`plots`]: PNG figures in the spirit of the paper's Figures 3-5.
 //! - [`distributed`]: `run`, the scenario as node processes over Zenoh (lockstep or realtime);
 //!   [`launch`] starts and always stops the children; [`record`] writes the MCAP recording.
+//! - [`machine`]: which CPU, caches, memory and kernel a benchmark ran on.
 //! - [`deploy`]: `deploy-config`, per-node Zenoh configs, certificates and access control.
 
 pub mod bench;
@@ -21,6 +22,7 @@ pub mod disturbance;
 pub mod experiments;
 pub mod indices;
 pub mod launch;
+pub mod machine;
 pub mod plots;
 pub mod record;
 pub mod report;

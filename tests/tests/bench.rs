@@ -153,6 +153,31 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         ])
     );
 
+    // Which machine and which code: figures from two hosts are not one series.
+    let machine = &bench["machine"];
+    assert!(
+        machine["logical_cpus"].as_u64().is_some_and(|n| n >= 1),
+        "{machine}"
+    );
+    let summary = bench["machine_summary"].as_str().expect("machine_summary");
+    assert!(summary.contains(" CPUs"), "{summary}");
+    assert!(stdout.contains(&format!("machine: {summary}")), "{stdout}");
+    assert!(
+        bench["build"]["package_version"].is_string(),
+        "{}",
+        bench["build"]
+    );
+    // The tests run inside the repository's checkout (CI clones it): the commit is known.
+    let commit = bench["build"]["git_commit_of_working_directory"].as_str();
+    if let Some(commit) = commit {
+        assert!(
+            commit.len() == 40 && commit.chars().all(|c| c.is_ascii_hexdigit()),
+            "{commit}"
+        );
+    } else {
+        eprintln!("note: not run from a git checkout; bench.json names no commit");
+    }
+
     // In-process, and the peers.
     let inprocess = &bench["inprocess"];
     if python.is_ok() {
@@ -241,19 +266,52 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         let timed = finite(&ping["cpu_us_per_round_trip_timed"], variant);
         assert!(timed > 0.0 && timed <= whole * 1.02, "{variant}: {ping}");
     }
-    // Crowded: two pairs on every CPU at once, each pair's own figures kept.
-    for (way, crowded, raw) in [
-        ("in callbacks", &pingpong["crowded_in_callbacks"], false),
-        ("raw TCP", &pingpong["crowded_raw_socket"], true),
-    ] {
-        let cpus = crowded["cpus"].as_array().map_or(0, |c| c.len());
-        assert!(cpus >= 1, "{way}: {crowded}");
-        assert_eq!(crowded["pairs_per_cpu"], 2, "{way}: {crowded}");
-        assert_eq!(crowded["pairs"], 2 * cpus, "{way}: {crowded}");
+    // Crowded: pairs on every CPU at once, as many per CPU as the busiest CPU of the 4-area
+    // run has (and, in `crowded_denser`, of the 16-area run), each pair's own figures kept.
+    let cpus = bench["machine"]["allowed_cpus"]
+        .as_array()
+        .map_or(0, |c| c.len());
+    assert!(cpus >= 1, "{}", bench["machine"]);
+    // `cpu_affinity = "areas"` puts consecutive areas on each CPU, and pins nothing on one CPU.
+    let busiest = |areas: usize| {
+        if cpus < 2 {
+            areas
+        } else {
+            areas.div_ceil(cpus)
+        }
+    };
+    let denser = pingpong["crowded_denser"]
+        .as_array()
+        .expect("crowded_denser");
+    assert_eq!(
+        denser.len(),
+        usize::from(busiest(16) != busiest(4)),
+        "{denser:?}"
+    );
+    let mut crowded_runs = vec![
+        ("in callbacks", &pingpong["crowded_in_callbacks"], false, 4),
+        ("raw TCP", &pingpong["crowded_raw_socket"], true, 4),
+    ];
+    for d in denser {
+        assert_eq!(d["for_areas"], 16, "{d}");
+        crowded_runs.push(("denser, in callbacks", &d["in_callbacks"], false, 16));
+        crowded_runs.push(("denser, raw TCP", &d["raw_socket"], true, 16));
+    }
+    for (way, crowded, raw, areas) in crowded_runs {
+        assert_eq!(
+            crowded["cpus"].as_array().map_or(0, |c| c.len()),
+            cpus,
+            "{way}"
+        );
+        let per_cpu = busiest(areas);
+        assert_eq!(crowded["pairs_per_cpu"], per_cpu, "{way}: {crowded}");
+        assert_eq!(crowded["pairs"], per_cpu * cpus, "{way}: {crowded}");
         let pairs = crowded["each_pair"].as_array().expect("each pair");
-        assert_eq!(pairs.len(), 2 * cpus, "{way}");
+        assert_eq!(pairs.len(), per_cpu * cpus, "{way}");
+        // The same round trips per CPU at every density (5,000 per pair at two per CPU).
+        let round_trips = (5000 * 2 / per_cpu.max(2)).max(1000);
         for pair in pairs {
-            assert_eq!(pair["round_trips"], 5000, "{way}: {pair}");
+            assert_eq!(pair["round_trips"], round_trips, "{way}: {pair}");
             assert_eq!(pair["raw_tcp"], raw, "{way}: {pair}");
             assert!(finite(&pair["cpu_us_per_round_trip_timed"], way) > 0.0);
         }
@@ -310,6 +368,14 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         ] {
             assert!(finite(&row[ceiling], &what) > 0.0, "{what}: {ceiling}");
         }
+        // The crowded ceiling is taken at the run's own density.
+        let areas_n = areas as usize;
+        let density = if cpus < 2 {
+            areas_n
+        } else {
+            areas_n.div_ceil(cpus)
+        };
+        assert_eq!(row["crowded_pairs_per_cpu"], density, "{what}");
         finite(&row["fraction_of_zenoh_ceiling"], &what);
         finite(&row["fraction_of_crowded_zenoh_ceiling"], &what);
         assert_eq!(row["cost"]["node_processes_seen"], nodes, "{what}");

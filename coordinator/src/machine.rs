@@ -1,0 +1,287 @@
+//! Which machine a benchmark ran on: the CPU, its caches, memory, kernel, whether it is a guest
+//! and the guest's halt polling, read from /proc and /sys (Linux; a field is `None` where its
+//! file is missing or unreadable).
+//!
+//! Why: the project's VM does not always land on the same host. On 2026-12-19 it ran on an AMD
+//! EPYC with 512 KiB of L2 per core, where the invocations before had an Intel Xeon with 2 MiB,
+//! and every cross-process figure had moved by 2-3x. Figures from two hosts are not one series;
+//! bench.json says which host each came from.
+
+use serde::Serialize;
+
+/// One cache of the first CPU, as the kernel describes it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Cache {
+    pub level: u8,
+    /// "Data", "Instruction" or "Unified".
+    pub kind: String,
+    pub size_kib: u64,
+    /// The CPUs that share it, in the kernel's list form ("0", "0-1").
+    pub shared_cpu_list: String,
+}
+
+/// What `/proc/cpuinfo` says about the first CPU.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct CpuInfo {
+    pub vendor: Option<String>,
+    /// The model name; a VM may hide the number ("AMD EPYC").
+    pub model_name: Option<String>,
+    /// Family, model and stepping identify the generation when the name does not.
+    pub family: Option<u32>,
+    pub model: Option<u32>,
+    pub stepping: Option<u32>,
+    pub mhz: Option<f64>,
+    /// The `hypervisor` flag: this is a guest.
+    pub hypervisor: bool,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Machine {
+    pub cpu: CpuInfo,
+    /// CPUs the kernel has online.
+    pub logical_cpus: usize,
+    /// CPUs this process may run on (what the bench pins to).
+    pub allowed_cpus: Vec<usize>,
+    pub caches: Vec<Cache>,
+    pub mem_total_mib: Option<f64>,
+    pub kernel: Option<String>,
+    /// `haltpoll.guest_halt_poll_ns`: 0 means every wake of an idle vCPU is a halt exit.
+    pub guest_halt_poll_ns: Option<u64>,
+}
+
+impl Machine {
+    /// Reads the running machine's description.
+    pub fn probe() -> Machine {
+        let read = |path: &str| std::fs::read_to_string(path).ok();
+        Machine {
+            cpu: read("/proc/cpuinfo")
+                .map(|t| parse_cpuinfo(&t))
+                .unwrap_or_default(),
+            logical_cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            allowed_cpus: crate::launch::allowed_cpus(),
+            caches: caches_of_cpu0(),
+            mem_total_mib: read("/proc/meminfo").and_then(|t| parse_mem_total_mib(&t)),
+            kernel: read("/proc/sys/kernel/osrelease").map(|s| s.trim().to_string()),
+            guest_halt_poll_ns: read("/sys/module/haltpoll/parameters/guest_halt_poll_ns")
+                .and_then(|s| s.trim().parse().ok()),
+        }
+    }
+
+    /// One line for a report: "AMD EPYC (family 25, model 1), 2 CPUs, L1d 32 KiB, L2 512 KiB,
+    /// L3 32768 KiB shared by 0-1, 24106 MiB, kernel 6.18.44, guest (halt poll 0 ns)".
+    pub fn summary_line(&self) -> String {
+        let mut parts = Vec::new();
+        let name = self.cpu.model_name.as_deref().unwrap_or("unknown CPU");
+        parts.push(match (self.cpu.family, self.cpu.model) {
+            (Some(family), Some(model)) => format!("{name} (family {family}, model {model})"),
+            _ => name.to_string(),
+        });
+        parts.push(format!("{} CPUs", self.logical_cpus));
+        for c in self.caches.iter().filter(|c| c.kind != "Instruction") {
+            let kind = if c.kind == "Data" { "d" } else { "" };
+            let shared = if c.shared_cpu_list.contains(['-', ',']) {
+                format!(" shared by {}", c.shared_cpu_list)
+            } else {
+                String::new()
+            };
+            parts.push(format!("L{}{kind} {} KiB{shared}", c.level, c.size_kib));
+        }
+        if let Some(mib) = self.mem_total_mib {
+            parts.push(format!("{mib:.0} MiB"));
+        }
+        if let Some(k) = &self.kernel {
+            parts.push(format!("kernel {k}"));
+        }
+        if self.cpu.hypervisor {
+            parts.push(match self.guest_halt_poll_ns {
+                Some(ns) => format!("guest (halt poll {ns} ns)"),
+                None => "guest".to_string(),
+            });
+        }
+        parts.join(", ")
+    }
+}
+
+/// The fields of the first processor block of `/proc/cpuinfo`.
+pub fn parse_cpuinfo(text: &str) -> CpuInfo {
+    let mut info = CpuInfo::default();
+    for line in text.lines() {
+        // The first blank line ends the first CPU's block.
+        if line.trim().is_empty() {
+            if info.vendor.is_some() || info.model_name.is_some() {
+                break;
+            }
+            continue;
+        }
+        let Some((key, value)) = line.split_once(':') else {
+            continue;
+        };
+        let value = value.trim();
+        match key.trim() {
+            "vendor_id" => info.vendor = Some(value.to_string()),
+            "model name" => info.model_name = Some(value.to_string()),
+            "cpu family" => info.family = value.parse().ok(),
+            "model" => info.model = value.parse().ok(),
+            "stepping" => info.stepping = value.parse().ok(),
+            "cpu MHz" => info.mhz = value.parse().ok(),
+            "flags" => info.hypervisor = value.split_whitespace().any(|f| f == "hypervisor"),
+            _ => {}
+        }
+    }
+    info
+}
+
+/// `MemTotal` of `/proc/meminfo` in MiB.
+pub fn parse_mem_total_mib(text: &str) -> Option<f64> {
+    let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+/// A cache size as sysfs writes it ("32K", "512K", "32768K", "2M") in KiB.
+pub fn parse_cache_size_kib(text: &str) -> Option<u64> {
+    let t = text.trim();
+    let (number, scale) = match t.as_bytes().last()? {
+        b'K' => (&t[..t.len() - 1], 1),
+        b'M' => (&t[..t.len() - 1], 1024),
+        b'G' => (&t[..t.len() - 1], 1024 * 1024),
+        // Plain bytes.
+        _ => return t.parse::<u64>().ok().map(|b| b / 1024),
+    };
+    number.parse::<u64>().ok().map(|n| n * scale)
+}
+
+fn caches_of_cpu0() -> Vec<Cache> {
+    let dir = std::path::Path::new("/sys/devices/system/cpu/cpu0/cache");
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Vec::new();
+    };
+    let mut caches: Vec<Cache> = entries
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with("index"))
+        .filter_map(|e| {
+            let field = |name: &str| {
+                std::fs::read_to_string(e.path().join(name))
+                    .ok()
+                    .map(|s| s.trim().to_string())
+            };
+            Some(Cache {
+                level: field("level")?.parse().ok()?,
+                kind: field("type")?,
+                size_kib: parse_cache_size_kib(&field("size")?)?,
+                shared_cpu_list: field("shared_cpu_list").unwrap_or_default(),
+            })
+        })
+        .collect();
+    caches.sort_by(|a, b| (a.level, &a.kind).cmp(&(b.level, &b.kind)));
+    caches
+}
+
+/// The commit of the git checkout in the working directory and whether it has uncommitted
+/// changes to tracked files (`None` outside a checkout or without git). The bench is run from
+/// the repository (docs/benchmarks.md), so this names the code that was measured, as far as
+/// the binaries were built from it.
+pub fn checkout_commit() -> Option<(String, bool)> {
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .args(args)
+            .stderr(std::process::Stdio::null())
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    let commit = git(&["rev-parse", "HEAD"])?;
+    let dirty = git(&["status", "--porcelain", "--untracked-files=no"]).map(|s| !s.is_empty())?;
+    Some((commit, dirty))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const CPUINFO: &str = "processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 25\n\
+        model\t\t: 1\nmodel name\t: AMD EPYC\nstepping\t: 1\ncpu MHz\t\t: 2445.424\n\
+        flags\t\t: fpu sse2 hypervisor lm\n\nprocessor\t: 1\nvendor_id\t: Other\n\
+        model name\t: Not this one\n";
+
+    #[test]
+    fn cpuinfo_is_read_from_the_first_processor_block() {
+        let info = parse_cpuinfo(CPUINFO);
+        assert_eq!(info.vendor.as_deref(), Some("AuthenticAMD"));
+        assert_eq!(info.model_name.as_deref(), Some("AMD EPYC"));
+        assert_eq!(
+            (info.family, info.model, info.stepping),
+            (Some(25), Some(1), Some(1))
+        );
+        assert_eq!(info.mhz, Some(2445.424));
+        assert!(info.hypervisor);
+        let bare = parse_cpuinfo("model name\t: X\nflags\t: fpu sse2\n");
+        assert!(!bare.hypervisor);
+        assert_eq!(bare.family, None);
+    }
+
+    #[test]
+    fn cache_sizes_and_memory_are_read_in_kib_and_mib() {
+        assert_eq!(parse_cache_size_kib("32K"), Some(32));
+        assert_eq!(parse_cache_size_kib("32768K\n"), Some(32768));
+        assert_eq!(parse_cache_size_kib("2M"), Some(2048));
+        assert_eq!(parse_cache_size_kib("65536"), Some(64));
+        assert_eq!(parse_cache_size_kib("big"), None);
+        assert_eq!(parse_cache_size_kib(""), None);
+        let meminfo = "MemTotal:       24683768 kB\nMemFree:  1 kB\n";
+        assert_eq!(parse_mem_total_mib(meminfo), Some(24683768.0 / 1024.0));
+        assert_eq!(parse_mem_total_mib("MemFree: 1 kB\n"), None);
+    }
+
+    #[test]
+    fn the_summary_line_names_the_cpu_caches_and_guest() {
+        let machine = Machine {
+            cpu: parse_cpuinfo(CPUINFO),
+            logical_cpus: 2,
+            allowed_cpus: vec![0, 1],
+            caches: vec![
+                Cache {
+                    level: 1,
+                    kind: "Data".into(),
+                    size_kib: 32,
+                    shared_cpu_list: "0".into(),
+                },
+                Cache {
+                    level: 1,
+                    kind: "Instruction".into(),
+                    size_kib: 32,
+                    shared_cpu_list: "0".into(),
+                },
+                Cache {
+                    level: 3,
+                    kind: "Unified".into(),
+                    size_kib: 32768,
+                    shared_cpu_list: "0-1".into(),
+                },
+            ],
+            mem_total_mib: Some(1024.0),
+            kernel: Some("6.1".into()),
+            guest_halt_poll_ns: Some(0),
+        };
+        assert_eq!(
+            machine.summary_line(),
+            "AMD EPYC (family 25, model 1), 2 CPUs, L1d 32 KiB, L3 32768 KiB shared by 0-1, \
+             1024 MiB, kernel 6.1, guest (halt poll 0 ns)"
+        );
+    }
+
+    #[test]
+    fn the_running_machine_has_at_least_one_cpu_and_a_name_on_linux() {
+        let m = Machine::probe();
+        assert!(m.logical_cpus >= 1);
+        if cfg!(all(target_os = "linux", target_arch = "x86_64")) {
+            assert!(
+                m.cpu.model_name.is_some() || m.cpu.vendor.is_some(),
+                "{m:?}"
+            );
+            assert!(m.mem_total_mib.is_some_and(|mib| mib > 0.0), "{m:?}");
+            assert!(m.kernel.is_some(), "{m:?}");
+        }
+    }
+}
