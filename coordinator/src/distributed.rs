@@ -843,6 +843,9 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         // Realtime plants slip their schedule after an overrun instead of catching up, so the
         // achieved ratio of simulated to wall time can be below the requested speed factor.
         "effective_speed_factor": effective,
+        // Where the coordinator ran (the spawned nodes too, unless some were attached or
+        // external): the same run on another host is another measurement.
+        "coordinator_machine": crate::machine::Machine::probe(),
     });
     if opts.mode == TimeMode::Realtime && coordinator_policy.is_fifo() && effective < 0.9 * speed {
         tracing::warn!(

@@ -405,6 +405,8 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         );
         finite(&row["overruns_per_10k_periods"], &what);
         finite(&row["bare_sleep_loop"]["overruns_per_10k_periods"], &what);
+        let p = finite(&row["overruns_p_value_ratio_at_most_2"], &what);
+        assert!((0.0..=1.0).contains(&p), "{what}: {p}");
         assert_ordered(
             &row["latency_measurement_to_command_s"],
             [

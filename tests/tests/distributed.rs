@@ -96,6 +96,13 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
         assert!(recording.metadata.contains_key("lfc.scenario"));
         assert_eq!(summary["transport"]["record"], record);
         assert_eq!(summary["transport"]["cpu_affinity"], affinity);
+        // The host is named, as in bench.json.
+        let machine = &summary["transport"]["coordinator_machine"];
+        assert_eq!(
+            machine["allowed_cpus"].as_array().map(Vec::len),
+            Some(coordinator::launch::allowed_cpus().len()),
+            "{machine}"
+        );
         let d = &summary["transport"]["dispatch"];
         assert_eq!(d["setting"], dispatch);
         assert_eq!(d["plants_in_callbacks"], dispatch == "auto", "{d}");
