@@ -11,10 +11,13 @@
 //! - [`plots`]: PNG figures in the spirit of the paper's Figures 3-5.
 //! - [`distributed`]: `run`, the scenario as node processes over Zenoh (lockstep or realtime);
 //!   [`launch`] starts and always stops the children; [`record`] writes the MCAP recording.
+//! - [`bench`]: `coordinator bench`, every speed figure beside its baseline;
+//!   [`bench_compare`] sets two of its reports side by side.
 //! - [`machine`]: which CPU, caches, memory and kernel a benchmark ran on.
 //! - [`deploy`]: `deploy-config`, per-node Zenoh configs, certificates and access control.
 
 pub mod bench;
+pub mod bench_compare;
 pub mod compare;
 pub mod deploy;
 pub mod distributed;

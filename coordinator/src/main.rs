@@ -116,6 +116,14 @@ enum Command {
     },
     /// Every speed figure of issue 6 beside its baseline, in one invocation (results/bench/).
     Bench(coordinator::bench::BenchArgs),
+    /// Two bench.json files side by side: each figure with NEW/BASE, both targets' verdicts,
+    /// and a warning first when they ran on different machines.
+    BenchCompare {
+        /// The earlier bench.json.
+        base: PathBuf,
+        /// The later bench.json.
+        new: PathBuf,
+    },
     /// The scenario's exact discrete-time hybrid model as JSON, for peer tools (scripts/peers/).
     ExportModel(coordinator::bench::ExportArgs),
     /// GITSMC vs the paper-style PI vs an ISE-optimal PI, as the paper's table.
@@ -154,6 +162,9 @@ fn main() {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Bench(a) => coordinator::bench::cmd_bench(&a, &cli.set),
+        Command::BenchCompare { base, new } => {
+            coordinator::bench_compare::cmd_bench_compare(&base, &new)
+        }
         Command::ExportModel(a) => coordinator::bench::cmd_export(&a, &cli.set),
         Command::Simulate {
             scenario,

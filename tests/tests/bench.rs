@@ -388,6 +388,43 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     }
     finite(&bench["lockstep_4_default_over_all"], "default over all");
 
+    // bench-compare of the report with itself: the same machine, every figure found and
+    // unchanged, every target listed once with the same verdict on both sides.
+    let report = out.join("bench.json");
+    let report = report.to_str().unwrap();
+    let (ok, compared, err) =
+        coordinator(&["bench-compare", report, report], Duration::from_secs(30));
+    assert!(ok, "bench-compare failed: {err}");
+    assert!(compared.starts_with("same machine: "), "{compared}");
+    let figures: Vec<&str> = compared
+        .lines()
+        .skip_while(|l| !l.starts_with("figure"))
+        .skip(1)
+        .take_while(|l| !l.is_empty())
+        .collect();
+    assert!(figures.len() >= 20, "{compared}");
+    for line in &figures {
+        // Without Python the peers did not run, and their ratios are absent on both sides.
+        if python.is_err() && line.contains("scipy") {
+            continue;
+        }
+        assert!(
+            line.ends_with("1.00x  ~"),
+            "every figure is in a full report: {line}"
+        );
+    }
+    let targets = bench["targets"].as_array().expect("targets");
+    let verdict_lines: Vec<&str> = compared.lines().filter(|l| l.starts_with('[')).collect();
+    assert_eq!(verdict_lines.len(), targets.len(), "{compared}");
+    for line in verdict_lines {
+        assert!(
+            line.starts_with("[PASS -> PASS]")
+                || line.starts_with("[FAIL -> FAIL]")
+                || line.starts_with("[ -   ->  -  ]"),
+            "{line}"
+        );
+    }
+
     // Realtime: 100 Hz and 1 kHz with their bare baselines at the same time; 1 kHz in
     // SCHED_FIFO too where the bench may (root, CAP_SYS_NICE or RLIMIT_RTPRIO).
     let realtime = bench["realtime"].as_array().expect("realtime rows");

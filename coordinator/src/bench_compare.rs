@@ -1,0 +1,513 @@
+//! `coordinator bench-compare BASE NEW`: two `bench.json` files side by side. Each headline
+//! figure is shown with the NEW/BASE ratio and whether that is better or worse. Each target
+//! is shown with both verdicts. A warning comes first when the two ran on different machines,
+//! or when one of them does not say which (bench.json names its machine since 2026-12-19).
+//!
+//! Within one invocation every figure is a ratio to a baseline run at the same time. Between
+//! two invocations the machine's own drift is in every ratio: on this VM, cross-process figures
+//! moved 2-3x between days (docs/benchmarks.md). So the report puts the same-invocation
+//! ratios (x RK45, fraction of the ceiling, overruns against the bare loop) beside the raw
+//! times, and these are the figures to read across invocations.
+
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use serde_json::Value;
+
+/// Which direction of a figure is an improvement.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Better {
+    Higher,
+    Lower,
+}
+
+/// One headline figure of both files.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FigureRow {
+    pub label: &'static str,
+    pub unit: &'static str,
+    pub better: Better,
+    pub base: Option<f64>,
+    pub new: Option<f64>,
+}
+
+impl FigureRow {
+    /// NEW / BASE, when both are finite and BASE is not zero.
+    pub fn ratio(&self) -> Option<f64> {
+        match (self.base, self.new) {
+            (Some(b), Some(n)) if b != 0.0 => Some(n / b),
+            _ => None,
+        }
+    }
+
+    /// "better", "worse" or "~" (within 5 %).
+    pub fn verdict(&self) -> &'static str {
+        match self.ratio() {
+            None => "",
+            Some(r) if (r - 1.0).abs() <= 0.05 => "~",
+            Some(r) if (r > 1.0) == (self.better == Better::Higher) => "better",
+            Some(_) => "worse",
+        }
+    }
+}
+
+/// A target of either file with its verdict in each (`None`: not run, or not judged).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TargetRow {
+    pub name: String,
+    pub base: Option<bool>,
+    pub new: Option<bool>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Comparison {
+    pub base_machine: Option<String>,
+    pub new_machine: Option<String>,
+    /// `Some(true)`: the same CPU, caches and CPU count; `None`: a file does not say.
+    pub same_machine: Option<bool>,
+    pub base_commit: Option<String>,
+    pub new_commit: Option<String>,
+    pub figures: Vec<FigureRow>,
+    pub targets: Vec<TargetRow>,
+}
+
+fn num(v: &Value, path: &[&str]) -> Option<f64> {
+    let mut cur = v;
+    for p in path {
+        cur = cur.get(*p)?;
+    }
+    cur.as_f64().filter(|x| x.is_finite())
+}
+
+/// The lockstep row of `areas`, recording `record`, pinned, stepped in callbacks.
+fn lockstep_row<'a>(bench: &'a Value, areas: u64, record: &str) -> Option<&'a Value> {
+    bench["lockstep"].as_array()?.iter().find(|r| {
+        r["areas"].as_u64() == Some(areas)
+            && r["record"] == record
+            && r["cpu_affinity"] == "areas"
+            && r["dispatch"] == "auto"
+    })
+}
+
+/// The realtime row at `hz` in `scheduling` ("inherit" or "fifo").
+fn realtime_row<'a>(bench: &'a Value, hz: f64, scheduling: &str) -> Option<&'a Value> {
+    bench["realtime"]
+        .as_array()?
+        .iter()
+        .find(|r| r["control_hz"].as_f64() == Some(hz) && r["scheduling"]["setting"] == scheduling)
+}
+
+/// What identifies the hardware: the CPU, its caches and how many there are (not the kernel,
+/// the memory or the load).
+fn hardware(bench: &Value) -> Option<Value> {
+    let m = bench.get("machine")?;
+    Some(serde_json::json!([
+        m["cpu"]["vendor"],
+        m["cpu"]["model_name"],
+        m["cpu"]["family"],
+        m["cpu"]["model"],
+        m["caches"],
+        m["logical_cpus"],
+    ]))
+}
+
+type Getter = fn(&Value) -> Option<f64>;
+
+/// The headline figures: label, unit, direction, and where each is in bench.json.
+const FIGURES: &[(&str, &str, Better, Getter)] = &[
+    (
+        "in-process GITSMC, paper scenario",
+        "ms",
+        Better::Lower,
+        |b| num(b, &["inprocess", "times", "gitsmc_s"]).map(|s| s * 1e3),
+    ),
+    ("in-process PI, paper scenario", "ms", Better::Lower, |b| {
+        num(b, &["inprocess", "times", "pi_s"]).map(|s| s * 1e3)
+    }),
+    ("GITSMC faster than scipy RK45", "x", Better::Higher, |b| {
+        num(b, &["inprocess", "peer_over_ours", "gitsmc_RK45_over_ours"])
+    }),
+    ("PI faster than scipy LSODA", "x", Better::Higher, |b| {
+        num(b, &["inprocess", "peer_over_ours", "pi_LSODA_over_ours"])
+    }),
+    ("scaling exponent 64 -> 1024", "", Better::Lower, |b| {
+        num(b, &["scaling", "exponent_64_1024_lsq"])
+    }),
+    (
+        "simulate at 1024 areas",
+        "ns/area-step",
+        Better::Lower,
+        |b| {
+            b["scaling"]["runs"]
+                .as_array()?
+                .iter()
+                .find(|r| r["areas"].as_u64() == Some(1024))
+                .and_then(|r| num(r, &["ns_per_area_step"]))
+        },
+    ),
+    ("recorder, per message", "us", Better::Lower, |b| {
+        num(b, &["recorder", "direct_us_per_message"])
+    }),
+    ("Monte Carlo, all threads", "runs/s", Better::Higher, |b| {
+        num(b, &["batch", "runs_per_s_all_threads"])
+    }),
+    (
+        "ping-pong RTT p50, in callbacks, unpinned",
+        "us",
+        Better::Lower,
+        |b| num(b, &["pingpong", "in_callbacks", "rtt_p50_s"]).map(|s| s * 1e6),
+    ),
+    (
+        "ping-pong RTT p50, in callbacks, one CPU",
+        "us",
+        Better::Lower,
+        |b| num(b, &["pingpong", "in_callbacks_same_cpu", "rtt_p50_s"]).map(|s| s * 1e6),
+    ),
+    (
+        "CPU per delivery, zenoh, crowded",
+        "us",
+        Better::Lower,
+        |b| {
+            num(
+                b,
+                &["pingpong", "delivery_cpu_us", "zenoh_in_callbacks_crowded"],
+            )
+        },
+    ),
+    (
+        "CPU per delivery, raw TCP, crowded",
+        "us",
+        Better::Lower,
+        |b| num(b, &["pingpong", "delivery_cpu_us", "raw_tcp_crowded"]),
+    ),
+    (
+        "lockstep 4 areas, default",
+        "steps/s",
+        Better::Higher,
+        |b| lockstep_row(b, 4, "auto").and_then(|r| num(r, &["control_steps_per_s"])),
+    ),
+    (
+        "lockstep 4 areas, default, of crowded ceiling",
+        "",
+        Better::Higher,
+        |b| lockstep_row(b, 4, "auto").and_then(|r| num(r, &["fraction_of_crowded_zenoh_ceiling"])),
+    ),
+    (
+        "lockstep 4 areas, record = all",
+        "steps/s",
+        Better::Higher,
+        |b| lockstep_row(b, 4, "all").and_then(|r| num(r, &["control_steps_per_s"])),
+    ),
+    (
+        "lockstep 16 areas, default",
+        "steps/s",
+        Better::Higher,
+        |b| lockstep_row(b, 16, "auto").and_then(|r| num(r, &["control_steps_per_s"])),
+    ),
+    (
+        "realtime 100 Hz, p99 over paced ping-pong p99",
+        "x",
+        Better::Lower,
+        |b| {
+            realtime_row(b, 100.0, "inherit")
+                .and_then(|r| num(r, &["latency_p99_ratio_to_paced_pingpong_p99"]))
+        },
+    ),
+    ("realtime 1 kHz, overruns per 10k", "", Better::Lower, |b| {
+        realtime_row(b, 1000.0, "inherit").and_then(|r| num(r, &["overruns_per_10k_periods"]))
+    }),
+    (
+        "realtime 1 kHz, bare loop's overruns per 10k",
+        "",
+        Better::Lower,
+        |b| {
+            realtime_row(b, 1000.0, "inherit")
+                .and_then(|r| num(r, &["bare_sleep_loop", "overruns_per_10k_periods"]))
+        },
+    ),
+    (
+        "realtime 1 kHz, p99 over paced ping-pong p99",
+        "x",
+        Better::Lower,
+        |b| {
+            realtime_row(b, 1000.0, "inherit")
+                .and_then(|r| num(r, &["latency_p99_ratio_to_paced_pingpong_p99"]))
+        },
+    ),
+    (
+        "largest node RSS, lockstep 4 areas",
+        "MB",
+        Better::Lower,
+        |b| num(b, &["cost", "lockstep_4", "peak_rss_max_node_mb"]),
+    ),
+];
+
+/// Both files' figures and targets.
+pub fn compare(base: &Value, new: &Value) -> Comparison {
+    let figures = FIGURES
+        .iter()
+        .map(|(label, unit, better, get)| FigureRow {
+            label,
+            unit,
+            better: *better,
+            base: get(base),
+            new: get(new),
+        })
+        .collect();
+    let verdicts = |bench: &Value| -> Vec<(String, Option<bool>)> {
+        bench["targets"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter_map(|t| Some((t["target"].as_str()?.to_string(), t["pass"].as_bool())))
+            .collect()
+    };
+    let (base_targets, new_targets) = (verdicts(base), verdicts(new));
+    let mut targets: Vec<TargetRow> = base_targets
+        .iter()
+        .map(|(name, pass)| TargetRow {
+            name: name.clone(),
+            base: *pass,
+            new: new_targets
+                .iter()
+                .find(|(n, _)| n == name)
+                .and_then(|t| t.1),
+        })
+        .collect();
+    for (name, pass) in &new_targets {
+        if !targets.iter().any(|t| &t.name == name) {
+            targets.push(TargetRow {
+                name: name.clone(),
+                base: None,
+                new: *pass,
+            });
+        }
+    }
+    let summary = |b: &Value| b["machine_summary"].as_str().map(str::to_string);
+    let commit = |b: &Value| {
+        b["build"]["git_commit_of_working_directory"]
+            .as_str()
+            .map(str::to_string)
+    };
+    Comparison {
+        base_machine: summary(base),
+        new_machine: summary(new),
+        same_machine: match (hardware(base), hardware(new)) {
+            (Some(a), Some(b)) => Some(a == b),
+            _ => None,
+        },
+        base_commit: commit(base),
+        new_commit: commit(new),
+        figures,
+        targets,
+    }
+}
+
+/// The report as text.
+pub fn render(c: &Comparison, base_name: &str, new_name: &str) -> String {
+    let mut out = String::new();
+    let unknown = "(not recorded: bench.json names its machine since 2026-12-19)";
+    match c.same_machine {
+        Some(true) => out.push_str(&format!(
+            "same machine: {}\n",
+            c.new_machine.as_deref().unwrap_or("?")
+        )),
+        Some(false) => out.push_str(&format!(
+            "WARNING: different machines; every ratio below mixes the host with the code\n  \
+             base: {}\n  new:  {}\n",
+            c.base_machine.as_deref().unwrap_or("?"),
+            c.new_machine.as_deref().unwrap_or("?")
+        )),
+        None => out.push_str(&format!(
+            "WARNING: cannot tell whether the machines are the same\n  base: {}\n  new:  {}\n",
+            c.base_machine.as_deref().unwrap_or(unknown),
+            c.new_machine.as_deref().unwrap_or(unknown)
+        )),
+    }
+    out.push_str(&format!(
+        "base: {base_name} ({})\nnew:  {new_name} ({})\n\n",
+        c.base_commit.as_deref().unwrap_or("commit not recorded"),
+        c.new_commit.as_deref().unwrap_or("commit not recorded")
+    ));
+    let show = |v: Option<f64>| match v {
+        None => "-".to_string(),
+        Some(x) if x.abs() >= 100.0 => format!("{x:.0}"),
+        Some(x) if x.abs() >= 1.0 => format!("{x:.2}"),
+        Some(x) => format!("{x:.3}"),
+    };
+    out.push_str(&format!(
+        "{:<50} {:>12} {:>12} {:>9}  {}\n",
+        "figure", "base", "new", "new/base", ""
+    ));
+    for f in &c.figures {
+        let label = if f.unit.is_empty() {
+            f.label.to_string()
+        } else {
+            format!("{} ({})", f.label, f.unit)
+        };
+        out.push_str(&format!(
+            "{:<50} {:>12} {:>12} {:>9}  {}\n",
+            label,
+            show(f.base),
+            show(f.new),
+            f.ratio().map_or("-".to_string(), |r| format!("{r:.2}x")),
+            f.verdict()
+        ));
+    }
+    out.push_str("\ntargets (base -> new):\n");
+    let mark = |p: Option<bool>| match p {
+        Some(true) => "PASS",
+        Some(false) => "FAIL",
+        None => " -  ",
+    };
+    for t in &c.targets {
+        out.push_str(&format!(
+            "[{} -> {}] {}\n",
+            mark(t.base),
+            mark(t.new),
+            t.name
+        ));
+    }
+    out
+}
+
+fn read_bench(path: &Path) -> Result<Value> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let v: Value =
+        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+    match v["schema"].as_str() {
+        Some("lfc-bench/1") => Ok(v),
+        other => bail!(
+            "{}: field schema is {:?}; expected \"lfc-bench/1\" (a bench.json of `coordinator bench`)",
+            path.display(),
+            other
+        ),
+    }
+}
+
+/// `coordinator bench-compare BASE NEW`.
+pub fn cmd_bench_compare(base: &Path, new: &Path) -> Result<()> {
+    let (b, n) = (read_bench(base)?, read_bench(new)?);
+    print!(
+        "{}",
+        render(
+            &compare(&b, &n),
+            &base.display().to_string(),
+            &new.display().to_string()
+        )
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    fn bench(gitsmc_s: f64, steps_per_s: f64, l2_kib: u64, pass: bool) -> Value {
+        json!({
+            "schema": "lfc-bench/1",
+            "machine_summary": format!("CPU X, L2 {l2_kib} KiB"),
+            "machine": {"cpu": {"vendor": "V", "model_name": "X", "family": 25, "model": 1},
+                        "caches": [{"level": 2, "size_kib": l2_kib}], "logical_cpus": 2},
+            "build": {"git_commit_of_working_directory": "abc"},
+            "inprocess": {"times": {"gitsmc_s": gitsmc_s}},
+            "lockstep": [
+                {"areas": 4, "record": "all", "cpu_affinity": "areas", "dispatch": "auto",
+                 "control_steps_per_s": 1.0},
+                {"areas": 4, "record": "auto", "cpu_affinity": "none", "dispatch": "auto",
+                 "control_steps_per_s": 2.0},
+                {"areas": 4, "record": "auto", "cpu_affinity": "areas", "dispatch": "auto",
+                 "control_steps_per_s": steps_per_s},
+            ],
+            "targets": [{"target": "lockstep 4 areas >= 5,000 control steps/s", "pass": pass}],
+        })
+    }
+
+    fn row<'a>(c: &'a Comparison, label: &str) -> &'a FigureRow {
+        c.figures.iter().find(|f| f.label == label).unwrap()
+    }
+
+    #[test]
+    fn figures_are_paired_with_their_direction_and_the_default_lockstep_row() {
+        let c = compare(
+            &bench(0.040, 2000.0, 512, false),
+            &bench(0.020, 5000.0, 512, true),
+        );
+        assert_eq!(c.same_machine, Some(true));
+        let gitsmc = row(&c, "in-process GITSMC, paper scenario");
+        assert_eq!((gitsmc.base, gitsmc.new), (Some(40.0), Some(20.0)));
+        assert_eq!(gitsmc.verdict(), "better");
+        // The pinned default row, not the unpinned one or "all".
+        let lockstep = row(&c, "lockstep 4 areas, default");
+        assert_eq!(lockstep.ratio(), Some(2.5));
+        assert_eq!(lockstep.verdict(), "better");
+        let all = row(&c, "lockstep 4 areas, record = all");
+        assert_eq!(all.verdict(), "~");
+        // Absent on both sides: no ratio, no verdict.
+        let rss = row(&c, "largest node RSS, lockstep 4 areas");
+        assert_eq!((rss.ratio(), rss.verdict()), (None, ""));
+        assert_eq!(
+            c.targets,
+            vec![TargetRow {
+                name: "lockstep 4 areas >= 5,000 control steps/s".into(),
+                base: Some(false),
+                new: Some(true)
+            }]
+        );
+        let text = render(&c, "a.json", "b.json");
+        assert!(
+            text.starts_with("same machine: CPU X, L2 512 KiB\n"),
+            "{text}"
+        );
+        assert!(text.contains("[FAIL -> PASS] lockstep 4 areas"), "{text}");
+        let slower = compare(
+            &bench(0.020, 5000.0, 512, true),
+            &bench(0.040, 2000.0, 512, true),
+        );
+        assert_eq!(
+            row(&slower, "in-process GITSMC, paper scenario").verdict(),
+            "worse"
+        );
+        assert_eq!(row(&slower, "lockstep 4 areas, default").verdict(), "worse");
+    }
+
+    #[test]
+    fn different_or_unnamed_machines_are_warned_about_first() {
+        let c = compare(
+            &bench(0.04, 2000.0, 2048, true),
+            &bench(0.04, 2000.0, 512, true),
+        );
+        assert_eq!(c.same_machine, Some(false));
+        let text = render(&c, "a.json", "b.json");
+        assert!(text.starts_with("WARNING: different machines"), "{text}");
+        assert!(text.contains("base: CPU X, L2 2048 KiB"), "{text}");
+        let mut old = bench(0.04, 2000.0, 512, true);
+        old.as_object_mut().unwrap().remove("machine");
+        old.as_object_mut().unwrap().remove("machine_summary");
+        let c = compare(&old, &bench(0.04, 2000.0, 512, true));
+        assert_eq!(c.same_machine, None);
+        let text = render(&c, "a.json", "b.json");
+        assert!(text.starts_with("WARNING: cannot tell"), "{text}");
+        assert!(text.contains("not recorded"), "{text}");
+    }
+
+    #[test]
+    fn a_file_that_is_not_a_bench_report_is_refused_with_its_name_and_field() {
+        let dir = std::env::temp_dir().join(format!("lfc-bench-compare-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("summary.json");
+        std::fs::write(&path, r#"{"schema": "lfc-summary/1"}"#).unwrap();
+        let err = read_bench(&path).unwrap_err().to_string();
+        assert!(
+            err.contains("summary.json") && err.contains("field schema"),
+            "{err}"
+        );
+        assert!(err.contains("lfc-bench/1"), "{err}");
+        std::fs::write(&path, "not json").unwrap();
+        let err = format!("{:#}", read_bench(&path).unwrap_err());
+        assert!(err.contains("summary.json: not JSON"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
