@@ -994,10 +994,24 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
         json!(parts.iter().map(|p| p.name()).collect::<Vec<_>>()),
     );
     let wants = |part| parts.contains(&part);
+    // The machine's CPU time over each part and the whole invocation, steal included: what the
+    // hypervisor gave to other guests while a part ran.
+    let bench_cpu_start = crate::machine::CpuTimes::read();
+    let mut cpu_by_part = serde_json::Map::new();
+    let mut part_cpu_start = bench_cpu_start;
+    let mut end_part = |name: &str| {
+        let now = crate::machine::CpuTimes::read();
+        if let (Some(a), Some(b)) = (part_cpu_start, now) {
+            cpu_by_part.insert(name.to_string(), b.since(&a).to_json());
+        }
+        part_cpu_start = now;
+    };
 
     // 1-2. In-process paper scenario, and the peers.
     let single_run_s = if wants(BenchPart::InProcess) {
-        Some(bench_inprocess(args, &scenario, &mut report, &mut targets)?)
+        let t = bench_inprocess(args, &scenario, &mut report, &mut targets)?;
+        end_part("in-process");
+        Some(t)
     } else {
         None
     };
@@ -1005,6 +1019,7 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
     // 3. Scaling.
     if wants(BenchPart::Scaling) {
         bench_scaling(args, set, quick, &mut report, &mut targets)?;
+        end_part("scaling");
     }
 
     // 4. The recorder: what the coordinator spends per recorded message.
@@ -1017,6 +1032,7 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
             f(&recorder, &["generic_over_direct"])
         );
         report.insert("recorder".into(), recorder);
+        end_part("recorder");
     }
 
     // 5. Batch studies: a Monte Carlo on one thread and on every CPU.
@@ -1031,6 +1047,7 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
             batch["identical_results"]
         );
         report.insert("batch".into(), batch);
+        end_part("batch");
     }
 
     // 6. Network: ping-pong, then lockstep and realtime, with the cost of their processes.
@@ -1038,12 +1055,21 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
     if lockstep || realtime {
         let which = (lockstep, realtime);
         bench_network(args, &scenario, quick, which, &mut report, &mut targets)?;
+        end_part("network");
     } else {
         eprintln!("[bench] network parts skipped");
     }
 
     report.insert("wall_s".into(), json!(started.elapsed().as_secs_f64()));
     report.insert("loadavg_end".into(), json!(loadavg()));
+    let whole = match (bench_cpu_start, crate::machine::CpuTimes::read()) {
+        (Some(a), Some(b)) => b.since(&a).to_json(),
+        _ => Value::Null,
+    };
+    report.insert(
+        "machine_cpu_time".into(),
+        json!({"whole_invocation": whole, "by_part": cpu_by_part}),
+    );
     report.insert(
         "targets".into(),
         Value::Array(
@@ -2365,6 +2391,27 @@ fn print_table(r: &Value, targets: &[Target]) {
         "\nload average at start {} and end {} (2 vCPUs: above 2 means other work competed)",
         r["loadavg_start"], r["loadavg_end"]
     );
+    let cpu = &r["machine_cpu_time"]["whole_invocation"];
+    if cpu.is_object() {
+        println!(
+            "machine CPU time during the bench: busy {:.0} s, idle {:.0} s, stolen by the hypervisor {:.1} s ({:.2} %){}",
+            f(cpu, &["busy_s"]),
+            f(cpu, &["idle_s"]),
+            f(cpu, &["steal_s"]),
+            100.0 * f(cpu, &["steal_fraction"]),
+            r["machine_cpu_time"]["by_part"]
+                .as_object()
+                .map(|parts| {
+                    parts
+                        .iter()
+                        .filter(|(_, v)| f(v, &["steal_s"]) > 0.0)
+                        .map(|(k, v)| format!("{k} {:.2} %", 100.0 * f(v, &["steal_fraction"])))
+                        .collect::<Vec<_>>()
+                })
+                .filter(|l| !l.is_empty())
+                .map_or(String::new(), |l| format!("; by part: {}", l.join(", ")))
+        );
+    }
     println!(
         "machine: {}; code: {} {}",
         r["machine_summary"].as_str().unwrap_or("?"),

@@ -102,6 +102,88 @@ impl Machine {
     }
 }
 
+/// The whole machine's CPU time from `/proc/stat` (all CPUs summed): what ran, what was idle,
+/// and what the hypervisor gave to someone else (`steal`: time this guest's vCPUs wanted to
+/// run and could not). Steal is the one direct measure of neighbours on a shared host; the
+/// load average counts the bench's own processes too. Kept in the kernel's ticks, so that
+/// differences are exact.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct CpuTimes {
+    /// user + nice + system + irq + softirq.
+    pub busy_ticks: u64,
+    /// idle + iowait.
+    pub idle_ticks: u64,
+    pub steal_ticks: u64,
+    pub ticks_per_s: u64,
+}
+
+impl CpuTimes {
+    /// Now, or `None` where /proc/stat cannot be read.
+    pub fn read() -> Option<CpuTimes> {
+        // SAFETY: sysconf only reads a configuration value.
+        let ticks = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+        let ticks_per_s = if ticks > 0 { ticks as u64 } else { 100 };
+        parse_proc_stat(&std::fs::read_to_string("/proc/stat").ok()?, ticks_per_s)
+    }
+
+    /// The CPU time between `earlier` and `self`.
+    pub fn since(&self, earlier: &CpuTimes) -> CpuTimes {
+        CpuTimes {
+            busy_ticks: self.busy_ticks.saturating_sub(earlier.busy_ticks),
+            idle_ticks: self.idle_ticks.saturating_sub(earlier.idle_ticks),
+            steal_ticks: self.steal_ticks.saturating_sub(earlier.steal_ticks),
+            ticks_per_s: self.ticks_per_s,
+        }
+    }
+
+    fn seconds(&self, ticks: u64) -> f64 {
+        ticks as f64 / self.ticks_per_s.max(1) as f64
+    }
+
+    pub fn steal_s(&self) -> f64 {
+        self.seconds(self.steal_ticks)
+    }
+
+    /// Steal as a share of all the CPU time that passed (0 when none passed).
+    pub fn steal_fraction(&self) -> f64 {
+        let total = self.busy_ticks + self.idle_ticks + self.steal_ticks;
+        if total > 0 {
+            self.steal_ticks as f64 / total as f64
+        } else {
+            0.0
+        }
+    }
+
+    pub fn to_json(self) -> serde_json::Value {
+        serde_json::json!({
+            "busy_s": self.seconds(self.busy_ticks), "idle_s": self.seconds(self.idle_ticks),
+            "steal_s": self.steal_s(), "steal_fraction": self.steal_fraction(),
+        })
+    }
+}
+
+/// The aggregate `cpu` line of `/proc/stat` (user nice system idle iowait irq softirq steal
+/// ..., in ticks of `ticks_per_s`; a kernel without the steal column gives 0 steal).
+pub fn parse_proc_stat(text: &str, ticks_per_s: u64) -> Option<CpuTimes> {
+    let line = text.lines().find(|l| l.starts_with("cpu "))?;
+    let v: Vec<u64> = line
+        .split_whitespace()
+        .skip(1)
+        .map(|x| x.parse::<u64>())
+        .collect::<Result<_, _>>()
+        .ok()?;
+    if v.len() < 4 {
+        return None;
+    }
+    let at = |i: usize| v.get(i).copied().unwrap_or(0);
+    Some(CpuTimes {
+        busy_ticks: at(0) + at(1) + at(2) + at(5) + at(6),
+        idle_ticks: at(3) + at(4),
+        steal_ticks: at(7),
+        ticks_per_s,
+    })
+}
+
 /// The fields of the first processor block of `/proc/cpuinfo`.
 pub fn parse_cpuinfo(text: &str) -> CpuInfo {
     let mut info = CpuInfo::default();
@@ -232,6 +314,32 @@ mod tests {
         let meminfo = "MemTotal:       24683768 kB\nMemFree:  1 kB\n";
         assert_eq!(parse_mem_total_mib(meminfo), Some(24683768.0 / 1024.0));
         assert_eq!(parse_mem_total_mib("MemFree: 1 kB\n"), None);
+    }
+
+    #[test]
+    fn proc_stat_gives_busy_idle_and_stolen_seconds() {
+        let stat = "cpu  1303826 0 322655 851766 3789 0 86525 11246 0 0\n\
+                    cpu0 632906 0 159746 447660 923 0 42349 5692 0 0\n";
+        let t = parse_proc_stat(stat, 100).unwrap();
+        assert_eq!(t.busy_ticks, 1303826 + 322655 + 86525);
+        assert_eq!(t.idle_ticks, 851766 + 3789);
+        assert_eq!(t.steal_s(), 112.46);
+        let later = CpuTimes {
+            busy_ticks: t.busy_ticks + 300,
+            idle_ticks: t.idle_ticks + 50,
+            steal_ticks: t.steal_ticks + 50,
+            ..t
+        };
+        let d = later.since(&t);
+        assert_eq!(d.steal_fraction(), 0.125);
+        assert_eq!(d.to_json()["busy_s"], 3.0);
+        assert_eq!(d.to_json()["steal_s"], 0.5);
+        // Kernels before 2.6.11 had no steal column: zero, not an error.
+        let old = parse_proc_stat("cpu 10 0 10 80\n", 100).unwrap();
+        assert_eq!(old.steal_ticks, 0);
+        assert_eq!(parse_proc_stat("cpu 1 2\n", 100), None);
+        assert_eq!(parse_proc_stat("intr 5\n", 100), None);
+        assert_eq!(CpuTimes::default().steal_fraction(), 0.0);
     }
 
     #[test]

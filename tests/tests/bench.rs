@@ -167,6 +167,20 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         "{}",
         bench["build"]
     );
+    // The machine's CPU time, whole and per part, steal included.
+    let cpu = &bench["machine_cpu_time"];
+    assert!(
+        finite(&cpu["whole_invocation"]["busy_s"], "busy") > 0.0,
+        "{cpu}"
+    );
+    let steal = finite(&cpu["whole_invocation"]["steal_fraction"], "steal");
+    assert!((0.0..1.0).contains(&steal), "{cpu}");
+    for part in ["in-process", "scaling", "recorder", "batch", "network"] {
+        assert!(
+            cpu["by_part"][part]["busy_s"].as_f64().is_some(),
+            "{part}: {cpu}"
+        );
+    }
     // The tests run inside the repository's checkout (CI clones it): the commit is known.
     let commit = bench["build"]["git_commit_of_working_directory"].as_str();
     if let Some(commit) = commit {
