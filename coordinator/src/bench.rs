@@ -1465,6 +1465,33 @@ fn bench_network(
     let callbacks_pinned = run_pingpong(Some(first_cpu), Way::InCallbacks)?;
     let raw = run_pingpong(None, Way::RawTcp)?;
     let raw_pinned = run_pingpong(Some(first_cpu), Way::RawTcp)?;
+    // The peer: the same exchange written against eclipse-zenoh's Python API (PyPI), unpinned
+    // and on one CPU, so our ping-pong is read against a second implementation too.
+    let python_peer = if args.no_python {
+        Value::Null
+    } else {
+        let peer_count = if quick { 2000 } else { 5000 };
+        let unpinned = python_pingpong(args, None, peer_count);
+        let same_cpu = python_pingpong(args, Some(first_cpu), peer_count);
+        match (unpinned, same_cpu) {
+            (Ok(unpinned), Ok(same_cpu)) => {
+                let ours_over =
+                    |peer: &Value, ours: &Value| f(ours, &["rtt_p50_s"]) / f(peer, &["rtt_p50_s"]);
+                json!({
+                    "placed_by_scheduler": unpinned,
+                    "same_cpu": same_cpu,
+                    // Both answered in callbacks: ours / the peer's p50 RTT (below 1: ours is
+                    // faster).
+                    "ours_over_peer_rtt_p50_placed": ours_over(&unpinned, &callbacks),
+                    "ours_over_peer_rtt_p50_same_cpu": ours_over(&same_cpu, &callbacks_pinned),
+                })
+            }
+            (Err(e), _) | (_, Err(e)) => {
+                eprintln!("[bench] python zenoh ping-pong failed ({e:#}); skipped");
+                json!({"skipped": format!("{e:#}")})
+            }
+        }
+    };
     // A lone pair has its CPU's caches to itself; a lockstep run's nodes share each CPU with
     // others. The like-for-like baseline: pairs on every CPU at once, as many per CPU as
     // `cpu_affinity = "areas"` puts plant-controller pairs on one: in the 4-area run and, when
@@ -1525,6 +1552,7 @@ fn bench_network(
             json!({"for_areas": areas, "pairs_per_cpu": pairs, "in_callbacks": zenoh, "raw_socket": raw})
         })
         .collect();
+    pingpong["python_peer"] = python_peer;
     pingpong["inv_rtt_p50_best_per_s"] = json!(inv_rtt);
     pingpong["delivery_cpu_us"] = delivery_cost.to_json();
     report.insert("pingpong".into(), pingpong.clone());
@@ -1548,6 +1576,37 @@ fn bench_network(
     }
     report.insert("cost".into(), Value::Object(cost));
     Ok(())
+}
+
+/// `scripts/peers/zenoh_pingpong.py --json` (eclipse-zenoh's Python API, answered in
+/// callbacks) with `args.python`, pinned to `pin` (both processes) or not, bounded in time.
+fn python_pingpong(args: &BenchArgs, pin: Option<usize>, count: usize) -> Result<Value> {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/peers/zenoh_pingpong.py");
+    eprintln!(
+        "[bench] peer: eclipse-zenoh (Python) ping-pong, {count} round trips{}",
+        pin.map_or(String::new(), |c| format!(", both processes on CPU {c}"))
+    );
+    let mut cmd = Command::new(&args.python);
+    cmd.arg(&script)
+        .args([
+            "--count",
+            &count.to_string(),
+            "--json",
+            "--timeout-s",
+            "120",
+        ])
+        .stdin(Stdio::null())
+        .stderr(Stdio::inherit());
+    if let Some(c) = pin {
+        crate::launch::pin_command(&mut cmd, c);
+    }
+    let out = cmd
+        .output()
+        .with_context(|| format!("starting {} {}", args.python, script.display()))?;
+    if !out.status.success() {
+        bail!("{} exited with {}", script.display(), out.status);
+    }
+    serde_json::from_slice(&out.stdout).context("zenoh_pingpong.py JSON")
 }
 
 /// How `lfc-pingpong` answers: Zenoh with the answer handed to a thread, Zenoh answered in
@@ -2277,6 +2336,16 @@ fn print_table(r: &Value, targets: &[Target]) {
                 f(v, &["rtt_p999_s"]) * 1e6,
                 1.0 / f(v, &["rtt_p50_s"]),
                 f(v, &["cpu_us_per_round_trip_timed"])
+            );
+        }
+        let peer = &p["python_peer"];
+        if peer["same_cpu"].is_object() {
+            println!(
+                "peer, eclipse-zenoh (Python) in callbacks: RTT p50 {:.1} us placed by the scheduler, {:.1} us on one CPU (ours {:.2}x / {:.2}x of it)",
+                f(peer, &["placed_by_scheduler", "rtt_p50_s"]) * 1e6,
+                f(peer, &["same_cpu", "rtt_p50_s"]) * 1e6,
+                f(peer, &["ours_over_peer_rtt_p50_placed"]),
+                f(peer, &["ours_over_peer_rtt_p50_same_cpu"])
             );
         }
         let d = &p["delivery_cpu_us"];

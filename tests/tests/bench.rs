@@ -331,6 +331,32 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         }
         assert!(finite(&crowded["cpu_us_per_round_trip_timed"], way) > 0.0);
     }
+    // The peer ping-pong (eclipse-zenoh's Python API): where the interpreter the bench used
+    // imports zenoh (CI installs it), it ran both ways with the same messages.
+    let peer = &pingpong["python_peer"];
+    let zenoh_python = python.as_ref().is_ok_and(|p| {
+        std::process::Command::new(p)
+            .args(["-c", "import zenoh"])
+            .stdin(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    });
+    if zenoh_python {
+        for way in ["placed_by_scheduler", "same_cpu"] {
+            let run = &peer[way];
+            assert_eq!(run["payload_bytes"], pingpong["payload_bytes"], "{peer}");
+            assert_eq!(run["reply_bytes"], 33, "{peer}");
+            assert_eq!(run["round_trips"], 2000, "{peer}");
+            assert_ordered(run, ["rtt_p50_s", "rtt_p99_s", "rtt_p999_s"], way);
+        }
+        finite(
+            &peer["ours_over_peer_rtt_p50_same_cpu"],
+            "ours over the peer",
+        );
+    } else {
+        eprintln!("note: the bench's Python has no zenoh module; the peer ping-pong: {peer}");
+    }
     let delivery = &pingpong["delivery_cpu_us"];
     for field in [
         "zenoh_in_callbacks_same_cpu",
