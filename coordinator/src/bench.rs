@@ -12,10 +12,14 @@
 //! - [`cmd_bench`]: in-process paper scenario (GITSMC, PI) against the scipy/numpy peers
 //!   (`scripts/peers/scipy_baseline.py`, same invocation), in-process scaling on
 //!   `sparse-random-<N>` grids, the recorder's cost per message, a Monte Carlo batch on one
-//!   thread and on every CPU, the bare Zenoh ping-pong (`lfc-pingpong`), lockstep steps/s for
-//!   4 and 16 areas as a fraction of 1/RTT, realtime at 100 Hz and 1 kHz beside a bare
-//!   sleep-to-deadline loop run at the same time, peak RSS and CPU of every node process (polled
-//!   from /proc). Writes `results/bench/bench.json` and prints a table with pass/fail per target.
+//!   thread and on every CPU, the bare Zenoh ping-pong (`lfc-pingpong`: Zenoh and a raw TCP
+//!   socket, lone and crowded as each lockstep run crowds its CPUs) beside the same exchange in
+//!   eclipse-zenoh's Python API (`scripts/peers/zenoh_pingpong.py`), lockstep steps/s for
+//!   4 and 16 areas as a fraction of 1/RTT and of what the CPUs allow at a delivery's cost,
+//!   realtime at 100 Hz and 1 kHz beside a bare sleep-to-deadline loop run at the same time,
+//!   peak RSS and CPU of every node process (polled from /proc). Writes
+//!   `results/bench/bench.json` with the machine it ran on ([`crate::machine`]) and prints a
+//!   table with pass/fail per target.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -2131,8 +2135,8 @@ fn bench_realtime(
                  {bare_overruns:.0}){}",
                 if per10k > 2.0 * bare10k && ov_pass {
                     format!(
-                        "; above 2x but within counting noise: p = {p_value:.2} that the rate \
-                         is at most 2x the bare loop's"
+                        "; above 2x but within counting noise: at twice the bare loop's rate, \
+                         this many or more come with p = {p_value:.2}"
                     )
                 } else {
                     String::new()
