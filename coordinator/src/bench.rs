@@ -2120,26 +2120,36 @@ fn bench_realtime(
             "cost": proc_json(&run.procs, areas, sim_s),
         });
         // A handful of overruns in tens of thousands of periods cannot tell a rate twice the
-        // bare loop's from an equal one (1 against 0 is no ratio at all): the target counts as
-        // missed only when the counts say so, at the 5 % level.
+        // bare loop's from an equal one (1 against 0 is no ratio at all). Where the bare loop
+        // had fewer than FEW_OVERRUNS, the target counts as missed only when an exact test of
+        // the two counts says so at the 5 % level; with more, the ratio itself is the verdict,
+        // and the test's p-value is printed beside it.
+        const FEW_OVERRUNS: f64 = 10.0;
         let bare_overruns = f(&bare, &["overruns"]);
         let bare_periods = f(&bare, &["periods_per_thread"]) * f(&bare, &["threads"]);
         let node_periods = periods as f64 * areas as f64;
         let p_value = p_rate_at_most(overruns, node_periods, bare_overruns, bare_periods, 2.0);
-        let ov_pass = per10k <= 2.0 * bare10k || p_value >= 0.05;
+        let within_ratio = per10k <= 2.0 * bare10k;
+        let judged_by_counts = bare_overruns < FEW_OVERRUNS;
+        let ov_pass = within_ratio || (judged_by_counts && p_value >= 0.05);
         entry["overruns_p_value_ratio_at_most_2"] = json!(p_value);
+        entry["overruns_judged_by_counts"] = json!(judged_by_counts);
         targets.push(target(
             &format!("realtime {label}: overruns/10k <= 2x bare sleep loop"),
             format!(
                 "{per10k:.1} vs bare {bare10k:.1} per 10k periods ({overruns:.0} vs \
                  {bare_overruns:.0}){}",
-                if per10k > 2.0 * bare10k && ov_pass {
-                    format!(
-                        "; above 2x but within counting noise: at twice the bare loop's rate, \
-                         this many or more come with p = {p_value:.2}"
-                    )
-                } else {
-                    String::new()
+                match (within_ratio, judged_by_counts) {
+                    (true, _) => String::new(),
+                    (false, true) => format!(
+                        "; too few for a ratio, judged on the counts: at twice the bare \
+                         loop's rate this many or more come with p = {p_value:.2}"
+                    ),
+                    (false, false) => format!(
+                        "; {:.2}x (at twice the bare loop's rate this many or more come with \
+                         p = {p_value:.2})",
+                        per10k / bare10k
+                    ),
                 }
             ),
             Some(ov_pass),

@@ -484,6 +484,12 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         finite(&row["bare_sleep_loop"]["overruns_per_10k_periods"], &what);
         let p = finite(&row["overruns_p_value_ratio_at_most_2"], &what);
         assert!((0.0..=1.0).contains(&p), "{what}: {p}");
+        // The counts judge only where the bare loop had too few overruns for a ratio.
+        let few = row["bare_sleep_loop"]["overruns"]
+            .as_f64()
+            .expect("bare overruns")
+            < 10.0;
+        assert_eq!(row["overruns_judged_by_counts"], few, "{what}");
         assert_ordered(
             &row["latency_measurement_to_command_s"],
             [
