@@ -23,37 +23,15 @@ import argparse
 import json
 import math
 import os
-import subprocess
 import sys
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-REPO = os.path.abspath(os.path.join(HERE, "..", ".."))
 
+sys.path.insert(0, HERE)
+import peer_venv  # noqa: E402
 
-def ensure_deps():
-    try:
-        import numpy  # noqa: F401
-        import scipy  # noqa: F401
-        return
-    except ImportError:
-        pass
-    if os.environ.get("LFC_PEERS_REEXEC"):
-        sys.exit("numpy/scipy still missing inside the venv; giving up")
-    venv = os.environ.get("LFC_PEERS_VENV", os.path.join(REPO, "target", "peers-venv"))
-    py = os.path.join(venv, "bin", "python")
-    if not os.path.exists(py):
-        print(f"[peers] creating venv {venv}", file=sys.stderr)
-        subprocess.check_call([sys.executable, "-m", "venv", venv])
-    check = subprocess.run([py, "-c", "import numpy, scipy"], capture_output=True)
-    if check.returncode != 0:
-        print("[peers] installing numpy, scipy from PyPI", file=sys.stderr)
-        subprocess.check_call([py, "-m", "pip", "install", "-q", "numpy", "scipy"])
-    env = dict(os.environ, LFC_PEERS_REEXEC="1")
-    os.execve(py, [py, os.path.abspath(__file__)] + sys.argv[1:], env)
-
-
-ensure_deps()
+peer_venv.ensure(["numpy", "scipy"], ["numpy", "scipy"], "peers")
 
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402

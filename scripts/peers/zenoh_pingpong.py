@@ -35,29 +35,10 @@ REPO = os.path.abspath(os.path.join(HERE, "..", ".."))
 ZENOH_REQUIREMENT = "eclipse-zenoh>=1.10,<1.11"
 
 
-def ensure_deps():
-    try:
-        import zenoh  # noqa: F401
+sys.path.insert(0, HERE)
+import peer_venv  # noqa: E402
 
-        return
-    except ImportError:
-        pass
-    if os.environ.get("LFC_PEERS_ZENOH_REEXEC"):
-        sys.exit("zenoh still missing inside the venv; giving up")
-    venv = os.environ.get("LFC_PEERS_VENV", os.path.join(REPO, "target", "peers-venv"))
-    py = os.path.join(venv, "bin", "python")
-    if not os.path.exists(py):
-        print(f"[zenoh-pingpong] creating venv {venv}", file=sys.stderr)
-        subprocess.check_call([sys.executable, "-m", "venv", venv])
-    check = subprocess.run([py, "-c", "import zenoh"], capture_output=True)
-    if check.returncode != 0:
-        print(f"[zenoh-pingpong] installing {ZENOH_REQUIREMENT} from PyPI", file=sys.stderr)
-        subprocess.check_call([py, "-m", "pip", "install", "-q", ZENOH_REQUIREMENT])
-    env = dict(os.environ, LFC_PEERS_ZENOH_REEXEC="1")
-    os.execve(py, [py, os.path.abspath(__file__)] + sys.argv[1:], env)
-
-
-ensure_deps()
+peer_venv.ensure(["zenoh"], [ZENOH_REQUIREMENT], "zenoh-pingpong")
 
 import zenoh  # noqa: E402
 
