@@ -3,9 +3,9 @@
 //! file is missing or unreadable).
 //!
 //! Why: the project's VM does not always land on the same host. On 2026-12-19 it ran on an AMD
-//! EPYC with 512 KiB of L2 per core, where the invocations before had an Intel Xeon with 2 MiB,
-//! and every cross-process figure had moved by 2-3x. Figures from two hosts are not one series;
-//! bench.json says which host each came from.
+//! EPYC with 512 KiB of L2 per core; the first write-up had described an Intel Xeon with 2 MiB,
+//! and nothing recorded which host the days between ran on, when cross-process figures moved by
+//! 2-3x. Figures from two hosts are not one series; bench.json says which host each came from.
 
 use serde::Serialize;
 
