@@ -5,7 +5,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --workspace --bins
 # The benches are not run by cargo test; built here so they cannot rot (`cargo bench` runs them).
-# Only the bench target (there is one): a bare `cargo bench --no-run`, or `--benches`, also
-# builds every lib and bin of the workspace as a bench harness, which cost CI 3.7 minutes.
+# Only the bench target (there is one). A bare `cargo bench --no-run` also builds every lib and
+# bin as a harness; that is no waste in time (`cargo test --release` then reuses most of it), but
+# it is not what this line is for.
 cargo bench -p coordinator --bench inprocess --no-run
 cargo test --release --workspace
