@@ -38,7 +38,8 @@ pub struct CpuInfo {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Machine {
     pub cpu: CpuInfo,
-    /// CPUs the kernel has online.
+    /// CPUs this process can use at once (`available_parallelism`: the online CPUs, narrowed
+    /// by the affinity mask and a cgroup quota).
     pub logical_cpus: usize,
     /// CPUs this process may run on (what the bench pins to).
     pub allowed_cpus: Vec<usize>,
