@@ -124,16 +124,18 @@ def ping(count: int, timeout_s: float) -> dict:
     def on_reply(sample):
         now = time.perf_counter_ns()
         payload = sample.payload.to_bytes()
-        wire.decode(payload, wire.GovernorCommand)
+        reply = wire.decode(payload, wire.GovernorCommand)
         with lock:
             if not first_reply.is_set():
-                # Probes before the route was up may answer late: start counting from here.
+                # The first answer to a probe (seq 0) starts the one chain of pings.
                 first_reply.set()
                 state["reply_bytes"] = len(payload)
                 send_next()
                 return
-            if len(rtts_ns) < total:
-                rtts_ns.append(now - state["sent_ns"])
+            if reply.measurement_seq != state["seq"] or done.is_set():
+                # A late answer to another probe: timing it would start a second chain.
+                return
+            rtts_ns.append(now - state["sent_ns"])
             if len(rtts_ns) >= total:
                 done.set()
                 return
