@@ -9,8 +9,9 @@
 //! Channel ticks are steps in lockstep and wall nanoseconds in real time. A measurement of a
 //! step already answered (a lockstep plant re-publishing after a stall) is answered from the
 //! cache, without advancing the law. Compute time is reported as the `latency_*` percentiles.
-//! With `lockstep_in_callbacks` a lockstep measurement is answered inside its subscriber
-//! callback (`transport::Shared`), not on the node thread.
+//! With `lockstep_in_callbacks` a lockstep measurement, and with `realtime_in_callbacks` a
+//! real-time one, is answered inside its subscriber callback (`transport::Shared`), not on the
+//! node thread.
 //!
 //! A controller started while a run is in progress (restarted after a crash) fetches the
 //! `Start` it missed from the coordinator's queryable on the clock key, aligns its law to the
@@ -68,6 +69,14 @@ pub struct ControllerNodeConfig {
     /// `runtime.dispatch = "auto"`.
     #[serde(default)]
     pub lockstep_in_callbacks: bool,
+    /// Real time: answer measurements inside the subscriber callback too. Safe because the
+    /// command goes to the plant and the recorder, whose I/O threads never wait for their node
+    /// threads in real time (a realtime plant takes its inputs in callbacks or queues them), so
+    /// the link drains while the peer runs; with `batched_puts` a callback's one command per
+    /// measurement never needs a second queue slot. The launcher sets both with
+    /// `runtime.dispatch = "auto"`.
+    #[serde(default)]
+    pub realtime_in_callbacks: bool,
     /// Publish without Zenoh's express flag (see the plant's `batched_puts`); the launcher sets
     /// it with `lockstep_in_callbacks` for lockstep runs.
     #[serde(default)]
@@ -528,10 +537,15 @@ fn run_controller(
             Control::Continue => {}
         }
     }
-    // From here lockstep measurements are answered in their callback. A measurement queued
-    // just before can be overtaken only while the plant does not wait for us (its fallback);
-    // it is then counted stale and the newer one answered.
-    let inline = config.lockstep_in_callbacks && ctl.realtime_t0.is_none() && !done;
+    // From here measurements are answered in their callback (lockstep, and real time with
+    // `realtime_in_callbacks`). A measurement queued just before can be overtaken only while
+    // the plant does not wait for us (its fallback, or real time); it is then counted stale and
+    // the newer one answered.
+    let inline = !done
+        && match ctl.realtime_t0 {
+            None => config.lockstep_in_callbacks,
+            Some(_) => config.realtime_in_callbacks,
+        };
     shared.release(guard, inline);
     let mut next_status = Instant::now() + Duration::from_secs(1);
     let answered = (|| {

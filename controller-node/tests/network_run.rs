@@ -238,6 +238,7 @@ impl Harness {
             resilience: self.resilience.clone(),
             record_blocks: true,
             lockstep_in_callbacks: self.in_callbacks,
+            realtime_in_callbacks: self.in_callbacks,
             recorder_window_steps: 0,
             batched_puts: self.in_callbacks,
             scheduling: Default::default(),
@@ -258,6 +259,7 @@ impl Harness {
             channels: Default::default(),
             resilience: self.resilience.clone(),
             lockstep_in_callbacks: self.in_callbacks,
+            realtime_in_callbacks: self.in_callbacks,
             batched_puts: self.in_callbacks,
             scheduling: Default::default(),
         };
@@ -478,39 +480,43 @@ fn lockstep_is_bit_identical_then_realtime_completes() {
         finish(&mut h, &mut plant, &mut ctl);
     }
 
-    // Real time at 10x (1 ms period).
-    let mut h = Harness::new("nettest-realtime");
-    let (mut plant, mut ctl) = h.spawn(&model, &cc);
-    h.wait_ready(Duration::from_secs(20));
-    h.publish_disturbance();
-    h.publish_clock(RunCommand::Start {
-        end_step: END_STEP,
-        step_s: STEP_S,
-        speed_factor: 10.0,
-    });
-    let (meas, ps, cs) = h.collect(Duration::from_secs(60));
-    eprintln!(
-        "realtime x10: plant {:?}; controller {:?}",
-        ps.counters, cs.counters
-    );
-    assert!(meas.iter().filter(|m| m.is_some()).count() as u64 > END_STEP / 2);
-    let c = ps.counters;
-    assert_eq!(c.last_step, END_STEP);
-    assert!(c.latency_p50_s > 0.0 && c.latency_p50_s <= c.latency_p99_s);
-    assert!(c.latency_p99_s <= c.latency_p999_s);
-    assert!(c.jitter_p99_s > 0.0);
-    // Every tick's measurement reached the recorder, whether or not the meas subscriber above
-    // saw it, each block within its size (the 50 ms age bound makes them smaller here).
-    let recorded = assert_blocks_cover_every_step(&h.blocks);
-    for (m, r) in meas.iter().zip(&recorded) {
-        if let Some(m) = m {
-            assert_eq!(m.state, r.state, "step {}", m.header.step);
+    // Real time at 10x (1 ms period): inputs taken in the callbacks (the default), then on
+    // the node threads.
+    for in_callbacks in [true, false] {
+        let mut h = Harness::new(&format!("nettest-realtime-{in_callbacks}"));
+        h.in_callbacks = in_callbacks;
+        let (mut plant, mut ctl) = h.spawn(&model, &cc);
+        h.wait_ready(Duration::from_secs(20));
+        h.publish_disturbance();
+        h.publish_clock(RunCommand::Start {
+            end_step: END_STEP,
+            step_s: STEP_S,
+            speed_factor: 10.0,
+        });
+        let (meas, ps, cs) = h.collect(Duration::from_secs(60));
+        eprintln!(
+            "realtime x10 (in callbacks: {in_callbacks}): plant {:?}; controller {:?}",
+            ps.counters, cs.counters
+        );
+        assert!(meas.iter().filter(|m| m.is_some()).count() as u64 > END_STEP / 2);
+        let c = ps.counters;
+        assert_eq!(c.last_step, END_STEP);
+        assert!(c.latency_p50_s > 0.0 && c.latency_p50_s <= c.latency_p99_s);
+        assert!(c.latency_p99_s <= c.latency_p999_s);
+        assert!(c.jitter_p99_s > 0.0);
+        // Every tick's measurement reached the recorder, whether or not the meas subscriber
+        // above saw it, each block within its size (the 50 ms age bound makes them smaller).
+        let recorded = assert_blocks_cover_every_step(&h.blocks);
+        for (m, r) in meas.iter().zip(&recorded) {
+            if let Some(m) = m {
+                assert_eq!(m.state, r.state, "step {}", m.header.step);
+            }
         }
+        // The trajectory stays close to the lockstep one (one step of command delay).
+        let df_end = meas[END_STEP as usize].as_ref().unwrap().state[state_index::FREQUENCY];
+        assert!(df_end.is_finite());
+        finish(&mut h, &mut plant, &mut ctl);
     }
-    // The trajectory stays close to the lockstep one (one step of command delay).
-    let df_end = meas[END_STEP as usize].as_ref().unwrap().state[state_index::FREQUENCY];
-    assert!(df_end.is_finite());
-    finish(&mut h, &mut plant, &mut ctl);
 }
 
 #[test]
@@ -621,6 +627,7 @@ fn exit_paths_area_mismatch_startup_timeout_and_sigterm() {
         resilience: Default::default(),
         record_blocks: false,
         lockstep_in_callbacks: false,
+        realtime_in_callbacks: false,
         recorder_window_steps: 0,
         batched_puts: false,
         scheduling: Default::default(),
@@ -660,6 +667,7 @@ fn exit_paths_area_mismatch_startup_timeout_and_sigterm() {
         channels: Default::default(),
         resilience: Default::default(),
         lockstep_in_callbacks: false,
+        realtime_in_callbacks: false,
         batched_puts: false,
         scheduling: Default::default(),
     };

@@ -34,7 +34,7 @@ use serde_json::{json, Value};
 use transport::sched::Scheduling;
 
 use crate::indices::{indices, Indices};
-use crate::scenario::Scenario;
+use crate::scenario::{Dispatch, Scenario};
 use crate::sim::{laws, simulate, simulate_with, steppers};
 
 /// Arguments of `coordinator export-model`.
@@ -2020,26 +2020,34 @@ fn bench_realtime(
     let fifo = Scheduling::Fifo {
         priority: fifo_priority,
     };
-    for (hz, speed, sim_s, scheduling) in [
+    // The 1 kHz row on the node threads (`dispatch = "thread"`, the path before 2026-12-20)
+    // runs just before the default one, for the ratio; it is not judged.
+    let sim_1khz = if quick { 50.0 } else { 100.0 };
+    for (hz, speed, sim_s, scheduling, dispatch) in [
         (
             100.0,
             1.0,
             if quick { 20.0 } else { 100.0 },
             Scheduling::Inherit,
+            Dispatch::Auto,
         ),
         (
             1000.0,
             10.0,
-            if quick { 50.0 } else { 100.0 },
+            sim_1khz,
             Scheduling::Inherit,
+            Dispatch::Thread,
         ),
-        (1000.0, 10.0, if quick { 50.0 } else { 100.0 }, fifo),
+        (1000.0, 10.0, sim_1khz, Scheduling::Inherit, Dispatch::Auto),
+        (1000.0, 10.0, sim_1khz, fifo, Dispatch::Auto),
     ] {
         let fifo_row = scheduling != Scheduling::Inherit;
-        let label = match (hz < 500.0, fifo_row) {
-            (true, _) => "100 Hz".to_string(),
-            (false, false) => "1 kHz".to_string(),
-            (false, true) => format!("1 kHz, scheduling = fifo (priority {fifo_priority})"),
+        let judged = dispatch == Dispatch::Auto;
+        let label = match (hz < 500.0, fifo_row, judged) {
+            (true, _, _) => "100 Hz".to_string(),
+            (false, false, true) => "1 kHz".to_string(),
+            (false, false, false) => format!("1 kHz, dispatch = {}", dispatch.name()),
+            (false, true, _) => format!("1 kHz, scheduling = fifo (priority {fifo_priority})"),
         };
         if fifo_row {
             // Asked on a thread of its own, which then ends: the bench stays as it is.
@@ -2086,11 +2094,15 @@ fn bench_realtime(
             Ok(serde_json::from_slice(&out.stdout)?)
         });
         let out = args.out.join(format!(
-            "realtime-{}hz{}",
+            "realtime-{}hz{}{}",
             hz as u64,
-            if fifo_row { "-fifo" } else { "" }
+            if fifo_row { "-fifo" } else { "" },
+            if judged { "" } else { "-thread" }
         ));
-        let mut sets = vec![format!("time.duration_s={sim_s}")];
+        let mut sets = vec![
+            format!("time.duration_s={sim_s}"),
+            format!("runtime.dispatch=\"{}\"", dispatch.name()),
+        ];
         if fifo_row {
             sets.push("runtime.scheduling=\"fifo\"".into());
             sets.push(format!("runtime.fifo_priority={fifo_priority}"));
@@ -2108,6 +2120,8 @@ fn bench_realtime(
         let mut entry = json!({
             "control_hz": hz, "speed_factor": speed, "simulated_s": sim_s, "periods_per_area": periods,
             "scheduling": run.summary["transport"]["scheduling"],
+            "dispatch": dispatch.name(), "judged": judged,
+            "dispatch_in_run": t["dispatch"],
             "overruns": overruns, "overruns_per_10k_periods": per10k,
             "bare_sleep_loop": bare,
             "overruns_ratio_to_bare": per10k / bare10k.max(1e-9),
@@ -2134,6 +2148,10 @@ fn bench_realtime(
         let ov_pass = within_ratio || (judged_by_counts && p_value >= 0.05);
         entry["overruns_p_value_ratio_at_most_2"] = json!(p_value);
         entry["overruns_judged_by_counts"] = json!(judged_by_counts);
+        if !judged {
+            realtime.push(entry);
+            continue;
+        }
         targets.push(target(
             &format!("realtime {label}: overruns/10k <= 2x bare sleep loop"),
             format!(
@@ -2455,9 +2473,10 @@ fn print_table(r: &Value, targets: &[Target]) {
             }
             let lat = &e["latency_measurement_to_command_s"];
             println!(
-                "{} Hz, scheduling = {}: overruns/10k {:.1} (bare {:.1}); meas->cmd p50 {:.3} p99 {:.3} p99.9 {:.3} ms; paced ping-pong RTT p50 {:.3} p99 {:.3} p99.9 {:.3} ms; p99 ratio {:.2}",
+                "{} Hz, scheduling = {}, dispatch = {}: overruns/10k {:.1} (bare {:.1}); meas->cmd p50 {:.3} p99 {:.3} p99.9 {:.3} ms; paced ping-pong RTT p50 {:.3} p99 {:.3} p99.9 {:.3} ms; p99 ratio {:.2}; CPU per area per simulated s {:.4} s",
                 e["control_hz"],
                 e["scheduling"]["setting"].as_str().unwrap_or("?"),
+                e["dispatch"].as_str().unwrap_or("auto"),
                 f(e, &["overruns_per_10k_periods"]),
                 f(&e["bare_sleep_loop"], &["overruns_per_10k_periods"]),
                 f(lat, &["p50_max_over_areas"]) * 1e3,
@@ -2466,7 +2485,8 @@ fn print_table(r: &Value, targets: &[Target]) {
                 f(&e["paced_pingpong"], &["rtt_p50_s"]) * 1e3,
                 f(&e["paced_pingpong"], &["rtt_p99_s"]) * 1e3,
                 f(&e["paced_pingpong"], &["rtt_p999_s"]) * 1e3,
-                f(e, &["latency_p99_ratio_to_paced_pingpong_p99"])
+                f(e, &["latency_p99_ratio_to_paced_pingpong_p99"]),
+                f(&e["cost"], &["cpu_s_per_area_per_sim_s"])
             );
         }
     }

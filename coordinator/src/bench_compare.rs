@@ -89,12 +89,14 @@ fn lockstep_row<'a>(bench: &'a Value, areas: u64, record: &str) -> Option<&'a Va
     })
 }
 
-/// The realtime row at `hz` in `scheduling` ("inherit" or "fifo").
+/// The judged realtime row at `hz` in `scheduling` ("inherit" or "fifo"): not the
+/// `dispatch = "thread"` comparison row (reports before 2026-12-20 have no `judged`).
 fn realtime_row<'a>(bench: &'a Value, hz: f64, scheduling: &str) -> Option<&'a Value> {
-    bench["realtime"]
-        .as_array()?
-        .iter()
-        .find(|r| r["control_hz"].as_f64() == Some(hz) && r["scheduling"]["setting"] == scheduling)
+    bench["realtime"].as_array()?.iter().find(|r| {
+        r["control_hz"].as_f64() == Some(hz)
+            && r["scheduling"]["setting"] == scheduling
+            && r["judged"] != false
+    })
 }
 
 /// What identifies the hardware: the CPU, its caches and how many there are (not the kernel,

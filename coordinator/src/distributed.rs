@@ -109,8 +109,10 @@ pub fn write_node_configs(
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut out = Vec::new();
     let runtime = &scenario.file.runtime;
-    // Real-time nodes keep express publishers (lowest latency) and their node threads.
+    // Nodes that handle messages in callbacks publish batched (a callback never waits for a
+    // queue slot; see `transport::Shared`).
     let lockstep = mode == TimeMode::Lockstep;
+    let in_callbacks = runtime.dispatch.in_callbacks();
     // (run_distributed resolves `auto` with its outside plants before it gets here.)
     let record = runtime.record.resolve(lockstep, false);
     let scheduling = runtime.scheduling.resolve(runtime.fifo_priority);
@@ -125,9 +127,10 @@ pub fn write_node_configs(
             channels: scenario.file.impairments.for_area(i),
             resilience: scenario.file.resilience.clone(),
             record_blocks: record == RecordSelection::Blocks,
-            lockstep_in_callbacks: runtime.dispatch.in_callbacks(),
+            lockstep_in_callbacks: in_callbacks,
+            realtime_in_callbacks: in_callbacks,
             recorder_window_steps: runtime.dispatch.recorder_window_steps(record, lockstep),
-            batched_puts: lockstep && runtime.dispatch.in_callbacks(),
+            batched_puts: in_callbacks,
             scheduling,
         };
         let ctrl = ControllerNodeConfig {
@@ -139,8 +142,9 @@ pub fn write_node_configs(
             startup_timeout_s: 60.0,
             channels: scenario.file.impairments.for_area(i),
             resilience: scenario.file.resilience.clone(),
-            lockstep_in_callbacks: runtime.dispatch.in_callbacks(),
-            batched_puts: lockstep && runtime.dispatch.in_callbacks(),
+            lockstep_in_callbacks: in_callbacks,
+            realtime_in_callbacks: in_callbacks,
+            batched_puts: in_callbacks,
             scheduling,
         };
         let p = dir.join(format!("plant-{}.json", i + 1));
@@ -820,9 +824,12 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         "record_setting": record_setting.name(),
         "dispatch": {
             "setting": dispatch.name(),
-            // Where the spawned nodes handle their per-step messages in this run.
-            "plants_in_callbacks": lockstep && dispatch.in_callbacks(),
-            "controllers_in_callbacks": lockstep && dispatch.in_callbacks(),
+            // Where the spawned nodes handle their per-step messages in this run: in the
+            // callbacks, lockstep plants step and realtime plants take their inputs (a
+            // realtime step stays on the node thread, at its deadline); controllers answer.
+            "plants_in_callbacks": dispatch.in_callbacks(),
+            "controllers_in_callbacks": dispatch.in_callbacks(),
+            "plants_step_in_callbacks": lockstep && dispatch.in_callbacks(),
             // The plants stay this many steps within what is recorded (0: not paced), told by
             // this many `Recorded` messages.
             "recorder_window_steps": recorder_window_steps,

@@ -286,7 +286,10 @@ pub enum Dispatch {
     /// paces the plants. With `record = "blocks"` it gets nothing per step; with `"all"` and
     /// `"measurements"` it publishes `Recorded` and each plant stays within
     /// [`RECORDER_WINDOW_STEPS`] of it. It saves the hand-off to the node thread, two context
-    /// switches per message (docs/benchmarks.md). Real-time nodes always use their thread.
+    /// switches per message (docs/benchmarks.md). In real time, plants take their commands and
+    /// shares into their channels there (the step stays on the node thread, at its deadline)
+    /// and controllers answer there: what they put goes to peers whose I/O threads never wait
+    /// for their node threads, so those links drain while the peers run.
     #[default]
     Auto,
     /// Every message goes to the node thread (for comparison).

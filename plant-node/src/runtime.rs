@@ -19,6 +19,8 @@
 //! - Real time (`speed_factor > 0`): a tick every `step_s / speed_factor` wall seconds (sleep to
 //!   an absolute deadline, no spinning); each tick steps with the latest command,
 //!   the latest df of each neighbour and d(k) (or the last disturbance held, counted `stale`).
+//!   With `realtime_in_callbacks` the command and the shares enter their channels in the
+//!   callbacks, and the node thread wakes only at its deadlines.
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -92,6 +94,14 @@ pub struct PlantNodeConfig {
     /// the three together with `runtime.dispatch = "auto"`.
     #[serde(default)]
     pub lockstep_in_callbacks: bool,
+    /// Real time: take commands and neighbour shares into their channels inside the subscriber
+    /// callbacks (stamped with their arrival time there), so that the node thread wakes once
+    /// per tick instead of once per message. The step itself stays on the node thread, at its
+    /// deadline. Needs `batched_puts`: the node thread puts under the lock a callback may be
+    /// waiting for (see `transport::Shared`). The launcher sets both with
+    /// `runtime.dispatch = "auto"`.
+    #[serde(default)]
+    pub realtime_in_callbacks: bool,
     /// Lockstep: publish no step more than this many steps beyond the last
     /// `RunCommand::Recorded` of the recorder (0: not paced). With a recorder that subscribes
     /// to the per-step messages (`runtime.record = "all"` or `"measurements"`) this bounds what
@@ -540,6 +550,11 @@ impl Plant {
     /// A command or share handled inside its callback (lockstep, inline): true if the node
     /// thread has something to do (blocks to send, the end of the run, a failure).
     fn handle_inline(&mut self, event: Event) -> bool {
+        if self.realtime_t0.is_some() {
+            // Real time: into the channel now; the node thread steps at its deadline.
+            let _ = self.handle(event);
+            return false;
+        }
         if self.lockstep.failure.is_some() {
             return true;
         }
@@ -1020,7 +1035,19 @@ fn run_plant(
         guard = shared.lock();
         outcome
     } else {
-        realtime(plant, events, end_step, step_s, speed_factor, record)?
+        drop(guard);
+        let outcome = realtime(
+            shared,
+            events,
+            end_step,
+            step_s,
+            speed_factor,
+            record,
+            config.realtime_in_callbacks,
+        );
+        // Inline off again for whatever follows.
+        guard = shared.work();
+        outcome?
     };
     let plant: &mut Plant = &mut guard;
     // Before Finished: the coordinator's end of run waits for the last step's measurement.
@@ -1243,40 +1270,56 @@ fn sleep_until(deadline: Instant) {
     }
 }
 
-/// Real time: one step per `period` wall seconds with the latest inputs held.
+/// Real time: one step per `period` wall seconds with the latest inputs held. With
+/// `in_callbacks` the commands and shares go into their channels in the callbacks, and this
+/// thread sleeps from one deadline to the next (a single wait, woken early only by the rare
+/// events still queued: the clock, disturbance blocks, liveliness). Without, every input wakes
+/// this thread, which stops taking them 300 us before a deadline so that none delays a step.
 fn realtime(
-    plant: &mut Plant,
+    shared: &Shared<Plant>,
     events: &Receiver<Event>,
     end_step: u64,
     step_s: f64,
     speed_factor: f64,
     record: &mut Option<RecordSender>,
+    in_callbacks: bool,
 ) -> anyhow::Result<Outcome> {
     let period_s = step_s / speed_factor;
     let period = Duration::from_secs_f64(period_s);
+    let mut plant = shared.work();
     let mut x = PlantState::default();
     let t0 = Instant::now();
-    plant.start_channels(plant.k, Some((t0, speed_factor)));
-    plant.publish_step(&x)?;
     let first_step = plant.k;
+    plant.start_channels(first_step, Some((t0, speed_factor)));
+    plant.publish_step(&x)?;
     let mut next_status = Instant::now() + Duration::from_secs(1);
     let mut held_d: proto::DisturbanceSample = Default::default();
     let mut deadline = t0;
+    // How close to the deadline this thread stops handling queued events.
+    let (stop_before, wait_margin) = if in_callbacks {
+        (Duration::ZERO, Duration::ZERO)
+    } else {
+        (Duration::from_micros(300), Duration::from_micros(250))
+    };
     while plant.k < end_step {
         deadline += period;
-        // Handle events until close to the deadline, then sleep/spin to it.
+        // Never wait with the lock held: inline callbacks need it.
+        shared.release(plant, in_callbacks);
         loop {
             if transport::shutdown_requested() {
                 return Ok(Outcome::Interrupted);
             }
             let now = Instant::now();
-            if now + Duration::from_micros(300) >= deadline {
+            if now + stop_before >= deadline {
                 break;
             }
-            let wait = (deadline - now - Duration::from_micros(250)).min(Duration::from_millis(50));
+            let wait = (deadline - now - wait_margin).min(Duration::from_millis(50));
             match events.recv_timeout(wait) {
                 Ok(ev) => {
-                    if let Control::Exit(o) = plant.handle(ev) {
+                    let mut p = shared.work();
+                    let control = p.handle(ev);
+                    shared.release(p, in_callbacks);
+                    if let Control::Exit(o) = control {
                         return Ok(o);
                     }
                 }
@@ -1286,6 +1329,7 @@ fn realtime(
         }
         sleep_until(deadline);
         let started = Instant::now();
+        plant = shared.work();
         let late = started.saturating_duration_since(deadline);
         plant.jitter.record(late.as_secs_f64());
         if late > period {
@@ -1309,11 +1353,11 @@ fn realtime(
         let tick = plant.tick_now();
         let (mu, status) = plant.command_input.command_for_step(k, tick);
         plant.neighbour_inputs.poll(tick);
-        x = step_with_inputs(plant, &x, mu, status, &held_d);
+        x = step_with_inputs(&mut plant, &x, mu, status, &held_d);
         plant.k = k + 1;
         plant.publish_step(&x)?;
-        send_records(plant, record)?;
-        periodic_status(plant, &mut next_status);
+        send_records(&mut plant, record)?;
+        periodic_status(&mut plant, &mut next_status);
     }
     let wall = t0.elapsed().as_secs_f64();
     tracing::info!(

@@ -465,15 +465,27 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         );
     }
 
-    // Realtime: 100 Hz and 1 kHz with their bare baselines at the same time; 1 kHz in
-    // SCHED_FIFO too where the bench may (root, CAP_SYS_NICE or RLIMIT_RTPRIO).
+    // Realtime: 100 Hz and 1 kHz with their bare baselines at the same time; 1 kHz on the
+    // node threads (`dispatch = "thread"`, not judged) and in SCHED_FIFO too where the bench
+    // may (root, CAP_SYS_NICE or RLIMIT_RTPRIO).
     let realtime = bench["realtime"].as_array().expect("realtime rows");
-    assert!((2..=3).contains(&realtime.len()), "{realtime:?}");
+    assert!((3..=4).contains(&realtime.len()), "{realtime:?}");
+    let judged_rows = realtime.iter().filter(|r| r["judged"] == true).count();
+    assert_eq!(judged_rows, realtime.len() - 1, "{realtime:?}");
     for row in realtime {
         let what = format!(
-            "realtime {} Hz {}",
-            row["control_hz"], row["scheduling"]["setting"]
+            "realtime {} Hz {} dispatch {}",
+            row["control_hz"], row["scheduling"]["setting"], row["dispatch"]
         );
+        // Where the nodes handled their messages is what the run says it did: in the
+        // callbacks by default (plants take their inputs there, the step stays on the node
+        // thread), on the node threads in the comparison row.
+        let in_callbacks = row["dispatch"] == "auto";
+        assert_eq!(row["judged"], in_callbacks, "{what}");
+        let d = &row["dispatch_in_run"];
+        assert_eq!(d["plants_in_callbacks"], in_callbacks, "{what}: {d}");
+        assert_eq!(d["controllers_in_callbacks"], in_callbacks, "{what}: {d}");
+        assert_eq!(d["plants_step_in_callbacks"], false, "{what}: {d}");
         assert!(
             row["bare_sleep_loop"]["periods_per_thread"]
                 .as_u64()
@@ -512,9 +524,9 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
 
     // Every target was measured (pass is true or false), but the two against scipy without
     // the peers: 2 peers, 1 scaling, 7 lockstep (3 default, 2 "all", 2 "measurements"), 2 per
-    // realtime row.
+    // judged realtime row.
     let targets = bench["targets"].as_array().expect("targets");
-    assert_eq!(targets.len(), 10 + 2 * realtime.len(), "{targets:?}");
+    assert_eq!(targets.len(), 10 + 2 * judged_rows, "{targets:?}");
     for target in targets {
         let against_scipy = target["target"]
             .as_str()

@@ -107,6 +107,7 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
         assert_eq!(d["setting"], dispatch);
         assert_eq!(d["plants_in_callbacks"], dispatch == "auto", "{d}");
         assert_eq!(d["controllers_in_callbacks"], dispatch == "auto", "{d}");
+        assert_eq!(d["plants_step_in_callbacks"], dispatch == "auto", "{d}");
         // Where the recorder subscribes to per-step messages, the plants stepping in callbacks
         // are paced by it, and it told them how far it had recorded throughout the run.
         let paced = dispatch == "auto" && record != "blocks";
@@ -253,6 +254,13 @@ fn realtime_run(controller: &str, tag: &str) -> Value {
         "{cost}"
     );
     let t = &s["transport"];
+    // By default realtime plants take their commands and shares in the callbacks, and step on
+    // their node threads at the deadlines; controllers answer in the callbacks.
+    let d = &t["dispatch"];
+    assert_eq!(d["setting"], "auto", "{d}");
+    assert_eq!(d["plants_in_callbacks"], true, "{d}");
+    assert_eq!(d["controllers_in_callbacks"], true, "{d}");
+    assert_eq!(d["plants_step_in_callbacks"], false, "{d}");
     assert!(t["deadline_overruns"].as_u64().is_some());
     assert!(t["jitter_p99_max_over_areas_s"].as_f64().is_some());
     let lat = &t["latency_measurement_to_command_s"];
