@@ -35,6 +35,72 @@ use crate::trace::{AreaNetwork, AreaTrace, RunTrace};
 /// How often the listening loop checks liveliness, child processes and the end of the run.
 const HOUSEKEEPING_PERIOD: Duration = Duration::from_millis(10);
 
+/// Longest command delay (in steps) the loop-delay check of a realtime run simulates.
+pub const LOOP_DELAY_MARGIN_LIMIT_STEPS: u32 = 64;
+
+/// What a realtime run's measured latency means for its controller: the measurement-to-command
+/// latency percentiles in steps of command delay, beside the controller's delay margin on this
+/// scenario (in-process, a constant delay on the command channel: `compare::delay_margin`).
+/// A realtime plant applies at each tick the newest command it holds, so a command that took
+/// L wall seconds after x(k) left is applied from step k + 1 + floor(L / period): the loop has
+/// one step of delay even when L is zero, as in the in-process model with one step of delay.
+/// Warns when the p99 delay is beyond the margin: the run then measures a loop outside its
+/// design (lower the speed factor, or this is the experiment).
+fn loop_delay(
+    scenario: &Scenario,
+    controller: &ControllerConfig,
+    speed: f64,
+    latency_s: &serde_json::Value,
+) -> serde_json::Value {
+    let period_s = scenario.step_s() / speed;
+    let steps = |key: &str| {
+        latency_s[key]
+            .as_f64()
+            .map(|l| 1 + (l / period_s).floor() as u64)
+    };
+    let (p50, p99, p999) = (
+        steps("p50_max_over_areas"),
+        steps("p99_max_over_areas"),
+        steps("p999_max_over_areas"),
+    );
+    let started = Instant::now();
+    let margin = crate::compare::delay_margin(scenario, controller, LOOP_DELAY_MARGIN_LIMIT_STEPS);
+    let margin_compute_s = started.elapsed().as_secs_f64();
+    let (stable_steps, margin_error) = match &margin {
+        Ok(m) => (m.stable_steps, None),
+        Err(e) => (None, Some(format!("{e:#}"))),
+    };
+    // No margin found below the limit: stable at every delay tried.
+    let beyond_limit = margin.as_ref().is_ok_and(|m| m.unstable_steps.is_none());
+    let p99_within = match (p99, stable_steps) {
+        (Some(d), Some(m)) => Some(beyond_limit || d <= u64::from(m)),
+        (Some(_), None) if margin.is_ok() => Some(false),
+        _ => None,
+    };
+    if p99_within == Some(false) {
+        tracing::warn!(
+            "the p99 measurement-to-command latency is {} steps of command delay at speed              {speed}; {} is stable in-process with at most {} steps on this scenario: the              loop ran outside its delay margin (a lower speed factor shortens the delay in              steps)",
+            p99.unwrap_or(0),
+            controller.kind.name(),
+            stable_steps.map_or("no".to_string(), |m| m.to_string())
+        );
+    }
+    json!({
+        "control_period_wall_s": period_s,
+        "command_delay_steps_p50": p50,
+        "command_delay_steps_p99": p99,
+        "command_delay_steps_p999": p999,
+        "delay_margin_steps": stable_steps,
+        "delay_margin_beyond_limit": beyond_limit,
+        "delay_margin_limit_steps": LOOP_DELAY_MARGIN_LIMIT_STEPS,
+        "delay_margin_error": margin_error,
+        // In-process runs of the scenario with a constant command delay, bisected.
+        "delay_margin_simulations": margin.as_ref().map_or(0, |m| m.evaluations),
+        "delay_margin_compute_s": margin_compute_s,
+        "p99_within_delay_margin": p99_within,
+    })
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TimeMode {
     Lockstep,
@@ -795,7 +861,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         .map(|s| &s.process)
         .filter(|p| p.peak_rss_kib > 0)
         .collect();
-    let transport = json!({
+    let mut transport = json!({
         // The key prefix lfc/<run_id>/ of every message: what names the run on a shared router.
         "run_id": run_id,
         "cost": cost_json(&costs, &reported, n, steps as f64 * scenario.step_s()),
@@ -854,6 +920,14 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         // external): the same run on another host is another measurement.
         "coordinator_machine": crate::machine::Machine::probe(),
     });
+    if opts.mode == TimeMode::Realtime {
+        transport["loop_delay"] = loop_delay(
+            scenario,
+            &opts.controller,
+            speed,
+            &transport["latency_measurement_to_command_s"],
+        );
+    }
     if opts.mode == TimeMode::Realtime && coordinator_policy.is_fifo() && effective < 0.9 * speed {
         tracing::warn!(
             "the run reached speed {effective:.2} of {speed}: the machine was saturated, and \

@@ -267,6 +267,23 @@ fn realtime_run(controller: &str, tag: &str) -> Value {
     let p50 = lat["p50_max_over_areas"].as_f64().unwrap();
     let p99 = lat["p99_max_over_areas"].as_f64().unwrap();
     assert!(p50 > 0.0 && p99 >= p50, "latency percentiles {lat}");
+    // The latency in steps of command delay, beside the controller's in-process delay margin
+    // on the same scenario: GITSMC's is below the 64 steps tried, PI is stable at all of them.
+    let ld = &t["loop_delay"];
+    let period = ld["control_period_wall_s"].as_f64().unwrap();
+    assert!((period - 0.01 / 20.0).abs() < 1e-15, "{ld}");
+    let steps = |k: &str| ld[k].as_u64().unwrap_or_else(|| panic!("{k}: {ld}"));
+    let (d50, d99) = (
+        steps("command_delay_steps_p50"),
+        steps("command_delay_steps_p99"),
+    );
+    assert!(d50 >= 1 && d99 >= d50, "{ld}");
+    assert_eq!(d99, 1 + (p99 / period).floor() as u64, "{ld}");
+    let margin = steps("delay_margin_steps");
+    let beyond = controller == "pi";
+    assert_eq!(ld["delay_margin_beyond_limit"], beyond, "{ld}");
+    assert!(margin >= 1 && (margin < 64 || beyond), "{ld}");
+    assert_eq!(ld["p99_within_delay_margin"], beyond || d99 <= margin, "{ld}");
     let _ = std::fs::remove_dir_all(&dir);
     s
 }
