@@ -2130,6 +2130,7 @@ fn bench_realtime(
             "paced_pingpong": paced,
             "latency_p99_ratio_to_paced_pingpong_p99": p99 / paced_p99,
             "effective_speed_factor": t["effective_speed_factor"],
+            "loop_delay": t["loop_delay"],
             "ise": run.summary["indices"]["ISE"],
             "cost": proc_json(&run.procs, areas, sim_s),
         });
@@ -2473,7 +2474,7 @@ fn print_table(r: &Value, targets: &[Target]) {
             }
             let lat = &e["latency_measurement_to_command_s"];
             println!(
-                "{} Hz, scheduling = {}, dispatch = {}: overruns/10k {:.1} (bare {:.1}); meas->cmd p50 {:.3} p99 {:.3} p99.9 {:.3} ms; paced ping-pong RTT p50 {:.3} p99 {:.3} p99.9 {:.3} ms; p99 ratio {:.2}; CPU per area per simulated s {:.4} s",
+                "{} Hz, scheduling = {}, dispatch = {}: overruns/10k {:.1} (bare {:.1}); meas->cmd p50 {:.3} p99 {:.3} p99.9 {:.3} ms (p99 {} steps of command delay, margin {}); paced ping-pong RTT p50 {:.3} p99 {:.3} p99.9 {:.3} ms; p99 ratio {:.2}; CPU per area per simulated s {:.4} s",
                 e["control_hz"],
                 e["scheduling"]["setting"].as_str().unwrap_or("?"),
                 e["dispatch"].as_str().unwrap_or("auto"),
@@ -2482,6 +2483,8 @@ fn print_table(r: &Value, targets: &[Target]) {
                 f(lat, &["p50_max_over_areas"]) * 1e3,
                 f(lat, &["p99_max_over_areas"]) * 1e3,
                 f(lat, &["p999_max_over_areas"]) * 1e3,
+                e["loop_delay"]["command_delay_steps_p99"],
+                e["loop_delay"]["delay_margin_steps"],
                 f(&e["paced_pingpong"], &["rtt_p50_s"]) * 1e3,
                 f(&e["paced_pingpong"], &["rtt_p99_s"]) * 1e3,
                 f(&e["paced_pingpong"], &["rtt_p999_s"]) * 1e3,

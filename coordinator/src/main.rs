@@ -487,6 +487,29 @@ fn cmd_run(
             t["rejected"],
             summary.controller
         );
+        let ld = &t["loop_delay"];
+        if let Some(p99) = ld["command_delay_steps_p99"].as_u64() {
+            let margin = match (
+                ld["delay_margin_steps"].as_u64(),
+                ld["delay_margin_beyond_limit"].as_bool(),
+            ) {
+                (Some(m), Some(true)) => {
+                    format!("stable in-process at every delay up to {m} steps")
+                }
+                (Some(m), _) => format!("in-process delay margin {m} steps"),
+                (None, _) => "no in-process delay margin".to_string(),
+            };
+            println!(
+                "loop delay: p50 {} / p99 {p99} / p99.9 {} steps of command delay ({margin}; {})",
+                ld["command_delay_steps_p50"],
+                ld["command_delay_steps_p999"],
+                match ld["p99_within_delay_margin"].as_bool() {
+                    Some(true) => "p99 within it",
+                    Some(false) => "p99 BEYOND it",
+                    None => "not compared",
+                }
+            );
+        }
         println!(
             "results in {} (recording {})",
             opts.out.display(),

@@ -486,6 +486,11 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         assert_eq!(d["plants_in_callbacks"], in_callbacks, "{what}: {d}");
         assert_eq!(d["controllers_in_callbacks"], in_callbacks, "{what}: {d}");
         assert_eq!(d["plants_step_in_callbacks"], false, "{what}: {d}");
+        // The loop delay in steps of command delay, beside GITSMC's margin on the scenario.
+        let ld = &row["loop_delay"];
+        let p99_steps = ld["command_delay_steps_p99"].as_u64().expect("p99 steps");
+        assert!(p99_steps >= 1, "{what}: {ld}");
+        assert!(ld["delay_margin_steps"].as_u64().is_some(), "{what}: {ld}");
         assert!(
             row["bare_sleep_loop"]["periods_per_thread"]
                 .as_u64()

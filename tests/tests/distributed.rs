@@ -283,7 +283,11 @@ fn realtime_run(controller: &str, tag: &str) -> Value {
     let beyond = controller == "pi";
     assert_eq!(ld["delay_margin_beyond_limit"], beyond, "{ld}");
     assert!(margin >= 1 && (margin < 64 || beyond), "{ld}");
-    assert_eq!(ld["p99_within_delay_margin"], beyond || d99 <= margin, "{ld}");
+    assert_eq!(
+        ld["p99_within_delay_margin"],
+        beyond || d99 <= margin,
+        "{ld}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
     s
 }
