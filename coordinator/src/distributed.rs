@@ -172,6 +172,22 @@ pub fn write_node_configs(
     mode: TimeMode,
     dir: &Path,
 ) -> Result<Vec<(PathBuf, PathBuf)>> {
+    write_node_configs_with_outside(scenario, controller, run_id, mode, dir, &[])
+}
+
+/// [`write_node_configs`] for a run in which the nodes named in `outside` ("plant-2", ...) are
+/// outside processes. A realtime controller whose plant is one answers on its node thread: its
+/// commands go to a process that need not drain its link while it runs (a slow HIL client's
+/// callback holds its receive path), and a put blocked in a callback would block this
+/// controller's only I/O thread. A lockstep plant paces its controller whoever wrote it.
+pub fn write_node_configs_with_outside(
+    scenario: &Scenario,
+    controller: &ControllerConfig,
+    run_id: &str,
+    mode: TimeMode,
+    dir: &Path,
+    outside: &[String],
+) -> Result<Vec<(PathBuf, PathBuf)>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut out = Vec::new();
     let runtime = &scenario.file.runtime;
@@ -209,7 +225,8 @@ pub fn write_node_configs(
             channels: scenario.file.impairments.for_area(i),
             resilience: scenario.file.resilience.clone(),
             lockstep_in_callbacks: in_callbacks,
-            realtime_in_callbacks: in_callbacks,
+            realtime_in_callbacks: in_callbacks
+                && !outside.contains(&node_name(Role::Plant, i + 1)),
             batched_puts: in_callbacks,
             scheduling,
         };
@@ -258,12 +275,13 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     std::fs::create_dir_all(&opts.out)?;
     let logs = opts.out.join("logs");
     std::fs::create_dir_all(&logs)?;
-    let configs = write_node_configs(
+    let configs = write_node_configs_with_outside(
         scenario,
         &opts.controller,
         &run_id,
         opts.mode,
         &opts.out.join("nodes"),
+        &opts.external,
     )?;
 
     // The coordinator takes the nodes' class too, before its session exists, one priority

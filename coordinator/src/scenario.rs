@@ -289,7 +289,9 @@ pub enum Dispatch {
     /// switches per message (docs/benchmarks.md). In real time, plants take their commands and
     /// shares into their channels there (the step stays on the node thread, at its deadline)
     /// and controllers answer there: what they put goes to peers whose I/O threads never wait
-    /// for their node threads, so those links drain while the peers run.
+    /// for their node threads, so those links drain while the peers run. A realtime controller
+    /// whose plant is an outside process (`--external plant-<i>`) answers on its node thread,
+    /// since nothing is known of how that process drains its link.
     #[default]
     Auto,
     /// Every message goes to the node thread (for comparison).

@@ -588,6 +588,58 @@ fn the_default_recording_is_the_plants_blocks_in_lockstep_and_the_wire_in_realti
 }
 
 #[test]
+fn realtime_controllers_answer_in_callbacks_except_to_an_outside_plant() {
+    use coordinator::distributed::{write_node_configs_with_outside, TimeMode};
+    // (realtime_in_callbacks of plant i, of controller i, batched_puts of controller i).
+    let written = |mode: TimeMode, outside: &[String], set: &[&str]| {
+        let s = load(set);
+        let dir = std::env::temp_dir().join(format!(
+            "lfc-dispatch-{}-{}-{}-{}",
+            std::process::id(),
+            mode.name(),
+            outside.len(),
+            set.len()
+        ));
+        let configs = write_node_configs_with_outside(
+            &s,
+            &cfg(&s, ControllerKind::Gitsmc),
+            "r1",
+            mode,
+            &dir,
+            outside,
+        )
+        .expect("node configs");
+        let read = |path: &std::path::Path| -> serde_json::Value {
+            serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+        };
+        let flags = configs
+            .iter()
+            .map(|(p, c)| {
+                let (p, c) = (read(p), read(c));
+                (
+                    p["realtime_in_callbacks"].as_bool().unwrap(),
+                    c["realtime_in_callbacks"].as_bool().unwrap(),
+                    c["batched_puts"].as_bool().unwrap(),
+                )
+            })
+            .collect::<Vec<_>>();
+        let _ = std::fs::remove_dir_all(&dir);
+        flags
+    };
+    let all_in = vec![(true, true, true); 4];
+    assert_eq!(written(TimeMode::Realtime, &[], &[]), all_in);
+    assert_eq!(written(TimeMode::Lockstep, &[], &[]), all_in);
+    let outside = vec!["plant-2".to_string(), "controller-3".to_string()];
+    let mut expected = all_in.clone();
+    expected[1].1 = false;
+    assert_eq!(written(TimeMode::Realtime, &outside, &[]), expected);
+    assert_eq!(
+        written(TimeMode::Realtime, &[], &["runtime.dispatch=\"thread\""]),
+        vec![(false, false, false); 4]
+    );
+}
+
+#[test]
 fn every_node_configuration_carries_the_runs_scheduling_class() {
     use coordinator::distributed::{write_node_configs, TimeMode};
     use transport::sched::Scheduling;
