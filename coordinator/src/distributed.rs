@@ -914,6 +914,17 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             "plants_in_callbacks": dispatch.in_callbacks(),
             "controllers_in_callbacks": dispatch.in_callbacks(),
             "plants_step_in_callbacks": lockstep && dispatch.in_callbacks(),
+            // Realtime controllers of outside plants answer on their node threads.
+            "controllers_on_node_threads": if !lockstep && dispatch.in_callbacks() {
+                opts.external
+                    .iter()
+                    .filter_map(|name| name.strip_prefix("plant-"))
+                    .map(|area| format!("controller-{area}"))
+                    .filter(|name| !opts.external.contains(name))
+                    .collect::<Vec<_>>()
+            } else {
+                Vec::new()
+            },
             // The plants stay this many steps within what is recorded (0: not paced), told by
             // this many `Recorded` messages.
             "recorder_window_steps": recorder_window_steps,
