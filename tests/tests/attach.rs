@@ -1,5 +1,6 @@
 //! `coordinator run --attach`: the coordinator spawns nothing and drives nodes started by hand
-//! (here by the test) from the configuration files it writes.
+//! (here by the test) from the configuration files it writes; and `--external plant-<i>`, one
+//! node started outside.
 
 use std::net::TcpListener;
 use std::path::Path;
@@ -126,4 +127,85 @@ fn attached_nodes_started_by_hand_give_the_simulated_result() {
     assert_eq!(summary["indices"], sim["indices"]);
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_dir_all(&sim_dir);
+}
+
+/// A realtime run with plant 2 an outside process (here the project's own plant-node, started
+/// by the test from the configuration the coordinator wrote): its controller answers on its
+/// node thread, since nothing is known of how an outside plant drains its link, and every other
+/// controller answers in its callback. The run completes either way.
+#[test]
+fn a_realtime_controller_of_an_outside_plant_answers_on_its_node_thread() {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let dir = temp_dir("outside-plant");
+    let scenario = paper_scenario();
+    let run_id = format!("outside{}", std::process::id());
+    let mut coord = Guard::spawn(
+        Command::new(binary("coordinator"))
+            .args(["run", scenario.to_str().unwrap()])
+            .args([
+                "--mode",
+                "realtime",
+                "--speed",
+                "10",
+                "--json",
+                "--no-plots",
+            ])
+            .args(["--external", "plant-2", "--listen", &endpoint])
+            .args(["--run-id", &run_id, "--set", "time.duration_s=20"])
+            .args(["--out", dir.to_str().unwrap()])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    );
+    let nodes = dir.join("nodes");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while json_file(&nodes.join("plant-2.json")).is_none() {
+        assert!(Instant::now() < deadline, "plant-2.json never appeared");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let controller = |a: usize| json_file(&nodes.join(format!("controller-{a}.json"))).unwrap();
+    assert_eq!(controller(2)["realtime_in_callbacks"], false);
+    for a in [1, 3, 4] {
+        assert_eq!(
+            controller(a)["realtime_in_callbacks"],
+            true,
+            "controller-{a}"
+        );
+    }
+    let mut plant = Guard::spawn(
+        Command::new(binary("plant-node"))
+            .args(["--area", "2"])
+            .args(["--config", nodes.join("plant-2.json").to_str().unwrap()])
+            .args(["--connect", &endpoint])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    let out = coord.wait_bounded(Duration::from_secs(120));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "run with an outside plant failed: {stderr}"
+    );
+    let summary: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let d = &summary["transport"]["dispatch"];
+    assert_eq!(
+        d["controllers_on_node_threads"],
+        serde_json::json!(["controller-2"]),
+        "{d}"
+    );
+    // The outside plant's commands reached it: it measured their latency.
+    let plant_2 = summary["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|n| n["name"] == "plant-2")
+        .expect("plant-2 in the summary");
+    assert!(
+        plant_2["counters"]["latency_p50_s"].as_f64().unwrap() > 0.0,
+        "{plant_2}"
+    );
+    let status = plant.wait_bounded(Duration::from_secs(30)).status;
+    assert!(status.success(), "the outside plant failed: {status}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -262,7 +262,11 @@ fn realtime_run(controller: &str, tag: &str) -> Value {
     assert_eq!(d["controllers_in_callbacks"], true, "{d}");
     assert_eq!(d["plants_step_in_callbacks"], false, "{d}");
     // (Only the controllers of outside plants would answer on their threads.)
-    assert_eq!(d["controllers_on_node_threads"], serde_json::json!([]), "{d}");
+    assert_eq!(
+        d["controllers_on_node_threads"],
+        serde_json::json!([]),
+        "{d}"
+    );
     assert!(t["deadline_overruns"].as_u64().is_some());
     assert!(t["jitter_p99_max_over_areas_s"].as_f64().is_some());
     let lat = &t["latency_measurement_to_command_s"];
