@@ -40,7 +40,8 @@ pub const LOOP_DELAY_MARGIN_LIMIT_STEPS: u32 = 64;
 
 /// What a realtime run's measured latency means for its controller: the measurement-to-command
 /// latency percentiles in steps of command delay, beside the controller's delay margin on this
-/// scenario (in-process, a constant delay on the command channel: `compare::delay_margin`).
+/// scenario (in-process, a constant delay on the command channel: `compare::delay_margin`; of
+/// the configured law, which an outside controller is taken to implement).
 /// A realtime plant applies at each tick the newest command it holds, so a command that took
 /// L wall seconds after x(k) left is applied from step k + 1 + floor(L / period): the loop has
 /// one step of delay even when L is zero, as in the in-process model with one step of delay.
@@ -79,7 +80,10 @@ fn loop_delay(
     };
     if p99_within == Some(false) {
         tracing::warn!(
-            "the p99 measurement-to-command latency is {} steps of command delay at speed              {speed}; {} is stable in-process with at most {} steps on this scenario: the              loop ran outside its delay margin (a lower speed factor shortens the delay in              steps)",
+            "the p99 measurement-to-command latency is {} steps of command delay at speed \
+             {speed}; {} is stable in-process with at most {} steps on this scenario: the \
+             loop ran outside its delay margin (a lower speed factor shortens the delay in \
+             steps)",
             p99.unwrap_or(0),
             controller.kind.name(),
             stable_steps.map_or("no".to_string(), |m| m.to_string())
