@@ -38,6 +38,12 @@ const HOUSEKEEPING_PERIOD: Duration = Duration::from_millis(10);
 /// Longest command delay (in steps) the loop-delay check of a realtime run simulates.
 pub const LOOP_DELAY_MARGIN_LIMIT_STEPS: u32 = 64;
 
+/// Largest scenario (areas x steps) whose delay margin a realtime run computes after it ends:
+/// the search makes about ten in-process runs, some 0.2 us per area-step each, so this bounds
+/// the wait at about 10 s (the 4-area paper scenario is 160,000). Larger ones report the margin
+/// as skipped; `coordinator margin` computes it on its own.
+pub const LOOP_DELAY_MARGIN_MAX_AREA_STEPS: u64 = 5_000_000;
+
 /// What a realtime run's measured latency means for its controller: the measurement-to-command
 /// latency percentiles in steps of command delay, beside the controller's delay margin on this
 /// scenario (in-process, a constant delay on the command channel: `compare::delay_margin`; of
@@ -52,6 +58,7 @@ fn loop_delay(
     controller: &ControllerConfig,
     speed: f64,
     latency_s: &serde_json::Value,
+    max_area_steps: u64,
 ) -> serde_json::Value {
     let period_s = scenario.step_s() / speed;
     let steps = |key: &str| {
@@ -65,7 +72,15 @@ fn loop_delay(
         steps("p999_max_over_areas"),
     );
     let started = Instant::now();
-    let margin = crate::compare::delay_margin(scenario, controller, LOOP_DELAY_MARGIN_LIMIT_STEPS);
+    let area_steps = scenario.area_count() as u64 * scenario.steps;
+    let margin = if area_steps <= max_area_steps {
+        crate::compare::delay_margin(scenario, controller, LOOP_DELAY_MARGIN_LIMIT_STEPS)
+    } else {
+        Err(anyhow::anyhow!(
+            "skipped: {area_steps} area-steps per simulation, above {max_area_steps} \
+             (`coordinator margin` computes it)"
+        ))
+    };
     let margin_compute_s = started.elapsed().as_secs_f64();
     let (stable_steps, margin_error) = match &margin {
         Ok(m) => (m.stable_steps, None),
@@ -959,6 +974,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             &opts.controller,
             speed,
             &transport["latency_measurement_to_command_s"],
+            LOOP_DELAY_MARGIN_MAX_AREA_STEPS,
         );
     }
     if opts.mode == TimeMode::Realtime && coordinator_policy.is_fifo() && effective < 0.9 * speed {
@@ -1233,6 +1249,34 @@ fn publish_recorded(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_loop_delay_is_counted_in_steps_and_the_margin_skipped_for_large_scenarios() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper.toml");
+        let scenario = Scenario::load(&path, &["time.duration_s=40".to_string()]).unwrap();
+        let controller = scenario.file.controller.clone();
+        // At speed 20 a period is 0.5 ms: 0.2 ms is the next step, 2.6 ms five steps later.
+        let latency = json!({"p50_max_over_areas": 0.0002, "p99_max_over_areas": 0.0026,
+                             "p999_max_over_areas": 0.02});
+        let ld = loop_delay(&scenario, &controller, 20.0, &latency, u64::MAX);
+        assert_eq!(ld["command_delay_steps_p50"], 1, "{ld}");
+        assert_eq!(ld["command_delay_steps_p99"], 6, "{ld}");
+        assert_eq!(ld["command_delay_steps_p999"], 41, "{ld}");
+        let margin = ld["delay_margin_steps"].as_u64().expect("a margin");
+        assert!((1..64).contains(&margin), "{ld}");
+        assert_eq!(ld["p99_within_delay_margin"], 6 <= margin, "{ld}");
+        // The same scenario above the size bound: no simulation, the margin said skipped.
+        let ld = loop_delay(&scenario, &controller, 20.0, &latency, 1000);
+        assert!(ld["delay_margin_steps"].is_null(), "{ld}");
+        assert_eq!(ld["delay_margin_simulations"], 0, "{ld}");
+        assert!(ld["p99_within_delay_margin"].is_null(), "{ld}");
+        assert!(
+            ld["delay_margin_error"]
+                .as_str()
+                .is_some_and(|e| e.starts_with("skipped")),
+            "{ld}"
+        );
+    }
 
     fn report(peak_rss_kib: u64, cpu_user_s: f64) -> proto::ProcessReport {
         proto::ProcessReport {

@@ -497,7 +497,10 @@ fn cmd_run(
                     format!("stable in-process at every delay up to {m} steps")
                 }
                 (Some(m), _) => format!("in-process delay margin {m} steps"),
-                (None, _) => "no in-process delay margin".to_string(),
+                (None, _) => match ld["delay_margin_error"].as_str() {
+                    Some(why) => format!("delay margin {why}"),
+                    None => "unstable in-process even without delay".to_string(),
+                },
             };
             println!(
                 "loop delay: p50 {} / p99 {p99} / p99.9 {} steps of command delay ({margin}; {})",
