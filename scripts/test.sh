@@ -3,10 +3,10 @@
 # them) and runs every test of the workspace in release mode.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo build --release --workspace --bins
-# The benches are not run by cargo test; built here so they cannot rot (`cargo bench` runs them).
-# Only the bench target (there is one). A bare `cargo bench --no-run` also builds every lib and
-# bin as a harness; that is no waste in time (`cargo test --release` then reuses most of it), but
-# it is not what this line is for.
-cargo bench -p coordinator --bench inprocess --no-run
+# One build of every target (the binaries, the tests, the bench) in one invocation. Built
+# separately, `cargo build --bins` resolves features without the dev-dependencies and
+# `cargo test` with them (proptest, tempfile), so zenoh and about 30 crates under it were
+# compiled twice: 4 min 46 s of a 26 min CI run (2026-12-20). The bench is built so that it
+# cannot rot (`cargo bench` runs it).
+cargo build --release --workspace --all-targets
 cargo test --release --workspace
