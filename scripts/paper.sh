@@ -4,6 +4,7 @@
 # Results: results/paper/ (CSV, JSON summary, MCAP recording, plots) and results/compare/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo build --release --workspace --bins
+# Only the three binaries the main job starts: each is linked with fat LTO (Cargo.toml).
+cargo build --release -p plant-node -p controller-node -p coordinator --bins
 ./target/release/coordinator run deploy/scenarios/paper.toml --mode lockstep --out results/paper "$@"
 ./target/release/coordinator compare deploy/scenarios/paper.toml --out results/compare

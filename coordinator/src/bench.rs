@@ -685,6 +685,15 @@ pub fn loglog_slope(points: &[(f64, f64)]) -> f64 {
     sxy / sxx
 }
 
+/// The Cargo profile a target directory belongs to: the name of target/<profile>.
+pub fn profile_of(bin_dir: &Path) -> Option<String> {
+    bin_dir
+        .canonicalize()
+        .ok()?
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+}
+
 fn bin_dir(args: &BenchArgs) -> PathBuf {
     args.bin_dir.clone().unwrap_or_else(|| {
         std::env::current_exe()
@@ -989,6 +998,10 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
             "debug_assertions": cfg!(debug_assertions),
             "git_commit_of_working_directory": checkout.as_ref().map(|c| &c.0),
             "git_uncommitted_changes": checkout.as_ref().map(|c| c.1),
+            // The Cargo profile the node binaries were built in, by the name of their directory
+            // (target/<profile>): `release` links with fat LTO, `release-nolto` (the tests')
+            // does not, and the networked figures differ by 10-30 % between them.
+            "profile": profile_of(&bin_dir(args)),
         }),
     );
 
@@ -2519,7 +2532,7 @@ fn print_table(r: &Value, targets: &[Target]) {
         );
     }
     println!(
-        "machine: {}; code: {} {}",
+        "machine: {}; code: {} {}; binaries: profile {}",
         r["machine_summary"].as_str().unwrap_or("?"),
         r["build"]["git_commit_of_working_directory"]
             .as_str()
@@ -2528,7 +2541,8 @@ fn print_table(r: &Value, targets: &[Target]) {
             "with uncommitted changes"
         } else {
             ""
-        }
+        },
+        r["build"]["profile"].as_str().unwrap_or("?")
     );
     println!("\n== targets ==");
     if targets.is_empty() {

@@ -67,6 +67,9 @@ pub struct Comparison {
     pub same_machine: Option<bool>,
     pub base_commit: Option<String>,
     pub new_commit: Option<String>,
+    /// The Cargo profile of each file's binaries (bench.json has it since 2026-12-20).
+    pub base_profile: Option<String>,
+    pub new_profile: Option<String>,
     pub figures: Vec<FigureRow>,
     pub targets: Vec<TargetRow>,
 }
@@ -291,6 +294,7 @@ pub fn compare(base: &Value, new: &Value) -> Comparison {
             .as_str()
             .map(str::to_string)
     };
+    let profile = |b: &Value| b["build"]["profile"].as_str().map(str::to_string);
     Comparison {
         base_machine: summary(base),
         new_machine: summary(new),
@@ -300,6 +304,8 @@ pub fn compare(base: &Value, new: &Value) -> Comparison {
         },
         base_commit: commit(base),
         new_commit: commit(new),
+        base_profile: profile(base),
+        new_profile: profile(new),
         figures,
         targets,
     }
@@ -326,10 +332,24 @@ pub fn render(c: &Comparison, base_name: &str, new_name: &str) -> String {
             c.new_machine.as_deref().unwrap_or(unknown)
         )),
     }
+    if let (Some(a), Some(b)) = (&c.base_profile, &c.new_profile) {
+        if a != b {
+            out.push_str(&format!(
+                "WARNING: different build profiles (base {a}, new {b}); the networked figures \
+                 move by 10-30 % with the release profile's LTO alone\n"
+            ));
+        }
+    }
+    let profile = |p: &Option<String>| {
+        p.as_deref()
+            .map_or(String::new(), |p| format!(", profile {p}"))
+    };
     out.push_str(&format!(
-        "base: {base_name} ({})\nnew:  {new_name} ({})\n\n",
+        "base: {base_name} ({}{})\nnew:  {new_name} ({}{})\n\n",
         c.base_commit.as_deref().unwrap_or("commit not recorded"),
-        c.new_commit.as_deref().unwrap_or("commit not recorded")
+        profile(&c.base_profile),
+        c.new_commit.as_deref().unwrap_or("commit not recorded"),
+        profile(&c.new_profile)
     ));
     let show = |v: Option<f64>| match v {
         None => "-".to_string(),
@@ -493,6 +513,39 @@ mod tests {
         let text = render(&c, "a.json", "b.json");
         assert!(text.starts_with("WARNING: cannot tell"), "{text}");
         assert!(text.contains("not recorded"), "{text}");
+    }
+
+    #[test]
+    fn different_build_profiles_are_warned_about_and_each_file_names_its_own() {
+        let with_profile = |p: &str| {
+            let mut b = bench(0.04, 2000.0, 512, true);
+            b["build"]["profile"] = json!(p);
+            b
+        };
+        let c = compare(&with_profile("release-nolto"), &with_profile("release"));
+        let text = render(&c, "a.json", "b.json");
+        assert!(
+            text.contains("WARNING: different build profiles (base release-nolto, new release)"),
+            "{text}"
+        );
+        assert!(
+            text.contains("base: a.json (abc, profile release-nolto)"),
+            "{text}"
+        );
+        let same = render(
+            &compare(&with_profile("release"), &with_profile("release")),
+            "a.json",
+            "b.json",
+        );
+        assert!(!same.contains("different build profiles"), "{same}");
+        // Files from before 2026-12-20 do not say: no warning, no profile shown.
+        let old = render(
+            &compare(&bench(0.04, 2000.0, 512, true), &with_profile("release")),
+            "a.json",
+            "b.json",
+        );
+        assert!(!old.contains("different build profiles"), "{old}");
+        assert!(old.contains("base: a.json (abc)\n"), "{old}");
     }
 
     #[test]

@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-/// `target/release` (or whichever profile directory holds this test executable).
+/// `target/release-nolto` when run by scripts/test.sh (whichever profile directory holds this
+/// test executable).
 pub fn bin_dir() -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     // target/<profile>/deps/<test> -> target/<profile>
@@ -19,7 +20,7 @@ pub fn binary(name: &str) -> PathBuf {
     let p = bin_dir().join(name);
     assert!(
         p.exists(),
-        "{} is missing: build the binaries first (`cargo build --release --workspace --bins`)",
+        "{} is missing: build this profile's binaries first (scripts/test.sh does)",
         p.display()
     );
     p
