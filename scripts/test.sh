@@ -11,4 +11,5 @@ cd "$(dirname "$0")/.."
 # compiled twice: 4 min 46 s of a 26 min CI run (2026-12-20). The bench is built so that it
 # cannot rot (`cargo bench` runs it).
 cargo build --profile release-nolto --workspace --all-targets
-cargo test --profile release-nolto --workspace "$@"
+# --no-fail-fast: every failing test binary is reported, not only the first.
+cargo test --profile release-nolto --workspace --no-fail-fast "$@"

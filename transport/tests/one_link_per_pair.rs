@@ -43,22 +43,41 @@ fn accepted_connections(ports: &HashSet<u16>) -> usize {
         .count()
 }
 
+/// A session listening on a port that was free a moment ago, connecting to `connect`. The
+/// sessions already open dial each other while this one starts, and a dial's ephemeral local
+/// port can be the very port just picked (CI, 2026-12-20: "Address already in use"), so a
+/// refused listen is retried on a new port.
+fn open_listening(connect: &[String]) -> (u16, transport::zenoh::Session) {
+    const ATTEMPTS: usize = 10;
+    for attempt in 1..=ATTEMPTS {
+        let port = free_port();
+        let args = ZenohArgs {
+            listen: vec![format!("tcp/127.0.0.1:{port}")],
+            connect: connect.to_vec(),
+            ..Default::default()
+        };
+        match open_session(&args) {
+            Ok(session) => return (port, session),
+            Err(e) if attempt < ATTEMPTS && format!("{e:?}").contains("Address already in use") => {
+                continue
+            }
+            Err(e) => panic!("session opens (attempt {attempt}, port {port}): {e:?}"),
+        }
+    }
+    unreachable!("the last attempt returns or panics")
+}
+
 #[test]
 fn every_pair_of_peers_shares_exactly_one_connection() {
-    let ports: Vec<u16> = (0..SESSIONS).map(|_| free_port()).collect();
-    let hub = format!("tcp/127.0.0.1:{}", ports[0]);
-    let sessions: Vec<_> = ports
-        .iter()
-        .enumerate()
-        .map(|(i, port)| {
-            let args = ZenohArgs {
-                listen: vec![format!("tcp/127.0.0.1:{port}")],
-                connect: if i == 0 { vec![] } else { vec![hub.clone()] },
-                ..Default::default()
-            };
-            open_session(&args).expect("session opens")
-        })
-        .collect();
+    let (hub_port, hub_session) = open_listening(&[]);
+    let hub = format!("tcp/127.0.0.1:{hub_port}");
+    let mut ports = vec![hub_port];
+    let mut sessions = vec![hub_session];
+    for _ in 1..SESSIONS {
+        let (port, session) = open_listening(std::slice::from_ref(&hub));
+        ports.push(port);
+        sessions.push(session);
+    }
 
     let deadline = Instant::now() + Duration::from_secs(30);
     loop {
