@@ -810,24 +810,41 @@ impl Samples {
         self.values.iter().copied().fold(0.0, f64::max)
     }
 
-    /// The `q` quantile (0..=1, nearest rank), 0 when empty. Sorts a copy.
+    /// The `q` quantile (0..=1, nearest rank), 0 when empty.
     pub fn quantile(&self, q: f64) -> f64 {
-        if self.values.is_empty() {
-            return 0.0;
-        }
-        let mut sorted = self.values.clone();
-        sorted.sort_by(|a, b| a.total_cmp(b));
-        let rank = ((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len());
-        sorted[rank - 1]
+        self.quantiles([q])[0]
     }
 
     /// (p50, p99, p99.9).
     pub fn percentiles(&self) -> (f64, f64, f64) {
-        (
-            self.quantile(0.5),
-            self.quantile(0.99),
-            self.quantile(0.999),
-        )
+        let [p50, p99, p999] = self.quantiles([0.5, 0.99, 0.999]);
+        (p50, p99, p999)
+    }
+
+    /// Several quantiles (each 0..=1, nearest rank, in any order), 0 when empty, by selection
+    /// on one copy: O(n), where a sort per quantile was O(n log n) three times. Nodes compute
+    /// these for every status report with their state locked, and in lockstep the three sorts
+    /// of a 400 s run's 40,000 latencies held a plant's steps for milliseconds each second.
+    pub fn quantiles<const N: usize>(&self, qs: [f64; N]) -> [f64; N] {
+        let mut out = [0.0; N];
+        if self.values.is_empty() {
+            return out;
+        }
+        let n = self.values.len();
+        let rank_index = |q: f64| ((q * n as f64).ceil() as usize).clamp(1, n) - 1;
+        let mut order: [usize; N] = std::array::from_fn(|i| i);
+        order.sort_by_key(|&i| rank_index(qs[i]));
+        let mut buf = self.values.clone();
+        // After selecting rank r, buf[r..] holds exactly the values of ranks r.., so each
+        // higher rank is selected in what is left.
+        let mut lo = 0;
+        for i in order {
+            let r = rank_index(qs[i]);
+            let (_, value, _) = buf[lo..].select_nth_unstable_by(r - lo, |a, b| a.total_cmp(b));
+            out[i] = *value;
+            lo = r;
+        }
+        out
     }
 }
 
@@ -858,6 +875,34 @@ mod tests {
         assert_eq!(s.quantile(0.5), 500.0);
         assert_eq!(s.quantile(0.99), 990.0);
         assert_eq!(s.quantile(0.999), 999.0);
+        assert_eq!(s.percentiles(), (500.0, 990.0, 999.0));
+    }
+
+    #[test]
+    fn quantiles_by_selection_match_a_sort_in_any_order() {
+        // Shuffled, with repeats, so selection and the sorted reference could disagree.
+        let mut s = Samples::with_capacity(10_007);
+        let mut x: u64 = 12345;
+        let mut reference = Vec::new();
+        for _ in 0..10_007 {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let v = ((x >> 33) % 997) as f64 * 0.5;
+            s.record(v);
+            reference.push(v);
+        }
+        reference.sort_by(|a, b| a.total_cmp(b));
+        let nearest_rank = |q: f64| {
+            let r = ((q * reference.len() as f64).ceil() as usize).clamp(1, reference.len());
+            reference[r - 1]
+        };
+        let qs = [0.999, 0.0, 0.5, 1.0, 0.99, 0.5, 0.25];
+        let got = s.quantiles(qs);
+        for (q, g) in qs.iter().zip(got) {
+            assert_eq!(g, nearest_rank(*q), "q = {q}");
+        }
+        assert_eq!(Samples::with_capacity(4).quantiles([0.5, 0.99]), [0.0, 0.0]);
     }
 }
 
