@@ -1825,12 +1825,24 @@ fn bench_lockstep(
     // Lockstep 4 (paper) and 16 areas as configured by default (`record = "auto"`, which is
     // "blocks" in lockstep; first on the node threads for the ratio), then the recordings of
     // every message ("all") and of every measurement ("measurements"), and the default again
-    // unpinned. The default and "all" on 4 areas, the target row and its most-asked-for
-    // comparison, run in alternating rounds and are reported as the median run: a single run
-    // moves by 1.5x with the machine's slow spells (docs/benchmarks.md).
+    // unpinned. The default, "all" and the default in `SCHED_FIFO` on 4 areas, the target row
+    // and its most-asked-for comparisons, run in alternating rounds and are reported as the
+    // median run: a single run moves by 1.5x with the machine's slow spells
+    // (docs/benchmarks.md). The `SCHED_FIFO` row is skipped, and says why, where the bench may
+    // not use that class.
     let paper_duration = if quick { 100.0 } else { 400.0 };
     let sixteen = if quick { 20.0 } else { 100.0 };
     let rounds = args.lockstep_rounds.unwrap_or(if quick { 1 } else { 3 });
+    let fifo_priority = crate::scenario::DEFAULT_FIFO_PRIORITY as u8;
+    let fifo_refused = std::thread::spawn(move || {
+        // Asked on a thread of its own, which then ends: the bench stays as it is.
+        transport::sched::apply_to_this_thread(Scheduling::Fifo {
+            priority: fifo_priority,
+        })
+    })
+    .join()
+    .expect("scheduling probe")
+    .err();
     type LockstepConfig = (
         usize,
         Option<&'static str>,
@@ -1838,25 +1850,53 @@ fn bench_lockstep(
         &'static str,
         bool,
         &'static str,
+        bool,
     );
-    let mut plan: Vec<LockstepConfig> = vec![(4, None, paper_duration, "auto", true, "thread")];
+    let mut plan: Vec<LockstepConfig> =
+        vec![(4, None, paper_duration, "auto", true, "thread", false)];
     for round in 0..rounds {
-        plan.push((4, None, paper_duration, "auto", true, "auto"));
-        plan.push((4, None, paper_duration, "all", true, "auto"));
+        plan.push((4, None, paper_duration, "auto", true, "auto", false));
+        plan.push((4, None, paper_duration, "all", true, "auto", false));
+        plan.push((4, None, paper_duration, "auto", true, "auto", true));
         if round == 0 {
             plan.extend([
-                (16, Some("sparse-random-16"), sixteen, "auto", true, "auto"),
-                (16, Some("sparse-random-16"), sixteen, "all", true, "auto"),
-                (4, None, paper_duration, "measurements", true, "auto"),
-                (4, None, paper_duration, "auto", false, "auto"),
+                (
+                    16,
+                    Some("sparse-random-16"),
+                    sixteen,
+                    "auto",
+                    true,
+                    "auto",
+                    false,
+                ),
+                (
+                    16,
+                    Some("sparse-random-16"),
+                    sixteen,
+                    "all",
+                    true,
+                    "auto",
+                    false,
+                ),
+                (4, None, paper_duration, "measurements", true, "auto", false),
+                (4, None, paper_duration, "auto", false, "auto", false),
             ]);
         }
+    }
+    let mut lockstep = Vec::new();
+    if let Some(e) = &fifo_refused {
+        eprintln!("[bench] lockstep 4 areas, scheduling = fifo: skipped ({e})");
+        lockstep.push(json!({
+            "areas": 4, "record": "auto", "cpu_affinity": "areas", "dispatch": "auto",
+            "scheduling": {"setting": "fifo"}, "skipped": e.to_string(),
+        }));
+        plan.retain(|c| !c.6);
     }
     // Per configuration, in the order first run: (steps/s, row, cost) of each of its runs.
     type Runs = Vec<(LockstepConfig, Vec<(f64, Value, Value)>)>;
     let mut runs: Runs = Vec::new();
     for config in plan {
-        let (areas, preset, duration, record, pinned, dispatch) = config;
+        let (areas, preset, duration, record, pinned, dispatch, fifo) = config;
         let mut sets: Vec<String> = vec![format!("time.duration_s={duration}")];
         if let Some(p) = preset {
             sets.push(format!("system.preset=\"{p}\""));
@@ -1865,19 +1905,25 @@ fn bench_lockstep(
         sets.push(format!("runtime.dispatch=\"{dispatch}\""));
         let affinity = if pinned { "areas" } else { "none" };
         sets.push(format!("runtime.cpu_affinity=\"{affinity}\""));
+        if fifo {
+            sets.push("runtime.scheduling=\"fifo\"".into());
+            sets.push(format!("runtime.fifo_priority={fifo_priority}"));
+        }
         eprintln!(
             "[bench] lockstep {areas} areas, {duration} s simulated, runtime.record = {record}, \
-             cpu_affinity = {affinity}, dispatch = {dispatch}"
+             cpu_affinity = {affinity}, dispatch = {dispatch}{}",
+            if fifo { ", scheduling = fifo" } else { "" }
         );
         let out = args.out.join(format!(
-            "lockstep-{areas}{}{}{}",
+            "lockstep-{areas}{}{}{}{}",
             if record == "auto" {
                 String::new()
             } else {
                 format!("-{record}")
             },
             if pinned { "" } else { "-unpinned" },
-            if dispatch == "auto" { "" } else { "-thread" }
+            if dispatch == "auto" { "" } else { "-thread" },
+            if fifo { "-fifo" } else { "" }
         ));
         let run = run_distributed_child(args, "lockstep", None, &sets, &out)?;
         let t = &run.summary["transport"];
@@ -1902,6 +1948,7 @@ fn bench_lockstep(
             "areas": areas, "simulated_s": duration, "record": record,
             "record_in_run": t["record"], "cpu_affinity": affinity,
             "dispatch": dispatch, "dispatch_in_run": t["dispatch"],
+            "scheduling": t["scheduling"],
             "control_steps_per_s": sps,
             "cpu_us_per_step_all_processes": cpu_us_per_step,
             "deliveries_per_step": deliveries,
@@ -1927,10 +1974,10 @@ fn bench_lockstep(
             None => runs.push((config, vec![(sps, row, procs)])),
         }
     }
-    let mut lockstep = Vec::new();
     // Steps/s of the 4-area pinned in-callbacks rows (the target row and its comparisons).
     let mut pinned_4: BTreeMap<&str, f64> = BTreeMap::new();
-    for ((areas, _, _, record, pinned, dispatch), mut of_config) in runs {
+    let mut fifo_4 = None;
+    for ((areas, _, _, record, pinned, dispatch, fifo), mut of_config) in runs {
         let all_runs: Vec<f64> = of_config.iter().map(|(sps, _, _)| *sps).collect();
         // The median run (the lower middle one of an even count) stands for the configuration.
         of_config.sort_by(|x, y| x.0.total_cmp(&y.0));
@@ -1943,10 +1990,33 @@ fn bench_lockstep(
         );
         lockstep.push(row);
         let default_recording = record == "auto";
-        if pinned && dispatch == "auto" && areas == 4 {
+        if fifo {
+            fifo_4 = Some(sps);
+        } else if pinned && dispatch == "auto" && areas == 4 {
             pinned_4.insert(record, sps);
         }
-        if !pinned || dispatch != "auto" {
+        if fifo {
+            // Not the default (it takes root or CAP_SYS_NICE, and would starve the machine's
+            // other work for the run), so judged beside the default, not instead of it.
+            targets.push(target(
+                "(scheduling = fifo) lockstep 4 areas >= 5,000 control steps/s",
+                format!(
+                    "{sps:.0} steps/s (median of the runs {all_runs:.0?}) = {:.0} % of 1/RTT p50 \
+                     (same CPU), {:.0} % of the unpinned one",
+                    100.0 * sps / inv_rtt,
+                    100.0 * sps / inv_rtt_unpinned
+                ),
+                Some(sps >= 5000.0),
+            ));
+            targets.push(target(
+                "(scheduling = fifo) lockstep 4 areas >= 50 % of bare ping-pong 1/RTT",
+                format!(
+                    "{:.0} % of the fastest 1/RTT p50 = {inv_rtt:.0}/s",
+                    100.0 * sps / inv_rtt
+                ),
+                Some(sps >= 0.5 * inv_rtt),
+            ));
+        } else if !pinned || dispatch != "auto" {
             // A comparison, not a target.
         } else if !default_recording && areas == 4 {
             targets.push(target(
@@ -2008,6 +2078,10 @@ fn bench_lockstep(
     // of alternating runs.
     if let (Some(default), Some(all)) = (pinned_4.get("auto"), pinned_4.get("all")) {
         report.insert("lockstep_4_default_over_all".into(), json!(default / all));
+    }
+    // What `SCHED_FIFO` (nodes at fifo_priority, the coordinator one below) gives lockstep.
+    if let (Some(fifo), Some(default)) = (fifo_4, pinned_4.get("auto")) {
+        report.insert("lockstep_4_fifo_over_default".into(), json!(fifo / default));
     }
     report.insert("lockstep".into(), Value::Array(lockstep));
 
@@ -2428,8 +2502,16 @@ fn print_table(r: &Value, targets: &[Target]) {
     if let Some(ls) = r["lockstep"].as_array() {
         println!("\n== lockstep ==");
         for l in ls {
+            if let Some(why) = l["skipped"].as_str() {
+                println!(
+                    "{} areas, scheduling = {}: skipped ({why})",
+                    l["areas"],
+                    l["scheduling"]["setting"].as_str().unwrap_or("?")
+                );
+                continue;
+            }
             println!(
-                "{} areas, record = {} ({}){}{}: {:.0} steps/s{} = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes), {:.1} us per delivery ({:.0} per step); the CPUs allow {:.0}/s at a lone zenoh delivery's cost, {:.0}/s at a crowded one's ({} pairs per CPU; reached: {:.0} %), {:.0}/s at a crowded raw socket's; peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
+                "{} areas, record = {} ({}){}{}{}: {:.0} steps/s{} = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes), {:.1} us per delivery ({:.0} per step); the CPUs allow {:.0}/s at a lone zenoh delivery's cost, {:.0}/s at a crowded one's ({} pairs per CPU; reached: {:.0} %), {:.0}/s at a crowded raw socket's; peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
                 l["areas"],
                 l["record"].as_str().unwrap_or("?"),
                 l["record_in_run"].as_str().unwrap_or("?"),
@@ -2445,6 +2527,11 @@ fn print_table(r: &Value, targets: &[Target]) {
                     (Some(true), _) => ", stepped in callbacks",
                     (_, Some(true)) => ", controllers in callbacks",
                     _ => ", node threads",
+                },
+                if l["scheduling"]["setting"] == "fifo" {
+                    ", scheduling = fifo"
+                } else {
+                    ""
                 },
                 f(l, &["control_steps_per_s"]),
                 match l["runs_control_steps_per_s"].as_array() {
@@ -2474,6 +2561,9 @@ fn print_table(r: &Value, targets: &[Target]) {
     }
     if let Some(ratio) = r["lockstep_4_default_over_all"].as_f64() {
         println!("4 areas: the default recording gives {ratio:.2}x the steps/s of record = all");
+    }
+    if let Some(ratio) = r["lockstep_4_fifo_over_default"].as_f64() {
+        println!("4 areas: scheduling = fifo gives {ratio:.2}x the steps/s of the default");
     }
     if let Some(rt) = r["realtime"].as_array() {
         println!("\n== realtime ==");

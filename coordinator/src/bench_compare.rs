@@ -82,13 +82,27 @@ fn num(v: &Value, path: &[&str]) -> Option<f64> {
     cur.as_f64().filter(|x| x.is_finite())
 }
 
-/// The lockstep row of `areas`, recording `record`, pinned, stepped in callbacks.
+/// The lockstep row of `areas`, recording `record`, pinned, stepped in callbacks, in the
+/// bench's own scheduling class.
 fn lockstep_row<'a>(bench: &'a Value, areas: u64, record: &str) -> Option<&'a Value> {
+    lockstep_row_in(bench, areas, record, "inherit")
+}
+
+/// [`lockstep_row`] in `scheduling` ("inherit" or "fifo"; reports before 2026-12-20 have
+/// only "inherit" rows, without the field). A skipped row has no figures.
+fn lockstep_row_in<'a>(
+    bench: &'a Value,
+    areas: u64,
+    record: &str,
+    scheduling: &str,
+) -> Option<&'a Value> {
     bench["lockstep"].as_array()?.iter().find(|r| {
         r["areas"].as_u64() == Some(areas)
             && r["record"] == record
             && r["cpu_affinity"] == "areas"
             && r["dispatch"] == "auto"
+            && r["scheduling"]["setting"].as_str().unwrap_or("inherit") == scheduling
+            && r["skipped"].is_null()
     })
 }
 
@@ -196,6 +210,12 @@ const FIGURES: &[(&str, &str, Better, Getter)] = &[
         "",
         Better::Higher,
         |b| lockstep_row(b, 4, "auto").and_then(|r| num(r, &["fraction_of_crowded_zenoh_ceiling"])),
+    ),
+    (
+        "lockstep 4 areas, scheduling = fifo",
+        "steps/s",
+        Better::Higher,
+        |b| lockstep_row_in(b, 4, "auto", "fifo").and_then(|r| num(r, &["control_steps_per_s"])),
     ),
     (
         "lockstep 4 areas, record = all",
@@ -441,7 +461,9 @@ mod tests {
                 {"areas": 4, "record": "auto", "cpu_affinity": "none", "dispatch": "auto",
                  "control_steps_per_s": 2.0},
                 {"areas": 4, "record": "auto", "cpu_affinity": "areas", "dispatch": "auto",
-                 "control_steps_per_s": steps_per_s},
+                 "scheduling": {"setting": "fifo"}, "control_steps_per_s": 2.0 * steps_per_s},
+                {"areas": 4, "record": "auto", "cpu_affinity": "areas", "dispatch": "auto",
+                 "scheduling": {"setting": "inherit"}, "control_steps_per_s": steps_per_s},
             ],
             "targets": [{"target": "lockstep 4 areas >= 5,000 control steps/s", "pass": pass}],
         })
@@ -461,10 +483,26 @@ mod tests {
         let gitsmc = row(&c, "in-process GITSMC, paper scenario");
         assert_eq!((gitsmc.base, gitsmc.new), (Some(40.0), Some(20.0)));
         assert_eq!(gitsmc.verdict(), "better");
-        // The pinned default row, not the unpinned one or "all".
+        // The pinned default row, not the unpinned one, "all" or the SCHED_FIFO one.
         let lockstep = row(&c, "lockstep 4 areas, default");
-        assert_eq!(lockstep.ratio(), Some(2.5));
+        assert_eq!((lockstep.base, lockstep.new), (Some(2000.0), Some(5000.0)));
         assert_eq!(lockstep.verdict(), "better");
+        let fifo = row(&c, "lockstep 4 areas, scheduling = fifo");
+        assert_eq!((fifo.base, fifo.new), (Some(4000.0), Some(10000.0)));
+        // A report without the field has only rows in the bench's own class; a skipped row
+        // has no figure.
+        let mut old = bench(0.040, 2000.0, 512, false);
+        for r in old["lockstep"].as_array_mut().unwrap() {
+            r.as_object_mut().unwrap().remove("scheduling");
+        }
+        old["lockstep"][2] = json!({"areas": 4, "record": "auto", "cpu_affinity": "areas",
+            "dispatch": "auto", "scheduling": {"setting": "fifo"}, "skipped": "EPERM"});
+        let c_old = compare(&old, &bench(0.020, 5000.0, 512, true));
+        assert_eq!(row(&c_old, "lockstep 4 areas, default").base, Some(2000.0));
+        assert_eq!(
+            row(&c_old, "lockstep 4 areas, scheduling = fifo").base,
+            None
+        );
         let all = row(&c, "lockstep 4 areas, record = all");
         assert_eq!(all.verdict(), "~");
         // Absent on both sides: no ratio, no verdict.

@@ -375,13 +375,29 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     // Lockstep: every configuration ran, each node was seen by the poller and reaped by the
     // coordinator.
     let lockstep = bench["lockstep"].as_array().expect("lockstep rows");
-    assert_eq!(lockstep.len(), 7, "{lockstep:?}");
+    assert_eq!(lockstep.len(), 8, "{lockstep:?}");
+    let mut fifo_rows = 0;
     for row in lockstep {
         let nodes = 2 * row["areas"].as_u64().expect("areas");
         let what = format!(
-            "lockstep {} areas {} {}",
-            row["areas"], row["record"], row["cpu_affinity"]
+            "lockstep {} areas {} {} {}",
+            row["areas"], row["record"], row["cpu_affinity"], row["scheduling"]["setting"]
         );
+        if row["scheduling"]["setting"] == "fifo" {
+            fifo_rows += 1;
+            if let Some(why) = row["skipped"].as_str() {
+                // Only where the class is refused; CI runs as root, where it is not.
+                eprintln!("{what}: skipped by the bench ({why})");
+                assert!(!why.is_empty());
+                continue;
+            }
+            assert_eq!(row["scheduling"]["nodes_fifo"], nodes, "{what}");
+            finite(&bench["lockstep_4_fifo_over_default"], "fifo over default");
+        } else {
+            assert!(row["skipped"].is_null(), "{what}");
+            assert_eq!(row["scheduling"]["setting"], "inherit", "{what}");
+            assert_eq!(row["scheduling"]["nodes_fifo"], 0, "{what}");
+        }
         assert!(finite(&row["control_steps_per_s"], &what) > 0.0);
         finite(&row["fraction_of_inv_rtt_p50"], &what);
         assert!(finite(&row["cpu_us_per_step_all_processes"], &what) > 0.0);
@@ -426,6 +442,7 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         );
         assert_eq!(summary_cost["reported_by_nodes"]["nodes"], nodes, "{what}");
     }
+    assert_eq!(fifo_rows, 1, "{lockstep:?}");
     finite(&bench["lockstep_4_default_over_all"], "default over all");
 
     // bench-compare of the report with itself: the same machine, every figure found and
@@ -528,10 +545,17 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     }
 
     // Every target was measured (pass is true or false), but the two against scipy without
-    // the peers: 2 peers, 1 scaling, 7 lockstep (3 default, 2 "all", 2 "measurements"), 2 per
-    // judged realtime row.
+    // the peers: 2 peers, 1 scaling, 7 lockstep (3 default, 2 "all", 2 "measurements") and 2
+    // more where the SCHED_FIFO row ran, 2 per judged realtime row.
     let targets = bench["targets"].as_array().expect("targets");
-    assert_eq!(targets.len(), 10 + 2 * judged_rows, "{targets:?}");
+    let fifo_ran = lockstep
+        .iter()
+        .any(|r| r["scheduling"]["setting"] == "fifo" && r["skipped"].is_null());
+    assert_eq!(
+        targets.len(),
+        10 + 2 * usize::from(fifo_ran) + 2 * judged_rows,
+        "{targets:?}"
+    );
     for target in targets {
         let against_scipy = target["target"]
             .as_str()
