@@ -1808,6 +1808,18 @@ pub fn deliveries_per_step(system: &plant_node::PlantSystem, record_in_run: &str
     2.0 * areas + shares as f64 + recorder
 }
 
+/// Why this process may not put a thread in `SCHED_FIFO` at `priority`, or None if it may.
+/// Asked on a thread of its own, which then ends: the bench stays in its own class.
+fn fifo_refusal(priority: u8) -> Option<String> {
+    std::thread::spawn(move || {
+        transport::sched::apply_to_this_thread(Scheduling::Fifo { priority })
+    })
+    .join()
+    .expect("scheduling probe")
+    .err()
+    .map(|e| e.to_string())
+}
+
 /// Lockstep runs, as fractions of the ping-pong's 1/RTT (the fastest and the unpinned
 /// in-callbacks one), and of the steps/s the machine's CPUs allow at the ping-pongs' cost per
 /// delivery.
@@ -1834,15 +1846,7 @@ fn bench_lockstep(
     let sixteen = if quick { 20.0 } else { 100.0 };
     let rounds = args.lockstep_rounds.unwrap_or(if quick { 1 } else { 3 });
     let fifo_priority = crate::scenario::DEFAULT_FIFO_PRIORITY as u8;
-    let fifo_refused = std::thread::spawn(move || {
-        // Asked on a thread of its own, which then ends: the bench stays as it is.
-        transport::sched::apply_to_this_thread(Scheduling::Fifo {
-            priority: fifo_priority,
-        })
-    })
-    .join()
-    .expect("scheduling probe")
-    .err();
+    let fifo_refused = fifo_refusal(fifo_priority);
     type LockstepConfig = (
         usize,
         Option<&'static str>,
@@ -1888,7 +1892,7 @@ fn bench_lockstep(
         eprintln!("[bench] lockstep 4 areas, scheduling = fifo: skipped ({e})");
         lockstep.push(json!({
             "areas": 4, "record": "auto", "cpu_affinity": "areas", "dispatch": "auto",
-            "scheduling": {"setting": "fifo"}, "skipped": e.to_string(),
+            "scheduling": {"setting": "fifo"}, "skipped": e,
         }));
         plan.retain(|c| !c.6);
     }
@@ -2137,13 +2141,9 @@ fn bench_realtime(
             (false, true, _) => format!("1 kHz, scheduling = fifo (priority {fifo_priority})"),
         };
         if fifo_row {
-            // Asked on a thread of its own, which then ends: the bench stays as it is.
-            let probe = std::thread::spawn(move || transport::sched::apply_to_this_thread(fifo));
-            if let Err(e) = probe.join().expect("scheduling probe") {
+            if let Some(e) = fifo_refusal(fifo_priority) {
                 eprintln!("[bench] realtime {label}: skipped ({e})");
-                realtime.push(
-                    json!({"control_hz": hz, "scheduling": "fifo", "skipped": e.to_string()}),
-                );
+                realtime.push(json!({"control_hz": hz, "scheduling": "fifo", "skipped": e}));
                 continue;
             }
         }
