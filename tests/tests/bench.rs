@@ -394,9 +394,10 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
             assert_eq!(row["scheduling"]["nodes_fifo"], nodes, "{what}");
             finite(&bench["lockstep_4_fifo_over_default"], "fifo over default");
         } else {
+            // (Their nodes are in the bench's own class, which is not asserted: a bench
+            // started under `chrt -f` runs them in SCHED_FIFO too.)
             assert!(row["skipped"].is_null(), "{what}");
             assert_eq!(row["scheduling"]["setting"], "inherit", "{what}");
-            assert_eq!(row["scheduling"]["nodes_fifo"], 0, "{what}");
         }
         assert!(finite(&row["control_steps_per_s"], &what) > 0.0);
         finite(&row["fraction_of_inv_rtt_p50"], &what);

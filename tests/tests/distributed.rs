@@ -32,12 +32,14 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
     // The first run records every message, the second measurements and status only and leaves
     // the processes unpinned (both with every node stepping inside its callbacks, paced by the
     // recorder), the third gets the measurements in blocks (callbacks, not paced), the fourth
-    // the same on the node threads: the same numbers, fewer topics.
-    for (run, (record, affinity, dispatch)) in [
-        ("all", "areas", "auto"),
-        ("measurements", "none", "auto"),
-        ("blocks", "areas", "auto"),
-        ("blocks", "areas", "thread"),
+    // the same on the node threads, the fifth the third with every node in SCHED_FIFO (the
+    // fastest lockstep, where permitted): the same numbers, fewer topics.
+    for (run, (record, affinity, dispatch, scheduling)) in [
+        ("all", "areas", "auto", "inherit"),
+        ("measurements", "none", "auto", "inherit"),
+        ("blocks", "areas", "auto", "inherit"),
+        ("blocks", "areas", "thread", "inherit"),
+        ("blocks", "areas", "auto", "fifo"),
     ]
     .into_iter()
     .enumerate()
@@ -46,6 +48,7 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
         let record_set = format!("runtime.record=\"{record}\"");
         let affinity_set = format!("runtime.cpu_affinity=\"{affinity}\"");
         let dispatch_set = format!("runtime.dispatch=\"{dispatch}\"");
+        let scheduling_set = format!("runtime.scheduling=\"{scheduling}\"");
         let (ok, out, err) = coordinator(
             &[
                 "run",
@@ -62,9 +65,18 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
                 &affinity_set,
                 "--set",
                 &dispatch_set,
+                "--set",
+                &scheduling_set,
             ],
             Duration::from_secs(400),
         );
+        if !ok && scheduling == "fifo" && err.contains("not permitted") {
+            eprintln!(
+                "skipped run {run}: SCHED_FIFO is not permitted here (needs root or CAP_SYS_NICE): {err}"
+            );
+            let _ = std::fs::remove_dir_all(&dir);
+            continue;
+        }
         assert!(ok, "lockstep run failed: {err}");
         let summary: Value = serde_json::from_str(&out).unwrap();
         assert_eq!(summary["schema"], "lfc-summary/1");
@@ -96,6 +108,11 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
         assert!(recording.metadata.contains_key("lfc.scenario"));
         assert_eq!(summary["transport"]["record"], record);
         assert_eq!(summary["transport"]["cpu_affinity"], affinity);
+        let sched = &summary["transport"]["scheduling"];
+        assert_eq!(sched["setting"], scheduling, "{sched}");
+        if scheduling == "fifo" {
+            assert_eq!(sched["nodes_fifo"], 8, "{sched}");
+        }
         // The host is named, as in bench.json.
         let machine = &summary["transport"]["coordinator_machine"];
         assert_eq!(
@@ -165,7 +182,8 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
     for (i, csv) in csvs.iter().enumerate().skip(1) {
         assert!(
             csvs[0] == *csv,
-            "lockstep run {i} (other recording or placement) gave other CSV bytes than run 0"
+            "lockstep run {i} (other recording, placement, dispatch or scheduling class) gave \
+             other CSV bytes than run 0"
         );
     }
     assert!(csvs[0] == std::fs::read(sim_dir.join("gitsmc.csv")).unwrap());
