@@ -228,7 +228,7 @@ pub enum SchedulingSetting {
     /// than nothing: at speed 20 (not reached: 15.4-18.1) the kernel's real-time throttling (95 %
     /// of each second) or a starved recorder stopped the loop for up to 200 ms, and GITSMC
     /// runs went unstable (docs/benchmarks.md). Lockstep, with its steps taken in the
-    /// callbacks, runs 1.04-1.30x faster in it (the nodes run in wake-up order and the CPUs
+    /// callbacks, runs 1.03-1.30x faster in it (the nodes run in wake-up order and the CPUs
     /// idle less), but for the run's length the machine's other work gets only what the nodes
     /// leave, which is why lockstep does not choose it either.
     Fifo,
