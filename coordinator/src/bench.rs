@@ -1999,11 +1999,19 @@ fn bench_lockstep(
         } else if pinned && dispatch == "auto" && areas == 4 {
             pinned_4.insert(record, sps);
         }
-        if fifo {
-            // Not the default (it takes root or CAP_SYS_NICE, and would starve the machine's
-            // other work for the run), so judged beside the default, not instead of it.
+        // A variant of the target row judged beside it: another recording, or `SCHED_FIFO`
+        // (not the default: it takes root or CAP_SYS_NICE, and would starve the machine's
+        // other work for the run).
+        let variant = if fifo {
+            Some("scheduling = fifo".to_string())
+        } else if pinned && dispatch == "auto" && !default_recording && areas == 4 {
+            Some(format!("record = {record}"))
+        } else {
+            None
+        };
+        if let Some(variant) = variant {
             targets.push(target(
-                "(scheduling = fifo) lockstep 4 areas >= 5,000 control steps/s",
+                &format!("({variant}) lockstep 4 areas >= 5,000 control steps/s"),
                 format!(
                     "{sps:.0} steps/s (median of the runs {all_runs:.0?}) = {:.0} % of 1/RTT p50 \
                      (same CPU), {:.0} % of the unpinned one",
@@ -2013,7 +2021,7 @@ fn bench_lockstep(
                 Some(sps >= 5000.0),
             ));
             targets.push(target(
-                "(scheduling = fifo) lockstep 4 areas >= 50 % of bare ping-pong 1/RTT",
+                &format!("({variant}) lockstep 4 areas >= 50 % of bare ping-pong 1/RTT"),
                 format!(
                     "{:.0} % of the fastest 1/RTT p50 = {inv_rtt:.0}/s",
                     100.0 * sps / inv_rtt
@@ -2022,24 +2030,6 @@ fn bench_lockstep(
             ));
         } else if !pinned || dispatch != "auto" {
             // A comparison, not a target.
-        } else if !default_recording && areas == 4 {
-            targets.push(target(
-                &format!("(record = {record}) lockstep 4 areas >= 5,000 control steps/s"),
-                format!(
-                    "{sps:.0} steps/s = {:.0} % of 1/RTT p50 (same CPU), {:.0} % of the unpinned one",
-                    100.0 * sps / inv_rtt,
-                    100.0 * sps / inv_rtt_unpinned
-                ),
-                Some(sps >= 5000.0),
-            ));
-            targets.push(target(
-                &format!("(record = {record}) lockstep 4 areas >= 50 % of bare ping-pong 1/RTT"),
-                format!(
-                    "{:.0} % of the fastest 1/RTT p50 = {inv_rtt:.0}/s",
-                    100.0 * sps / inv_rtt
-                ),
-                Some(sps >= 0.5 * inv_rtt),
-            ));
         } else if areas == 4 {
             // What the transport leaves room for: the CPUs' steps/s if every delivery cost
             // what the cheapest ping-pong delivery costs and nothing else cost anything.
