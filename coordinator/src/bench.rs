@@ -94,6 +94,12 @@ pub struct BenchArgs {
     /// `record = "all"`, each reported as its median run (default 3, 1 with --quick).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=20))]
     pub lockstep_rounds: Option<u32>,
+    /// Alternating rounds of the judged 1 kHz realtime runs (the default and, where permitted,
+    /// `scheduling = "fifo"`), each with its own bare loop and paced ping-pong beside it; the
+    /// overruns are judged summed over the rounds and the latency on the median round
+    /// (default 3, 1 with --quick).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=20))]
+    pub realtime_rounds: Option<u32>,
     /// Python interpreter used to start the peer script (it makes its own venv if needed).
     #[arg(long, default_value = "python3")]
     pub python: String,
@@ -2083,6 +2089,191 @@ fn bench_lockstep(
 }
 
 /// Realtime runs beside a bare sleep loop and a paced ping-pong running at the same time.
+/// One realtime run with its bare sleep loop and paced ping-pong beside it (see
+/// [`bench_realtime`]).
+struct RealtimeRound {
+    /// The row as one round reports it (the figures of this run and its baselines).
+    entry: Value,
+    overruns: f64,
+    node_periods: f64,
+    bare_overruns: f64,
+    bare_periods: f64,
+    p99_s: f64,
+    paced_p99_s: f64,
+}
+
+/// One row of the realtime part: its control rate, the run's scheduling and dispatch.
+#[derive(Clone, Copy)]
+struct RealtimeRow {
+    hz: f64,
+    speed: f64,
+    sim_s: f64,
+    scheduling: Scheduling,
+    dispatch: Dispatch,
+}
+
+impl RealtimeRow {
+    fn fifo(&self) -> bool {
+        self.scheduling != Scheduling::Inherit
+    }
+
+    /// The rows that are judged against the targets; the `"thread"` row is for the ratio.
+    fn judged(&self) -> bool {
+        self.dispatch == Dispatch::Auto
+    }
+
+    fn label(&self, fifo_priority: u8) -> String {
+        match (self.hz < 500.0, self.fifo(), self.judged()) {
+            (true, _, _) => "100 Hz".to_string(),
+            (false, false, true) => "1 kHz".to_string(),
+            (false, false, false) => format!("1 kHz, dispatch = {}", self.dispatch.name()),
+            (false, true, _) => format!("1 kHz, scheduling = fifo (priority {fifo_priority})"),
+        }
+    }
+}
+
+fn realtime_round(
+    args: &BenchArgs,
+    scenario: &Scenario,
+    row: RealtimeRow,
+    round: u32,
+    rtt_p99: f64,
+) -> Result<RealtimeRound> {
+    let RealtimeRow {
+        hz,
+        speed,
+        sim_s,
+        scheduling,
+        dispatch,
+    } = row;
+    let areas = scenario.area_count();
+    let period = Duration::from_secs_f64(scenario.step_s() / speed);
+    let periods = (sim_s / scenario.step_s()).round() as u64;
+    // The bare loop and a ping-pong paced at the control period run during the realtime
+    // run, so all three see the same VM stalls, and in the run's scheduling class (the
+    // loop's threads and the ping-pong's processes inherit it from the spawning thread).
+    let bare = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(1500)); // past the node start-up
+        bare_sleep_loops(period, periods, 4, scheduling)
+    });
+    let wall_s = sim_s / speed;
+    let paced_count = ((wall_s - 3.0).max(1.0) / period.as_secs_f64()) as usize;
+    let pp_exe = bin_dir(args).join("lfc-pingpong");
+    let period_us = period.as_micros() as u64;
+    let paced = std::thread::spawn(move || -> Result<Value> {
+        transport::sched::apply_to_this_thread(scheduling)?;
+        let out = Command::new(pp_exe)
+            .args([
+                "--count",
+                &paced_count.to_string(),
+                "--period-us",
+                &period_us.to_string(),
+                "--json",
+            ])
+            .stderr(Stdio::inherit())
+            .output()?;
+        if !out.status.success() {
+            bail!("paced lfc-pingpong failed: {}", out.status);
+        }
+        Ok(serde_json::from_slice(&out.stdout)?)
+    });
+    let out = args.out.join(format!(
+        "realtime-{}hz{}{}{}",
+        hz as u64,
+        if row.fifo() { "-fifo" } else { "" },
+        if row.judged() { "" } else { "-thread" },
+        if round > 1 {
+            format!("-round{round}")
+        } else {
+            String::new()
+        }
+    ));
+    let mut sets = vec![
+        format!("time.duration_s={sim_s}"),
+        format!("runtime.dispatch=\"{}\"", dispatch.name()),
+    ];
+    if let Scheduling::Fifo { priority } = scheduling {
+        sets.push("runtime.scheduling=\"fifo\"".into());
+        sets.push(format!("runtime.fifo_priority={priority}"));
+    }
+    let run = run_distributed_child(args, "realtime", Some(speed), &sets, &out)?;
+    let bare = bare.join().expect("bare loop");
+    let paced = paced.join().expect("paced ping-pong thread")?;
+    let paced_p99 = f(&paced, &["rtt_p99_s"]);
+    let t = &run.summary["transport"];
+    let overruns = f(t, &["deadline_overruns"]);
+    let per10k = overruns * 1e4 / (periods as f64 * areas as f64);
+    let bare10k = f(&bare, &["overruns_per_10k_periods"]);
+    let lat = &t["latency_measurement_to_command_s"];
+    let p99 = f(lat, &["p99_max_over_areas"]);
+    let bare_overruns = f(&bare, &["overruns"]);
+    let bare_periods = f(&bare, &["periods_per_thread"]) * f(&bare, &["threads"]);
+    let entry = json!({
+        "control_hz": hz, "speed_factor": speed, "simulated_s": sim_s, "periods_per_area": periods,
+        "scheduling": run.summary["transport"]["scheduling"],
+        "dispatch": dispatch.name(), "judged": row.judged(),
+        "dispatch_in_run": t["dispatch"],
+        "overruns": overruns, "overruns_per_10k_periods": per10k,
+        "bare_sleep_loop": bare,
+        "overruns_ratio_to_bare": per10k / bare10k.max(1e-9),
+        "latency_measurement_to_command_s": lat,
+        "latency_p99_ratio_to_pingpong_p99": p99 / rtt_p99,
+        "paced_pingpong": paced,
+        "latency_p99_ratio_to_paced_pingpong_p99": p99 / paced_p99,
+        "effective_speed_factor": t["effective_speed_factor"],
+        "loop_delay": t["loop_delay"],
+        "ise": run.summary["indices"]["ISE"],
+        "cost": proc_json(&run.procs, areas, sim_s),
+    });
+    Ok(RealtimeRound {
+        entry,
+        overruns,
+        node_periods: periods as f64 * areas as f64,
+        bare_overruns,
+        bare_periods,
+        p99_s: p99,
+        paced_p99_s: paced_p99,
+    })
+}
+
+/// The row of several rounds of one realtime configuration. The overrun counts and their
+/// exposures are summed (counts of independent runs add, and their pooled rate is what a
+/// ratio of single rounds, each a few hundred events or none, estimates poorly); the latency
+/// ratio is the median round's. Every other field is that median round's
+/// (`representative_round`, 1-based), and the per-round figures are listed beside.
+fn pool_realtime_rounds(rounds: &[RealtimeRound]) -> Value {
+    let n = rounds.len();
+    let ratios: Vec<f64> = rounds.iter().map(|r| r.p99_s / r.paced_p99_s).collect();
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| ratios[a].total_cmp(&ratios[b]));
+    // The lower middle one of an even count, as the lockstep rows take their median.
+    let median_round = order[(n - 1) / 2];
+    let mut entry = rounds[median_round].entry.clone();
+    let overruns: f64 = rounds.iter().map(|r| r.overruns).sum();
+    let node_periods: f64 = rounds.iter().map(|r| r.node_periods).sum();
+    let bare_overruns: f64 = rounds.iter().map(|r| r.bare_overruns).sum();
+    let bare_periods: f64 = rounds.iter().map(|r| r.bare_periods).sum();
+    let per10k = overruns * 1e4 / node_periods;
+    let bare10k = bare_overruns * 1e4 / bare_periods;
+    entry["rounds"] = json!(n);
+    entry["representative_round"] = json!(median_round + 1);
+    entry["overruns"] = json!(overruns);
+    entry["node_periods"] = json!(node_periods.round() as u64);
+    entry["overruns_per_10k_periods"] = json!(per10k);
+    entry["overruns_ratio_to_bare"] = json!(per10k / bare10k.max(1e-9));
+    let bare = &mut entry["bare_sleep_loop"];
+    bare["overruns"] = json!(bare_overruns);
+    bare["periods_per_thread"] =
+        json!((bare_periods / f(bare, &["threads"]).max(1.0)).round() as u64);
+    bare["overruns_per_10k_periods"] = json!(bare10k);
+    entry["rounds_overruns"] = json!(rounds.iter().map(|r| r.overruns).collect::<Vec<_>>());
+    entry["rounds_bare_overruns"] =
+        json!(rounds.iter().map(|r| r.bare_overruns).collect::<Vec<_>>());
+    entry["rounds_latency_p99_s"] = json!(rounds.iter().map(|r| r.p99_s).collect::<Vec<_>>());
+    entry["rounds_latency_p99_ratio_to_paced_pingpong_p99"] = json!(ratios);
+    entry
+}
+
 fn bench_realtime(
     args: &BenchArgs,
     scenario: &Scenario,
@@ -2093,8 +2284,6 @@ fn bench_realtime(
     targets: &mut Vec<Target>,
 ) -> Result<()> {
     // Realtime at 100 Hz (speed 1) and 1 kHz (speed 10), a bare sleep loop alongside.
-    let areas = scenario.area_count();
-    let mut realtime = Vec::new();
     // The default (every process in the bench's own class) at 100 Hz and 1 kHz, and 1 kHz with
     // `runtime.scheduling = "fifo"`, whose baselines then run in SCHED_FIFO too.
     let fifo_priority = crate::scenario::DEFAULT_FIFO_PRIORITY as u8;
@@ -2104,113 +2293,92 @@ fn bench_realtime(
     // The 1 kHz row on the node threads (`dispatch = "thread"`, the path before 2026-12-20)
     // runs just before the default one, for the ratio; it is not judged.
     let sim_1khz = if quick { 50.0 } else { 100.0 };
-    for (hz, speed, sim_s, scheduling, dispatch) in [
-        (
+    let row = |hz, speed, sim_s, scheduling, dispatch| RealtimeRow {
+        hz,
+        speed,
+        sim_s,
+        scheduling,
+        dispatch,
+    };
+    let rows = [
+        row(
             100.0,
             1.0,
             if quick { 20.0 } else { 100.0 },
             Scheduling::Inherit,
             Dispatch::Auto,
         ),
-        (
+        row(
             1000.0,
             10.0,
             sim_1khz,
             Scheduling::Inherit,
             Dispatch::Thread,
         ),
-        (1000.0, 10.0, sim_1khz, Scheduling::Inherit, Dispatch::Auto),
-        (1000.0, 10.0, sim_1khz, fifo, Dispatch::Auto),
-    ] {
-        let fifo_row = scheduling != Scheduling::Inherit;
-        let judged = dispatch == Dispatch::Auto;
-        let label = match (hz < 500.0, fifo_row, judged) {
-            (true, _, _) => "100 Hz".to_string(),
-            (false, false, true) => "1 kHz".to_string(),
-            (false, false, false) => format!("1 kHz, dispatch = {}", dispatch.name()),
-            (false, true, _) => format!("1 kHz, scheduling = fifo (priority {fifo_priority})"),
-        };
-        if fifo_row {
+        row(1000.0, 10.0, sim_1khz, Scheduling::Inherit, Dispatch::Auto),
+        row(1000.0, 10.0, sim_1khz, fifo, Dispatch::Auto),
+    ];
+    // The judged 1 kHz rows run in alternating rounds (a 100 Hz round is 100 s of wall time,
+    // and its overruns are none or a few, judged by their counts): a single pair of runs
+    // moved the 1 kHz overruns ratio between 1.08x and 2.15x from one invocation to the next.
+    let rounds = args.realtime_rounds.unwrap_or(if quick { 1 } else { 3 });
+    let repeated = |r: &RealtimeRow| r.hz > 500.0 && r.judged();
+    let mut plan: Vec<(usize, u32)> = Vec::new();
+    for (i, r) in rows.iter().enumerate() {
+        if !repeated(r) {
+            plan.push((i, 1));
+        }
+    }
+    for round in 1..=rounds {
+        for (i, r) in rows.iter().enumerate() {
+            if repeated(r) {
+                plan.push((i, round));
+            }
+        }
+    }
+    let mut done: Vec<Vec<RealtimeRound>> = rows.iter().map(|_| Vec::new()).collect();
+    let mut skipped: Vec<Option<String>> = vec![None; rows.len()];
+    for (i, round) in plan {
+        let row = rows[i];
+        let label = row.label(fifo_priority);
+        if skipped[i].is_some() {
+            continue;
+        }
+        if row.fifo() {
             if let Some(e) = fifo_refusal(fifo_priority) {
                 eprintln!("[bench] realtime {label}: skipped ({e})");
-                realtime.push(json!({"control_hz": hz, "scheduling": "fifo", "skipped": e}));
+                skipped[i] = Some(e);
                 continue;
             }
         }
+        let of_rounds = if repeated(&row) {
+            format!(", round {round} of {rounds}")
+        } else {
+            String::new()
+        };
         eprintln!(
-            "[bench] realtime {label} ({sim_s} s simulated at speed {speed}) + bare sleep loop"
+            "[bench] realtime {label} ({} s simulated at speed {}{of_rounds}) + bare sleep loop",
+            row.sim_s, row.speed
         );
-        let period = Duration::from_secs_f64(scenario.step_s() / speed);
-        let periods = (sim_s / scenario.step_s()).round() as u64;
-        // The bare loop and a ping-pong paced at the control period run during the realtime
-        // run, so all three see the same VM stalls, and in the run's scheduling class (the
-        // loop's threads and the ping-pong's processes inherit it from the spawning thread).
-        let bare = std::thread::spawn(move || {
-            std::thread::sleep(Duration::from_millis(1500)); // past the node start-up
-            bare_sleep_loops(period, periods, 4, scheduling)
-        });
-        let wall_s = sim_s / speed;
-        let paced_count = ((wall_s - 3.0).max(1.0) / period.as_secs_f64()) as usize;
-        let pp_exe = bin_dir(args).join("lfc-pingpong");
-        let period_us = period.as_micros() as u64;
-        let paced = std::thread::spawn(move || -> Result<Value> {
-            transport::sched::apply_to_this_thread(scheduling)?;
-            let out = Command::new(pp_exe)
-                .args([
-                    "--count",
-                    &paced_count.to_string(),
-                    "--period-us",
-                    &period_us.to_string(),
-                    "--json",
-                ])
-                .stderr(Stdio::inherit())
-                .output()?;
-            if !out.status.success() {
-                bail!("paced lfc-pingpong failed: {}", out.status);
-            }
-            Ok(serde_json::from_slice(&out.stdout)?)
-        });
-        let out = args.out.join(format!(
-            "realtime-{}hz{}{}",
-            hz as u64,
-            if fifo_row { "-fifo" } else { "" },
-            if judged { "" } else { "-thread" }
-        ));
-        let mut sets = vec![
-            format!("time.duration_s={sim_s}"),
-            format!("runtime.dispatch=\"{}\"", dispatch.name()),
-        ];
-        if fifo_row {
-            sets.push("runtime.scheduling=\"fifo\"".into());
-            sets.push(format!("runtime.fifo_priority={fifo_priority}"));
+        done[i].push(realtime_round(args, scenario, row, round, rtt_p99)?);
+    }
+
+    let mut realtime = Vec::new();
+    for (i, row) in rows.iter().enumerate() {
+        let label = row.label(fifo_priority);
+        if let Some(e) = &skipped[i] {
+            realtime.push(json!({"control_hz": row.hz, "scheduling": "fifo", "skipped": e}));
+            continue;
         }
-        let run = run_distributed_child(args, "realtime", Some(speed), &sets, &out)?;
-        let bare = bare.join().expect("bare loop");
-        let paced = paced.join().expect("paced ping-pong thread")?;
-        let paced_p99 = f(&paced, &["rtt_p99_s"]);
-        let t = &run.summary["transport"];
-        let overruns = f(t, &["deadline_overruns"]);
-        let per10k = overruns * 1e4 / (periods as f64 * areas as f64);
+        let mut entry = pool_realtime_rounds(&done[i]);
+        let n = done[i].len();
+        let overruns = f(&entry, &["overruns"]);
+        let node_periods = f(&entry, &["node_periods"]);
+        let per10k = f(&entry, &["overruns_per_10k_periods"]);
+        let bare = entry["bare_sleep_loop"].clone();
         let bare10k = f(&bare, &["overruns_per_10k_periods"]);
-        let lat = &t["latency_measurement_to_command_s"];
-        let p99 = f(lat, &["p99_max_over_areas"]);
-        let mut entry = json!({
-            "control_hz": hz, "speed_factor": speed, "simulated_s": sim_s, "periods_per_area": periods,
-            "scheduling": run.summary["transport"]["scheduling"],
-            "dispatch": dispatch.name(), "judged": judged,
-            "dispatch_in_run": t["dispatch"],
-            "overruns": overruns, "overruns_per_10k_periods": per10k,
-            "bare_sleep_loop": bare,
-            "overruns_ratio_to_bare": per10k / bare10k.max(1e-9),
-            "latency_measurement_to_command_s": lat,
-            "latency_p99_ratio_to_pingpong_p99": p99 / rtt_p99,
-            "paced_pingpong": paced,
-            "latency_p99_ratio_to_paced_pingpong_p99": p99 / paced_p99,
-            "effective_speed_factor": t["effective_speed_factor"],
-            "loop_delay": t["loop_delay"],
-            "ise": run.summary["indices"]["ISE"],
-            "cost": proc_json(&run.procs, areas, sim_s),
-        });
+        let representative = &done[i][f(&entry, &["representative_round"]) as usize - 1];
+        let (p99, paced_p99) = (representative.p99_s, representative.paced_p99_s);
         // A handful of overruns in tens of thousands of periods cannot tell a rate twice the
         // bare loop's from an equal one (1 against 0 is no ratio at all). Where the bare loop
         // had fewer than FEW_OVERRUNS, the target counts as missed only when an exact test of
@@ -2219,22 +2387,33 @@ fn bench_realtime(
         const FEW_OVERRUNS: f64 = 10.0;
         let bare_overruns = f(&bare, &["overruns"]);
         let bare_periods = f(&bare, &["periods_per_thread"]) * f(&bare, &["threads"]);
-        let node_periods = periods as f64 * areas as f64;
         let p_value = p_rate_at_most(overruns, node_periods, bare_overruns, bare_periods, 2.0);
         let within_ratio = per10k <= 2.0 * bare10k;
         let judged_by_counts = bare_overruns < FEW_OVERRUNS;
         let ov_pass = within_ratio || (judged_by_counts && p_value >= 0.05);
         entry["overruns_p_value_ratio_at_most_2"] = json!(p_value);
         entry["overruns_judged_by_counts"] = json!(judged_by_counts);
-        if !judged {
+        if !row.judged() {
             realtime.push(entry);
             continue;
         }
+        let pooled = if n > 1 {
+            format!(
+                ", summed over {n} rounds ({})",
+                done[i]
+                    .iter()
+                    .map(|r| format!("{:.0} vs {:.0}", r.overruns, r.bare_overruns))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        } else {
+            String::new()
+        };
         targets.push(target(
             &format!("realtime {label}: overruns/10k <= 2x bare sleep loop"),
             format!(
                 "{per10k:.1} vs bare {bare10k:.1} per 10k periods ({overruns:.0} vs \
-                 {bare_overruns:.0}){}",
+                 {bare_overruns:.0}{pooled}){}",
                 match (within_ratio, judged_by_counts) {
                     (true, _) => String::new(),
                     (false, true) => format!(
@@ -2250,10 +2429,22 @@ fn bench_realtime(
             ),
             Some(ov_pass),
         ));
+        let median_of = if n > 1 {
+            format!(
+                " (the median of {n} rounds: {})",
+                done[i]
+                    .iter()
+                    .map(|r| format!("{:.2}x", r.p99_s / r.paced_p99_s))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        } else {
+            String::new()
+        };
         targets.push(target(
             &format!("realtime {label}: p99 meas->cmd latency <= 2x ping-pong p99 RTT (paced at the control period, same time window)"),
             format!(
-                "{:.3} ms vs paced ping-pong p99 {:.3} ms ({:.2}x); vs back-to-back ping-pong p99 {:.3} ms ({:.1}x)",
+                "{:.3} ms vs paced ping-pong p99 {:.3} ms ({:.2}x{median_of}); vs back-to-back ping-pong p99 {:.3} ms ({:.1}x)",
                 p99 * 1e3,
                 paced_p99 * 1e3,
                 p99 / paced_p99,
@@ -2262,7 +2453,7 @@ fn bench_realtime(
             ),
             Some(p99 <= 2.0 * paced_p99),
         ));
-        if hz < 500.0 && !fifo_row {
+        if row.hz < 500.0 && !row.fifo() {
             cost.insert("realtime_100hz".into(), entry["cost"].clone());
         }
         realtime.push(entry);
@@ -2566,6 +2757,17 @@ fn print_table(r: &Value, targets: &[Target]) {
                 continue;
             }
             let lat = &e["latency_measurement_to_command_s"];
+            let rounds = e["rounds"].as_u64().unwrap_or(1);
+            if rounds > 1 {
+                println!(
+                    "{} Hz, scheduling = {}: {rounds} rounds, overruns {} vs bare {} (summed below), p99 ratios {} (the median round below)",
+                    e["control_hz"],
+                    e["scheduling"]["setting"].as_str().unwrap_or("?"),
+                    e["rounds_overruns"],
+                    e["rounds_bare_overruns"],
+                    e["rounds_latency_p99_ratio_to_paced_pingpong_p99"]
+                );
+            }
             println!(
                 "{} Hz, scheduling = {}, dispatch = {}: overruns/10k {:.1} (bare {:.1}); meas->cmd p50 {:.3} p99 {:.3} p99.9 {:.3} ms (p99 {} steps of command delay, margin {}); paced ping-pong RTT p50 {:.3} p99 {:.3} p99.9 {:.3} ms; p99 ratio {:.2}; CPU per area per simulated s {:.4} s",
                 e["control_hz"],
@@ -2663,6 +2865,69 @@ mod tests {
         assert!(p_rate_at_most(400.0, 4e4, 100.0, 4e4, 2.0) < 1e-6);
         // The exposures count: 2 events in a tenth of the periods is 20x the rate.
         assert!(p_rate_at_most(20.0, 4e3, 1.0, 4e4, 2.0) < 1e-6);
+    }
+
+    #[test]
+    fn realtime_rounds_sum_their_overruns_and_keep_the_median_round() {
+        // Three rounds of 4 areas x 10,000 periods, the bare loop 4 threads x 10,000 each.
+        let round =
+            |overruns: f64, bare: f64, p99_ms: f64, paced_ms: f64, ise: f64| RealtimeRound {
+                entry: json!({
+                    "overruns": overruns,
+                    "overruns_per_10k_periods": overruns / 4.0,
+                    "bare_sleep_loop": {
+                        "threads": 4, "periods_per_thread": 10_000, "overruns": bare,
+                        "overruns_per_10k_periods": bare / 4.0, "lateness_p99_s": p99_ms,
+                    },
+                    "ise": ise,
+                }),
+                overruns,
+                node_periods: 40_000.0,
+                bare_overruns: bare,
+                bare_periods: 40_000.0,
+                p99_s: p99_ms * 1e-3,
+                paced_p99_s: paced_ms * 1e-3,
+            };
+        let rounds = [
+            round(300.0, 100.0, 3.0, 1.0, 1.0), // p99 ratio 3
+            round(100.0, 100.0, 1.0, 1.0, 2.0), // 1
+            round(20.0, 0.0, 4.0, 2.0, 3.0),    // 2
+        ];
+        let e = pool_realtime_rounds(&rounds);
+        assert_eq!(e["rounds"], 3);
+        // The counts and exposures add up: 420 in 120,000 periods against 200 in 120,000.
+        assert_eq!(e["overruns"], 420.0);
+        assert_eq!(e["node_periods"], 120_000);
+        assert!(
+            (f(&e, &["overruns_per_10k_periods"]) - 35.0).abs() < 1e-9,
+            "{e}"
+        );
+        let bare = &e["bare_sleep_loop"];
+        assert_eq!(bare["overruns"], 200.0);
+        assert_eq!(bare["periods_per_thread"], 30_000);
+        assert!((f(bare, &["overruns_per_10k_periods"]) - 200.0 / 12.0).abs() < 1e-9);
+        // The pooled ratio, not a mean of the rounds' ratios (3, 1 and an infinite one).
+        assert!(
+            (f(&e, &["overruns_ratio_to_bare"]) - 2.1).abs() < 1e-9,
+            "{e}"
+        );
+        // The median p99 ratio is round 3's (ratios 3, 1, 2), and the rest of the row is its.
+        assert_eq!(e["representative_round"], 3);
+        assert_eq!(e["ise"], 3.0);
+        assert_eq!(bare["lateness_p99_s"], 4.0);
+        assert_eq!(e["rounds_overruns"], json!([300.0, 100.0, 20.0]));
+        assert_eq!(e["rounds_bare_overruns"], json!([100.0, 100.0, 0.0]));
+        assert_eq!(
+            e["rounds_latency_p99_ratio_to_paced_pingpong_p99"],
+            json!([3.0, 1.0, 2.0])
+        );
+        // An even count keeps the lower middle round; a single round is itself.
+        let e = pool_realtime_rounds(&rounds[..2]);
+        assert_eq!(e["representative_round"], 2);
+        let e = pool_realtime_rounds(&rounds[..1]);
+        assert_eq!(e["rounds"], 1);
+        assert_eq!(e["overruns"], 300.0);
+        assert_eq!(e["representative_round"], 1);
     }
 
     #[test]

@@ -131,7 +131,15 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     }
     let dir = temp_dir("bench");
     let out = dir.join("bench");
-    let mut args = vec!["bench", "--quick", "--out", out.to_str().unwrap()];
+    // Two rounds of the judged 1 kHz realtime rows, so that their pooling is checked.
+    let mut args = vec![
+        "bench",
+        "--quick",
+        "--realtime-rounds",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ];
     match &python {
         Ok(p) => args.extend(["--python", p.to_str().expect("a UTF-8 interpreter path")]),
         Err(_) => args.push("--no-python"),
@@ -486,7 +494,12 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     // Realtime: 100 Hz and 1 kHz with their bare baselines at the same time; 1 kHz on the
     // node threads (`dispatch = "thread"`, not judged) and in SCHED_FIFO too where the bench
     // may (root, CAP_SYS_NICE or RLIMIT_RTPRIO).
-    let realtime = bench["realtime"].as_array().expect("realtime rows");
+    let realtime: Vec<&Value> = bench["realtime"]
+        .as_array()
+        .expect("realtime rows")
+        .iter()
+        .filter(|r| r["skipped"].is_null())
+        .collect();
     assert!((3..=4).contains(&realtime.len()), "{realtime:?}");
     let judged_rows = realtime.iter().filter(|r| r["judged"] == true).count();
     assert_eq!(judged_rows, realtime.len() - 1, "{realtime:?}");
@@ -500,6 +513,36 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         // thread), on the node threads in the comparison row.
         let in_callbacks = row["dispatch"] == "auto";
         assert_eq!(row["judged"], in_callbacks, "{what}");
+        // The judged 1 kHz rows ran in two rounds: their overruns are the rounds' summed, the
+        // rest of the row is the round with the median latency ratio.
+        let rounds = if in_callbacks && row["control_hz"].as_f64() == Some(1000.0) {
+            2
+        } else {
+            1
+        };
+        assert_eq!(row["rounds"], rounds, "{what}");
+        let sum = |field: &str| -> f64 {
+            let per_round = row[field].as_array().expect(field);
+            assert_eq!(per_round.len(), rounds, "{what}: {field}");
+            per_round.iter().map(|v| v.as_f64().expect(field)).sum()
+        };
+        assert_eq!(
+            row["overruns"].as_f64(),
+            Some(sum("rounds_overruns")),
+            "{what}"
+        );
+        assert_eq!(
+            row["bare_sleep_loop"]["overruns"].as_f64(),
+            Some(sum("rounds_bare_overruns")),
+            "{what}"
+        );
+        let representative = row["representative_round"].as_u64().expect("round") as usize;
+        assert!((1..=rounds).contains(&representative), "{what}");
+        assert_eq!(
+            row["rounds_latency_p99_ratio_to_paced_pingpong_p99"][representative - 1],
+            row["latency_p99_ratio_to_paced_pingpong_p99"],
+            "{what}"
+        );
         let d = &row["dispatch_in_run"];
         assert_eq!(d["plants_in_callbacks"], in_callbacks, "{what}: {d}");
         assert_eq!(d["controllers_in_callbacks"], in_callbacks, "{what}: {d}");
