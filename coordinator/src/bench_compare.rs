@@ -260,6 +260,21 @@ const FIGURES: &[(&str, &str, Better, Getter)] = &[
         },
     ),
     (
+        "realtime 1 kHz, scheduling = fifo, overruns per 10k",
+        "",
+        Better::Lower,
+        |b| realtime_row(b, 1000.0, "fifo").and_then(|r| num(r, &["overruns_per_10k_periods"])),
+    ),
+    (
+        "realtime 1 kHz, scheduling = fifo, p99 over paced ping-pong p99",
+        "x",
+        Better::Lower,
+        |b| {
+            realtime_row(b, 1000.0, "fifo")
+                .and_then(|r| num(r, &["latency_p99_ratio_to_paced_pingpong_p99"]))
+        },
+    ),
+    (
         "largest node RSS, lockstep 4 areas",
         "MB",
         Better::Lower,
@@ -465,6 +480,15 @@ mod tests {
                 {"areas": 4, "record": "auto", "cpu_affinity": "areas", "dispatch": "auto",
                  "scheduling": {"setting": "inherit"}, "control_steps_per_s": steps_per_s},
             ],
+            "realtime": [
+                {"control_hz": 1000.0, "scheduling": {"setting": "inherit"}, "judged": false,
+                 "overruns_per_10k_periods": 500.0},
+                {"control_hz": 1000.0, "scheduling": {"setting": "inherit"}, "judged": true,
+                 "overruns_per_10k_periods": 100.0},
+                {"control_hz": 1000.0, "scheduling": {"setting": "fifo"}, "judged": true,
+                 "overruns_per_10k_periods": 10.0,
+                 "latency_p99_ratio_to_paced_pingpong_p99": 0.5},
+            ],
             "targets": [{"target": "lockstep 4 areas >= 5,000 control steps/s", "pass": pass}],
         })
     }
@@ -505,6 +529,28 @@ mod tests {
         );
         let all = row(&c, "lockstep 4 areas, record = all");
         assert_eq!(all.verdict(), "~");
+        // The judged realtime rows, each in its own class: not the node-thread row.
+        let rt = row(&c, "realtime 1 kHz, overruns per 10k");
+        assert_eq!((rt.base, rt.new), (Some(100.0), Some(100.0)));
+        let rt_fifo = row(&c, "realtime 1 kHz, scheduling = fifo, overruns per 10k");
+        assert_eq!((rt_fifo.base, rt_fifo.new), (Some(10.0), Some(10.0)));
+        let p99_fifo = row(
+            &c,
+            "realtime 1 kHz, scheduling = fifo, p99 over paced ping-pong p99",
+        );
+        assert_eq!(p99_fifo.new, Some(0.5));
+        // Where the bench may not use SCHED_FIFO the row is skipped: no figure.
+        old["realtime"][2] = json!({"control_hz": 1000.0, "scheduling": "fifo",
+            "skipped": "EPERM"});
+        let c_old = compare(&old, &bench(0.020, 5000.0, 512, true));
+        assert_eq!(
+            row(
+                &c_old,
+                "realtime 1 kHz, scheduling = fifo, overruns per 10k"
+            )
+            .base,
+            None
+        );
         // Absent on both sides: no ratio, no verdict.
         let rss = row(&c, "largest node RSS, lockstep 4 areas");
         assert_eq!((rss.ratio(), rss.verdict()), (None, ""));
