@@ -392,18 +392,31 @@ pub fn render(c: &Comparison, base_name: &str, new_name: &str) -> String {
         Some(x) if x.abs() >= 1.0 => format!("{x:.2}"),
         Some(x) => format!("{x:.3}"),
     };
+    let labels: Vec<String> = c
+        .figures
+        .iter()
+        .map(|f| {
+            if f.unit.is_empty() {
+                f.label.to_string()
+            } else {
+                format!("{} ({})", f.label, f.unit)
+            }
+        })
+        .collect();
+    // As wide as the longest label, so that the numbers stay in their columns.
+    let width = labels
+        .iter()
+        .map(|l| l.chars().count())
+        .max()
+        .unwrap_or(0)
+        .max(50);
     out.push_str(&format!(
-        "{:<50} {:>12} {:>12} {:>9}  {}\n",
+        "{:<width$} {:>12} {:>12} {:>9}  {}\n",
         "figure", "base", "new", "new/base", ""
     ));
-    for f in &c.figures {
-        let label = if f.unit.is_empty() {
-            f.label.to_string()
-        } else {
-            format!("{} ({})", f.label, f.unit)
-        };
+    for (f, label) in c.figures.iter().zip(&labels) {
         out.push_str(&format!(
-            "{:<50} {:>12} {:>12} {:>9}  {}\n",
+            "{:<width$} {:>12} {:>12} {:>9}  {}\n",
             label,
             show(f.base),
             show(f.new),
