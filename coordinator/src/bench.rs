@@ -2088,7 +2088,6 @@ fn bench_lockstep(
     Ok(())
 }
 
-/// Realtime runs beside a bare sleep loop and a paced ping-pong running at the same time.
 /// One realtime run with its bare sleep loop and paced ping-pong beside it (see
 /// [`bench_realtime`]).
 struct RealtimeRound {
@@ -2241,7 +2240,7 @@ fn realtime_round(
 /// ratio of single rounds, each a few hundred events or none, estimates poorly); the latency
 /// ratio is the median round's. Every other field is that median round's
 /// (`representative_round`, 1-based), and the per-round figures are listed beside.
-fn pool_realtime_rounds(rounds: &[RealtimeRound]) -> Value {
+fn pool_realtime_rounds(rounds: &[RealtimeRound]) -> PooledRounds {
     let n = rounds.len();
     let ratios: Vec<f64> = rounds.iter().map(|r| r.p99_s / r.paced_p99_s).collect();
     let mut order: Vec<usize> = (0..n).collect();
@@ -2271,9 +2270,28 @@ fn pool_realtime_rounds(rounds: &[RealtimeRound]) -> Value {
         json!(rounds.iter().map(|r| r.bare_overruns).collect::<Vec<_>>());
     entry["rounds_latency_p99_s"] = json!(rounds.iter().map(|r| r.p99_s).collect::<Vec<_>>());
     entry["rounds_latency_p99_ratio_to_paced_pingpong_p99"] = json!(ratios);
-    entry
+    PooledRounds {
+        entry,
+        overruns,
+        node_periods,
+        bare_overruns,
+        bare_periods,
+        median_round,
+    }
 }
 
+/// What [`pool_realtime_rounds`] makes of a row's rounds: the row, and the sums it reports.
+struct PooledRounds {
+    entry: Value,
+    overruns: f64,
+    node_periods: f64,
+    bare_overruns: f64,
+    bare_periods: f64,
+    /// 0-based.
+    median_round: usize,
+}
+
+/// Realtime runs beside a bare sleep loop and a paced ping-pong running at the same time.
 fn bench_realtime(
     args: &BenchArgs,
     scenario: &Scenario,
@@ -2370,23 +2388,27 @@ fn bench_realtime(
             realtime.push(json!({"control_hz": row.hz, "scheduling": "fifo", "skipped": e}));
             continue;
         }
-        let mut entry = pool_realtime_rounds(&done[i]);
+        let PooledRounds {
+            mut entry,
+            overruns,
+            node_periods,
+            bare_overruns,
+            bare_periods,
+            median_round,
+        } = pool_realtime_rounds(&done[i]);
         let n = done[i].len();
-        let overruns = f(&entry, &["overruns"]);
-        let node_periods = f(&entry, &["node_periods"]);
-        let per10k = f(&entry, &["overruns_per_10k_periods"]);
-        let bare = entry["bare_sleep_loop"].clone();
-        let bare10k = f(&bare, &["overruns_per_10k_periods"]);
-        let representative = &done[i][f(&entry, &["representative_round"]) as usize - 1];
-        let (p99, paced_p99) = (representative.p99_s, representative.paced_p99_s);
+        let per10k = overruns * 1e4 / node_periods;
+        let bare10k = bare_overruns * 1e4 / bare_periods;
+        let (p99, paced_p99) = (
+            done[i][median_round].p99_s,
+            done[i][median_round].paced_p99_s,
+        );
         // A handful of overruns in tens of thousands of periods cannot tell a rate twice the
         // bare loop's from an equal one (1 against 0 is no ratio at all). Where the bare loop
         // had fewer than FEW_OVERRUNS, the target counts as missed only when an exact test of
         // the two counts says so at the 5 % level; with more, the ratio itself is the verdict,
         // and the test's p-value is printed beside it.
         const FEW_OVERRUNS: f64 = 10.0;
-        let bare_overruns = f(&bare, &["overruns"]);
-        let bare_periods = f(&bare, &["periods_per_thread"]) * f(&bare, &["threads"]);
         let p_value = p_rate_at_most(overruns, node_periods, bare_overruns, bare_periods, 2.0);
         let within_ratio = per10k <= 2.0 * bare10k;
         let judged_by_counts = bare_overruns < FEW_OVERRUNS;
@@ -2893,7 +2915,7 @@ mod tests {
             round(100.0, 100.0, 1.0, 1.0, 2.0), // 1
             round(20.0, 0.0, 4.0, 2.0, 3.0),    // 2
         ];
-        let e = pool_realtime_rounds(&rounds);
+        let e = pool_realtime_rounds(&rounds).entry;
         assert_eq!(e["rounds"], 3);
         // The counts and exposures add up: 420 in 120,000 periods against 200 in 120,000.
         assert_eq!(e["overruns"], 420.0);
@@ -2922,9 +2944,9 @@ mod tests {
             json!([3.0, 1.0, 2.0])
         );
         // An even count keeps the lower middle round; a single round is itself.
-        let e = pool_realtime_rounds(&rounds[..2]);
+        let e = pool_realtime_rounds(&rounds[..2]).entry;
         assert_eq!(e["representative_round"], 2);
-        let e = pool_realtime_rounds(&rounds[..1]);
+        let e = pool_realtime_rounds(&rounds[..1]).entry;
         assert_eq!(e["rounds"], 1);
         assert_eq!(e["overruns"], 300.0);
         assert_eq!(e["representative_round"], 1);
