@@ -90,8 +90,9 @@ pub struct BenchArgs {
     /// realtime, whose figures are ratios to it.
     #[arg(long, value_enum, value_delimiter = ',')]
     pub only: Vec<BenchPart>,
-    /// Alternating rounds of the 4-area lockstep runs with the default recording and with
-    /// `record = "all"`, each reported as its median run (default 3, 1 with --quick).
+    /// Alternating rounds of the 4-area lockstep runs: the default, `record = "all"`,
+    /// `scheduling = "fifo"` (where permitted) and unpinned, each reported as its median run
+    /// (default 3, 1 with --quick).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=20))]
     pub lockstep_rounds: Option<u32>,
     /// Alternating rounds of the judged 1 kHz realtime runs (the default and, where permitted,
@@ -1843,11 +1844,13 @@ fn bench_lockstep(
     // Lockstep 4 (paper) and 16 areas as configured by default (`record = "auto"`, which is
     // "blocks" in lockstep; first on the node threads for the ratio), then the recordings of
     // every message ("all") and of every measurement ("measurements"), and the default again
-    // unpinned. The default, "all" and the default in `SCHED_FIFO` on 4 areas, the target row
-    // and its most-asked-for comparisons, run in alternating rounds and are reported as the
-    // median run: a single run moves by 1.5x with the machine's slow spells
-    // (docs/benchmarks.md). The `SCHED_FIFO` row is skipped, and says why, where the bench may
-    // not use that class.
+    // unpinned. The default, "all", the default in `SCHED_FIFO` and the default unpinned on 4
+    // areas, the target row and its most-asked-for comparisons, run in alternating rounds and
+    // are reported as the median run: a single run moves by 1.5x with the machine's slow spells
+    // (docs/benchmarks.md). The unpinned row is in the rounds because it is what
+    // `cpu_affinity = "auto"` is chosen against: as one run, on 2026-12-21, it came out above
+    // the pinned median while four alternating pairs by hand had pinned ahead in every pair.
+    // The `SCHED_FIFO` row is skipped, and says why, where the bench may not use that class.
     let paper_duration = if quick { 100.0 } else { 400.0 };
     let sixteen = if quick { 20.0 } else { 100.0 };
     let rounds = args.lockstep_rounds.unwrap_or(if quick { 1 } else { 3 });
@@ -1868,6 +1871,7 @@ fn bench_lockstep(
         plan.push((4, None, paper_duration, "auto", true, "auto", false));
         plan.push((4, None, paper_duration, "all", true, "auto", false));
         plan.push((4, None, paper_duration, "auto", true, "auto", true));
+        plan.push((4, None, paper_duration, "auto", false, "auto", false));
         if round == 0 {
             plan.extend([
                 (
@@ -1889,7 +1893,6 @@ fn bench_lockstep(
                     false,
                 ),
                 (4, None, paper_duration, "measurements", true, "auto", false),
-                (4, None, paper_duration, "auto", false, "auto", false),
             ]);
         }
     }
@@ -1987,6 +1990,7 @@ fn bench_lockstep(
     // Steps/s of the 4-area pinned in-callbacks rows (the target row and its comparisons).
     let mut pinned_4: BTreeMap<&str, f64> = BTreeMap::new();
     let mut fifo_4 = None;
+    let mut unpinned_4 = None;
     for ((areas, _, _, record, pinned, dispatch, fifo), mut of_config) in runs {
         let all_runs: Vec<f64> = of_config.iter().map(|(sps, _, _)| *sps).collect();
         // The median run (the lower middle one of an even count) stands for the configuration.
@@ -2004,6 +2008,8 @@ fn bench_lockstep(
             fifo_4 = Some(sps);
         } else if pinned && dispatch == "auto" && areas == 4 {
             pinned_4.insert(record, sps);
+        } else if !pinned && default_recording && dispatch == "auto" && areas == 4 {
+            unpinned_4 = Some(sps);
         }
         // A variant of the target row judged beside it: another recording, or `SCHED_FIFO`
         // (not the default: it takes root or CAP_SYS_NICE, and would starve the machine's
@@ -2082,6 +2088,14 @@ fn bench_lockstep(
     // What `SCHED_FIFO` (nodes at fifo_priority, the coordinator one below) gives lockstep.
     if let (Some(fifo), Some(default)) = (fifo_4, pinned_4.get("auto")) {
         report.insert("lockstep_4_fifo_over_default".into(), json!(fifo / default));
+    }
+    // What `cpu_affinity = "auto"` (pinned in lockstep) gives over leaving placement to the
+    // scheduler, medians of alternating runs.
+    if let (Some(default), Some(unpinned)) = (pinned_4.get("auto"), unpinned_4) {
+        report.insert(
+            "lockstep_4_pinned_over_unpinned".into(),
+            json!(default / unpinned),
+        );
     }
     report.insert("lockstep".into(), Value::Array(lockstep));
 
@@ -2767,6 +2781,9 @@ fn print_table(r: &Value, targets: &[Target]) {
     }
     if let Some(ratio) = r["lockstep_4_fifo_over_default"].as_f64() {
         println!("4 areas: scheduling = fifo gives {ratio:.2}x the steps/s of the default");
+    }
+    if let Some(ratio) = r["lockstep_4_pinned_over_unpinned"].as_f64() {
+        println!("4 areas: cpu_affinity = auto (pinned) gives {ratio:.2}x the steps/s of unpinned");
     }
     if let Some(rt) = r["realtime"].as_array() {
         println!("\n== realtime ==");

@@ -106,6 +106,19 @@ fn lockstep_row_in<'a>(
     })
 }
 
+/// The 4-area default lockstep row with `cpu_affinity = "none"` (unpinned), what the pinned
+/// default is chosen against.
+fn unpinned_lockstep_row(bench: &Value) -> Option<&Value> {
+    bench["lockstep"].as_array()?.iter().find(|r| {
+        r["areas"].as_u64() == Some(4)
+            && r["record"] == "auto"
+            && r["cpu_affinity"] == "none"
+            && r["dispatch"] == "auto"
+            && r["scheduling"]["setting"].as_str().unwrap_or("inherit") == "inherit"
+            && r["skipped"].is_null()
+    })
+}
+
 /// The judged realtime row at `hz` in `scheduling` ("inherit" or "fifo"): not the
 /// `dispatch = "thread"` comparison row (reports before 2026-12-20 have no `judged`).
 fn realtime_row<'a>(bench: &'a Value, hz: f64, scheduling: &str) -> Option<&'a Value> {
@@ -216,6 +229,12 @@ const FIGURES: &[(&str, &str, Better, Getter)] = &[
         "steps/s",
         Better::Higher,
         |b| lockstep_row_in(b, 4, "auto", "fifo").and_then(|r| num(r, &["control_steps_per_s"])),
+    ),
+    (
+        "lockstep 4 areas, unpinned",
+        "steps/s",
+        Better::Higher,
+        |b| unpinned_lockstep_row(b).and_then(|r| num(r, &["control_steps_per_s"])),
     ),
     (
         "lockstep 4 areas, record = all",
@@ -540,6 +559,8 @@ mod tests {
             row(&c_old, "lockstep 4 areas, scheduling = fifo").base,
             None
         );
+        let unpinned = row(&c, "lockstep 4 areas, unpinned");
+        assert_eq!((unpinned.base, unpinned.new), (Some(2.0), Some(2.0)));
         let all = row(&c, "lockstep 4 areas, record = all");
         assert_eq!(all.verdict(), "~");
         // The judged realtime rows, each in its own class: not the node-thread row.

@@ -1,6 +1,6 @@
 //! Which machine a benchmark ran on: the CPU, its caches, memory, kernel, whether it is a guest
-//! and the guest's halt polling, read from /proc and /sys (Linux; a field is `None` where its
-//! file is missing or unreadable).
+//! and whether the guest polls before it halts an idle vCPU, read from /proc and /sys (Linux; a
+//! field is `None` where its file is missing or unreadable).
 //!
 //! Why: the project's VM does not always land on the same host. On 2026-12-19 it ran on an AMD
 //! EPYC with 512 KiB of L2 per core; the first write-up had described an Intel Xeon with 2 MiB,
@@ -46,8 +46,14 @@ pub struct Machine {
     pub caches: Vec<Cache>,
     pub mem_total_mib: Option<f64>,
     pub kernel: Option<String>,
-    /// `haltpoll.guest_halt_poll_ns`: 0 means every wake of an idle vCPU is a halt exit.
+    /// `haltpoll.guest_halt_poll_ns`: how long the haltpoll cpuidle governor polls before it
+    /// halts an idle vCPU. It only acts when `cpuidle_driver` is `"haltpoll"`: the parameter
+    /// exists whenever the governor is built in, also where no cpuidle driver is registered
+    /// and every idle vCPU halts at once (the project's VM on 2026-12-21 read 200000 here with
+    /// driver `"none"`).
     pub guest_halt_poll_ns: Option<u64>,
+    /// `/sys/devices/system/cpu/cpuidle/current_driver` ("haltpoll", "acpi_idle", "none", ...).
+    pub cpuidle_driver: Option<String>,
 }
 
 impl Machine {
@@ -65,11 +71,16 @@ impl Machine {
             kernel: read("/proc/sys/kernel/osrelease").map(|s| s.trim().to_string()),
             guest_halt_poll_ns: read("/sys/module/haltpoll/parameters/guest_halt_poll_ns")
                 .and_then(|s| s.trim().parse().ok()),
+            cpuidle_driver: read("/sys/devices/system/cpu/cpuidle/current_driver")
+                .map(|s| s.trim().to_string())
+                .filter(|s| !s.is_empty()),
         }
     }
 
     /// One line for a report: "AMD EPYC (family 25, model 1), 2 CPUs, L1d 32 KiB, L2 512 KiB,
-    /// L3 32768 KiB shared by 0-1, 24106 MiB, kernel 6.18.44, guest (halt poll 0 ns)".
+    /// L3 32768 KiB shared by 0-1, 24106 MiB, kernel 6.18.44, guest (halt poll 0 ns)". A guest
+    /// whose cpuidle driver is not haltpoll says so instead of quoting the inert parameter:
+    /// "guest (cpuidle driver none: no halt polling)".
     pub fn summary_line(&self) -> String {
         let mut parts = Vec::new();
         let name = self.cpu.model_name.as_deref().unwrap_or("unknown CPU");
@@ -94,10 +105,15 @@ impl Machine {
             parts.push(format!("kernel {k}"));
         }
         if self.cpu.hypervisor {
-            parts.push(match self.guest_halt_poll_ns {
-                Some(ns) => format!("guest (halt poll {ns} ns)"),
-                None => "guest".to_string(),
-            });
+            parts.push(
+                match (self.cpuidle_driver.as_deref(), self.guest_halt_poll_ns) {
+                    (Some(driver), _) if driver != "haltpoll" => {
+                        format!("guest (cpuidle driver {driver}: no halt polling)")
+                    }
+                    (_, Some(ns)) => format!("guest (halt poll {ns} ns)"),
+                    (_, None) => "guest".to_string(),
+                },
+            );
         }
         parts.join(", ")
     }
@@ -372,12 +388,35 @@ mod tests {
             mem_total_mib: Some(1024.0),
             kernel: Some("6.1".into()),
             guest_halt_poll_ns: Some(0),
+            cpuidle_driver: Some("haltpoll".into()),
         };
         assert_eq!(
             machine.summary_line(),
             "AMD EPYC (family 25, model 1), 2 CPUs, L1d 32 KiB, L3 32768 KiB shared by 0-1, \
              1024 MiB, kernel 6.1, guest (halt poll 0 ns)"
         );
+        // Where no cpuidle driver polls, the governor's parameter is inert and is not quoted.
+        let halting = Machine {
+            guest_halt_poll_ns: Some(200_000),
+            cpuidle_driver: Some("none".into()),
+            ..machine.clone()
+        };
+        assert!(
+            halting
+                .summary_line()
+                .ends_with("kernel 6.1, guest (cpuidle driver none: no halt polling)"),
+            "{}",
+            halting.summary_line()
+        );
+        // An older kernel without the cpuidle file: the parameter is all there is.
+        let unknown_driver = Machine {
+            guest_halt_poll_ns: Some(200_000),
+            cpuidle_driver: None,
+            ..machine
+        };
+        assert!(unknown_driver
+            .summary_line()
+            .ends_with("guest (halt poll 200000 ns)"));
     }
 
     #[test]

@@ -384,6 +384,28 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     // coordinator.
     let lockstep = bench["lockstep"].as_array().expect("lockstep rows");
     assert_eq!(lockstep.len(), 8, "{lockstep:?}");
+    // The unpinned default runs in the same alternating rounds as the pinned one, which is what
+    // `cpu_affinity = "auto"` is chosen against, and the report gives their ratio.
+    let runs_of = |affinity: &str| {
+        lockstep
+            .iter()
+            .find(|r| {
+                r["areas"] == 4
+                    && r["record"] == "auto"
+                    && r["dispatch"] == "auto"
+                    && r["cpu_affinity"] == affinity
+                    && r["scheduling"]["setting"] == "inherit"
+            })
+            .and_then(|r| r["runs_control_steps_per_s"].as_array())
+            .map(Vec::len)
+    };
+    assert!(runs_of("none").is_some_and(|n| n >= 1), "{lockstep:?}");
+    assert_eq!(runs_of("none"), runs_of("areas"), "{lockstep:?}");
+    let pinned_over_unpinned = finite(
+        &bench["lockstep_4_pinned_over_unpinned"],
+        "pinned over unpinned",
+    );
+    assert!(pinned_over_unpinned > 0.0);
     let mut fifo_rows = 0;
     for row in lockstep {
         let nodes = 2 * row["areas"].as_u64().expect("areas");
