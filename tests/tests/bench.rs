@@ -131,11 +131,14 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     }
     let dir = temp_dir("bench");
     let out = dir.join("bench");
-    // Two rounds of the judged 1 kHz realtime rows, so that their pooling is checked.
+    // Two rounds of the judged 1 kHz realtime rows and of the alternating 4-area lockstep rows,
+    // so that their pooling is checked.
     let mut args = vec![
         "bench",
         "--quick",
         "--realtime-rounds",
+        "2",
+        "--lockstep-rounds",
         "2",
         "--out",
         out.to_str().unwrap(),
@@ -399,8 +402,8 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
             .and_then(|r| r["runs_control_steps_per_s"].as_array())
             .map(Vec::len)
     };
-    assert!(runs_of("none").is_some_and(|n| n >= 1), "{lockstep:?}");
-    assert_eq!(runs_of("none"), runs_of("areas"), "{lockstep:?}");
+    assert_eq!(runs_of("areas"), Some(2), "{lockstep:?}");
+    assert_eq!(runs_of("none"), Some(2), "{lockstep:?}");
     let pinned_over_unpinned = finite(
         &bench["lockstep_4_pinned_over_unpinned"],
         "pinned over unpinned",
