@@ -997,6 +997,12 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
     eprintln!("[bench] machine: {}", machine.summary_line());
     report.insert("machine_summary".into(), json!(machine.summary_line()));
     report.insert("machine".into(), json!(machine));
+    // The kernel boundary's price, at the start and again at the end: it moved 2x between
+    // boots of the project's VM (docs/benchmarks.md), and every delivery pays it about 8 times.
+    const KERNEL_ENTRY_CALLS: u32 = 100_000;
+    const KERNEL_ENTRY_ROUNDS: u32 = 5;
+    let kernel_entry_start_ns =
+        crate::machine::kernel_entry_ns(KERNEL_ENTRY_CALLS, KERNEL_ENTRY_ROUNDS);
     let checkout = crate::machine::checkout_commit();
     report.insert(
         "build".into(),
@@ -1086,6 +1092,16 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
 
     report.insert("wall_s".into(), json!(started.elapsed().as_secs_f64()));
     report.insert("loadavg_end".into(), json!(loadavg()));
+    report.insert(
+        "machine_kernel_entry_ns".into(),
+        json!({
+            "syscall": "getppid",
+            "calls": KERNEL_ENTRY_CALLS,
+            "best_of": KERNEL_ENTRY_ROUNDS,
+            "start": kernel_entry_start_ns,
+            "end": crate::machine::kernel_entry_ns(KERNEL_ENTRY_CALLS, KERNEL_ENTRY_ROUNDS),
+        }),
+    );
     let whole = match (bench_cpu_start, crate::machine::CpuTimes::read()) {
         (Some(a), Some(b)) => b.since(&a).to_json(),
         _ => Value::Null,
@@ -2850,6 +2866,14 @@ fn print_table(r: &Value, targets: &[Target]) {
                 })
                 .filter(|l| !l.is_empty())
                 .map_or(String::new(), |l| format!("; by part: {}", l.join(", ")))
+        );
+    }
+    let entry = &r["machine_kernel_entry_ns"];
+    if let (Some(start), Some(end)) = (entry["start"].as_f64(), entry["end"].as_f64()) {
+        println!(
+            "a kernel entry and exit (getppid, best of {}): {start:.0} ns at the start, \
+             {end:.0} ns at the end",
+            entry["best_of"]
         );
     }
     println!(

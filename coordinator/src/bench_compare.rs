@@ -148,6 +148,12 @@ type Getter = fn(&Value) -> Option<f64>;
 /// The headline figures: label, unit, direction, and where each is in bench.json.
 const FIGURES: &[(&str, &str, Better, Getter)] = &[
     (
+        "kernel entry and exit (getppid), at the start",
+        "ns",
+        Better::Lower,
+        |b| num(b, &["machine_kernel_entry_ns", "start"]),
+    ),
+    (
         "in-process GITSMC, paper scenario",
         "ms",
         Better::Lower,

@@ -276,6 +276,28 @@ fn caches_of_cpu0() -> Vec<Cache> {
     caches
 }
 
+/// What entering and leaving the kernel costs on this machine, in nanoseconds per call: the
+/// fastest of `rounds` timings of `calls` `getppid` system calls (the fastest, so that a VM
+/// stall in one round does not count). Every delivery between nodes takes about eight system
+/// calls (docs/benchmarks.md, 2026-12-21), and on the project's VM one call cost 0.7-1.0 us on
+/// one boot, where a bare-metal machine takes well under 0.1 us: the figure says how much of a
+/// day's networked results is the kernel boundary. `None` off Linux or for zero calls.
+pub fn kernel_entry_ns(calls: u32, rounds: u32) -> Option<f64> {
+    if !cfg!(target_os = "linux") || calls == 0 {
+        return None;
+    }
+    (0..rounds.max(1))
+        .map(|_| {
+            let started = std::time::Instant::now();
+            for _ in 0..calls {
+                // SAFETY: getppid has no arguments and no side effects; it cannot fail.
+                std::hint::black_box(unsafe { libc::syscall(libc::SYS_getppid) });
+            }
+            started.elapsed().as_nanos() as f64 / f64::from(calls)
+        })
+        .min_by(f64::total_cmp)
+}
+
 /// The commit of the git checkout in the working directory and whether it has uncommitted
 /// changes to tracked files (`None` outside a checkout or without git). The bench is run from
 /// the repository (docs/benchmarks.md), so this names the code that was measured, as far as
@@ -417,6 +439,17 @@ mod tests {
         assert!(unknown_driver
             .summary_line()
             .ends_with("guest (halt poll 200000 ns)"));
+    }
+
+    #[test]
+    fn a_kernel_entry_is_timed_on_linux_and_nothing_is_claimed_for_no_calls() {
+        assert_eq!(kernel_entry_ns(0, 3), None);
+        if cfg!(target_os = "linux") {
+            let ns = kernel_entry_ns(2_000, 2).expect("timed on Linux");
+            // A system call takes some nanoseconds and less than a millisecond, even in the
+            // slowest VM (a validity check, not a speed figure).
+            assert!(ns.is_finite() && ns > 1.0 && ns < 1e6, "{ns} ns");
+        }
     }
 
     #[test]

@@ -387,6 +387,11 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     // coordinator.
     let lockstep = bench["lockstep"].as_array().expect("lockstep rows");
     assert_eq!(lockstep.len(), 8, "{lockstep:?}");
+    // The kernel boundary's price, timed at both ends of the invocation.
+    for end in ["start", "end"] {
+        let ns = finite(&bench["machine_kernel_entry_ns"][end], end);
+        assert!(ns > 1.0 && ns < 1e6, "kernel entry at the {end}: {ns} ns");
+    }
     // The unpinned default runs in the same alternating rounds as the pinned one, which is what
     // `cpu_affinity = "auto"` is chosen against, and the report gives their ratio.
     let runs_of = |affinity: &str| {
