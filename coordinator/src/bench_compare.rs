@@ -85,36 +85,25 @@ fn num(v: &Value, path: &[&str]) -> Option<f64> {
 /// The lockstep row of `areas`, recording `record`, pinned, stepped in callbacks, in the
 /// bench's own scheduling class.
 fn lockstep_row<'a>(bench: &'a Value, areas: u64, record: &str) -> Option<&'a Value> {
-    lockstep_row_in(bench, areas, record, "inherit")
+    lockstep_row_in(bench, areas, record, "areas", "inherit")
 }
 
-/// [`lockstep_row`] in `scheduling` ("inherit" or "fifo"; reports before 2026-12-20 have
-/// only "inherit" rows, without the field). A skipped row has no figures.
+/// A lockstep row stepped in callbacks, placed by `cpu_affinity` ("areas": pinned, "none":
+/// unpinned) and in `scheduling` ("inherit" or "fifo"; reports before 2026-12-20 have only
+/// "inherit" rows, without the field). A skipped row has no figures.
 fn lockstep_row_in<'a>(
     bench: &'a Value,
     areas: u64,
     record: &str,
+    cpu_affinity: &str,
     scheduling: &str,
 ) -> Option<&'a Value> {
     bench["lockstep"].as_array()?.iter().find(|r| {
         r["areas"].as_u64() == Some(areas)
             && r["record"] == record
-            && r["cpu_affinity"] == "areas"
+            && r["cpu_affinity"] == cpu_affinity
             && r["dispatch"] == "auto"
             && r["scheduling"]["setting"].as_str().unwrap_or("inherit") == scheduling
-            && r["skipped"].is_null()
-    })
-}
-
-/// The 4-area default lockstep row with `cpu_affinity = "none"` (unpinned), what the pinned
-/// default is chosen against.
-fn unpinned_lockstep_row(bench: &Value) -> Option<&Value> {
-    bench["lockstep"].as_array()?.iter().find(|r| {
-        r["areas"].as_u64() == Some(4)
-            && r["record"] == "auto"
-            && r["cpu_affinity"] == "none"
-            && r["dispatch"] == "auto"
-            && r["scheduling"]["setting"].as_str().unwrap_or("inherit") == "inherit"
             && r["skipped"].is_null()
     })
 }
@@ -234,13 +223,19 @@ const FIGURES: &[(&str, &str, Better, Getter)] = &[
         "lockstep 4 areas, scheduling = fifo",
         "steps/s",
         Better::Higher,
-        |b| lockstep_row_in(b, 4, "auto", "fifo").and_then(|r| num(r, &["control_steps_per_s"])),
+        |b| {
+            lockstep_row_in(b, 4, "auto", "areas", "fifo")
+                .and_then(|r| num(r, &["control_steps_per_s"]))
+        },
     ),
     (
         "lockstep 4 areas, unpinned",
         "steps/s",
         Better::Higher,
-        |b| unpinned_lockstep_row(b).and_then(|r| num(r, &["control_steps_per_s"])),
+        |b| {
+            lockstep_row_in(b, 4, "auto", "none", "inherit")
+                .and_then(|r| num(r, &["control_steps_per_s"]))
+        },
     ),
     (
         "lockstep 4 areas, record = all",

@@ -279,7 +279,7 @@ fn caches_of_cpu0() -> Vec<Cache> {
 /// What entering and leaving the kernel costs on this machine, in nanoseconds per call: the
 /// fastest of `rounds` timings of `calls` `getppid` system calls (the fastest, so that a VM
 /// stall in one round does not count). Every delivery between nodes takes about eight system
-/// calls (docs/benchmarks.md, 2026-12-21), and on the project's VM one call cost 0.7-1.0 us on
+/// calls (docs/benchmarks.md, 2026-12-21), and on the project's VM one call cost 0.5-1.0 us on
 /// one boot, where a bare-metal machine takes well under 0.1 us: the figure says how much of a
 /// day's networked results is the kernel boundary. `None` off Linux or for zero calls.
 pub fn kernel_entry_ns(calls: u32, rounds: u32) -> Option<f64> {
