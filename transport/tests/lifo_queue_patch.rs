@@ -20,7 +20,7 @@ fn the_patched_zenoh_sync_is_in_the_build() {
 fn blocked_pushers_and_pullers_are_woken() {
     const ITEMS: u64 = 20_000;
     // Capacity 1: nearly every push finds the queue full and nearly every pull finds it empty,
-    // so both sides block and are woken thousands of times.
+    // so both sides block and are woken again and again.
     let queue = Arc::new(LifoQueue::<u64>::new(1));
     let (done_tx, done_rx) = mpsc::channel();
 
