@@ -369,11 +369,7 @@ impl<T: WireMessage> TypedPublisher<T> {
 
     /// Whether at least one subscriber currently matches this publisher.
     pub fn has_subscribers(&self) -> bool {
-        self.publisher
-            .matching_status()
-            .wait()
-            .map(|s| s.matching())
-            .unwrap_or(false)
+        publisher_has_subscribers(&self.publisher)
     }
 
     pub fn inner(&self) -> &Publisher<'static> {
@@ -381,13 +377,30 @@ impl<T: WireMessage> TypedPublisher<T> {
     }
 }
 
+/// Whether at least one subscriber currently matches a plain Zenoh publisher.
+fn publisher_has_subscribers(publisher: &Publisher<'_>) -> bool {
+    publisher
+        .matching_status()
+        .wait()
+        .map(|s| s.matching())
+        .unwrap_or(false)
+}
+
 /// Waits until `publisher` has a matching subscriber, polling every 10 ms.
 pub fn wait_for_matching<T: WireMessage>(
     publisher: &TypedPublisher<T>,
     timeout: Duration,
 ) -> Result<(), TransportError> {
+    wait_for_subscribers(&publisher.publisher, timeout)
+}
+
+/// [`wait_for_matching`] for a plain Zenoh publisher (payloads that are not proto messages).
+pub fn wait_for_subscribers(
+    publisher: &Publisher<'_>,
+    timeout: Duration,
+) -> Result<(), TransportError> {
     let deadline = Instant::now() + timeout;
-    while !publisher.has_subscribers() {
+    while !publisher_has_subscribers(publisher) {
         if Instant::now() >= deadline {
             return Err(TransportError::Timeout(timeout));
         }

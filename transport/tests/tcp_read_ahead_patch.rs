@@ -89,20 +89,9 @@ fn every_byte_arrives_once_and_in_order_through_the_read_ahead() {
         .congestion_control(CongestionControl::Block)
         .wait()
         .expect("publisher declared");
-    // A message put before the subscriber's declaration has reached the dialer is dropped by
-    // Zenoh, so the first one is retried until the subscriber sees it.
-    let probe = b"probe".to_vec();
-    let mut seen_probe = false;
-    for _ in 0..600 {
-        publisher.put(probe.clone()).wait().expect("probe put");
-        if let Ok(got) = received_rx.recv_timeout(Duration::from_millis(100)) {
-            assert_eq!(got, probe, "the probe arrives intact");
-            seen_probe = true;
-            break;
-        }
-    }
-    assert!(seen_probe, "the subscriber is reachable within 60 s");
-    while received_rx.try_recv().is_ok() {}
+    // A put before the subscriber's declaration has reached the dialer would be dropped.
+    transport::wait_for_subscribers(&publisher, Duration::from_secs(60))
+        .expect("the subscriber is reachable within 60 s");
 
     for round in 0..ROUNDS {
         for (k, &len) in sizes.iter().enumerate() {
@@ -114,15 +103,9 @@ fn every_byte_arrives_once_and_in_order_through_the_read_ahead() {
     }
 
     for index in 0..total {
-        let got = loop {
-            let got = received_rx
-                .recv_timeout(Duration::from_secs(60))
-                .unwrap_or_else(|_| panic!("message {index} of {total} arrives within 60 s"));
-            // A probe put while the first was still on its way (no size in `sizes` is 5).
-            if got != probe {
-                break got;
-            }
-        };
+        let got = received_rx
+            .recv_timeout(Duration::from_secs(60))
+            .unwrap_or_else(|_| panic!("message {index} of {total} arrives within 60 s"));
         let len = sizes[index % sizes.len()];
         assert_eq!(got.len(), len, "message {index} has its length");
         assert!(
