@@ -4,7 +4,8 @@
 # Results: results/paper/ (CSV, JSON summary, MCAP recording, plots) and results/compare/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-# Only the three binaries the main job starts: each is linked with fat LTO (Cargo.toml).
-cargo build --release -p plant-node -p controller-node -p coordinator --bins
+# Only the three binaries the main job starts: each is linked with fat LTO (Cargo.toml) and
+# optimised with the committed PGO profile where the toolchain can read it (pgo/README.md).
+scripts/build.sh -p plant-node -p controller-node -p coordinator --bins
 ./target/release/coordinator run deploy/scenarios/paper.toml --mode lockstep --out results/paper "$@"
 ./target/release/coordinator compare deploy/scenarios/paper.toml --out results/compare

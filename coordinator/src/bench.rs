@@ -1015,6 +1015,11 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
             // (target/<profile>): `release` links with fat LTO, `release-nolto` (the tests')
             // does not, and the networked figures differ by 10-30 % between them.
             "profile": profile_of(&bin_dir(args)),
+            // scripts/build.sh sets this when it builds with profile-guided optimisation
+            // (pgo/README.md): the profile's file and the first bytes of its SHA-256. The nodes
+            // are built in the same invocation, so they share it unless --bin-dir points
+            // elsewhere. Lockstep runs 1.1-1.4x faster with it.
+            "pgo_profile": option_env!("LFC_PGO_PROFILE"),
         }),
     );
 
@@ -2877,7 +2882,7 @@ fn print_table(r: &Value, targets: &[Target]) {
         );
     }
     println!(
-        "machine: {}; code: {} {}; binaries: profile {}",
+        "machine: {}; code: {} {}; binaries: profile {}, {}",
         r["machine_summary"].as_str().unwrap_or("?"),
         r["build"]["git_commit_of_working_directory"]
             .as_str()
@@ -2887,7 +2892,10 @@ fn print_table(r: &Value, targets: &[Target]) {
         } else {
             ""
         },
-        r["build"]["profile"].as_str().unwrap_or("?")
+        r["build"]["profile"].as_str().unwrap_or("?"),
+        r["build"]["pgo_profile"]
+            .as_str()
+            .map_or("no PGO".to_string(), |p| format!("PGO from {p}"))
     );
     println!("\n== targets ==");
     if targets.is_empty() {

@@ -349,7 +349,16 @@ pub fn compare(base: &Value, new: &Value) -> Comparison {
             .as_str()
             .map(str::to_string)
     };
-    let profile = |b: &Value| b["build"]["profile"].as_str().map(str::to_string);
+    // The profile-guided build is a different build: it is named beside the Cargo profile so
+    // that a comparison of one with the other is warned about like release against release-nolto.
+    let profile = |b: &Value| {
+        b["build"]["profile"]
+            .as_str()
+            .map(|p| match b["build"]["pgo_profile"].as_str() {
+                Some(pgo) => format!("{p} + PGO ({pgo})"),
+                None => p.to_string(),
+            })
+    };
     Comparison {
         base_machine: summary(base),
         new_machine: summary(new),
@@ -657,6 +666,16 @@ mod tests {
             "b.json",
         );
         assert!(!same.contains("different build profiles"), "{same}");
+        // A profile-guided build is a different build of the same Cargo profile.
+        let mut pgo = with_profile("release");
+        pgo["build"]["pgo_profile"] = json!("pgo/lfc.profdata 4eca6277");
+        let text = render(&compare(&with_profile("release"), &pgo), "a.json", "b.json");
+        assert!(
+            text.contains(
+                "WARNING: different build profiles (base release, new release + PGO (pgo/lfc.profdata 4eca6277))"
+            ),
+            "{text}"
+        );
         // Files from before 2026-12-20 do not say: no warning, no profile shown.
         let old = render(
             &compare(&bench(0.04, 2000.0, 512, true), &with_profile("release")),

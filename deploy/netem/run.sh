@@ -33,7 +33,7 @@ run_id=${RUN_ID:-netem$prefix}
 case "$transport" in tcp|udp) ;; *) echo "run.sh: TRANSPORT must be tcp or udp" >&2; exit 2 ;; esac
 netem_check_prefix "$prefix"
 for b in coordinator plant-node controller-node; do
-  [ -x "$bin/$b" ] || { echo "run.sh: $bin/$b missing (cargo build --release --workspace --bins)" >&2; exit 2; }
+  [ -x "$bin/$b" ] || { echo "run.sh: $bin/$b missing (scripts/build.sh)" >&2; exit 2; }
 done
 bin=$(cd "$bin" && pwd)
 rm -rf "$out"; mkdir -p "$out/logs"

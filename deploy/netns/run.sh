@@ -23,7 +23,7 @@ mode=${MODE:-lockstep}
 router="$subnet.1"
 run_id="mh${prefix//[^A-Za-z0-9]/}"
 for b in coordinator plant-node controller-node lfc-router; do
-  [ -x "$bin/$b" ] || { echo "run.sh: $bin/$b missing (cargo build --release --workspace --bins)" >&2; exit 2; }
+  [ -x "$bin/$b" ] || { echo "run.sh: $bin/$b missing (scripts/build.sh)" >&2; exit 2; }
 done
 bin=$(cd "$bin" && pwd)
 rm -rf "$out"; mkdir -p "$out/logs"
