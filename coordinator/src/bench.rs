@@ -742,6 +742,8 @@ fn run_polled(mut cmd: Command) -> Result<(String, Vec<ProcFigures>, f64)> {
     let started = Instant::now();
     let stdout_path = std::env::temp_dir().join(format!("lfc-bench-{}.out", std::process::id()));
     let file = std::fs::File::create(&stdout_path)?;
+    // A bench that is killed takes its runs with it: SIGTERM, so that the run stops its nodes.
+    crate::launch::end_with_parent(&mut cmd, libc::SIGTERM);
     let mut child = cmd
         .stdout(Stdio::from(file))
         .stderr(Stdio::inherit())
@@ -1187,6 +1189,8 @@ fn bench_inprocess(
         if quick {
             cmd.arg("--quick");
         }
+        // A killed bench left this running for a minute (2026-12-21).
+        crate::launch::end_with_parent(&mut cmd, libc::SIGTERM);
         match cmd.status() {
             Ok(s) if s.success() => Some(serde_json::from_str::<Value>(&std::fs::read_to_string(
                 &peers_out,
@@ -1490,6 +1494,7 @@ fn bench_network(
         if let Some(c) = pin {
             crate::launch::pin_command(&mut cmd, c);
         }
+        crate::launch::end_with_parent(&mut cmd, libc::SIGTERM);
         let pp = cmd.output().context("running lfc-pingpong")?;
         // Both processes (the pinger waits for its ponger), start-up included: an upper bound.
         let cpu_s = children_cpu_s() - children_cpu_before;
@@ -1645,6 +1650,7 @@ fn python_pingpong(args: &BenchArgs, pin: Option<usize>, count: usize) -> Result
     if let Some(c) = pin {
         crate::launch::pin_command(&mut cmd, c);
     }
+    crate::launch::end_with_parent(&mut cmd, libc::SIGTERM);
     let out = cmd
         .output()
         .with_context(|| format!("starting {} {}", args.python, script.display()))?;
@@ -1730,6 +1736,7 @@ fn crowded_pingpong(
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit());
         crate::launch::pin_command(&mut cmd, cpu);
+        crate::launch::end_with_parent(&mut cmd, libc::SIGTERM);
         pingers
             .0
             .push(cmd.spawn().context("spawning lfc-pingpong")?);
@@ -2196,16 +2203,17 @@ fn realtime_round(
     let period_us = period.as_micros() as u64;
     let paced = std::thread::spawn(move || -> Result<Value> {
         transport::sched::apply_to_this_thread(scheduling)?;
-        let out = Command::new(pp_exe)
-            .args([
-                "--count",
-                &paced_count.to_string(),
-                "--period-us",
-                &period_us.to_string(),
-                "--json",
-            ])
-            .stderr(Stdio::inherit())
-            .output()?;
+        let mut cmd = Command::new(pp_exe);
+        cmd.args([
+            "--count",
+            &paced_count.to_string(),
+            "--period-us",
+            &period_us.to_string(),
+            "--json",
+        ])
+        .stderr(Stdio::inherit());
+        crate::launch::end_with_parent(&mut cmd, libc::SIGTERM);
+        let out = cmd.output()?;
         if !out.status.success() {
             bail!("paced lfc-pingpong failed: {}", out.status);
         }

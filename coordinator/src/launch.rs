@@ -29,6 +29,24 @@ pub fn allowed_cpus() -> Vec<usize> {
     Vec::new()
 }
 
+/// Makes the kernel send `signal` to the child of `cmd` when the thread that spawns it exits,
+/// however that happens (SIGKILL included). Callers wait for the child in the spawning thread.
+pub fn end_with_parent(cmd: &mut Command, signal: libc::c_int) {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::process::CommandExt;
+        // SAFETY: prctl is async-signal-safe and touches only the child being created.
+        unsafe {
+            cmd.pre_exec(move || {
+                libc::prctl(libc::PR_SET_PDEATHSIG, signal);
+                Ok(())
+            });
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = (cmd, signal);
+}
+
 /// Makes the child of `cmd` (and whatever it starts) run on CPU `cpu` only.
 pub fn pin_command(cmd: &mut Command, cpu: usize) {
     #[cfg(target_os = "linux")]
@@ -169,17 +187,7 @@ impl Children {
             .stdin(Stdio::null())
             .stdout(Stdio::from(out))
             .stderr(Stdio::from(err));
-        #[cfg(target_os = "linux")]
-        {
-            use std::os::unix::process::CommandExt;
-            // SAFETY: prctl is async-signal-safe and touches only the child being created.
-            unsafe {
-                cmd.pre_exec(|| {
-                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-                    Ok(())
-                });
-            }
-        }
+        end_with_parent(&mut cmd, libc::SIGKILL);
         if let Some(c) = cpu {
             pin_command(&mut cmd, c);
         }
@@ -304,6 +312,32 @@ mod tests {
     }
 
     #[cfg(target_os = "linux")]
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_child_is_signalled_when_the_thread_that_spawned_it_ends() {
+        use std::os::unix::process::ExitStatusExt;
+        // The spawning thread ends without waiting, as a killed bench would.
+        let mut child = std::thread::spawn(|| {
+            let mut cmd = Command::new("sleep");
+            cmd.arg("60");
+            end_with_parent(&mut cmd, libc::SIGTERM);
+            cmd.spawn().expect("sleep")
+        })
+        .join()
+        .unwrap();
+        let pid = child.id() as libc::pid_t;
+        let (tx, rx) = std::sync::mpsc::channel();
+        let waiter = std::thread::spawn(move || tx.send(child.wait().unwrap()));
+        let status = rx.recv_timeout(Duration::from_secs(20));
+        if status.is_err() {
+            // SAFETY: the child is not reaped yet (the waiter still waits), so the pid is ours.
+            unsafe { libc::kill(pid, libc::SIGKILL) };
+        }
+        let _ = waiter.join();
+        let status = status.expect("the child outlived its spawning thread by 20 s");
+        assert_eq!(status.signal(), Some(libc::SIGTERM), "{status:?}");
+    }
+
     #[test]
     fn a_pinned_child_runs_on_its_cpu_only() {
         let cpus = allowed_cpus();

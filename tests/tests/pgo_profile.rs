@@ -5,8 +5,9 @@
 //!   and the host triple as an explicit `--target`, when this rustc's LLVM is the one that
 //!   wrote it (`pgo/llvm-major`); no profile, with a message that says why, when it is not or
 //!   when `LFC_PGO=0` asks for none;
-//! - this rustc reads `pgo/lfc.profdata`: a crate compiled with `-Cprofile-use` on it builds,
-//!   where the same crate with a damaged copy of the profile fails (so the check can fail).
+//! - this rustc reads `pgo/lfc.profdata`: a crate compiled with `-Cprofile-use` on it builds
+//!   without a word about the profile, where with a damaged copy rustc warns that it cannot
+//!   read it (rustc only warns, and builds without the profile: so the warning is the check).
 //!   Skipped, with a message, where the toolchain's LLVM is another one (the build script then
 //!   builds without the profile, which the first test checks).
 
@@ -16,7 +17,10 @@ use std::process::{Command, Output};
 use lfc_tests::*;
 
 fn profile() -> PathBuf {
-    workspace().join("pgo/lfc.profdata")
+    workspace()
+        .join("pgo/lfc.profdata")
+        .canonicalize()
+        .expect("pgo/lfc.profdata")
 }
 
 fn profile_llvm_major() -> String {
@@ -27,7 +31,10 @@ fn profile_llvm_major() -> String {
 }
 
 fn rustc_llvm_major() -> String {
-    let out = Command::new("rustc").arg("-vV").output().expect("rustc -vV");
+    let out = Command::new("rustc")
+        .arg("-vV")
+        .output()
+        .expect("rustc -vV");
     let text = String::from_utf8_lossy(&out.stdout).into_owned();
     text.lines()
         .find_map(|l| l.strip_prefix("LLVM version: "))
@@ -37,7 +44,10 @@ fn rustc_llvm_major() -> String {
 }
 
 fn rustc_host() -> String {
-    let out = Command::new("rustc").arg("-vV").output().expect("rustc -vV");
+    let out = Command::new("rustc")
+        .arg("-vV")
+        .output()
+        .expect("rustc -vV");
     String::from_utf8_lossy(&out.stdout)
         .lines()
         .find_map(|l| l.strip_prefix("host: "))
@@ -97,7 +107,10 @@ fn build_script_uses_the_profile_exactly_when_this_rustc_can_read_it() {
     let out = dry_run(Some("0"));
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert_eq!(line(&stdout, "CARGO_TARGET_ARGS="), "", "{stdout}");
-    assert!(!line(&stdout, "RUSTFLAGS=").contains("profile-use"), "{stdout}");
+    assert!(
+        !line(&stdout, "RUSTFLAGS=").contains("profile-use"),
+        "{stdout}"
+    );
     assert_eq!(line(&stdout, "LFC_PGO_PROFILE="), "", "{stdout}");
     assert!(String::from_utf8_lossy(&out.stderr).contains("LFC_PGO=0"));
 }
@@ -122,7 +135,7 @@ fn compile_with_profile(profile: &Path, dir: &Path) -> Output {
 }
 
 #[test]
-fn this_rustc_reads_the_committed_profile_and_refuses_a_damaged_one() {
+fn this_rustc_reads_the_committed_profile_and_warns_of_a_damaged_one() {
     if rustc_llvm_major() != profile_llvm_major() {
         eprintln!(
             "skipped: this rustc uses LLVM {}, pgo/lfc.profdata is for LLVM {} (scripts/build.sh builds without it)",
@@ -133,11 +146,15 @@ fn this_rustc_reads_the_committed_profile_and_refuses_a_damaged_one() {
     }
     let dir = std::env::temp_dir().join(format!("lfc-pgo-profile-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
+    // rustc only warns about a profile it cannot read ("unsupported instrumentation profile
+    // format version", "invalid instrumentation profile data") and builds without it, so the
+    // warning is what tells.
     let good = compile_with_profile(&profile(), &dir);
+    let good_stderr = String::from_utf8_lossy(&good.stderr).into_owned();
+    assert!(good.status.success(), "rustc failed: {good_stderr}");
     assert!(
-        good.status.success(),
-        "rustc could not use pgo/lfc.profdata: {}",
-        String::from_utf8_lossy(&good.stderr)
+        !good_stderr.contains("instrumentation profile"),
+        "rustc could not use pgo/lfc.profdata: {good_stderr}"
     );
 
     let mut damaged = std::fs::read(profile()).unwrap();
@@ -149,8 +166,9 @@ fn this_rustc_reads_the_committed_profile_and_refuses_a_damaged_one() {
     std::fs::write(&damaged_path, &damaged).unwrap();
     let bad = compile_with_profile(&damaged_path, &dir);
     let _ = std::fs::remove_dir_all(&dir);
+    let bad_stderr = String::from_utf8_lossy(&bad.stderr);
     assert!(
-        !bad.status.success(),
-        "rustc accepted a damaged profile, so the check above proves nothing"
+        bad_stderr.contains("instrumentation profile"),
+        "rustc said nothing of a damaged profile, so the check above proves nothing: {bad_stderr}"
     );
 }
