@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Release build of the binaries, with profile-guided optimisation (PGO) from pgo/lfc.profdata
-# when this rustc can read it (pgo/README.md). Lockstep runs 1.1-1.4x faster with it
+# when this rustc can read it (pgo/README.md). Lockstep runs 1.1-1.5x faster with it
 # (docs/benchmarks.md). Arguments go to `cargo build --release` (default: --workspace --bins).
 #   LFC_PGO=0 scripts/build.sh       # the same build without the profile
 #   LFC_BUILD_DRY_RUN=1 scripts/build.sh   # print the flags and stop (tests/tests/pgo_profile.rs)

@@ -1020,7 +1020,7 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
             // scripts/build.sh sets this when it builds with profile-guided optimisation
             // (pgo/README.md): the profile's file and the first bytes of its SHA-256. The nodes
             // are built in the same invocation, so they share it unless --bin-dir points
-            // elsewhere. Lockstep runs 1.1-1.4x faster with it.
+            // elsewhere. Lockstep ran 1.12-1.54x faster with it in 14 pairs (2026-12-21).
             "pgo_profile": option_env!("LFC_PGO_PROFILE"),
         }),
     );

@@ -312,7 +312,6 @@ mod tests {
     }
 
     #[cfg(target_os = "linux")]
-    #[cfg(target_os = "linux")]
     #[test]
     fn a_child_is_signalled_when_the_thread_that_spawned_it_ends() {
         use std::os::unix::process::ExitStatusExt;
@@ -338,6 +337,7 @@ mod tests {
         assert_eq!(status.signal(), Some(libc::SIGTERM), "{status:?}");
     }
 
+    #[cfg(target_os = "linux")]
     #[test]
     fn a_pinned_child_runs_on_its_cpu_only() {
         let cpus = allowed_cpus();

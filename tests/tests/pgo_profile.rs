@@ -30,29 +30,26 @@ fn profile_llvm_major() -> String {
         .to_string()
 }
 
-fn rustc_llvm_major() -> String {
+/// The value of the line starting with `key` in `rustc -vV`.
+fn rustc_vv(key: &str) -> String {
     let out = Command::new("rustc")
         .arg("-vV")
         .output()
         .expect("rustc -vV");
     let text = String::from_utf8_lossy(&out.stdout).into_owned();
     text.lines()
-        .find_map(|l| l.strip_prefix("LLVM version: "))
-        .and_then(|v| v.split('.').next())
-        .unwrap_or_else(|| panic!("no LLVM version in rustc -vV: {text}"))
+        .find_map(|l| l.strip_prefix(key))
+        .unwrap_or_else(|| panic!("no {key} line in rustc -vV: {text}"))
         .to_string()
 }
 
+fn rustc_llvm_major() -> String {
+    let version = rustc_vv("LLVM version: ");
+    version.split('.').next().unwrap_or_default().to_string()
+}
+
 fn rustc_host() -> String {
-    let out = Command::new("rustc")
-        .arg("-vV")
-        .output()
-        .expect("rustc -vV");
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .find_map(|l| l.strip_prefix("host: "))
-        .expect("host line in rustc -vV")
-        .to_string()
+    rustc_vv("host: ")
 }
 
 fn dry_run(pgo: Option<&str>) -> Output {
