@@ -32,18 +32,25 @@ pub struct FigureRow {
 }
 
 impl FigureRow {
-    /// NEW / BASE, when both are finite and BASE is not zero.
+    /// NEW / BASE, when both are finite and BASE is not zero; 1 when both are zero (0 overruns
+    /// against 0 is the same figure, which a quiet machine gives).
     pub fn ratio(&self) -> Option<f64> {
         match (self.base, self.new) {
             (Some(b), Some(n)) if b != 0.0 => Some(n / b),
+            (Some(b), Some(n)) if b == 0.0 && n == 0.0 => Some(1.0),
             _ => None,
         }
     }
 
-    /// "better", "worse" or "~" (within 5 %).
+    /// "better", "worse" or "~" (within 5 %). From zero to something there is no ratio, but
+    /// there is a direction.
     pub fn verdict(&self) -> &'static str {
         match self.ratio() {
-            None => "",
+            None => match (self.base, self.new) {
+                (Some(b), Some(n)) if (n > b) == (self.better == Better::Higher) => "better",
+                (Some(_), Some(_)) => "worse",
+                _ => "",
+            },
             Some(r) if (r - 1.0).abs() <= 0.05 => "~",
             Some(r) if (r > 1.0) == (self.better == Better::Higher) => "better",
             Some(_) => "worse",
@@ -598,6 +605,23 @@ mod tests {
         // Absent on both sides: no ratio, no verdict.
         let rss = row(&c, "largest node RSS, lockstep 4 areas");
         assert_eq!((rss.ratio(), rss.verdict()), (None, ""));
+        // Zero against zero is the same figure; from zero to something has a direction only.
+        let zero = |base, new| FigureRow {
+            label: "overruns",
+            unit: "",
+            better: Better::Lower,
+            base: Some(base),
+            new: Some(new),
+        };
+        assert_eq!(
+            (zero(0.0, 0.0).ratio(), zero(0.0, 0.0).verdict()),
+            (Some(1.0), "~")
+        );
+        assert_eq!(
+            (zero(0.0, 3.0).ratio(), zero(0.0, 3.0).verdict()),
+            (None, "worse")
+        );
+        assert_eq!(zero(3.0, 0.0).verdict(), "better");
         assert_eq!(
             c.targets,
             vec![TargetRow {
