@@ -4,7 +4,7 @@
 //! - `scripts/build.sh` hands `cargo build --release` the committed profile by absolute path,
 //!   and the host triple as an explicit `--target`, when this rustc's LLVM is the one that
 //!   wrote it (`pgo/llvm-major`); no profile, with a message that says why, when it is not or
-//!   when `LFC_PGO=0` asks for none;
+//!   when `LFC_PGO=0` asks for none (the other LLVM played by a stand-in `rustc` on PATH);
 //! - this rustc reads `pgo/lfc.profdata`: a crate compiled with `-Cprofile-use` on it builds
 //!   without a word about the profile, where with a damaged copy rustc warns that it cannot
 //!   read it (rustc only warns, and builds without the profile: so the warning is the check).
@@ -53,7 +53,16 @@ fn rustc_host() -> String {
 }
 
 fn dry_run(pgo: Option<&str>) -> Output {
+    dry_run_with_path(pgo, None)
+}
+
+/// The dry run, with `path_first` put ahead of PATH (where a stand-in `rustc` can answer).
+fn dry_run_with_path(pgo: Option<&str>, path_first: Option<&Path>) -> Output {
     let mut cmd = Command::new("bash");
+    if let Some(dir) = path_first {
+        let path = std::env::var("PATH").unwrap_or_default();
+        cmd.env("PATH", format!("{}:{path}", dir.display()));
+    }
     cmd.arg(workspace().join("scripts/build.sh"))
         .env("LFC_BUILD_DRY_RUN", "1")
         .env_remove("RUSTFLAGS")
@@ -110,6 +119,37 @@ fn build_script_uses_the_profile_exactly_when_this_rustc_can_read_it() {
     );
     assert_eq!(line(&stdout, "LFC_PGO_PROFILE="), "", "{stdout}");
     assert!(String::from_utf8_lossy(&out.stderr).contains("LFC_PGO=0"));
+}
+
+#[test]
+fn build_script_builds_without_the_profile_for_another_llvm_and_says_so() {
+    // A stand-in rustc that reports an LLVM no profile here was written by: the branch every
+    // toolchain upgrade takes, exercised on every machine.
+    let dir = std::env::temp_dir().join(format!("lfc-pgo-rustc-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let fake = dir.join("rustc");
+    std::fs::write(
+        &fake,
+        "#!/bin/sh\necho 'rustc 0.0.0'\necho 'host: x86_64-unknown-linux-gnu'\necho 'LLVM version: 3.0.1'\n",
+    )
+    .unwrap();
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    let out = dry_run_with_path(None, Some(&dir));
+    let _ = std::fs::remove_dir_all(&dir);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !line(&stdout, "RUSTFLAGS=").contains("profile-use"),
+        "{stdout}"
+    );
+    assert_eq!(line(&stdout, "CARGO_TARGET_ARGS="), "", "{stdout}");
+    assert!(
+        stderr.contains("this rustc uses LLVM 3;") && stderr.contains("building without PGO"),
+        "{stderr}"
+    );
 }
 
 /// Compiles a small library with `-Cprofile-use=profile` at opt-level 3; the compiler's output.
