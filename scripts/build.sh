@@ -54,4 +54,15 @@ if [ ${#target_args[@]} -gt 0 ]; then
     # is a hard link into target/release/deps, which cp would otherwise overwrite in place.
     if [ -f "$f" ] && [ -x "$f" ]; then cp --remove-destination "$f" target/release/; fi
   done
+  # Did the profile reach the binaries' functions? Nothing in the compiler says so when it
+  # does not (pgo/README.md, "Checking a build"). Needs rustup's llvm-tools; a warning, not a
+  # failure: the binaries are correct either way, only slower.
+  executables=()
+  for f in "$built"/*; do
+    if [ -f "$f" ] && [ -x "$f" ]; then executables+=("$f"); fi
+  done
+  if [ ${#executables[@]} -gt 0 ]; then
+    scripts/pgo-check.sh "$profile" "${executables[@]}" \
+      || echo "build.sh: the binaries are built, but see the pgo-check line above" >&2
+  fi
 fi

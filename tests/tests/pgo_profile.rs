@@ -9,10 +9,15 @@
 //!   without a word about the profile, where with a damaged copy rustc warns that it cannot
 //!   read it (rustc only warns, and builds without the profile: so the warning is the check).
 //!   Skipped, with a message, where the toolchain's LLVM is another one (the build script then
-//!   builds without the profile, which the first test checks).
+//!   builds without the profile, which the first test checks);
+//! - `scripts/pgo-check.sh` tells a build that matches its profile from one that does not: a
+//!   small crate is trained and then built with its profile twice, once for `--target <host>`
+//!   as trained and once for the implicit host, the mistake that gained nothing on 2026-12-21.
+//!   Skipped, with a message, without rustup's `llvm-tools` (`.ci/run` installs it).
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
 
 use lfc_tests::*;
 
@@ -208,4 +213,156 @@ fn this_rustc_reads_the_committed_profile_and_warns_of_a_damaged_one() {
         bad_stderr.contains("instrumentation profile"),
         "rustc said nothing of a damaged profile, so the check above proves nothing: {bad_stderr}"
     );
+}
+
+/// rustup's llvm-tools for this toolchain, or why not.
+fn llvm_tool(name: &str) -> Result<PathBuf, String> {
+    let out = Command::new("rustc")
+        .args(["--print", "sysroot"])
+        .output()
+        .map_err(|e| format!("rustc --print sysroot: {e}"))?;
+    let sysroot = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    let tool = Path::new(&sysroot)
+        .join("lib/rustlib")
+        .join(rustc_host())
+        .join("bin")
+        .join(name);
+    if tool.is_file() {
+        Ok(tool)
+    } else {
+        Err(format!(
+            "no {} (rustup component add llvm-tools)",
+            tool.display()
+        ))
+    }
+}
+
+/// Runs `cmd` to completion within a bound; the output, or a panic naming `what`.
+fn run_bounded(cmd: &mut Command, what: &str) -> Output {
+    cmd.stdout(Stdio::piped()).stderr(Stdio::piped());
+    let out = Guard::spawn(cmd).wait_bounded(Duration::from_secs(300));
+    assert!(
+        out.status.success(),
+        "{what} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// `cargo build --release` of the crate in `dir` into `target_dir`, with `rustflags`, for
+/// `target` (None: the implicit host); the executable.
+fn cargo_build(dir: &Path, target_dir: &Path, rustflags: &str, target: Option<&str>) -> PathBuf {
+    let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
+    cmd.current_dir(dir)
+        .args(["build", "--release", "--quiet", "--target-dir"])
+        .arg(target_dir)
+        .env("RUSTFLAGS", rustflags)
+        .env_remove("CARGO_ENCODED_RUSTFLAGS")
+        .env_remove("CARGO_BUILD_RUSTFLAGS")
+        .env_remove("CARGO_BUILD_TARGET");
+    if let Some(t) = target {
+        cmd.args(["--target", t]);
+    }
+    run_bounded(&mut cmd, &format!("cargo build in {}", dir.display()));
+    let mut exe = target_dir.to_path_buf();
+    if let Some(t) = target {
+        exe.push(t);
+    }
+    exe.join("release/pgo_probe")
+}
+
+fn pgo_check(profile: &Path, binary: &Path) -> Output {
+    Command::new("bash")
+        .arg(workspace().join("scripts/pgo-check.sh"))
+        .arg(profile)
+        .arg(binary)
+        .output()
+        .expect("bash scripts/pgo-check.sh")
+}
+
+#[test]
+fn pgo_check_tells_a_build_like_the_training_build_from_a_host_kind_one() {
+    let profdata = match llvm_tool("llvm-profdata") {
+        Ok(p) => p,
+        Err(why) => {
+            eprintln!("skipped: {why}: scripts/pgo-check.sh cannot run here");
+            return;
+        }
+    };
+    let dir = temp_dir("pgo-check");
+    std::fs::create_dir_all(dir.join("src")).unwrap();
+    std::fs::write(
+        dir.join("Cargo.toml"),
+        "[package]\nname = \"pgo_probe\"\nversion = \"0.1.0\"\nedition = \"2021\"\n[workspace]\n",
+    )
+    .unwrap();
+    // Several functions that stay functions (inline(never)) and whose work depends on the
+    // command line, so that the optimiser cannot fold them away.
+    std::fs::write(
+        dir.join("src/main.rs"),
+        r#"
+#[inline(never)]
+fn tie_line_flow(a: f64, b: f64) -> f64 { if a > b { (a - b) * 1.5 } else { (b - a) * 0.5 } }
+#[inline(never)]
+fn governor(x: f64, k: u64) -> f64 { if k % 3 == 0 { x.sin() } else { x.cos() } }
+#[inline(never)]
+fn turbine(v: &mut Vec<f64>, x: f64) { if v.len() < 64 { v.push(x) } else { v[0] += x } }
+#[inline(never)]
+fn area_step(v: &mut Vec<f64>, k: u64) -> f64 {
+    let x = governor(k as f64 * 1e-3, k);
+    turbine(v, x);
+    tie_line_flow(x, v[0])
+}
+fn main() {
+    let n: u64 = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(10);
+    let mut v = Vec::new();
+    let mut sum = 0.0;
+    for k in 0..n { sum += area_step(&mut v, k); }
+    println!("{sum}");
+}
+"#,
+    )
+    .unwrap();
+    let host = rustc_host();
+    let raw = dir.join("raw");
+    let trained = cargo_build(
+        &dir,
+        &dir.join("gen"),
+        &format!("-Cprofile-generate={}", raw.display()),
+        Some(&host),
+    );
+    run_bounded(
+        Command::new(&trained).arg("20000"),
+        "the instrumented probe",
+    );
+    let profile = dir.join("probe.profdata");
+    run_bounded(
+        Command::new(&profdata)
+            .args(["merge", "--sparse", "-o"])
+            .arg(&profile)
+            .arg(&raw),
+        "llvm-profdata merge",
+    );
+    let use_flags = format!(
+        "-Cprofile-use={} -Cllvm-args=-no-pgo-warn-mismatch",
+        profile.display()
+    );
+    let as_trained = cargo_build(&dir, &dir.join("use-target"), &use_flags, Some(&host));
+    let host_kind = cargo_build(&dir, &dir.join("use-host"), &use_flags, None);
+
+    let good = pgo_check(&profile, &as_trained);
+    let good_stderr = String::from_utf8_lossy(&good.stderr).into_owned();
+    let bad = pgo_check(&profile, &host_kind);
+    let bad_stderr = String::from_utf8_lossy(&bad.stderr).into_owned();
+    let missing = pgo_check(&dir.join("no-such.profdata"), &as_trained);
+    let _ = std::fs::remove_dir_all(&dir);
+    assert_eq!(good.status.code(), Some(0), "{good_stderr}");
+    assert!(good_stderr.contains("profile matches"), "{good_stderr}");
+    assert_eq!(bad.status.code(), Some(1), "{bad_stderr}");
+    assert!(
+        bad_stderr.contains("PROFILE DOES NOT MATCH") && bad_stderr.contains("--target"),
+        "{bad_stderr}"
+    );
+    assert_eq!(missing.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("not checked"));
 }
