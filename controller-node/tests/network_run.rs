@@ -7,7 +7,6 @@
 //! The `plant-node` binary is looked up next to this crate's `controller-node` binary (same
 //! target dir and profile) and built with cargo if missing.
 
-use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc::{self, Receiver};
@@ -32,11 +31,7 @@ const END_STEP: u64 = 500;
 const LOAD_PU: f64 = 0.01;
 
 fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    transport::free_loopback_port().expect("a free loopback port")
 }
 
 /// Kills the child on drop.

@@ -701,6 +701,32 @@ pub fn profile_of(bin_dir: &Path) -> Option<String> {
         .map(|n| n.to_string_lossy().into_owned())
 }
 
+/// `scripts/pgo-check.sh` on the committed profile and the node binaries in `bin_dir`:
+/// `{"status": "matches" | "does not match" | "not checked", "detail": its message}`.
+fn pgo_check(bin_dir: &Path) -> Value {
+    let workspace = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let binaries = ["coordinator", "plant-node", "controller-node"].map(|b| bin_dir.join(b));
+    let out = Command::new("bash")
+        .arg(workspace.join("scripts/pgo-check.sh"))
+        .arg(workspace.join("pgo/lfc.profdata"))
+        .args(&binaries)
+        .stdin(Stdio::null())
+        .output();
+    let (code, detail) = match out {
+        Ok(o) => (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stderr).trim().to_string(),
+        ),
+        Err(e) => (None, format!("bash scripts/pgo-check.sh: {e}")),
+    };
+    let status = match code {
+        Some(0) => "matches",
+        Some(1) => "does not match",
+        _ => "not checked",
+    };
+    json!({"status": status, "detail": detail})
+}
+
 fn bin_dir(args: &BenchArgs) -> PathBuf {
     args.bin_dir.clone().unwrap_or_else(|| {
         std::env::current_exe()
@@ -1022,6 +1048,9 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
             // are built in the same invocation, so they share it unless --bin-dir points
             // elsewhere. Lockstep ran 1.12-1.54x faster with it in 14 pairs (2026-12-21).
             "pgo_profile": option_env!("LFC_PGO_PROFILE"),
+            // Whether the node binaries define the profile's functions (scripts/pgo-check.sh):
+            // a build unlike the training build compiles with the profile and gains nothing.
+            "pgo_check": option_env!("LFC_PGO_PROFILE").map(|_| pgo_check(&bin_dir(args))),
         }),
     );
 
@@ -2903,8 +2932,19 @@ fn print_table(r: &Value, targets: &[Target]) {
         r["build"]["profile"].as_str().unwrap_or("?"),
         r["build"]["pgo_profile"]
             .as_str()
-            .map_or("no PGO".to_string(), |p| format!("PGO from {p}"))
+            .map_or("no PGO".to_string(), |p| format!(
+                "PGO from {p} ({})",
+                r["build"]["pgo_check"]["status"]
+                    .as_str()
+                    .unwrap_or("not checked")
+            ))
     );
+    if r["build"]["pgo_check"]["status"] == json!("does not match") {
+        println!(
+            "WARNING: the binaries were built with a PGO profile that does not match them: {}",
+            r["build"]["pgo_check"]["detail"].as_str().unwrap_or("")
+        );
+    }
     println!("\n== targets ==");
     if targets.is_empty() {
         println!("(none among the parts run: {})", r["parts"]);

@@ -362,6 +362,11 @@ pub fn compare(base: &Value, new: &Value) -> Comparison {
         b["build"]["profile"]
             .as_str()
             .map(|p| match b["build"]["pgo_profile"].as_str() {
+                // A profile that matched none of the binaries' functions made no difference
+                // to them, and the comparison should say so (pgo/README.md).
+                Some(pgo) if b["build"]["pgo_check"]["status"] == "does not match" => {
+                    format!("{p} + PGO ({pgo}, which does not match the binaries)")
+                }
                 Some(pgo) => format!("{p} + PGO ({pgo})"),
                 None => p.to_string(),
             })
@@ -697,6 +702,16 @@ mod tests {
         assert!(
             text.contains(
                 "WARNING: different build profiles (base release, new release + PGO (pgo/lfc.profdata 4eca6277))"
+            ),
+            "{text}"
+        );
+        // A profile that pgo-check found matching none of the binaries' functions is named so.
+        let mut unmatched = pgo.clone();
+        unmatched["build"]["pgo_check"] = json!({"status": "does not match", "detail": "0 of 9"});
+        let text = render(&compare(&pgo, &unmatched), "a.json", "b.json");
+        assert!(
+            text.contains(
+                "new release + PGO (pgo/lfc.profdata 4eca6277, which does not match the binaries)"
             ),
             "{text}"
         );

@@ -27,7 +27,7 @@ use serde_json::json;
 use transport::{TypedPublisher, ZenohArgs};
 use zenoh::Wait;
 
-use crate::launch::{self, free_local_port, node_binary, Children};
+use crate::launch::{self, node_binary, Children};
 use crate::record::{Recorder, RunMetadata};
 use crate::scenario::{CpuAffinity, RecordSelection, Scenario};
 use crate::trace::{AreaNetwork, AreaTrace, RunTrace};
@@ -321,7 +321,10 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     // The coordinator's own session listens where the nodes connect.
     let mut zenoh = opts.zenoh.clone();
     if zenoh.zenoh_config.is_none() && zenoh.listen.is_empty() {
-        zenoh.listen = vec![format!("tcp/127.0.0.1:{}", free_local_port()?)];
+        zenoh.listen = vec![format!(
+            "tcp/127.0.0.1:{}",
+            transport::free_loopback_port()?
+        )];
     }
     let session = transport::open_session(&zenoh).context("opening the coordinator's session")?;
     let (tx, rx) = mpsc::channel::<Incoming>();

@@ -283,12 +283,6 @@ pub fn node_binary(bin_dir: Option<&Path>, name: &str) -> PathBuf {
     dir.join(name)
 }
 
-/// A TCP port on 127.0.0.1 that was free a moment ago.
-pub fn free_local_port() -> std::io::Result<u16> {
-    let l = std::net::TcpListener::bind("127.0.0.1:0")?;
-    Ok(l.local_addr()?.port())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,7 +1,6 @@
 //! Mesh formation: two sessions that each connect only to a third, listening session exchange
 //! messages directly (gossip scouting), and keep doing so once the third session is gone.
 
-use std::net::TcpListener;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
@@ -9,11 +8,7 @@ use transport::ZenohArgs;
 use zenoh::Wait;
 
 fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    transport::free_loopback_port().expect("a free loopback port")
 }
 
 fn wait_for(

@@ -194,10 +194,7 @@ pub fn file_contains(path: &std::path::Path, needle: &str) -> bool {
 
 /// A TCP port on 127.0.0.1 that was free a moment ago.
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free loopback port")
+    transport::free_loopback_port().expect("a free loopback port")
 }
 
 /// A Python interpreter that imports every module in `modules`: `$LFC_PYTHON` if set, else

@@ -13,7 +13,6 @@
 //! proves the test can fail.
 
 use std::io::Read;
-use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -24,14 +23,6 @@ use serde_json::Value;
 const DURATION: &str = "time.duration_s=30";
 const ZENOH_RUNTIME: &str =
     "(rx: (handover: tx), acc: (handover: tx), net: (handover: tx), app: (handover: tx))";
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 fn wait_for(what: &str, limit: Duration, mut ready: impl FnMut() -> bool) {
     let deadline = Instant::now() + limit;

@@ -11,7 +11,7 @@
 //!   [`subscribe_routed`] and [`Shared`] let a callback handle the message itself (the lockstep
 //!   fast path: no hand-off to the node thread).
 //! - [`watch_liveliness`]: liveliness token appear/disappear events into the same kind of channel.
-//! - Small helpers the node runtimes share: [`wall_ns`], [`install_signal_handlers`],
+//! - Small helpers the node runtimes share: [`wall_ns`], [`free_loopback_port`], [`install_signal_handlers`],
 //!   [`init_tracing`], [`Samples`] (percentiles without allocation per sample).
 //! - [`channel`]: the emulated channel impairments (delay, jitter, loss, duplication,
 //!   reordering) and the never-twice, never-backwards rule; pure, also used in-process.
@@ -201,6 +201,14 @@ pub fn close_session(session: Session) {
     if let Err(e) = session.close().wait() {
         tracing::warn!("closing the zenoh session: {e}");
     }
+}
+
+/// A TCP port on 127.0.0.1 that was free a moment ago (the kernel's choice for port 0), for a
+/// node's or a test's listen endpoint. Another process may take it before it is bound again;
+/// on loopback, between processes this project starts, that has not been seen.
+pub fn free_loopback_port() -> std::io::Result<u16> {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
+    Ok(listener.local_addr()?.port())
 }
 
 /// Wall clock, Unix epoch nanoseconds.

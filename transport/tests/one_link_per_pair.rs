@@ -14,10 +14,7 @@ use transport::{open_session, ZenohArgs};
 const SESSIONS: usize = 6;
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free loopback port")
+    transport::free_loopback_port().expect("a free loopback port")
 }
 
 /// Established IPv4 connections whose local end is 127.0.0.1:<one of `ports`>, i.e. the

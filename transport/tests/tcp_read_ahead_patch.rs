@@ -17,10 +17,7 @@ fn the_patched_zenoh_link_tcp_is_in_the_build() {
 }
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free loopback port")
+    transport::free_loopback_port().expect("a free loopback port")
 }
 
 /// A payload whose every byte depends on its index and position, so that a byte read twice,

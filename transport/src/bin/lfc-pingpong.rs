@@ -185,10 +185,7 @@ fn ping(args: &Args) -> Result<()> {
     let endpoint = match zargs.listen.first() {
         Some(listen) => listen.clone(),
         None => {
-            let port = std::net::TcpListener::bind("127.0.0.1:0")?
-                .local_addr()?
-                .port();
-            format!("tcp/127.0.0.1:{port}")
+            format!("tcp/127.0.0.1:{}", transport::free_loopback_port()?)
         }
     };
     if zargs.listen.is_empty() && zargs.zenoh_config.is_none() {
