@@ -32,7 +32,7 @@ out="$root/target/pgo-train"
 rm -rf "$out"
 "$bin/coordinator" run deploy/scenarios/paper.toml --mode lockstep --no-plots --out "$out/lockstep"
 "$bin/coordinator" run deploy/scenarios/paper.toml --mode realtime --speed 20 --no-plots --out "$out/realtime"
-"$bin/coordinator" simulate deploy/scenarios/paper.toml --out "$out/simulate"
+"$bin/coordinator" simulate deploy/scenarios/paper.toml --controller gitsmc,pi --out "$out/simulate"
 
 # --sparse: functions that never ran are left out (2 MB instead of 12); they are compiled as
 # without a profile.
