@@ -62,7 +62,10 @@ if [ ${#target_args[@]} -gt 0 ]; then
     if [ -f "$f" ] && [ -x "$f" ]; then executables+=("$f"); fi
   done
   if [ ${#executables[@]} -gt 0 ]; then
-    scripts/pgo-check.sh "$profile" "${executables[@]}" \
-      || echo "build.sh: the binaries are built, but see the pgo-check line above" >&2
+    check=0
+    scripts/pgo-check.sh "$profile" "${executables[@]}" || check=$?
+    if [ "$check" = 1 ]; then
+      echo "build.sh: the binaries are built and correct, but without the profile's gain (the pgo-check line above)" >&2
+    fi
   fi
 fi
