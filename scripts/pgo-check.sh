@@ -10,7 +10,8 @@
 #         shares almost no names with it, and LLVM says nothing about that.
 # Exit 2: cannot check (no llvm-profdata: `rustup component add llvm-tools`; unreadable input).
 # Why 20 %: a matching fat-LTO build defines about 70 % of them (the rest were inlined
-# everywhere); a host-kind build of the same commit defines none (2026-12-21, 0 of 4,526).
+# everywhere); the `release-nolto` build of the same code defines none (2026-12-21, 0 of
+# 4,526), and neither does a host-kind build of the small crate in tests/tests/pgo_profile.rs.
 # Only legacy-mangled Rust names (_ZN...) are counted, which is how rustc names the workspace's
 # and the registry crates' functions by default. Not counted: `main` and #[no_mangle] functions,
 # and the standard library's v0 names (_R...), which come precompiled with the toolchain: they
