@@ -410,9 +410,16 @@ pub fn render(c: &Comparison, base_name: &str, new_name: &str) -> String {
     }
     if let (Some(a), Some(b)) = (&c.base_profile, &c.new_profile) {
         if a != b {
+            // What differs decides what the difference is known to be worth.
+            let cargo_profile = |p: &str| p.split(" + PGO").next().unwrap_or(p).to_string();
+            let why = if cargo_profile(a) != cargo_profile(b) {
+                "the networked figures move by 10-30 % with the release profile's LTO alone"
+            } else {
+                "the lockstep figures moved 1.12-1.54x with PGO against none, in alternating \
+                 pairs (2026-12-21)"
+            };
             out.push_str(&format!(
-                "WARNING: different build profiles (base {a}, new {b}); the networked figures \
-                 move by 10-30 % with the release profile's LTO alone\n"
+                "WARNING: different build profiles (base {a}, new {b}); {why}\n"
             ));
         }
     }
@@ -682,7 +689,7 @@ mod tests {
         let c = compare(&with_profile("release-nolto"), &with_profile("release"));
         let text = render(&c, "a.json", "b.json");
         assert!(
-            text.contains("WARNING: different build profiles (base release-nolto, new release)"),
+            text.contains("WARNING: different build profiles (base release-nolto, new release); the networked figures move by 10-30 % with the release profile's LTO alone"),
             "{text}"
         );
         assert!(
@@ -701,7 +708,7 @@ mod tests {
         let text = render(&compare(&with_profile("release"), &pgo), "a.json", "b.json");
         assert!(
             text.contains(
-                "WARNING: different build profiles (base release, new release + PGO (pgo/lfc.profdata 4eca6277))"
+                "WARNING: different build profiles (base release, new release + PGO (pgo/lfc.profdata 4eca6277)); the lockstep figures moved 1.12-1.54x with PGO"
             ),
             "{text}"
         );
