@@ -703,12 +703,41 @@ pub fn profile_of(bin_dir: &Path) -> Option<String> {
 
 /// `scripts/pgo-check.sh` on the committed profile and the node binaries in `bin_dir`:
 /// `{"status": "matches" | "does not match" | "not checked", "detail": its message}`.
-fn pgo_check(bin_dir: &Path) -> Value {
+fn pgo_check(bin_dir: &Path, built_with: &str) -> Value {
     let workspace = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let profile = workspace.join("pgo/lfc.profdata");
+    // pgo-check reads the checkout's profile now; if it was remade since the build, that is
+    // not the profile the binaries were compiled with, and a verdict on it would describe
+    // another file.
+    let built_hash = built_with.rsplit(' ').next().unwrap_or("");
+    let checkout_hash = Command::new("sha256sum")
+        .arg(&profile)
+        .stdin(Stdio::null())
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| {
+            String::from_utf8_lossy(&o.stdout)
+                .chars()
+                .take(8)
+                .collect::<String>()
+        });
+    if let Some(hash) = &checkout_hash {
+        if hash != built_hash {
+            return json!({
+                "status": "not checked",
+                "detail": format!(
+                    "the binaries were built with {built_with}, but the checkout's {} is now {hash}: \
+                     rebuild (scripts/build.sh) to check them against it",
+                    profile.display()
+                ),
+            });
+        }
+    }
     let binaries = ["coordinator", "plant-node", "controller-node"].map(|b| bin_dir.join(b));
     let out = Command::new("bash")
         .arg(workspace.join("scripts/pgo-check.sh"))
-        .arg(workspace.join("pgo/lfc.profdata"))
+        .arg(&profile)
         .args(&binaries)
         .stdin(Stdio::null())
         .output();
@@ -1050,7 +1079,7 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
             "pgo_profile": option_env!("LFC_PGO_PROFILE"),
             // Whether the node binaries define the profile's functions (scripts/pgo-check.sh):
             // a build unlike the training build compiles with the profile and gains nothing.
-            "pgo_check": option_env!("LFC_PGO_PROFILE").map(|_| pgo_check(&bin_dir(args))),
+            "pgo_check": option_env!("LFC_PGO_PROFILE").map(|built| pgo_check(&bin_dir(args), built)),
         }),
     );
 
@@ -2966,6 +2995,19 @@ mod tests {
     fn paper() -> Scenario {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper.toml");
         Scenario::load(&path, &["time.duration_s=20".to_string()]).unwrap()
+    }
+
+    #[test]
+    fn pgo_check_does_not_judge_binaries_by_a_profile_they_were_not_built_with() {
+        // Binaries built with another profile than the checkout's: pgo-check would read the
+        // checkout's file, so the bench must not pass its verdict off as theirs.
+        let check = pgo_check(Path::new("/nonexistent"), "pgo/lfc.profdata 00000000");
+        assert_eq!(check["status"], "not checked", "{check}");
+        let detail = check["detail"].as_str().unwrap();
+        assert!(
+            detail.contains("built with pgo/lfc.profdata 00000000") && detail.contains("rebuild"),
+            "{detail}"
+        );
     }
 
     #[test]

@@ -29,7 +29,7 @@ use zenoh::Wait;
 
 use crate::launch::{self, node_binary, Children};
 use crate::record::{Recorder, RunMetadata};
-use crate::scenario::{CpuAffinity, RecordSelection, Scenario};
+use crate::scenario::{CpuAffinity, LinkSetting, RecordSelection, Scenario};
 use crate::trace::{AreaNetwork, AreaTrace, RunTrace};
 
 /// How often the listening loop checks liveliness, child processes and the end of the run.
@@ -258,6 +258,95 @@ pub fn write_node_configs_with_outside(
     Ok(out)
 }
 
+/// The links a run's coordinator gives the nodes it starts (`runtime.link` resolved).
+enum Link {
+    Tcp,
+    /// Unix sockets in this directory.
+    Unix(PathBuf),
+}
+
+/// The longest path a Unix socket may have (`sun_path` is 108 bytes with the terminating NUL).
+const UNIX_SOCKET_PATH_MAX: usize = 107;
+
+/// `runtime.link` for this run: Unix sockets only where the coordinator chooses the Zenoh
+/// configuration and starts every node itself.
+fn resolve_link(setting: LinkSetting, opts: &RunOptions, run_id: &str) -> Result<Link> {
+    let chosen_here = opts.zenoh.zenoh_config.is_none()
+        && opts.zenoh.listen.is_empty()
+        && opts.zenoh.connect.is_empty();
+    let starts_every_node = !opts.attach && opts.external.is_empty();
+    // A process may run several runs (tests, studies); each gets a directory of its own.
+    static RUNS_IN_THIS_PROCESS: std::sync::atomic::AtomicU32 =
+        std::sync::atomic::AtomicU32::new(0);
+    let nth = RUNS_IN_THIS_PROCESS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let dir = std::env::temp_dir().join(format!("lfc-{}-{nth}-{run_id}", std::process::id()));
+    // The longest socket name of a run: `controller-<area>.sock` with a 5-digit area.
+    let longest = dir.join("controller-65535.sock").as_os_str().len();
+    match setting {
+        LinkSetting::Tcp => Ok(Link::Tcp),
+        LinkSetting::Auto if !(chosen_here && starts_every_node) => Ok(Link::Tcp),
+        LinkSetting::Auto if longest > UNIX_SOCKET_PATH_MAX => {
+            tracing::warn!(
+                "runtime.link = \"auto\": the run's socket paths under {} would be {longest} bytes, \
+                 more than the {UNIX_SOCKET_PATH_MAX} a Unix socket allows; using TCP (set TMPDIR \
+                 to a shorter directory for Unix sockets)",
+                dir.display()
+            );
+            Ok(Link::Tcp)
+        }
+        LinkSetting::Auto => Ok(Link::Unix(dir)),
+        LinkSetting::Unix if !chosen_here => bail!(
+            "runtime.link = \"unix\" needs the coordinator to choose the Zenoh configuration: \
+             drop --zenoh-config, --listen and --connect, or set runtime.link to \"tcp\" or \"auto\""
+        ),
+        LinkSetting::Unix if !starts_every_node => bail!(
+            "runtime.link = \"unix\" is for runs whose nodes the coordinator starts itself: with \
+             --attach or --external, set runtime.link to \"tcp\" or \"auto\""
+        ),
+        LinkSetting::Unix if longest > UNIX_SOCKET_PATH_MAX => bail!(
+            "runtime.link = \"unix\": the run's socket paths under {} would be {longest} bytes, \
+             more than the {UNIX_SOCKET_PATH_MAX} a Unix socket allows (set TMPDIR to a shorter \
+             directory, or runtime.link to \"tcp\")",
+            dir.display()
+        ),
+        LinkSetting::Unix => Ok(Link::Unix(dir)),
+    }
+}
+
+/// The directory of a run's Unix sockets (only its owner may enter it), removed with whatever
+/// Zenoh left in it when the run ends, however it ends.
+struct SocketDir(PathBuf);
+
+impl SocketDir {
+    fn create(dir: &Path) -> Result<SocketDir> {
+        use std::os::unix::fs::DirBuilderExt;
+        std::fs::DirBuilder::new()
+            .mode(0o700)
+            .create(dir)
+            .with_context(|| format!("runtime.link = \"unix\": creating {}", dir.display()))?;
+        Ok(SocketDir(dir.to_path_buf()))
+    }
+
+    /// The Zenoh endpoint of the socket a process named `name` listens on.
+    fn endpoint(&self, name: &str) -> String {
+        format!(
+            "unixsock-stream/{}",
+            self.0.join(format!("{name}.sock")).display()
+        )
+    }
+}
+
+impl Drop for SocketDir {
+    fn drop(&mut self) {
+        if let Err(e) = std::fs::remove_dir_all(&self.0) {
+            tracing::warn!(
+                "removing the run's socket directory {}: {e}",
+                self.0.display()
+            );
+        }
+    }
+}
+
 pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutcome> {
     // From here on `record` says what this run records (`auto` resolved for its time mode);
     // the summary also gives the setting.
@@ -318,13 +407,20 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     )
     .context("runtime.scheduling: setting the coordinator's scheduling class")?;
 
-    // The coordinator's own session listens where the nodes connect.
+    // The coordinator's own session listens where the nodes connect: on a Unix socket of the
+    // run's own directory or on a free loopback port (`runtime.link`). The directory outlives
+    // the session (declared before it, dropped after) and goes on every exit path.
+    let link = resolve_link(scenario.file.runtime.link, opts, &run_id)?;
+    let socket_dir = match &link {
+        Link::Unix(dir) => Some(SocketDir::create(dir)?),
+        Link::Tcp => None,
+    };
     let mut zenoh = opts.zenoh.clone();
     if zenoh.zenoh_config.is_none() && zenoh.listen.is_empty() {
-        zenoh.listen = vec![format!(
-            "tcp/127.0.0.1:{}",
-            transport::free_loopback_port()?
-        )];
+        zenoh.listen = vec![match &socket_dir {
+            Some(dir) => dir.endpoint("coordinator"),
+            None => format!("tcp/127.0.0.1:{}", transport::free_loopback_port()?),
+        }];
     }
     let session = transport::open_session(&zenoh).context("opening the coordinator's session")?;
     let (tx, rx) = mpsc::channel::<Incoming>();
@@ -432,6 +528,9 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                     cfg.display().to_string(),
                 ];
                 args.extend(node_zenoh.to_cli_args());
+                if let Some(dir) = &socket_dir {
+                    args.extend(["--listen".to_string(), dir.endpoint(&name)]);
+                }
                 let pid = children.spawn(
                     &name,
                     role.key_segment(),
@@ -928,6 +1027,14 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         "node_events": node_events,
         "record": record.name(),
         "record_setting": record_setting.name(),
+        // The links between the coordinator and the nodes it started: "unix" or "tcp", or
+        // "configured" where --zenoh-config or --listen chose them.
+        "link": match (&link, opts.zenoh.zenoh_config.is_some() || !opts.zenoh.listen.is_empty()) {
+            (Link::Unix(_), _) => "unix",
+            (Link::Tcp, false) => "tcp",
+            (Link::Tcp, true) => "configured",
+        },
+        "link_setting": scenario.file.runtime.link.name(),
         "dispatch": {
             "setting": dispatch.name(),
             // Where the spawned nodes handle their per-step messages in this run: in the

@@ -184,6 +184,8 @@ pub struct RuntimeSection {
     /// coordinator runs one below; wider than `u8` here so that any integer gets the range
     /// error, not a type error).
     pub fifo_priority: i64,
+    /// The kind of Zenoh link between the coordinator and the nodes it starts itself.
+    pub link: LinkSetting,
 }
 
 impl Default for RuntimeSection {
@@ -195,6 +197,38 @@ impl Default for RuntimeSection {
             dispatch: Dispatch::Auto,
             scheduling: SchedulingSetting::Inherit,
             fifo_priority: DEFAULT_FIFO_PRIORITY,
+            link: LinkSetting::Auto,
+        }
+    }
+}
+
+/// The Zenoh links of a run whose Zenoh configuration the coordinator chooses
+/// (`runtime.link`; no `--zenoh-config` and no `--listen`). With a file, a router or other
+/// hosts, the file says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LinkSetting {
+    /// (The default.) `unix` where the coordinator starts every node itself, `tcp` where some
+    /// node is started by someone else (`--attach`, `--external`), who may not speak Zenoh's
+    /// Unix-socket link.
+    #[default]
+    Auto,
+    /// TCP on 127.0.0.1, the coordinator on a free port and each node on one of its own.
+    Tcp,
+    /// Unix stream sockets in a fresh directory under the system's temporary directory
+    /// (`lfc-<run id>`, removed at the end of the run). The kernel's path is shorter than
+    /// loopback TCP's: a lockstep step cost 0.7-0.97x the CPU and made 1.03-1.41x the steps/s
+    /// in alternating pairs (docs/benchmarks.md). Only between processes of one host, and only
+    /// for nodes the coordinator starts.
+    Unix,
+}
+
+impl LinkSetting {
+    pub fn name(self) -> &'static str {
+        match self {
+            LinkSetting::Auto => "auto",
+            LinkSetting::Tcp => "tcp",
+            LinkSetting::Unix => "unix",
         }
     }
 }

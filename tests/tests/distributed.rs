@@ -15,6 +15,50 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// The socket directories (`lfc-<pid>-...` in the temporary directory) of coordinator `pid`.
+fn run_socket_dirs(pid: u32) -> Vec<std::path::PathBuf> {
+    let prefix = format!("lfc-{pid}-");
+    std::fs::read_dir(std::env::temp_dir())
+        .map(|entries| {
+            entries
+                .flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+                .map(|e| e.path())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// The inodes of the sockets listed in a /proc/net table (`tcp`: column 10; `unix`: column 7).
+fn socket_inodes(table: &str) -> std::collections::HashSet<u64> {
+    let column = if table.ends_with("unix") { 6 } else { 9 };
+    std::fs::read_to_string(table)
+        .unwrap_or_default()
+        .lines()
+        .skip(1)
+        .filter_map(|l| l.split_whitespace().nth(column)?.parse().ok())
+        .collect()
+}
+
+/// The inodes of the sockets process `pid` has open.
+fn process_socket_inodes(pid: u32) -> Vec<u64> {
+    std::fs::read_dir(format!("/proc/{pid}/fd"))
+        .map(|fds| {
+            fds.flatten()
+                .filter_map(|fd| {
+                    let target = std::fs::read_link(fd.path()).ok()?;
+                    let target = target.to_str()?;
+                    target
+                        .strip_prefix("socket:[")?
+                        .strip_suffix(']')?
+                        .parse()
+                        .ok()
+                })
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
 fn indices(v: &Value) -> [f64; 4] {
     let ix = &v["indices"];
     ["ITAE", "IAE", "ITSE", "ISE"].map(|k| ix[k].as_f64().expect(k))
@@ -33,13 +77,14 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
     // the processes unpinned (both with every node stepping inside its callbacks, paced by the
     // recorder), the third gets the measurements in blocks (callbacks, not paced), the fourth
     // the same on the node threads, the fifth the third with every node in SCHED_FIFO (the
-    // fastest lockstep, where permitted): the same numbers, fewer topics.
-    for (run, (record, affinity, dispatch, scheduling)) in [
-        ("all", "areas", "auto", "inherit"),
-        ("measurements", "none", "auto", "inherit"),
-        ("blocks", "areas", "auto", "inherit"),
-        ("blocks", "areas", "thread", "inherit"),
-        ("blocks", "areas", "auto", "fifo"),
+    // fastest lockstep, where permitted): the same numbers, fewer topics. Two of them talk over
+    // TCP, the others over Unix sockets (what `runtime.link = "auto"` gives these runs).
+    for (run, (record, affinity, dispatch, scheduling, link)) in [
+        ("all", "areas", "auto", "inherit", "tcp"),
+        ("measurements", "none", "auto", "inherit", "unix"),
+        ("blocks", "areas", "auto", "inherit", "auto"),
+        ("blocks", "areas", "thread", "inherit", "tcp"),
+        ("blocks", "areas", "auto", "fifo", "auto"),
     ]
     .into_iter()
     .enumerate()
@@ -49,6 +94,7 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
         let affinity_set = format!("runtime.cpu_affinity=\"{affinity}\"");
         let dispatch_set = format!("runtime.dispatch=\"{dispatch}\"");
         let scheduling_set = format!("runtime.scheduling=\"{scheduling}\"");
+        let link_set = format!("runtime.link=\"{link}\"");
         let (ok, out, err) = coordinator(
             &[
                 "run",
@@ -67,6 +113,8 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
                 &dispatch_set,
                 "--set",
                 &scheduling_set,
+                "--set",
+                &link_set,
             ],
             Duration::from_secs(400),
         );
@@ -108,6 +156,9 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
         assert!(recording.metadata.contains_key("lfc.scenario"));
         assert_eq!(summary["transport"]["record"], record);
         assert_eq!(summary["transport"]["cpu_affinity"], affinity);
+        let expected_link = if link == "tcp" { "tcp" } else { "unix" };
+        assert_eq!(summary["transport"]["link"], expected_link);
+        assert_eq!(summary["transport"]["link_setting"], link);
         let sched = &summary["transport"]["scheduling"];
         assert_eq!(sched["setting"], scheduling, "{sched}");
         if scheduling == "fifo" {
@@ -412,10 +463,27 @@ fn sigint_leaves_no_process_behind_and_a_readable_recording() {
         std::thread::sleep(Duration::from_millis(50));
     }
     let needle = dir.to_str().unwrap().to_string();
-    assert!(
-        !processes_mentioning(&needle).is_empty(),
-        "no node processes seen"
-    );
+    let nodes = processes_mentioning(&needle);
+    assert!(!nodes.is_empty(), "no node processes seen");
+    // The coordinator started every node, so they talk over Unix sockets in its run's own
+    // directory (`runtime.link = "auto"`), and none of them has a TCP connection open.
+    let coordinator_pid = run.pid();
+    let socket_dirs = run_socket_dirs(coordinator_pid);
+    assert_eq!(socket_dirs.len(), 1, "{socket_dirs:?}");
+    let tcp = socket_inodes("/proc/net/tcp");
+    let unix = socket_inodes("/proc/net/unix");
+    for (pid, cmdline) in nodes.iter().filter(|(_, c)| c.contains("-node ")) {
+        let fds = process_socket_inodes(*pid);
+        assert!(
+            fds.iter().any(|inode| unix.contains(inode)),
+            "{cmdline}: no Unix socket among its sockets {fds:?}"
+        );
+        assert!(
+            !fds.iter().any(|inode| tcp.contains(inode)),
+            "{cmdline}: a TCP socket among its sockets {fds:?}"
+        );
+        assert!(cmdline.contains("unixsock-stream/"), "{cmdline}");
+    }
     // SAFETY: signalling the coordinator process we spawned.
     unsafe {
         libc::kill(run.pid() as i32, libc::SIGINT);
@@ -429,6 +497,8 @@ fn sigint_leaves_no_process_behind_and_a_readable_recording() {
     assert!(stderr.contains("interrupted"), "{stderr}");
     let left = processes_mentioning(&needle);
     assert!(left.is_empty(), "processes left behind: {left:?}");
+    let left = run_socket_dirs(coordinator_pid);
+    assert!(left.is_empty(), "socket directory left behind: {left:?}");
     let rec = coordinator::record::read_recording(&mcap).unwrap();
     assert!(
         rec.messages > 1000,

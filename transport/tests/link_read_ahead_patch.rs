@@ -1,7 +1,7 @@
-//! The patched zenoh-link-tcp (vendor/zenoh-link-tcp/PATCH.md) is the one in the build, and its
-//! read-ahead buffer hands the transport every byte once, in order, whatever the sizes of the
-//! batches and however many of them one socket read picks up. A byte lost, repeated or moved
-//! shows as a message out of place, short or changed.
+//! The patched zenoh-link-tcp and zenoh-link-unixsock_stream (vendor/*/PATCH.md) are the ones in
+//! the build, and their read-ahead buffers hand the transport every byte once, in order,
+//! whatever the sizes of the batches and however many of them one socket read picks up. A byte
+//! lost, repeated or moved shows as a message out of place, short or changed.
 
 use std::sync::mpsc;
 use std::time::Duration;
@@ -14,6 +14,11 @@ use transport::{open_session, ZenohArgs};
 #[test]
 fn the_patched_zenoh_link_tcp_is_in_the_build() {
     const { assert!(zenoh_link_tcp::LFC_TCP_READ_AHEAD_BYTES >= 1024) };
+}
+
+#[test]
+fn the_patched_zenoh_link_unixsock_stream_is_in_the_build() {
+    const { assert!(zenoh_link_unixsock_stream::LFC_UNIXSOCK_READ_AHEAD_BYTES >= 1024) };
 }
 
 fn free_port() -> u16 {
@@ -31,8 +36,7 @@ fn payload(index: usize, len: usize) -> Vec<u8> {
 /// Sizes around the read-ahead's capacity (where `read_exact` switches between copying out of
 /// the buffer and reading straight into the transport's), tiny ones that Zenoh batches many to
 /// a batch, and ones larger than a batch (fragmented by Zenoh).
-fn sizes() -> Vec<usize> {
-    let capacity = zenoh_link_tcp::LFC_TCP_READ_AHEAD_BYTES;
+fn sizes(capacity: usize) -> Vec<usize> {
     vec![
         1,
         2,
@@ -53,19 +57,35 @@ fn sizes() -> Vec<usize> {
 }
 
 #[test]
-fn every_byte_arrives_once_and_in_order_through_the_read_ahead() {
+fn every_byte_arrives_once_and_in_order_through_the_tcp_read_ahead() {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    every_byte_arrives_once_and_in_order(&endpoint, zenoh_link_tcp::LFC_TCP_READ_AHEAD_BYTES);
+}
+
+#[test]
+fn every_byte_arrives_once_and_in_order_through_the_unix_socket_read_ahead() {
+    let dir = std::env::temp_dir().join(format!("lfc-read-ahead-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("a socket directory");
+    let endpoint = format!("unixsock-stream/{}", dir.join("listener.sock").display());
+    every_byte_arrives_once_and_in_order(
+        &endpoint,
+        zenoh_link_unixsock_stream::LFC_UNIXSOCK_READ_AHEAD_BYTES,
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn every_byte_arrives_once_and_in_order(endpoint: &str, capacity: usize) {
     const ROUNDS: usize = 40;
-    let sizes = sizes();
+    let sizes = sizes(capacity);
     let total = ROUNDS * sizes.len();
 
-    let port = free_port();
     let listener = open_session(&ZenohArgs {
-        listen: vec![format!("tcp/127.0.0.1:{port}")],
+        listen: vec![endpoint.to_string()],
         ..Default::default()
     })
     .expect("listening session opens");
     let dialer = open_session(&ZenohArgs {
-        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        connect: vec![endpoint.to_string()],
         ..Default::default()
     })
     .expect("dialing session opens");
