@@ -1532,10 +1532,10 @@ fn bench_network(
     let run_pingpong = |pin: Option<usize>, way: Way| -> Result<Value> {
         eprintln!(
             "[bench] bare {} ping-pong, {count} round trips{}{}",
-            if way == Way::RawTcp {
-                "TCP socket"
-            } else {
-                "zenoh"
+            match way {
+                Way::RawTcp => "TCP socket",
+                Way::RawUnix => "Unix socket",
+                _ => "zenoh",
             },
             pin.map_or(String::new(), |c| format!(", both processes on CPU {c}")),
             if way == Way::InCallbacks {
@@ -1573,6 +1573,8 @@ fn bench_network(
     let callbacks_pinned = run_pingpong(Some(first_cpu), Way::InCallbacks)?;
     let raw = run_pingpong(None, Way::RawTcp)?;
     let raw_pinned = run_pingpong(Some(first_cpu), Way::RawTcp)?;
+    let raw_unix = run_pingpong(None, Way::RawUnix)?;
+    let raw_unix_pinned = run_pingpong(Some(first_cpu), Way::RawUnix)?;
     // The peer: the same exchange written against eclipse-zenoh's Python API (PyPI), unpinned
     // and on one CPU, so our ping-pong is read against a second implementation too.
     let python_peer = if args.no_python {
@@ -1634,6 +1636,8 @@ fn bench_network(
         zenoh_placed_us: delivery_us(&callbacks),
         raw_same_cpu_us: delivery_us(&raw_pinned),
         raw_placed_us: delivery_us(&raw),
+        raw_unix_same_cpu_us: delivery_us(&raw_unix_pinned),
+        raw_unix_placed_us: delivery_us(&raw_unix),
         crowded: crowded_costs,
     };
     let rtt_p99 = f(&pingpong, &["rtt_p99_s"]);
@@ -1649,6 +1653,8 @@ fn bench_network(
     pingpong["in_callbacks_same_cpu"] = callbacks_pinned;
     pingpong["raw_socket"] = raw;
     pingpong["raw_socket_same_cpu"] = raw_pinned;
+    pingpong["raw_unix_socket"] = raw_unix;
+    pingpong["raw_unix_socket_same_cpu"] = raw_unix_pinned;
     let mut crowded_runs = crowded_runs.into_iter();
     if let Some((_, _, zenoh, raw)) = crowded_runs.next() {
         // The 4-area run's density.
@@ -1725,6 +1731,7 @@ enum Way {
     Thread,
     InCallbacks,
     RawTcp,
+    RawUnix,
 }
 
 impl Way {
@@ -1733,6 +1740,7 @@ impl Way {
             Way::Thread => None,
             Way::InCallbacks => Some("--in-callbacks"),
             Way::RawTcp => Some("--raw-tcp"),
+            Way::RawUnix => Some("--raw-unix"),
         }
     }
 }
@@ -1834,6 +1842,9 @@ struct DeliveryCost {
     zenoh_placed_us: f64,
     raw_same_cpu_us: f64,
     raw_placed_us: f64,
+    /// A raw Unix stream socket (the OS's floor for the link the nodes use by default).
+    raw_unix_same_cpu_us: f64,
+    raw_unix_placed_us: f64,
     /// The 4-area run's density first.
     crowded: Vec<CrowdedCost>,
 }
@@ -1876,6 +1887,8 @@ impl DeliveryCost {
             "raw_tcp_same_cpu": self.raw_same_cpu_us,
             "raw_tcp_placed_by_scheduler": self.raw_placed_us,
             "raw_tcp_crowded": four.raw_us,
+            "raw_unix_same_cpu": self.raw_unix_same_cpu_us,
+            "raw_unix_placed_by_scheduler": self.raw_unix_placed_us,
             "zenoh_over_raw_same_cpu": self.zenoh_same_cpu_us / self.raw_same_cpu_us,
             "zenoh_over_raw_placed_by_scheduler": self.zenoh_placed_us / self.raw_placed_us,
             "zenoh_over_raw_crowded": four.zenoh_us / four.raw_us,
@@ -1950,14 +1963,24 @@ fn bench_lockstep(
         bool,
         &'static str,
         bool,
+        bool,
     );
-    let mut plan: Vec<LockstepConfig> =
-        vec![(4, None, paper_duration, "auto", true, "thread", false)];
+    let mut plan: Vec<LockstepConfig> = vec![(
+        4,
+        None,
+        paper_duration,
+        "auto",
+        true,
+        "thread",
+        false,
+        false,
+    )];
     for round in 0..rounds {
-        plan.push((4, None, paper_duration, "auto", true, "auto", false));
-        plan.push((4, None, paper_duration, "all", true, "auto", false));
-        plan.push((4, None, paper_duration, "auto", true, "auto", true));
-        plan.push((4, None, paper_duration, "auto", false, "auto", false));
+        plan.push((4, None, paper_duration, "auto", true, "auto", false, false));
+        plan.push((4, None, paper_duration, "all", true, "auto", false, false));
+        plan.push((4, None, paper_duration, "auto", true, "auto", true, false));
+        plan.push((4, None, paper_duration, "auto", false, "auto", false, false));
+        plan.push((4, None, paper_duration, "auto", true, "auto", false, true));
         if round == 0 {
             plan.extend([
                 (
@@ -1968,6 +1991,7 @@ fn bench_lockstep(
                     true,
                     "auto",
                     false,
+                    false,
                 ),
                 (
                     16,
@@ -1977,8 +2001,18 @@ fn bench_lockstep(
                     true,
                     "auto",
                     false,
+                    false,
                 ),
-                (4, None, paper_duration, "measurements", true, "auto", false),
+                (
+                    4,
+                    None,
+                    paper_duration,
+                    "measurements",
+                    true,
+                    "auto",
+                    false,
+                    false,
+                ),
             ]);
         }
     }
@@ -1995,7 +2029,7 @@ fn bench_lockstep(
     type Runs = Vec<(LockstepConfig, Vec<(f64, Value, Value)>)>;
     let mut runs: Runs = Vec::new();
     for config in plan {
-        let (areas, preset, duration, record, pinned, dispatch, fifo) = config;
+        let (areas, preset, duration, record, pinned, dispatch, fifo, tcp) = config;
         let mut sets: Vec<String> = vec![format!("time.duration_s={duration}")];
         if let Some(p) = preset {
             sets.push(format!("system.preset=\"{p}\""));
@@ -2008,13 +2042,17 @@ fn bench_lockstep(
             sets.push("runtime.scheduling=\"fifo\"".into());
             sets.push(format!("runtime.fifo_priority={fifo_priority}"));
         }
+        if tcp {
+            sets.push("runtime.link=\"tcp\"".into());
+        }
         eprintln!(
             "[bench] lockstep {areas} areas, {duration} s simulated, runtime.record = {record}, \
-             cpu_affinity = {affinity}, dispatch = {dispatch}{}",
-            if fifo { ", scheduling = fifo" } else { "" }
+             cpu_affinity = {affinity}, dispatch = {dispatch}{}{}",
+            if fifo { ", scheduling = fifo" } else { "" },
+            if tcp { ", link = tcp" } else { "" }
         );
         let out = args.out.join(format!(
-            "lockstep-{areas}{}{}{}{}",
+            "lockstep-{areas}{}{}{}{}{}",
             if record == "auto" {
                 String::new()
             } else {
@@ -2022,7 +2060,8 @@ fn bench_lockstep(
             },
             if pinned { "" } else { "-unpinned" },
             if dispatch == "auto" { "" } else { "-thread" },
-            if fifo { "-fifo" } else { "" }
+            if fifo { "-fifo" } else { "" },
+            if tcp { "-tcp" } else { "" }
         ));
         let run = run_distributed_child(args, "lockstep", None, &sets, &out)?;
         let t = &run.summary["transport"];
@@ -2048,12 +2087,14 @@ fn bench_lockstep(
             "record_in_run": t["record"], "cpu_affinity": affinity,
             "dispatch": dispatch, "dispatch_in_run": t["dispatch"],
             "scheduling": t["scheduling"],
+            "link": t["link"],
             "control_steps_per_s": sps,
             "cpu_us_per_step_all_processes": cpu_us_per_step,
             "deliveries_per_step": deliveries,
             "cpu_us_per_delivery": cpu_us_per_step / deliveries,
             "steps_per_s_ceiling_at_zenoh_delivery_cost": ceiling(delivery_cost.zenoh_same_cpu_us),
             "steps_per_s_ceiling_at_raw_tcp_delivery_cost": ceiling(delivery_cost.raw_same_cpu_us),
+            "steps_per_s_ceiling_at_raw_unix_delivery_cost": ceiling(delivery_cost.raw_unix_same_cpu_us),
             "fraction_of_zenoh_ceiling": sps / ceiling(delivery_cost.zenoh_same_cpu_us),
             "crowded_pairs_per_cpu": crowded.pairs_per_cpu,
             "steps_per_s_ceiling_at_crowded_zenoh_delivery_cost": ceiling(crowded.zenoh_us),
@@ -2077,7 +2118,8 @@ fn bench_lockstep(
     let mut pinned_4: BTreeMap<&str, f64> = BTreeMap::new();
     let mut fifo_4 = None;
     let mut unpinned_4 = None;
-    for ((areas, _, _, record, pinned, dispatch, fifo), mut of_config) in runs {
+    let mut tcp_4 = None;
+    for ((areas, _, _, record, pinned, dispatch, fifo, tcp), mut of_config) in runs {
         let all_runs: Vec<f64> = of_config.iter().map(|(sps, _, _)| *sps).collect();
         // The median run (the lower middle one of an even count) stands for the configuration.
         of_config.sort_by(|x, y| x.0.total_cmp(&y.0));
@@ -2090,7 +2132,9 @@ fn bench_lockstep(
         );
         lockstep.push(row);
         let default_recording = record == "auto";
-        if fifo {
+        if tcp {
+            tcp_4 = Some(sps);
+        } else if fifo {
             fifo_4 = Some(sps);
         } else if pinned && dispatch == "auto" && areas == 4 {
             pinned_4.insert(record, sps);
@@ -2126,7 +2170,7 @@ fn bench_lockstep(
                 ),
                 Some(sps >= 0.5 * inv_rtt),
             ));
-        } else if !pinned || dispatch != "auto" {
+        } else if !pinned || dispatch != "auto" || tcp {
             // A comparison, not a target.
         } else if areas == 4 {
             // What the transport leaves room for: the CPUs' steps/s if every delivery cost
@@ -2182,6 +2226,11 @@ fn bench_lockstep(
             "lockstep_4_pinned_over_unpinned".into(),
             json!(default / unpinned),
         );
+    }
+    // What `runtime.link = "auto"` (Unix sockets between the nodes the coordinator starts)
+    // gives over TCP loopback, medians of alternating runs.
+    if let (Some(default), Some(tcp)) = (pinned_4.get("auto"), tcp_4) {
+        report.insert("lockstep_4_unix_over_tcp".into(), json!(default / tcp));
     }
     report.insert("lockstep".into(), Value::Array(lockstep));
 
@@ -2749,6 +2798,17 @@ fn print_table(r: &Value, targets: &[Target]) {
                 ),
                 &p["raw_socket_same_cpu"],
             ),
+            (
+                "raw Unix socket (no zenoh), placed by the scheduler".to_string(),
+                &p["raw_unix_socket"],
+            ),
+            (
+                format!(
+                    "raw Unix socket (no zenoh), both on CPU {}",
+                    p["raw_unix_socket_same_cpu"]["pinned_cpu"]
+                ),
+                &p["raw_unix_socket_same_cpu"],
+            ),
         ] {
             if !v.is_object() {
                 continue;
@@ -2819,10 +2879,10 @@ fn print_table(r: &Value, targets: &[Target]) {
                 l["areas"],
                 l["record"].as_str().unwrap_or("?"),
                 l["record_in_run"].as_str().unwrap_or("?"),
-                if l["cpu_affinity"] == "none" {
-                    " (unpinned)"
-                } else {
-                    ""
+                match (l["cpu_affinity"] == "none", l["link"] == "tcp") {
+                    (true, _) => " (unpinned)",
+                    (false, true) => " (over TCP)",
+                    _ => "",
                 },
                 match (
                     l["dispatch_in_run"]["plants_in_callbacks"].as_bool(),
@@ -2868,6 +2928,11 @@ fn print_table(r: &Value, targets: &[Target]) {
     }
     if let Some(ratio) = r["lockstep_4_fifo_over_default"].as_f64() {
         println!("4 areas: scheduling = fifo gives {ratio:.2}x the steps/s of the default");
+    }
+    if let Some(ratio) = r["lockstep_4_unix_over_tcp"].as_f64() {
+        println!(
+            "4 areas: runtime.link = auto (Unix sockets) gives {ratio:.2}x the steps/s of TCP loopback"
+        );
     }
     if let Some(ratio) = r["lockstep_4_pinned_over_unpinned"].as_f64() {
         println!("4 areas: cpu_affinity = auto (pinned) gives {ratio:.2}x the steps/s of unpinned");

@@ -5,7 +5,8 @@ from PyPI, beside the project's own `lfc-pingpong`.
 It makes the same round trip: a Measurement (88 B), answered by a GovernorCommand (33 B), both
 encoded by tests/python/lfc_wire.py, the reference implementation of the wire format. The keys
 are lfc/pingpong/area/1/meas and .../cmd. The configuration is the project's: a peer with
-multicast scouting off, on TCP loopback, the ponger connecting to the pinger. Both ends answer
+multicast scouting off, on a Unix socket (as between the nodes a run starts; `--link tcp`: TCP
+loopback), the ponger connecting to the pinger. Both ends answer
 inside their subscriber callbacks, as `lfc-pingpong --in-callbacks` does.
 
 What it is for: the RTT of an independent client of the same Zenoh (the Python binding drives
@@ -13,9 +14,9 @@ the same Rust core), so that the project's figure can be read against a second i
 of the same exchange and not only against itself.
 
 Usage:
-  python3 scripts/peers/zenoh_pingpong.py --count 5000 [--json]
+  python3 scripts/peers/zenoh_pingpong.py --count 5000 [--json] [--link unix|tcp]
 
-It spawns itself as the ponger (`--pong --connect tcp/127.0.0.1:PORT`) and always kills it.
+It spawns itself as the ponger (`--pong --connect ENDPOINT`) and always kills it.
 Needs eclipse-zenoh 1.10 (the workspace's zenoh is 1.10.2). If `import zenoh` fails, it
 creates a venv ($LFC_PEERS_VENV, default target/peers-venv), installs eclipse-zenoh there from
 PyPI, and re-runs itself with that interpreter.
@@ -24,9 +25,11 @@ PyPI, and re-runs itself with that interpreter.
 import argparse
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 
@@ -105,8 +108,21 @@ def percentile(sorted_values, q):
     return sorted_values[i]
 
 
-def ping(count: int, timeout_s: float) -> dict:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+def ping(count: int, timeout_s: float, link: str) -> dict:
+    if link == "unix":
+        socket_dir = tempfile.mkdtemp(prefix="lfc-pypingpong-")
+        endpoint = f"unixsock-stream/{socket_dir}/pinger.sock"
+    else:
+        socket_dir = None
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+    try:
+        return ping_on(endpoint, count, timeout_s)
+    finally:
+        if socket_dir is not None:
+            shutil.rmtree(socket_dir, ignore_errors=True)
+
+
+def ping_on(endpoint: str, count: int, timeout_s: float) -> dict:
     session = zenoh.open(config(listen=[endpoint]))
     pub = publisher(session, wire.measurement_key(RUN, 1))
     total = WARMUP + count
@@ -169,6 +185,7 @@ def ping(count: int, timeout_s: float) -> dict:
     timed = sorted(rtts_ns[WARMUP:])
     return {
         "implementation": "eclipse-zenoh (Python), answered in callbacks",
+        "endpoint_kind": endpoint.split("/")[0],
         "zenoh_python": getattr(zenoh, "__version__", None) or package_version(),
         "round_trips": count,
         "warmup_round_trips": WARMUP,
@@ -198,13 +215,15 @@ def main() -> None:
     ap.add_argument("--timeout-s", type=float, default=120.0)
     ap.add_argument("--pong", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--connect", help=argparse.SUPPRESS)
+    ap.add_argument("--link", choices=["unix", "tcp"], default="unix",
+                    help="the link between the two processes (default unix, as the nodes')")
     args = ap.parse_args()
     if args.count < 1:
         ap.error("--count must be at least 1")
     if args.pong:
         pong(args.connect)
         return
-    result = ping(args.count, args.timeout_s)
+    result = ping(args.count, args.timeout_s, args.link)
     if args.json:
         print(json.dumps(result))
     else:

@@ -260,23 +260,48 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     assert!(finite(&batch["speedup"], "batch speedup") > 0.0);
     assert!(finite(&batch["per_run_over_single_simulate"], "batch per run") > 0.0);
 
-    // The bare ping-pong, four ways over Zenoh and two over a raw TCP socket, with the
-    // project's message sizes.
+    // The bare ping-pong, four ways over Zenoh (on the Unix-socket link the lockstep nodes
+    // use) and two each over a raw TCP and a raw Unix socket, with the project's message sizes.
     let pingpong = &bench["pingpong"];
-    for (variant, ping, raw) in [
-        ("placed by the scheduler", pingpong, false),
-        ("same CPU", &pingpong["same_cpu"], false),
-        ("in callbacks", &pingpong["in_callbacks"], false),
+    for (variant, ping, raw, link) in [
+        ("placed by the scheduler", pingpong, None, "unixsock-stream"),
+        ("same CPU", &pingpong["same_cpu"], None, "unixsock-stream"),
+        (
+            "in callbacks",
+            &pingpong["in_callbacks"],
+            None,
+            "unixsock-stream",
+        ),
         (
             "in callbacks, same CPU",
             &pingpong["in_callbacks_same_cpu"],
-            false,
+            None,
+            "unixsock-stream",
         ),
-        ("raw TCP", &pingpong["raw_socket"], true),
-        ("raw TCP, same CPU", &pingpong["raw_socket_same_cpu"], true),
+        ("raw TCP", &pingpong["raw_socket"], Some("tcp"), "tcp"),
+        (
+            "raw TCP, same CPU",
+            &pingpong["raw_socket_same_cpu"],
+            Some("tcp"),
+            "tcp",
+        ),
+        (
+            "raw Unix",
+            &pingpong["raw_unix_socket"],
+            Some("unix"),
+            "unix",
+        ),
+        (
+            "raw Unix, same CPU",
+            &pingpong["raw_unix_socket_same_cpu"],
+            Some("unix"),
+            "unix",
+        ),
     ] {
         assert_eq!(ping["round_trips"], 5000, "{variant}: {ping}");
-        assert_eq!(ping["raw_tcp"], raw, "{variant}: {ping}");
+        assert_eq!(ping["raw_tcp"], raw == Some("tcp"), "{variant}: {ping}");
+        assert_eq!(ping["raw_unix"], raw == Some("unix"), "{variant}: {ping}");
+        assert_eq!(ping["link"], link, "{variant}: {ping}");
         assert_eq!(
             ping["payload_bytes"], pingpong["payload_bytes"],
             "{variant}"
@@ -386,7 +411,7 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     // Lockstep: every configuration ran, each node was seen by the poller and reaped by the
     // coordinator.
     let lockstep = bench["lockstep"].as_array().expect("lockstep rows");
-    assert_eq!(lockstep.len(), 8, "{lockstep:?}");
+    assert_eq!(lockstep.len(), 9, "{lockstep:?}");
     // The kernel boundary's price, timed at both ends of the invocation.
     for end in ["start", "end"] {
         let ns = finite(&bench["machine_kernel_entry_ns"][end], end);
@@ -403,6 +428,7 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
                     && r["dispatch"] == "auto"
                     && r["cpu_affinity"] == affinity
                     && r["scheduling"]["setting"] == "inherit"
+                    && r["link"] == "unix"
             })
             .and_then(|r| r["runs_control_steps_per_s"].as_array())
             .map(Vec::len)
@@ -414,6 +440,18 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         "pinned over unpinned",
     );
     assert!(pinned_over_unpinned > 0.0);
+    // The default over TCP, in the same rounds: what `runtime.link = "auto"` is chosen on.
+    let tcp_rows: Vec<&Value> = lockstep.iter().filter(|r| r["link"] == "tcp").collect();
+    assert_eq!(tcp_rows.len(), 1, "{lockstep:?}");
+    assert_eq!(
+        tcp_rows[0]["runs_control_steps_per_s"]
+            .as_array()
+            .map(Vec::len),
+        Some(2),
+        "{}",
+        tcp_rows[0]
+    );
+    assert!(finite(&bench["lockstep_4_unix_over_tcp"], "unix over tcp") > 0.0);
     let mut fifo_rows = 0;
     for row in lockstep {
         let nodes = 2 * row["areas"].as_u64().expect("areas");
@@ -458,6 +496,7 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         for ceiling in [
             "steps_per_s_ceiling_at_zenoh_delivery_cost",
             "steps_per_s_ceiling_at_raw_tcp_delivery_cost",
+            "steps_per_s_ceiling_at_raw_unix_delivery_cost",
             "steps_per_s_ceiling_at_crowded_zenoh_delivery_cost",
             "steps_per_s_ceiling_at_crowded_raw_tcp_delivery_cost",
         ] {

@@ -9,15 +9,17 @@
 //! plant -> controller -> plant path of one lockstep step. Reports RTT p50/p99/p99.9 and 1/RTT.
 //! `--period-us P` paces the pings like a realtime plant (idle between round trips, so every
 //! message has to wake its receiver): the like-for-like baseline of a realtime run.
-//! `--listen ENDPOINT` (with a concrete port, e.g. `udp/127.0.0.1:7447`) is where the pinger
-//! listens and the ponger connects, to compare link types.
+//! The pinger listens and the ponger connects on a Unix socket in a fresh directory under the
+//! system's temporary directory, the link the coordinator gives the nodes it starts
+//! (`runtime.link = "auto"`); `--link tcp` makes it a free TCP loopback port instead, and
+//! `--listen ENDPOINT` (with a concrete port, e.g. `udp/127.0.0.1:7447`) any other endpoint.
 //! `--in-callbacks` answers (ponger) and sends the next ping (pinger) inside the subscriber
 //! callbacks, as lockstep nodes do with `runtime.dispatch = "auto"`: the transport with no
 //! thread hand-off at all, the leanest baseline.
 //! `--raw-tcp` makes the same round trip (same codec, same 2-byte length framing as Zenoh's
 //! stream links) over a plain blocking TCP loopback socket with no Zenoh at all: the operating
 //! system's own floor, which tells how much of a delivery is Zenoh and how much the kernel and
-//! the VM.
+//! the VM. `--raw-unix` does the same over a Unix stream socket.
 //!
 //! Besides the latencies, every mode reports the CPU both processes spent in the timed round
 //! trips alone (`cpu_us_per_round_trip_timed`, from the kernel's per-thread nanosecond
@@ -63,8 +65,16 @@ struct Args {
     #[arg(long)]
     in_callbacks: bool,
     /// No Zenoh: the same messages over a plain TCP loopback socket (the OS's floor).
-    #[arg(long, conflicts_with_all = ["in_callbacks", "zenoh_config", "connect", "listen"])]
+    #[arg(long, conflicts_with_all = ["in_callbacks", "zenoh_config", "connect", "listen", "raw_unix"])]
     raw_tcp: bool,
+    /// No Zenoh: the same messages over a plain Unix stream socket (the OS's floor for the
+    /// link the nodes use by default).
+    #[arg(long, conflicts_with_all = ["in_callbacks", "zenoh_config", "connect", "listen"])]
+    raw_unix: bool,
+    /// The Zenoh link between the two processes when neither --listen nor --zenoh-config
+    /// says: `unix` (as between the nodes a run starts) or `tcp` (127.0.0.1).
+    #[arg(long, value_parser = ["unix", "tcp"], default_value = "unix")]
+    link: String,
     /// Run as the ponger (spawned by the pinger).
     #[arg(long, hide = true)]
     pong: bool,
@@ -80,7 +90,7 @@ fn main() {
         std::env::set_var("ZENOH_RUNTIME", ZENOH_RUNTIME_HANDOVER);
     }
     let args = Args::parse();
-    let result = match (args.raw_tcp, args.pong) {
+    let result = match (args.raw_tcp || args.raw_unix, args.pong) {
         (true, true) => raw_pong(&args),
         (true, false) => raw_ping(&args),
         (false, true) => pong(&args),
@@ -181,12 +191,15 @@ fn ping(args: &Args) -> Result<()> {
     }
     let mut zargs = args.zenoh.clone();
     // The ponger connects to the first --listen endpoint (e.g. udp/127.0.0.1:7447), or to a
-    // free TCP loopback port.
-    let endpoint = match zargs.listen.first() {
-        Some(listen) => listen.clone(),
-        None => {
-            format!("tcp/127.0.0.1:{}", transport::free_loopback_port()?)
-        }
+    // Unix socket of our own directory (removed when this returns), or to a free TCP loopback
+    // port.
+    let socket_dir = (zargs.listen.is_empty() && args.link == "unix")
+        .then(SocketDir::create)
+        .transpose()?;
+    let endpoint = match (zargs.listen.first(), &socket_dir) {
+        (Some(listen), _) => listen.clone(),
+        (None, Some(dir)) => format!("unixsock-stream/{}", dir.0.join("pinger.sock").display()),
+        (None, None) => format!("tcp/127.0.0.1:{}", transport::free_loopback_port()?),
     };
     if zargs.listen.is_empty() && zargs.zenoh_config.is_none() {
         zargs.listen = vec![endpoint.clone()];
@@ -234,12 +247,36 @@ fn ping(args: &Args) -> Result<()> {
     if args.in_callbacks {
         pong_args.push("--in-callbacks".into());
     }
+    let link = endpoint.split('/').next().unwrap_or("?").to_string();
     with_ponger(
         args,
         &pong_args,
         |ponger| measure(args, publisher, &rx, &inline, ponger.id()),
-        "transport::open_session defaults (peer, scouting off, tcp 127.0.0.1), ZENOH_RUNTIME handover, TypedPublisher (reliable, Block, express) and transport::subscribe, two processes",
+        &format!("transport::open_session defaults (peer, scouting off) over {link}, ZENOH_RUNTIME handover, TypedPublisher (reliable, Block, express) and transport::subscribe, two processes"),
     )
+}
+
+/// A directory of our own for the Unix sockets (only its owner may enter it), removed on drop.
+struct SocketDir(std::path::PathBuf);
+
+impl SocketDir {
+    fn create() -> Result<SocketDir> {
+        use std::os::unix::fs::DirBuilderExt;
+        let dir = std::env::temp_dir().join(format!("lfc-pingpong-{}", std::process::id()));
+        // A directory of a dead pinger of the same pid would stop us: it is ours to replace.
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::DirBuilder::new()
+            .mode(0o700)
+            .create(&dir)
+            .with_context(|| format!("creating {}", dir.display()))?;
+        Ok(SocketDir(dir))
+    }
+}
+
+impl Drop for SocketDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }
 
 /// The timed round trips, the connect-and-warm-up time, and both processes' CPU while timed.
@@ -299,6 +336,21 @@ fn report(
         "cpu_s_timed_both_processes": timed_cpu_s,
         "cpu_us_per_round_trip_timed": timed_cpu_s.map(|c| c / samples.len().max(1) as f64 * 1e6),
         "raw_tcp": args.raw_tcp,
+        "raw_unix": args.raw_unix,
+        // The kind of link measured: the raw socket's, or the Zenoh endpoint's.
+        "link": if args.raw_tcp {
+            "tcp".to_string()
+        } else if args.raw_unix {
+            "unix".to_string()
+        } else if let Some(listen) = args.zenoh.listen.first() {
+            listen.split('/').next().unwrap_or("?").to_string()
+        } else if args.zenoh.zenoh_config.is_some() {
+            "configured".to_string()
+        } else if args.link == "unix" {
+            "unixsock-stream".to_string()
+        } else {
+            "tcp".to_string()
+        },
         "transport": transport_used,
     });
     if args.json {
@@ -307,7 +359,13 @@ fn report(
         println!(
             "{} round trips{}, {payload} B measurement / {reply} B command: RTT p50 {:.1} us p99 {:.1} us p99.9 {:.1} us max {:.1} us; 1/RTT(p50) = {:.0} /s; CPU {} per round trip (both processes)",
             samples.len(),
-            if args.raw_tcp { " over a raw TCP socket" } else { "" },
+            if args.raw_tcp {
+                " over a raw TCP socket"
+            } else if args.raw_unix {
+                " over a raw Unix socket"
+            } else {
+                ""
+            },
             p50 * 1e6,
             p99 * 1e6,
             p999 * 1e6,
@@ -524,8 +582,7 @@ impl TimedCpu {
 
 /// Writes one frame: a 2-byte little-endian length, then the encoded message (the framing of
 /// Zenoh's stream links).
-fn write_frame(stream: &mut std::net::TcpStream, frame: &mut Vec<u8>, body: &[u8]) -> Result<()> {
-    use std::io::Write;
+fn write_frame(stream: &mut impl std::io::Write, frame: &mut Vec<u8>, body: &[u8]) -> Result<()> {
     let len = u16::try_from(body.len()).context("message longer than a frame")?;
     frame.clear();
     frame.extend_from_slice(&len.to_le_bytes());
@@ -535,8 +592,8 @@ fn write_frame(stream: &mut std::net::TcpStream, frame: &mut Vec<u8>, body: &[u8
 }
 
 /// Reads one frame into `body`; `Ok(false)` at a clean end of stream.
-fn read_frame(stream: &mut std::net::TcpStream, body: &mut Vec<u8>) -> Result<bool> {
-    use std::io::{ErrorKind, Read};
+fn read_frame(stream: &mut impl std::io::Read, body: &mut Vec<u8>) -> Result<bool> {
+    use std::io::ErrorKind;
     let mut len = [0u8; 2];
     match stream.read_exact(&mut len) {
         Ok(()) => {}
@@ -554,43 +611,90 @@ fn raw_pong(args: &Args) -> Result<()> {
         libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
     }
     let peer = args.raw_peer.as_deref().context("--raw-peer is required")?;
+    if args.raw_unix {
+        let mut stream = std::os::unix::net::UnixStream::connect(peer)
+            .with_context(|| format!("connecting to {peer}"))?;
+        return raw_answer(&mut stream);
+    }
     let mut stream =
         std::net::TcpStream::connect(peer).with_context(|| format!("connecting to {peer}"))?;
     stream.set_nodelay(true)?;
+    raw_answer(&mut stream)
+}
+
+/// The raw ponger's loop: answer every measurement until the pinger closes the stream.
+fn raw_answer(stream: &mut (impl std::io::Read + std::io::Write)) -> Result<()> {
     let (mut body, mut frame) = (Vec::new(), Vec::new());
     let mut seq = 0u64;
-    while read_frame(&mut stream, &mut body)? {
+    while read_frame(stream, &mut body)? {
         let m: Measurement = proto::decode(&body).context("decoding a measurement")?;
         let reply = GovernorCommand::reply_to(&m, Role::Controller, seq, 0.0);
         seq += 1;
-        write_frame(&mut stream, &mut frame, &proto::encode(&reply))?;
+        write_frame(stream, &mut frame, &proto::encode(&reply))?;
     }
     Ok(())
 }
 
 fn raw_ping(args: &Args) -> Result<()> {
+    if args.raw_unix {
+        let dir = SocketDir::create()?;
+        let path = dir.0.join("raw.sock");
+        let listener = std::os::unix::net::UnixListener::bind(&path)
+            .with_context(|| format!("binding {}", path.display()))?;
+        let pong_args = [
+            "--pong".to_string(),
+            "--raw-unix".to_string(),
+            "--raw-peer".to_string(),
+            path.display().to_string(),
+        ];
+        return with_ponger(
+            args,
+            &pong_args,
+            |ponger| {
+                let started = Instant::now();
+                let accept = || {
+                    listener.set_nonblocking(true)?;
+                    listener.accept().map(|(stream, _)| stream)
+                };
+                let mut stream = accept_polling(accept, ponger)?;
+                stream.set_nonblocking(false)?;
+                stream.set_read_timeout(Some(Duration::from_secs(5)))?;
+                raw_measure(args, &mut stream, ponger, started)
+            },
+            "raw Unix stream socket (std::os::unix::net, blocking), 2-byte length framing, proto codec, two processes, no Zenoh",
+        );
+    }
     let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
     let addr = listener.local_addr()?.to_string();
     let pong_args = ["--pong", "--raw-tcp", "--raw-peer", &addr].map(String::from);
     with_ponger(
         args,
         &pong_args,
-        |ponger| raw_measure(args, &listener, ponger),
+        |ponger| {
+            let started = Instant::now();
+            let accept = || {
+                listener.set_nonblocking(true)?;
+                listener.accept().map(|(stream, _)| stream)
+            };
+            let mut stream = accept_polling(accept, ponger)?;
+            stream.set_nonblocking(false)?;
+            stream.set_nodelay(true)?;
+            stream.set_read_timeout(Some(Duration::from_secs(5)))?;
+            raw_measure(args, &mut stream, ponger, started)
+        },
         "raw TCP loopback socket (std::net, TCP_NODELAY, blocking), 2-byte length framing, proto codec, two processes, no Zenoh",
     )
 }
 
-fn raw_measure(
-    args: &Args,
-    listener: &std::net::TcpListener,
+/// The ponger's connection, polled for so that a ponger that died is noticed, not waited for.
+fn accept_polling<S>(
+    mut accept: impl FnMut() -> std::io::Result<S>,
     child: &mut std::process::Child,
-) -> Result<Measured> {
+) -> Result<S> {
     let started = Instant::now();
-    listener.set_nonblocking(true)?;
-    // Poll for the ponger's connection so a ponger that died is noticed, not waited for.
-    let mut stream = loop {
-        match listener.accept() {
-            Ok((stream, _)) => break stream,
+    loop {
+        match accept() {
+            Ok(stream) => return Ok(stream),
             Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
                 if let Some(status) = child.try_wait()? {
                     bail!("the raw ponger exited before connecting: {status}");
@@ -602,19 +706,20 @@ fn raw_measure(
             }
             Err(e) => return Err(e.into()),
         }
-    };
-    stream.set_nonblocking(false)?;
-    stream.set_nodelay(true)?;
-    stream.set_read_timeout(Some(Duration::from_secs(5)))?;
+    }
+}
+
+fn raw_measure(
+    args: &Args,
+    stream: &mut (impl std::io::Read + std::io::Write),
+    child: &mut std::process::Child,
+    started: Instant,
+) -> Result<Measured> {
     let (mut body, mut frame) = (Vec::new(), Vec::new());
     let mut round_trip = |step: u64| -> Result<Duration> {
         let t0 = Instant::now();
-        write_frame(
-            &mut stream,
-            &mut frame,
-            &proto::encode(&measurement(step, step)),
-        )?;
-        if !read_frame(&mut stream, &mut body)? {
+        write_frame(stream, &mut frame, &proto::encode(&measurement(step, step)))?;
+        if !read_frame(stream, &mut body)? {
             bail!("the raw ponger closed the connection");
         }
         let reply: GovernorCommand = proto::decode(&body).context("decoding a command")?;
