@@ -217,8 +217,8 @@ pub enum LinkSetting {
     Tcp,
     /// Unix stream sockets in a fresh directory under the system's temporary directory
     /// (`lfc-<run id>`, removed at the end of the run). The kernel's path is shorter than
-    /// loopback TCP's: a lockstep step cost 0.7-0.97x the CPU and made 1.03-1.41x the steps/s
-    /// in alternating pairs (docs/benchmarks.md). Only between processes of one host, and only
+    /// loopback TCP's: a 4-area lockstep step cost 0.78-0.89x the CPU and made 1.13-1.29x the
+    /// steps/s in six alternating pairs (docs/benchmarks.md). Only between processes of one host, and only
     /// for nodes the coordinator starts.
     Unix,
 }
