@@ -258,33 +258,24 @@ pub fn write_node_configs_with_outside(
     Ok(out)
 }
 
-/// The links a run's coordinator gives the nodes it starts (`runtime.link` resolved).
-enum Link {
-    Tcp,
-    /// Unix sockets in this directory.
-    Unix(PathBuf),
-}
-
 /// The longest path a Unix socket may have (`sun_path` is 108 bytes with the terminating NUL).
 const UNIX_SOCKET_PATH_MAX: usize = 107;
 
-/// `runtime.link` for this run: Unix sockets only where the coordinator chooses the Zenoh
-/// configuration and starts every node itself.
-fn resolve_link(setting: LinkSetting, opts: &RunOptions, run_id: &str) -> Result<Link> {
-    let chosen_here = opts.zenoh.zenoh_config.is_none()
-        && opts.zenoh.listen.is_empty()
-        && opts.zenoh.connect.is_empty();
-    let starts_every_node = !opts.attach && opts.external.is_empty();
-    // A process may run several runs (tests, studies); each gets a directory of its own.
-    static RUNS_IN_THIS_PROCESS: std::sync::atomic::AtomicU32 =
-        std::sync::atomic::AtomicU32::new(0);
-    let nth = RUNS_IN_THIS_PROCESS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let dir = std::env::temp_dir().join(format!("lfc-{}-{nth}-{run_id}", std::process::id()));
+/// `runtime.link` for a run: the directory for its Unix sockets, or `None` for TCP. Unix sockets
+/// only where the coordinator chooses the Zenoh configuration (`chosen_here`: no
+/// `--zenoh-config`, `--listen` or `--connect`) and starts every node itself, and where the
+/// sockets' paths under `dir` fit.
+fn resolve_link(
+    setting: LinkSetting,
+    chosen_here: bool,
+    starts_every_node: bool,
+    dir: PathBuf,
+) -> Result<Option<PathBuf>> {
     // The longest socket name of a run: `controller-<area>.sock` with a 5-digit area.
     let longest = dir.join("controller-65535.sock").as_os_str().len();
     match setting {
-        LinkSetting::Tcp => Ok(Link::Tcp),
-        LinkSetting::Auto if !(chosen_here && starts_every_node) => Ok(Link::Tcp),
+        LinkSetting::Tcp => Ok(None),
+        LinkSetting::Auto if !(chosen_here && starts_every_node) => Ok(None),
         LinkSetting::Auto if longest > UNIX_SOCKET_PATH_MAX => {
             tracing::warn!(
                 "runtime.link = \"auto\": the run's socket paths under {} would be {longest} bytes, \
@@ -292,9 +283,8 @@ fn resolve_link(setting: LinkSetting, opts: &RunOptions, run_id: &str) -> Result
                  to a shorter directory for Unix sockets)",
                 dir.display()
             );
-            Ok(Link::Tcp)
+            Ok(None)
         }
-        LinkSetting::Auto => Ok(Link::Unix(dir)),
         LinkSetting::Unix if !chosen_here => bail!(
             "runtime.link = \"unix\" needs the coordinator to choose the Zenoh configuration: \
              drop --zenoh-config, --listen and --connect, or set runtime.link to \"tcp\" or \"auto\""
@@ -309,8 +299,17 @@ fn resolve_link(setting: LinkSetting, opts: &RunOptions, run_id: &str) -> Result
              directory, or runtime.link to \"tcp\")",
             dir.display()
         ),
-        LinkSetting::Unix => Ok(Link::Unix(dir)),
+        LinkSetting::Auto | LinkSetting::Unix => Ok(Some(dir)),
     }
+}
+
+/// A fresh directory for the Unix sockets of a run with id `run_id`: the coordinator's pid and
+/// a count of this process's runs (tests and studies run several) keep concurrent runs apart.
+fn socket_dir_path(run_id: &str) -> PathBuf {
+    static RUNS_IN_THIS_PROCESS: std::sync::atomic::AtomicU32 =
+        std::sync::atomic::AtomicU32::new(0);
+    let nth = RUNS_IN_THIS_PROCESS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    std::env::temp_dir().join(format!("lfc-{}-{nth}-{run_id}", std::process::id()))
 }
 
 /// The directory of a run's Unix sockets (only its owner may enter it), removed with whatever
@@ -410,11 +409,16 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     // The coordinator's own session listens where the nodes connect: on a Unix socket of the
     // run's own directory or on a free loopback port (`runtime.link`). The directory outlives
     // the session (declared before it, dropped after) and goes on every exit path.
-    let link = resolve_link(scenario.file.runtime.link, opts, &run_id)?;
-    let socket_dir = match &link {
-        Link::Unix(dir) => Some(SocketDir::create(dir)?),
-        Link::Tcp => None,
-    };
+    let socket_dir = resolve_link(
+        scenario.file.runtime.link,
+        opts.zenoh.zenoh_config.is_none()
+            && opts.zenoh.listen.is_empty()
+            && opts.zenoh.connect.is_empty(),
+        !opts.attach && opts.external.is_empty(),
+        socket_dir_path(&run_id),
+    )?
+    .map(|dir| SocketDir::create(&dir))
+    .transpose()?;
     let mut zenoh = opts.zenoh.clone();
     if zenoh.zenoh_config.is_none() && zenoh.listen.is_empty() {
         zenoh.listen = vec![match &socket_dir {
@@ -1029,10 +1033,10 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         "record_setting": record_setting.name(),
         // The links between the coordinator and the nodes it started: "unix" or "tcp", or
         // "configured" where --zenoh-config or --listen chose them.
-        "link": match (&link, opts.zenoh.zenoh_config.is_some() || !opts.zenoh.listen.is_empty()) {
-            (Link::Unix(_), _) => "unix",
-            (Link::Tcp, false) => "tcp",
-            (Link::Tcp, true) => "configured",
+        "link": match (&socket_dir, opts.zenoh.zenoh_config.is_some() || !opts.zenoh.listen.is_empty()) {
+            (Some(_), _) => "unix",
+            (None, false) => "tcp",
+            (None, true) => "configured",
         },
         "link_setting": scenario.file.runtime.link.name(),
         "dispatch": {
@@ -1359,6 +1363,29 @@ fn publish_recorded(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn runtime_link_is_unix_only_for_a_run_the_coordinator_configures_and_starts_entirely() {
+        let dir = || PathBuf::from("/tmp/lfc-1-0-r1");
+        let (auto, tcp, unix) = (LinkSetting::Auto, LinkSetting::Tcp, LinkSetting::Unix);
+        assert_eq!(resolve_link(auto, true, true, dir()).unwrap(), Some(dir()));
+        assert_eq!(resolve_link(unix, true, true, dir()).unwrap(), Some(dir()));
+        assert_eq!(resolve_link(tcp, true, true, dir()).unwrap(), None);
+        // Someone else's nodes, or someone else's Zenoh configuration: TCP, and "unix" refused.
+        for (chosen_here, starts_every_node) in [(false, true), (true, false), (false, false)] {
+            assert_eq!(
+                resolve_link(auto, chosen_here, starts_every_node, dir()).unwrap(),
+                None
+            );
+            let e = resolve_link(unix, chosen_here, starts_every_node, dir()).unwrap_err();
+            assert!(e.to_string().contains("runtime.link = \"unix\""), "{e}");
+        }
+        // Socket paths longer than a Unix socket's: TCP under "auto", an error under "unix".
+        let deep = PathBuf::from(format!("/tmp/{}/lfc-1-0-r1", "d".repeat(90)));
+        assert_eq!(resolve_link(auto, true, true, deep.clone()).unwrap(), None);
+        let e = resolve_link(unix, true, true, deep).unwrap_err();
+        assert!(e.to_string().contains("more than the 107"), "{e}");
+    }
 
     #[test]
     fn the_loop_delay_is_counted_in_steps_and_the_margin_skipped_for_large_scenarios() {

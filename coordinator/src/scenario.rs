@@ -216,7 +216,7 @@ pub enum LinkSetting {
     /// TCP on 127.0.0.1, the coordinator on a free port and each node on one of its own.
     Tcp,
     /// Unix stream sockets in a fresh directory under the system's temporary directory
-    /// (`lfc-<run id>`, removed at the end of the run). The kernel's path is shorter than
+    /// (`lfc-<coordinator pid>-<n>-<run id>`, removed at the end of the run). The kernel's path is shorter than
     /// loopback TCP's: a 4-area lockstep step cost 0.78-0.89x the CPU and made 1.13-1.29x the
     /// steps/s in six alternating pairs (docs/benchmarks.md). Only between processes of one host, and only
     /// for nodes the coordinator starts.

@@ -636,53 +636,60 @@ fn raw_answer(stream: &mut (impl std::io::Read + std::io::Write)) -> Result<()> 
 }
 
 fn raw_ping(args: &Args) -> Result<()> {
+    let timeout = Some(Duration::from_secs(5));
     if args.raw_unix {
         let dir = SocketDir::create()?;
         let path = dir.0.join("raw.sock");
         let listener = std::os::unix::net::UnixListener::bind(&path)
             .with_context(|| format!("binding {}", path.display()))?;
-        let pong_args = [
-            "--pong".to_string(),
-            "--raw-unix".to_string(),
-            "--raw-peer".to_string(),
-            path.display().to_string(),
-        ];
-        return with_ponger(
+        listener.set_nonblocking(true)?;
+        let peer = path.display().to_string();
+        return raw_session(
             args,
-            &pong_args,
-            |ponger| {
-                let started = Instant::now();
-                let accept = || {
-                    listener.set_nonblocking(true)?;
-                    listener.accept().map(|(stream, _)| stream)
-                };
-                let mut stream = accept_polling(accept, ponger)?;
+            &["--pong", "--raw-unix", "--raw-peer", &peer].map(String::from),
+            || listener.accept().map(|(stream, _)| stream),
+            |stream| {
                 stream.set_nonblocking(false)?;
-                stream.set_read_timeout(Some(Duration::from_secs(5)))?;
-                raw_measure(args, &mut stream, ponger, started)
+                stream.set_read_timeout(timeout)
             },
             "raw Unix stream socket (std::os::unix::net, blocking), 2-byte length framing, proto codec, two processes, no Zenoh",
         );
     }
     let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
+    listener.set_nonblocking(true)?;
     let addr = listener.local_addr()?.to_string();
-    let pong_args = ["--pong", "--raw-tcp", "--raw-peer", &addr].map(String::from);
-    with_ponger(
+    raw_session(
         args,
-        &pong_args,
-        |ponger| {
-            let started = Instant::now();
-            let accept = || {
-                listener.set_nonblocking(true)?;
-                listener.accept().map(|(stream, _)| stream)
-            };
-            let mut stream = accept_polling(accept, ponger)?;
+        &["--pong", "--raw-tcp", "--raw-peer", &addr].map(String::from),
+        || listener.accept().map(|(stream, _)| stream),
+        |stream| {
             stream.set_nonblocking(false)?;
             stream.set_nodelay(true)?;
-            stream.set_read_timeout(Some(Duration::from_secs(5)))?;
-            raw_measure(args, &mut stream, ponger, started)
+            stream.set_read_timeout(timeout)
         },
         "raw TCP loopback socket (std::net, TCP_NODELAY, blocking), 2-byte length framing, proto codec, two processes, no Zenoh",
+    )
+}
+
+/// Spawns the raw ponger with `pong_args`, takes its connection from `accept` (a non-blocking
+/// listener's), readies the stream with `ready` and times the round trips over it.
+fn raw_session<S: std::io::Read + std::io::Write>(
+    args: &Args,
+    pong_args: &[String],
+    accept: impl FnMut() -> std::io::Result<S>,
+    ready: impl FnOnce(&mut S) -> std::io::Result<()>,
+    transport_used: &str,
+) -> Result<()> {
+    with_ponger(
+        args,
+        pong_args,
+        |ponger| {
+            let started = Instant::now();
+            let mut stream = accept_polling(accept, ponger)?;
+            ready(&mut stream)?;
+            raw_measure(args, &mut stream, ponger, started)
+        },
+        transport_used,
     )
 }
 
