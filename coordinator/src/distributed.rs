@@ -312,40 +312,6 @@ fn socket_dir_path(run_id: &str) -> PathBuf {
     std::env::temp_dir().join(format!("lfc-{}-{nth}-{run_id}", std::process::id()))
 }
 
-/// The directory of a run's Unix sockets (only its owner may enter it), removed with whatever
-/// Zenoh left in it when the run ends, however it ends.
-struct SocketDir(PathBuf);
-
-impl SocketDir {
-    fn create(dir: &Path) -> Result<SocketDir> {
-        use std::os::unix::fs::DirBuilderExt;
-        std::fs::DirBuilder::new()
-            .mode(0o700)
-            .create(dir)
-            .with_context(|| format!("runtime.link = \"unix\": creating {}", dir.display()))?;
-        Ok(SocketDir(dir.to_path_buf()))
-    }
-
-    /// The Zenoh endpoint of the socket a process named `name` listens on.
-    fn endpoint(&self, name: &str) -> String {
-        format!(
-            "unixsock-stream/{}",
-            self.0.join(format!("{name}.sock")).display()
-        )
-    }
-}
-
-impl Drop for SocketDir {
-    fn drop(&mut self) {
-        if let Err(e) = std::fs::remove_dir_all(&self.0) {
-            tracing::warn!(
-                "removing the run's socket directory {}: {e}",
-                self.0.display()
-            );
-        }
-    }
-}
-
 pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutcome> {
     // From here on `record` says what this run records (`auto` resolved for its time mode);
     // the summary also gives the setting.
@@ -417,7 +383,10 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         !opts.attach && opts.external.is_empty(),
         socket_dir_path(&run_id),
     )?
-    .map(|dir| SocketDir::create(&dir))
+    .map(|dir| {
+        transport::SocketDir::create(&dir)
+            .with_context(|| format!("runtime.link = \"unix\": creating {}", dir.display()))
+    })
     .transpose()?;
     let mut zenoh = opts.zenoh.clone();
     if zenoh.zenoh_config.is_none() && zenoh.listen.is_empty() {

@@ -211,6 +211,39 @@ pub fn free_loopback_port() -> std::io::Result<u16> {
     Ok(listener.local_addr()?.port())
 }
 
+/// A directory of Unix sockets (Zenoh's `unixsock-stream` endpoints) that only its owner may
+/// enter, removed with whatever is left in it when dropped: a run's or a ping-pong's sockets go
+/// on every exit path but SIGKILL.
+#[derive(Debug)]
+pub struct SocketDir(std::path::PathBuf);
+
+impl SocketDir {
+    /// Creates `dir` (mode 0700); an existing `dir` is an error, so two owners never share one.
+    pub fn create(dir: &std::path::Path) -> std::io::Result<SocketDir> {
+        use std::os::unix::fs::DirBuilderExt;
+        std::fs::DirBuilder::new().mode(0o700).create(dir)?;
+        Ok(SocketDir(dir.to_path_buf()))
+    }
+
+    /// The path of the socket named `name.sock` in this directory.
+    pub fn socket(&self, name: &str) -> std::path::PathBuf {
+        self.0.join(format!("{name}.sock"))
+    }
+
+    /// The Zenoh endpoint of the socket named `name.sock` in this directory.
+    pub fn endpoint(&self, name: &str) -> String {
+        format!("unixsock-stream/{}", self.socket(name).display())
+    }
+}
+
+impl Drop for SocketDir {
+    fn drop(&mut self) {
+        if let Err(e) = std::fs::remove_dir_all(&self.0) {
+            tracing::warn!("removing the socket directory {}: {e}", self.0.display());
+        }
+    }
+}
+
 /// Wall clock, Unix epoch nanoseconds.
 pub fn wall_ns() -> u64 {
     SystemTime::now()

@@ -64,14 +64,14 @@ fn every_byte_arrives_once_and_in_order_through_the_tcp_read_ahead() {
 
 #[test]
 fn every_byte_arrives_once_and_in_order_through_the_unix_socket_read_ahead() {
-    let dir = std::env::temp_dir().join(format!("lfc-read-ahead-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("a socket directory");
-    let endpoint = format!("unixsock-stream/{}", dir.join("listener.sock").display());
+    let path = std::env::temp_dir().join(format!("lfc-read-ahead-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&path);
+    // Removed when the test ends, also when it fails.
+    let dir = transport::SocketDir::create(&path).expect("a socket directory");
     every_byte_arrives_once_and_in_order(
-        &endpoint,
+        &dir.endpoint("listener"),
         zenoh_link_unixsock_stream::LFC_UNIXSOCK_READ_AHEAD_BYTES,
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 fn every_byte_arrives_once_and_in_order(endpoint: &str, capacity: usize) {

@@ -35,8 +35,8 @@ use anyhow::{bail, Context, Result};
 use clap::Parser;
 use proto::{GovernorCommand, Header, Measurement, MessageKind, Role, RunId};
 use transport::{
-    open_session, subscribe, subscribe_routed, Delivery, RxCounters, Samples, TypedPublisher,
-    ZenohArgs,
+    open_session, subscribe, subscribe_routed, Delivery, RxCounters, Samples, SocketDir,
+    TypedPublisher, ZenohArgs,
 };
 
 /// Same layout as `coordinator::launch::ZENOH_RUNTIME_HANDOVER` (kept in sync by hand: the
@@ -194,11 +194,11 @@ fn ping(args: &Args) -> Result<()> {
     // Unix socket of our own directory (removed when this returns), or to a free TCP loopback
     // port.
     let socket_dir = (zargs.listen.is_empty() && args.link == "unix")
-        .then(SocketDir::create)
+        .then(socket_dir)
         .transpose()?;
     let endpoint = match (zargs.listen.first(), &socket_dir) {
         (Some(listen), _) => listen.clone(),
-        (None, Some(dir)) => format!("unixsock-stream/{}", dir.0.join("pinger.sock").display()),
+        (None, Some(dir)) => dir.endpoint("pinger"),
         (None, None) => format!("tcp/127.0.0.1:{}", transport::free_loopback_port()?),
     };
     if zargs.listen.is_empty() && zargs.zenoh_config.is_none() {
@@ -256,27 +256,12 @@ fn ping(args: &Args) -> Result<()> {
     )
 }
 
-/// A directory of our own for the Unix sockets (only its owner may enter it), removed on drop.
-struct SocketDir(std::path::PathBuf);
-
-impl SocketDir {
-    fn create() -> Result<SocketDir> {
-        use std::os::unix::fs::DirBuilderExt;
-        let dir = std::env::temp_dir().join(format!("lfc-pingpong-{}", std::process::id()));
-        // A directory of a dead pinger of the same pid would stop us: it is ours to replace.
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::DirBuilder::new()
-            .mode(0o700)
-            .create(&dir)
-            .with_context(|| format!("creating {}", dir.display()))?;
-        Ok(SocketDir(dir))
-    }
-}
-
-impl Drop for SocketDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
+/// A socket directory of this pinger's own under the temporary directory.
+fn socket_dir() -> Result<SocketDir> {
+    let dir = std::env::temp_dir().join(format!("lfc-pingpong-{}", std::process::id()));
+    // A directory of a dead pinger of the same pid would stop us: it is ours to replace.
+    let _ = std::fs::remove_dir_all(&dir);
+    SocketDir::create(&dir).with_context(|| format!("creating {}", dir.display()))
 }
 
 /// The timed round trips, the connect-and-warm-up time, and both processes' CPU while timed.
@@ -638,8 +623,8 @@ fn raw_answer(stream: &mut (impl std::io::Read + std::io::Write)) -> Result<()> 
 fn raw_ping(args: &Args) -> Result<()> {
     let timeout = Some(Duration::from_secs(5));
     if args.raw_unix {
-        let dir = SocketDir::create()?;
-        let path = dir.0.join("raw.sock");
+        let dir = socket_dir()?;
+        let path = dir.socket("raw");
         let listener = std::os::unix::net::UnixListener::bind(&path)
             .with_context(|| format!("binding {}", path.display()))?;
         listener.set_nonblocking(true)?;
