@@ -1955,64 +1955,55 @@ fn bench_lockstep(
     let rounds = args.lockstep_rounds.unwrap_or(if quick { 1 } else { 3 });
     let fifo_priority = crate::scenario::DEFAULT_FIFO_PRIORITY as u8;
     let fifo_refused = fifo_refusal(fifo_priority);
-    type LockstepConfig = (
-        usize,
-        Option<&'static str>,
-        f64,
-        &'static str,
-        bool,
-        &'static str,
-        bool,
-        bool,
-    );
-    let mut plan: Vec<LockstepConfig> = vec![(
-        4,
-        None,
-        paper_duration,
-        "auto",
-        true,
-        "thread",
-        false,
-        false,
-    )];
+    let default_4 = LockstepRow {
+        areas: 4,
+        preset: None,
+        simulated_s: paper_duration,
+        record: "auto",
+        pinned: true,
+        dispatch: "auto",
+        fifo: false,
+        tcp: false,
+    };
+    let mut plan = vec![LockstepRow {
+        dispatch: "thread",
+        ..default_4
+    }];
     for round in 0..rounds {
-        plan.push((4, None, paper_duration, "auto", true, "auto", false, false));
-        plan.push((4, None, paper_duration, "all", true, "auto", false, false));
-        plan.push((4, None, paper_duration, "auto", true, "auto", true, false));
-        plan.push((4, None, paper_duration, "auto", false, "auto", false, false));
-        plan.push((4, None, paper_duration, "auto", true, "auto", false, true));
+        plan.push(default_4);
+        plan.push(LockstepRow {
+            record: "all",
+            ..default_4
+        });
+        plan.push(LockstepRow {
+            fifo: true,
+            ..default_4
+        });
+        plan.push(LockstepRow {
+            pinned: false,
+            ..default_4
+        });
+        plan.push(LockstepRow {
+            tcp: true,
+            ..default_4
+        });
         if round == 0 {
+            let sixteen_areas = LockstepRow {
+                areas: 16,
+                preset: Some("sparse-random-16"),
+                simulated_s: sixteen,
+                ..default_4
+            };
             plan.extend([
-                (
-                    16,
-                    Some("sparse-random-16"),
-                    sixteen,
-                    "auto",
-                    true,
-                    "auto",
-                    false,
-                    false,
-                ),
-                (
-                    16,
-                    Some("sparse-random-16"),
-                    sixteen,
-                    "all",
-                    true,
-                    "auto",
-                    false,
-                    false,
-                ),
-                (
-                    4,
-                    None,
-                    paper_duration,
-                    "measurements",
-                    true,
-                    "auto",
-                    false,
-                    false,
-                ),
+                sixteen_areas,
+                LockstepRow {
+                    record: "all",
+                    ..sixteen_areas
+                },
+                LockstepRow {
+                    record: "measurements",
+                    ..default_4
+                },
             ]);
         }
     }
@@ -2023,46 +2014,30 @@ fn bench_lockstep(
             "areas": 4, "record": "auto", "cpu_affinity": "areas", "dispatch": "auto",
             "scheduling": {"setting": "fifo"}, "skipped": e,
         }));
-        plan.retain(|c| !c.6);
+        plan.retain(|row| !row.fifo);
     }
     // Per configuration, in the order first run: (steps/s, row, cost) of each of its runs.
-    type Runs = Vec<(LockstepConfig, Vec<(f64, Value, Value)>)>;
+    type Runs = Vec<(LockstepRow, Vec<(f64, Value, Value)>)>;
     let mut runs: Runs = Vec::new();
     for config in plan {
-        let (areas, preset, duration, record, pinned, dispatch, fifo, tcp) = config;
-        let mut sets: Vec<String> = vec![format!("time.duration_s={duration}")];
-        if let Some(p) = preset {
-            sets.push(format!("system.preset=\"{p}\""));
-        }
-        sets.push(format!("runtime.record=\"{record}\""));
-        sets.push(format!("runtime.dispatch=\"{dispatch}\""));
-        let affinity = if pinned { "areas" } else { "none" };
-        sets.push(format!("runtime.cpu_affinity=\"{affinity}\""));
-        if fifo {
-            sets.push("runtime.scheduling=\"fifo\"".into());
-            sets.push(format!("runtime.fifo_priority={fifo_priority}"));
-        }
-        if tcp {
-            sets.push("runtime.link=\"tcp\"".into());
-        }
+        let LockstepRow {
+            areas,
+            simulated_s: duration,
+            record,
+            dispatch,
+            fifo,
+            tcp,
+            ..
+        } = config;
+        let sets = config.sets(fifo_priority);
+        let affinity = config.cpu_affinity();
         eprintln!(
             "[bench] lockstep {areas} areas, {duration} s simulated, runtime.record = {record}, \
              cpu_affinity = {affinity}, dispatch = {dispatch}{}{}",
             if fifo { ", scheduling = fifo" } else { "" },
             if tcp { ", link = tcp" } else { "" }
         );
-        let out = args.out.join(format!(
-            "lockstep-{areas}{}{}{}{}{}",
-            if record == "auto" {
-                String::new()
-            } else {
-                format!("-{record}")
-            },
-            if pinned { "" } else { "-unpinned" },
-            if dispatch == "auto" { "" } else { "-thread" },
-            if fifo { "-fifo" } else { "" },
-            if tcp { "-tcp" } else { "" }
-        ));
+        let out = args.out.join(config.directory_name());
         let run = run_distributed_child(args, "lockstep", None, &sets, &out)?;
         let t = &run.summary["transport"];
         let sps = f(t, &["control_steps_per_s"]);
@@ -2119,7 +2094,16 @@ fn bench_lockstep(
     let mut fifo_4 = None;
     let mut unpinned_4 = None;
     let mut tcp_4 = None;
-    for ((areas, _, _, record, pinned, dispatch, fifo, tcp), mut of_config) in runs {
+    for (config, mut of_config) in runs {
+        let LockstepRow {
+            areas,
+            record,
+            pinned,
+            dispatch,
+            fifo,
+            tcp,
+            ..
+        } = config;
         let all_runs: Vec<f64> = of_config.iter().map(|(sps, _, _)| *sps).collect();
         // The median run (the lower middle one of an even count) stands for the configuration.
         of_config.sort_by(|x, y| x.0.total_cmp(&y.0));
@@ -2235,6 +2219,76 @@ fn bench_lockstep(
     report.insert("lockstep".into(), Value::Array(lockstep));
 
     Ok(())
+}
+
+/// One row of the lockstep part: what its run sets in the scenario (see [`bench_lockstep`]).
+#[derive(Clone, Copy, PartialEq)]
+struct LockstepRow {
+    areas: usize,
+    /// `system.preset`, where the row is not the paper's 4 areas.
+    preset: Option<&'static str>,
+    simulated_s: f64,
+    /// `runtime.record`.
+    record: &'static str,
+    /// `runtime.cpu_affinity = "areas"` if true, `"none"` if not.
+    pinned: bool,
+    /// `runtime.dispatch`.
+    dispatch: &'static str,
+    /// `runtime.scheduling = "fifo"` at the default priority.
+    fifo: bool,
+    /// `runtime.link = "tcp"` instead of the default (Unix sockets here).
+    tcp: bool,
+}
+
+impl LockstepRow {
+    fn cpu_affinity(&self) -> &'static str {
+        if self.pinned {
+            "areas"
+        } else {
+            "none"
+        }
+    }
+
+    /// The `--set` overrides of the run.
+    fn sets(&self, fifo_priority: u8) -> Vec<String> {
+        let mut sets = vec![format!("time.duration_s={}", self.simulated_s)];
+        if let Some(p) = self.preset {
+            sets.push(format!("system.preset=\"{p}\""));
+        }
+        sets.push(format!("runtime.record=\"{}\"", self.record));
+        sets.push(format!("runtime.dispatch=\"{}\"", self.dispatch));
+        sets.push(format!("runtime.cpu_affinity=\"{}\"", self.cpu_affinity()));
+        if self.fifo {
+            sets.push("runtime.scheduling=\"fifo\"".into());
+            sets.push(format!("runtime.fifo_priority={fifo_priority}"));
+        }
+        if self.tcp {
+            sets.push("runtime.link=\"tcp\"".into());
+        }
+        sets
+    }
+
+    /// The run's output directory under the bench's: `lockstep-<areas>` and a suffix per
+    /// setting that differs from the default.
+    fn directory_name(&self) -> String {
+        format!(
+            "lockstep-{}{}{}{}{}{}",
+            self.areas,
+            if self.record == "auto" {
+                String::new()
+            } else {
+                format!("-{}", self.record)
+            },
+            if self.pinned { "" } else { "-unpinned" },
+            if self.dispatch == "auto" {
+                ""
+            } else {
+                "-thread"
+            },
+            if self.fifo { "-fifo" } else { "" },
+            if self.tcp { "-tcp" } else { "" }
+        )
+    }
 }
 
 /// One realtime run with its bare sleep loop and paced ping-pong beside it (see

@@ -384,6 +384,10 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         socket_dir_path(&run_id),
     )?
     .map(|dir| {
+        // Coordinators killed by SIGKILL could not remove theirs; the next run does.
+        if let Some(parent) = dir.parent() {
+            transport::SocketDir::remove_stale(parent, "lfc-");
+        }
         transport::SocketDir::create(&dir)
             .with_context(|| format!("runtime.link = \"unix\": creating {}", dir.display()))
     })

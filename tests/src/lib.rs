@@ -34,8 +34,9 @@ pub fn paper_scenario() -> PathBuf {
     workspace().join("deploy/scenarios/paper.toml")
 }
 
-/// A fresh, empty temporary directory unique to this test.
-pub fn temp_dir(tag: &str) -> PathBuf {
+/// A fresh, empty temporary directory unique to this test, removed when dropped. A test that
+/// fails keeps it (the panic is unwinding through the drop) and says where, for inspection.
+pub fn temp_dir(tag: &str) -> TestDir {
     let d = std::env::temp_dir().join(format!(
         "lfc-test-{tag}-{}-{}",
         std::process::id(),
@@ -43,7 +44,40 @@ pub fn temp_dir(tag: &str) -> PathBuf {
     ));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    d
+    TestDir(d)
+}
+
+/// See [`temp_dir`].
+pub struct TestDir(PathBuf);
+
+impl std::ops::Deref for TestDir {
+    type Target = Path;
+
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for TestDir {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for TestDir {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.0.as_os_str()
+    }
+}
+
+impl Drop for TestDir {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            eprintln!("test failed: keeping {} for inspection", self.0.display());
+        } else {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
 }
 
 /// A child that is killed (its whole process group) and reaped when dropped.

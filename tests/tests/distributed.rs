@@ -514,6 +514,68 @@ fn sigint_leaves_no_process_behind_and_a_readable_recording() {
 }
 
 #[test]
+fn a_coordinator_killed_by_sigkill_takes_its_nodes_and_the_next_run_removes_its_sockets() {
+    let _serial = serial();
+    let dir = temp_dir("sigkill");
+    let lockstep = |out: &Path, seconds: &str| {
+        let mut cmd = Command::new(binary("coordinator"));
+        cmd.args(["run", paper_scenario().to_str().unwrap()])
+            .args(["--mode", "lockstep", "--no-plots", "--set", seconds])
+            .arg("--out")
+            .arg(out)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        Guard::spawn(&mut cmd)
+    };
+    let mut run = lockstep(&dir.join("killed"), "time.duration_s=400");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mcap = dir.join("killed/run.mcap");
+    while std::fs::metadata(&mcap).map(|m| m.len()).unwrap_or(0) < 200_000 {
+        assert!(Instant::now() < deadline, "the run never got going");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let coordinator_pid = run.pid();
+    let socket_dirs = run_socket_dirs(coordinator_pid);
+    assert_eq!(socket_dirs.len(), 1, "{socket_dirs:?}");
+    let needle = dir.join("killed").display().to_string();
+    assert!(!processes_mentioning(&needle).is_empty());
+    // SAFETY: killing the coordinator process this test spawned (not its group: the nodes must
+    // go by themselves).
+    unsafe {
+        libc::kill(coordinator_pid as i32, libc::SIGKILL);
+    }
+    let out = run.wait_bounded(Duration::from_secs(30));
+    assert!(!out.status.success());
+    // Each node has PR_SET_PDEATHSIG = SIGKILL.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !processes_mentioning(&needle).is_empty() {
+        assert!(
+            Instant::now() < deadline,
+            "nodes outlived their coordinator: {:?}",
+            processes_mentioning(&needle)
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(
+        socket_dirs[0].exists(),
+        "nothing can remove a directory on SIGKILL"
+    );
+    let mut next = lockstep(&dir.join("next"), "time.duration_s=2");
+    let out = next.wait_bounded(Duration::from_secs(120));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        !socket_dirs[0].exists(),
+        "the next run left the killed run's {} behind",
+        socket_dirs[0].display()
+    );
+}
+
+#[test]
 fn a_killed_plant_ends_the_run_naming_it_and_the_recording_stays_readable() {
     let _serial = serial();
     let dir = temp_dir("killplant");

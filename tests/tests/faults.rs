@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use lfc_tests::{
     binary, file_contains, free_port, paper_scenario, processes_mentioning, temp_dir, wait_for,
-    workspace, Guard,
+    workspace, Guard, TestDir,
 };
 use serde_json::Value;
 
@@ -18,11 +18,11 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 }
 
 /// Starts `coordinator run` in real time with a known run id and listen port.
-fn start_run(tag: &str, extra: &[&str]) -> (Guard, std::path::PathBuf, String, u16) {
+fn start_run(tag: &str, extra: &[&str]) -> (Guard, TestDir, String, u16) {
     start_run_in("realtime", tag, extra)
 }
 
-fn start_run_in(mode: &str, tag: &str, extra: &[&str]) -> (Guard, std::path::PathBuf, String, u16) {
+fn start_run_in(mode: &str, tag: &str, extra: &[&str]) -> (Guard, TestDir, String, u16) {
     let dir = temp_dir(tag);
     let run_id = format!("{tag}-{}", std::process::id());
     let port = free_port();

@@ -14,7 +14,7 @@ use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
-use lfc_tests::{binary, paper_scenario, temp_dir, workspace, Guard};
+use lfc_tests::{binary, paper_scenario, temp_dir, workspace, Guard, TestDir};
 use serde_json::Value;
 
 /// The configured loss, controller -> plant, in percent.
@@ -107,7 +107,7 @@ impl Drop for Testbed {
 
 struct RunResult {
     summary: Value,
-    dir: PathBuf,
+    dir: TestDir,
     /// nft counters where the controller -> plant loss is applied: (seen, dropped) packets.
     nft: Option<(u64, u64)>,
 }

@@ -236,6 +236,80 @@ impl SocketDir {
     }
 }
 
+impl SocketDir {
+    /// Removes the socket directories in `parent` that a process killed by SIGKILL left: those
+    /// named `<prefix><pid>` or `<prefix><pid>-...` whose pid runs no process, owned by this
+    /// user, and holding nothing but sockets that nobody listens on and lock files that nobody
+    /// holds. Anything else is left alone, so a directory of a live run, or one somebody put
+    /// files in, is never touched; without `/proc` nothing is removed. Returns how many were
+    /// removed.
+    pub fn remove_stale(parent: &std::path::Path, prefix: &str) -> usize {
+        use std::os::unix::fs::MetadataExt;
+        if !std::path::Path::new("/proc/self").exists() {
+            return 0;
+        }
+        // SAFETY: geteuid has no preconditions and cannot fail.
+        let uid = unsafe { libc::geteuid() };
+        let Ok(entries) = std::fs::read_dir(parent) else {
+            return 0;
+        };
+        let mut removed = 0;
+        for entry in entries.flatten() {
+            let name = entry.file_name();
+            let Some(rest) = name.to_str().and_then(|n| n.strip_prefix(prefix)) else {
+                continue;
+            };
+            let pid = rest.split('-').next().unwrap_or("");
+            if pid.is_empty() || !pid.bytes().all(|b| b.is_ascii_digit()) {
+                continue;
+            }
+            if std::path::Path::new("/proc").join(pid).exists() {
+                continue;
+            }
+            let path = entry.path();
+            let Ok(meta) = std::fs::symlink_metadata(&path) else {
+                continue;
+            };
+            if !meta.is_dir() || meta.uid() != uid {
+                continue;
+            }
+            let only_dead_sockets = std::fs::read_dir(&path).is_ok_and(|inside| {
+                inside
+                    .into_iter()
+                    .all(|e| e.is_ok_and(|e| Self::is_dead_socket_or_lock(&e)))
+            });
+            if only_dead_sockets && std::fs::remove_dir_all(&path).is_ok() {
+                tracing::info!("removed {}, left by a process that is gone", path.display());
+                removed += 1;
+            }
+        }
+        removed
+    }
+
+    /// A Unix socket nobody listens on (it refuses a connection), or the empty `.lock` file
+    /// Zenoh's listener keeps beside its socket, which nobody holds. The pid test alone would
+    /// not see a live run in another pid namespace sharing the directory; these would.
+    fn is_dead_socket_or_lock(entry: &std::fs::DirEntry) -> bool {
+        use std::os::unix::fs::FileTypeExt;
+        use std::os::unix::io::AsRawFd;
+        let Ok(kind) = entry.file_type() else {
+            return false;
+        };
+        if kind.is_socket() {
+            return std::os::unix::net::UnixStream::connect(entry.path()).is_err();
+        }
+        let empty = entry.metadata().is_ok_and(|m| m.len() == 0);
+        if !kind.is_file() || !empty || entry.path().extension() != Some("lock".as_ref()) {
+            return false;
+        }
+        let Ok(file) = std::fs::File::open(entry.path()) else {
+            return false;
+        };
+        // SAFETY: flock on a descriptor we own; the lock goes when `file` is closed.
+        unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) == 0 }
+    }
+}
+
 impl Drop for SocketDir {
     fn drop(&mut self) {
         if let Err(e) = std::fs::remove_dir_all(&self.0) {
@@ -957,6 +1031,57 @@ mod tests {
             assert_eq!(g, nearest_rank(*q), "q = {q}");
         }
         assert_eq!(Samples::with_capacity(4).quantiles([0.5, 0.99]), [0.0, 0.0]);
+    }
+
+    #[test]
+    fn only_the_socket_directories_of_gone_processes_are_removed() {
+        let parent = std::env::temp_dir().join(format!("lfc-stale-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&parent);
+        std::fs::create_dir_all(&parent).unwrap();
+        // Above the kernel's largest pid_max (2^22), so never a running process.
+        let gone = 4_194_305u32;
+        let me = std::process::id();
+        // What a Zenoh listener leaves when its process is killed: the socket and its lock.
+        let dead_socket = |dir: &std::path::Path| {
+            std::fs::create_dir_all(dir).unwrap();
+            drop(std::os::unix::net::UnixListener::bind(dir.join("plant-1.sock")).unwrap());
+            std::fs::write(dir.join("plant-1.sock.lock"), "").unwrap();
+        };
+        let stale = parent.join(format!("lfc-{gone}-0-run"));
+        dead_socket(&stale);
+        let stale_empty = parent.join(format!("lfc-{gone}"));
+        std::fs::create_dir_all(&stale_empty).unwrap();
+        let with_a_file = parent.join(format!("lfc-{gone}-1-run"));
+        dead_socket(&with_a_file);
+        std::fs::write(with_a_file.join("notes.txt"), "mine").unwrap();
+        let listening = parent.join(format!("lfc-{gone}-2-run"));
+        std::fs::create_dir_all(&listening).unwrap();
+        let _listener = std::os::unix::net::UnixListener::bind(listening.join("c.sock")).unwrap();
+        let locked = parent.join(format!("lfc-{gone}-3-run"));
+        dead_socket(&locked);
+        let held = std::fs::File::open(locked.join("plant-1.sock.lock")).unwrap();
+        // SAFETY: flock on a descriptor this test owns.
+        assert_eq!(
+            unsafe {
+                libc::flock(
+                    std::os::unix::io::AsRawFd::as_raw_fd(&held),
+                    libc::LOCK_EX | libc::LOCK_NB,
+                )
+            },
+            0
+        );
+        let alive = parent.join(format!("lfc-{me}-0-run"));
+        dead_socket(&alive);
+        let other_name = parent.join(format!("lfc-test-{gone}"));
+        dead_socket(&other_name);
+
+        assert_eq!(SocketDir::remove_stale(&parent, "lfc-"), 2);
+        assert!(!stale.exists() && !stale_empty.exists());
+        for kept in [&with_a_file, &listening, &locked, &alive, &other_name] {
+            assert!(kept.exists(), "{} was removed", kept.display());
+        }
+        assert_eq!(SocketDir::remove_stale(&parent, "lfc-"), 0);
+        std::fs::remove_dir_all(&parent).unwrap();
     }
 }
 

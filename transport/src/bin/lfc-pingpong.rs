@@ -259,8 +259,10 @@ fn ping(args: &Args) -> Result<()> {
 /// A socket directory of this pinger's own under the temporary directory.
 fn socket_dir() -> Result<SocketDir> {
     let dir = std::env::temp_dir().join(format!("lfc-pingpong-{}", std::process::id()));
-    // A directory of a dead pinger of the same pid would stop us: it is ours to replace.
+    // A directory of a dead pinger of the same pid would stop us: it is ours to replace. Those
+    // of other pingers killed by SIGKILL go too.
     let _ = std::fs::remove_dir_all(&dir);
+    SocketDir::remove_stale(&std::env::temp_dir(), "lfc-pingpong-");
     SocketDir::create(&dir).with_context(|| format!("creating {}", dir.display()))
 }
 
