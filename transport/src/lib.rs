@@ -234,9 +234,7 @@ impl SocketDir {
     pub fn endpoint(&self, name: &str) -> String {
         format!("unixsock-stream/{}", self.socket(name).display())
     }
-}
 
-impl SocketDir {
     /// Removes the socket directories in `parent` that a process killed by SIGKILL left: those
     /// named `<prefix><pid>` or `<prefix><pid>-...` whose pid runs no process, owned by this
     /// user, and holding nothing but sockets that nobody listens on and lock files that nobody
