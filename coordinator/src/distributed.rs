@@ -27,6 +27,7 @@ use serde_json::json;
 use transport::{TypedPublisher, ZenohArgs};
 use zenoh::Wait;
 
+use crate::departures::{Departure, Departures, How};
 use crate::launch::{self, node_binary, Children};
 use crate::record::{Recorder, RunMetadata};
 use crate::scenario::{CpuAffinity, LinkSetting, RecordSelection, Scenario};
@@ -181,6 +182,69 @@ struct NodeReport {
 
 fn node_name(role: Role, area: usize) -> String {
     format!("{}-{}", role.key_segment(), area)
+}
+
+/// What a node's departure means for the run, judged once everything it sent has been read
+/// (departures.rs). A node that had finished just left. A controller that had not is an event:
+/// its plant falls back on its own (command timeout), the run goes on and a restarted controller
+/// rejoins. A plant that had not ends the run, unless every one of its steps was read.
+fn judge_departure(
+    departure: Departure,
+    reports: &BTreeMap<String, NodeReport>,
+    last_step: u64,
+    node_events: &mut Vec<serde_json::Value>,
+    failure: &mut Option<String>,
+    logs: &Path,
+) {
+    let Departure {
+        node,
+        how,
+        at_s,
+        plant_step,
+        ..
+    } = departure;
+    if reports.get(&node).is_some_and(|r| r.finished) {
+        return;
+    }
+    let what = match &how {
+        How::LivelinessLost => "disappeared (liveliness lost)".to_string(),
+        How::Exited(status) => format!("exited ({status})"),
+    };
+    let event = match &how {
+        How::LivelinessLost => json!({
+            "node": node,
+            "event": "lost",
+            "wall_s": at_s,
+            "plant_step": plant_step,
+        }),
+        How::Exited(status) => json!({
+            "node": node,
+            "event": "exited",
+            "status": status,
+            "wall_s": at_s,
+            "plant_step": plant_step,
+        }),
+    };
+    if node.starts_with("controller-") {
+        tracing::warn!("{node} {what} at {at_s:.3} s of the run (plant at step {plant_step:?})");
+        node_events.push(event);
+    } else if plant_step == Some(last_step) {
+        tracing::warn!(
+            "{node} {what} at {at_s:.3} s of the run without a Finished status; every step of it \
+             was read"
+        );
+        node_events.push(event);
+    } else {
+        failure.get_or_insert(match how {
+            How::LivelinessLost => {
+                format!("{node} {what} at {at_s:.3} s of the run, last step {plant_step:?}")
+            }
+            How::Exited(_) => format!(
+                "{node} {what} during the run, last step {plant_step:?}; see {}",
+                logs.display()
+            ),
+        });
+    }
 }
 
 /// Writes the per-node configuration files of a run; returns (plant, controller) paths per area.
@@ -763,6 +827,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     let mut recorded_messages = 0u64;
     // Controllers lost and rejoined during the run (the run goes on without them).
     let mut node_events: Vec<serde_json::Value> = Vec::new();
+    let mut departures = Departures::default();
     while failure.is_none() && !interrupted {
         if transport::shutdown_requested() {
             interrupted = true;
@@ -778,6 +843,9 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                     progressed |= handle(m, &mut recorder, &mut reports, &mut last_step_seen)?;
                     if last_housekeeping.elapsed() < HOUSEKEEPING_PERIOD {
                         msg = rx.try_recv().ok();
+                        if msg.is_none() {
+                            departures.caught_up(Instant::now());
+                        }
                     }
                 }
                 if progressed {
@@ -801,7 +869,10 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                 }
             }
             // Idle: push the open chunk to disk so a crash now loses nothing received.
-            Err(mpsc::RecvTimeoutError::Timeout) => recorder.flush()?,
+            Err(mpsc::RecvTimeoutError::Timeout) => {
+                departures.caught_up(Instant::now());
+                recorder.flush()?
+            }
             Err(mpsc::RecvTimeoutError::Disconnected) => bail!("subscriber closed"),
         }
         last_housekeeping = Instant::now();
@@ -816,48 +887,71 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             if !note_liveliness(&mut alive_nodes, &key, alive) {
                 continue;
             }
-            if let Some((_, KeyKind::Alive { role, index })) = keys::parse_key_with_run(&key) {
-                let name = node_name(role, index as usize);
-                let finished = reports.get(&name).is_some_and(|r| r.finished);
-                let last_step = last_step_seen.get(index as usize - 1).copied().flatten();
-                let at_s = started.elapsed().as_secs_f64();
+            let Some((_, KeyKind::Alive { role, index })) = keys::parse_key_with_run(&key) else {
+                continue;
+            };
+            if role == Role::Coordinator {
+                continue;
+            }
+            let name = node_name(role, index as usize);
+            let finished = reports.get(&name).is_some_and(|r| r.finished);
+            let plant_step = last_step_seen.get(index as usize - 1).copied().flatten();
+            let at_s = started.elapsed().as_secs_f64();
+            if alive {
                 if role == Role::Controller && !finished {
-                    // The plant falls back on its own (command timeout); the run goes on and a
-                    // restarted controller rejoins.
                     tracing::warn!(
-                        "{name} {} at {at_s:.3} s of the run (plant at step {last_step:?})",
-                        if alive { "(re)joined" } else { "disappeared" }
+                        "{name} (re)joined at {at_s:.3} s of the run (plant at step {plant_step:?})"
                     );
                     node_events.push(json!({
                         "node": name,
-                        "event": if alive { "joined" } else { "lost" },
+                        "event": "joined",
                         "wall_s": at_s,
-                        "plant_step": last_step,
+                        "plant_step": plant_step,
                     }));
-                } else if !alive && !finished && role != Role::Coordinator {
-                    failure = Some(format!(
-                        "{name} disappeared (liveliness lost) at {at_s:.3} s of the run, last step {last_step:?}"
-                    ));
                 }
+            } else if !finished {
+                departures.note(Departure {
+                    node: name,
+                    how: How::LivelinessLost,
+                    seen: Instant::now(),
+                    at_s,
+                    plant_step,
+                });
             }
         }
         for (name, status) in children.poll() {
             let finished = reports.get(&name).is_some_and(|r| r.finished);
-            if name.starts_with("controller-") && !finished {
-                node_events.push(json!({
-                    "node": name,
-                    "event": "exited",
-                    "status": status.to_string(),
-                    "wall_s": started.elapsed().as_secs_f64(),
-                }));
-                continue;
-            }
-            if !finished || !status.success() {
+            if finished && !status.success() {
                 failure.get_or_insert(format!(
                     "{name} exited during the run ({status}); see {}",
                     logs.display()
                 ));
+            } else if !finished {
+                let plant_step = name
+                    .rsplit('-')
+                    .next()
+                    .and_then(|a| a.parse::<usize>().ok())
+                    .and_then(|area| last_step_seen.get(area.wrapping_sub(1)).copied().flatten());
+                departures.note(Departure {
+                    node: name,
+                    how: How::Exited(status.to_string()),
+                    seen: Instant::now(),
+                    at_s: started.elapsed().as_secs_f64(),
+                    plant_step,
+                });
             }
+        }
+        // A node that left is judged once everything it sent has been read (departures.rs):
+        // had it finished, its Finished is among that.
+        for departure in departures.ready(Instant::now()) {
+            judge_departure(
+                departure,
+                &reports,
+                steps,
+                &mut node_events,
+                &mut failure,
+                &logs,
+            );
         }
         let all_steps = last_step_seen.iter().all(|s| *s == Some(steps));
         if all_steps && done_at.is_none() {
@@ -889,6 +983,26 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         }
     }
     progress.finish_and_clear();
+    // The loop drained the data channel on its way out: what still waits can be judged now.
+    if failure.is_none() && !interrupted {
+        for departure in departures.ready(Instant::now() + crate::departures::MAX_WAIT) {
+            judge_departure(
+                departure,
+                &reports,
+                steps,
+                &mut node_events,
+                &mut failure,
+                &logs,
+            );
+        }
+    }
+    // Joins are noted at once, departures when judged: in the order they happened.
+    node_events.sort_by(|a, b| {
+        a["wall_s"]
+            .as_f64()
+            .partial_cmp(&b["wall_s"].as_f64())
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
     let reason = if interrupted {
         StopReason::Interrupted
     } else if failure.is_some() {

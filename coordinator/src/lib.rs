@@ -10,6 +10,7 @@
 //! - [`experiments`]: `sweep`, `margin` (delay and loss) and `montecarlo`.
 //! - [`plots`]: PNG figures in the spirit of the paper's Figures 3-5.
 //! - [`distributed`]: `run`, the scenario as node processes over Zenoh (lockstep or realtime);
+//!   [`departures`] judges a node that left only once everything it sent is read;
 //!   [`launch`] starts and always stops the children; [`record`] writes the MCAP recording.
 //! - [`bench`]: `coordinator bench`, every speed figure beside its baseline;
 //!   [`bench_compare`] sets two of its reports side by side.
@@ -19,6 +20,7 @@
 pub mod bench;
 pub mod bench_compare;
 pub mod compare;
+pub mod departures;
 pub mod deploy;
 pub mod distributed;
 pub mod disturbance;

@@ -1,5 +1,6 @@
 //! Fault tests: a controller killed and restarted mid-run, malformed payloads on every key,
-//! and a stand-in controller that only ever sends NaN, infinite and out-of-range commands.
+//! a stand-in controller that only ever sends NaN, infinite and out-of-range commands, and a
+//! coordinator that falls far behind its data while its nodes finish and leave.
 //! Each asserts the counters, the fallback and a readable recording afterwards.
 
 use std::process::{Command, Stdio};
@@ -393,4 +394,90 @@ fn malformed_payloads_on_every_key_and_invalid_commands_are_counted_never_applie
         rec.topics.keys().collect::<Vec<_>>()
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A coordinator far behind its data: stopped (SIGSTOP) longer than the nodes wait for `Stop`
+/// after they finish, it finds on waking that every node has exited, with their `Finished`
+/// statuses still queued behind their last record blocks. It judges a departure only once it
+/// has read what the node sent before leaving (coordinator/src/departures.rs), so the run
+/// completes with every step recorded. Before, it ended such a run with "plant-1 disappeared
+/// (liveliness lost)": seen on CI on 2026-12-24, a realtime run at speed 20 recording every
+/// message on a slow host, its coordinator 5 s behind.
+#[test]
+fn a_coordinator_far_behind_its_data_completes_a_run_whose_nodes_finished_and_left() {
+    let _serial = serial();
+    let (mut coordinator, dir, _run, _port) = start_run(
+        "behind",
+        &[
+            "--speed",
+            "20",
+            "--set",
+            "time.duration_s=5",
+            "--set",
+            "runtime.record=\"blocks\"",
+        ],
+    );
+    let plant_log = dir.join("logs").join("plant-1.log");
+    assert!(
+        wait_for(Duration::from_secs(90), || file_contains(
+            &plant_log,
+            "Start steps"
+        )),
+        "the run did not start"
+    );
+    let pid = coordinator.pid();
+    // SAFETY: stopping and continuing the coordinator this test started.
+    unsafe {
+        libc::kill(pid as i32, libc::SIGSTOP);
+    }
+    // The 500 steps take a quarter of a second of wall time; then each node waits its grace
+    // period (FINISH_GRACE, 5 s) for a Stop that cannot come and exits. The run is short enough
+    // for what the plants send the stopped coordinator (four record blocks each) to wait in
+    // the sockets without blocking them, and the nodes leave before Zenoh's lease (10 s) would
+    // close their links to it and drop what is queued. A node's config path is on its command
+    // line; an exited node, a zombie until the coordinator reaps it, has none.
+    let nodes = dir.join("nodes");
+    let left = wait_for(Duration::from_secs(60), || {
+        processes_mentioning(nodes.to_str().unwrap()).is_empty()
+    });
+    // SAFETY: as above.
+    unsafe {
+        libc::kill(pid as i32, libc::SIGCONT);
+    }
+    assert!(
+        left,
+        "the nodes did not exit while the coordinator was stopped"
+    );
+    let out = coordinator.wait_bounded(Duration::from_secs(120));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = summary(&out);
+    assert_eq!(s["steps"], 500, "{}", s["steps"]);
+    assert_eq!(s["stable"], true, "{}", s["areas"]);
+    for name in [
+        "plant-1",
+        "plant-2",
+        "plant-3",
+        "plant-4",
+        "controller-1",
+        "controller-2",
+        "controller-3",
+        "controller-4",
+    ] {
+        assert_eq!(node(&s, name)["state"], "Finished", "{name}");
+    }
+    // Nobody was lost: every departure came after its node's Finished.
+    assert_eq!(
+        s["transport"]["node_events"],
+        serde_json::json!([]),
+        "{}",
+        s["transport"]["node_events"]
+    );
+    let rec = coordinator::record::read_recording(dir.join("run.mcap")).unwrap();
+    assert!(rec.finished);
+    let c = &node(&s, "plant-4")["counters"];
+    assert_eq!(c["last_step"].as_u64(), Some(500), "{c}");
 }
