@@ -190,7 +190,15 @@ pub fn build_config(args: &ZenohArgs) -> Result<Config, TransportError> {
 /// In peer mode this succeeds even when a `--connect` peer is unreachable (zenoh keeps
 /// retrying); wait for an application-level sign of life, e.g. [`wait_for_matching`].
 pub fn open_session(args: &ZenohArgs) -> Result<Session, TransportError> {
-    let config = build_config(args)?;
+    open_session_with(build_config(args)?)
+}
+
+/// Opens a session with `config` as it is (a router's, or one a caller has edited).
+///
+/// Binaries open their sessions through here rather than `zenoh::open(..).wait()`: each crate
+/// that calls that compiles Zenoh's whole generic open path again, 35-40 s of a 2-core build
+/// per binary (cargo --timings, 2026-12-24).
+pub fn open_session_with(config: zenoh::Config) -> Result<Session, TransportError> {
     zenoh::open(config)
         .wait()
         .map_err(|e| TransportError::Open(e.to_string()))

@@ -73,7 +73,7 @@ fn main() {
             .insert_json5("access_control/enabled", "false")
             .expect("acl off");
     }
-    let session = match zenoh::open(config).wait() {
+    let session = match transport::open_session_with(config) {
         Ok(s) => s,
         Err(e) => {
             // E.g. no client certificate: the router refused the TLS handshake.

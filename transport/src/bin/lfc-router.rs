@@ -15,7 +15,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::Parser;
-use zenoh::{Config, Wait};
+use zenoh::Config;
 
 #[derive(Parser)]
 #[command(
@@ -93,7 +93,7 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let session = match zenoh::open(config).wait() {
+    let session = match transport::open_session_with(config) {
         Ok(s) => s,
         Err(e) => {
             eprintln!("lfc-router: opening the router: {e}");
