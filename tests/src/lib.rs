@@ -37,10 +37,12 @@ pub fn paper_scenario() -> PathBuf {
 /// A fresh, empty temporary directory unique to this test, removed when dropped. A test that
 /// fails keeps it (the panic is unwinding through the drop) and says where, for inspection.
 pub fn temp_dir(tag: &str) -> TestDir {
+    // Unique within the test binary too: two tests (or two calls of one) with the same tag.
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let d = std::env::temp_dir().join(format!(
         "lfc-test-{tag}-{}-{}",
         std::process::id(),
-        Instant::now().elapsed().as_nanos()
+        NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
     ));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();

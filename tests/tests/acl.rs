@@ -240,7 +240,6 @@ fn attacked_run(acl: bool) -> Attacked {
         );
     }
     drop(nodes);
-    let _ = std::fs::remove_dir_all(&dir);
     Attacked {
         summary,
         stolen,
@@ -275,7 +274,6 @@ fn only_the_right_controller_commands_an_area() {
     let sim_dir = temp_dir("acl-sim");
     let scenario = paper_scenario();
     let sim = simulate_json(&scenario, &["--set", DURATION], &sim_dir);
-    let _ = std::fs::remove_dir_all(&sim_dir);
 
     // Access control on.
     let on = attacked_run(true);

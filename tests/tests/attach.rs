@@ -125,8 +125,6 @@ fn attached_nodes_started_by_hand_give_the_simulated_result() {
     );
     let sim: Value = serde_json::from_str(&sim_out).unwrap();
     assert_eq!(summary["indices"], sim["indices"]);
-    let _ = std::fs::remove_dir_all(&dir);
-    let _ = std::fs::remove_dir_all(&sim_dir);
 }
 
 /// A realtime run with plant 2 an outside process (here the project's own plant-node, started
@@ -207,5 +205,4 @@ fn a_realtime_controller_of_an_outside_plant_answers_on_its_node_thread() {
     );
     let status = plant.wait_bounded(Duration::from_secs(30)).status;
     assert!(status.success(), "the outside plant failed: {status}");
-    let _ = std::fs::remove_dir_all(&dir);
 }

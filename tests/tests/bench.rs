@@ -679,8 +679,6 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
             assert!(target["pass"].is_boolean(), "not measured: {target}");
         }
     }
-
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -730,7 +728,6 @@ fn bench_only_runs_the_parts_asked_for() {
         stderr.contains("lockstp") && stderr.contains("lockstep") && stderr.contains("in-process"),
         "{stderr}"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -801,6 +798,4 @@ fn peers_reproduce_a_sixteen_area_grid_and_notice_a_wrong_model() {
             "{controller}: a 1 % wrong governor gain in area 3 still agrees to {diff:e}"
         );
     }
-
-    let _ = std::fs::remove_dir_all(&dir);
 }

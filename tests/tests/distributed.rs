@@ -122,7 +122,6 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
             eprintln!(
                 "skipped run {run}: SCHED_FIFO is not permitted here (needs root or CAP_SYS_NICE): {err}"
             );
-            let _ = std::fs::remove_dir_all(&dir);
             continue;
         }
         assert!(ok, "lockstep run failed: {err}");
@@ -228,7 +227,6 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
             recording.topics
         );
         csvs.push(std::fs::read(dir.join("gitsmc.csv")).unwrap());
-        let _ = std::fs::remove_dir_all(&dir);
     }
     for (i, csv) in csvs.iter().enumerate().skip(1) {
         assert!(
@@ -363,7 +361,6 @@ fn realtime_run(controller: &str, tag: &str) -> Value {
         beyond || d99 <= margin,
         "{ld}"
     );
-    let _ = std::fs::remove_dir_all(&dir);
     s
 }
 
@@ -386,7 +383,6 @@ fn scheduling_fifo_makes_the_coordinator_and_every_node_real_time() {
     );
     if !ok && err.contains("not permitted") {
         eprintln!("skipped: SCHED_FIFO is not permitted here (needs root or CAP_SYS_NICE): {err}");
-        let _ = std::fs::remove_dir_all(&dir);
         return;
     }
     assert!(ok, "realtime run with scheduling = fifo failed: {err}");
@@ -412,7 +408,6 @@ fn scheduling_fifo_makes_the_coordinator_and_every_node_real_time() {
         assert_eq!(process["priority"], 7, "{node}");
     }
     assert_eq!(s["stable"], true, "{}", s["areas"]);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -510,7 +505,6 @@ fn sigint_leaves_no_process_behind_and_a_readable_recording() {
         dir.join("gitsmc.summary.json").exists(),
         "partial summary not written"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -640,7 +634,6 @@ fn a_killed_plant_ends_the_run_naming_it_and_the_recording_stays_readable() {
         .unwrap()
         .clone();
     assert_ne!(plant2["exit_status"], 0, "{plant2}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -696,9 +689,7 @@ fn lockstep_with_twenty_percent_measurement_loss_counts_drops_and_reproduces() {
         let sim: Value = serde_json::from_str(&out).unwrap();
         assert_eq!(sim["impairments"], s["impairments"]);
         assert!(std::fs::read(dir.join("gitsmc.csv")).unwrap() == csv);
-        let _ = std::fs::remove_dir_all(&dir);
     }
-    let _ = std::fs::remove_dir_all(&run_dir);
 }
 
 #[test]
@@ -742,7 +733,6 @@ fn lockstep_with_every_impairment_equals_simulate_counters_included() {
         let s: Value = serde_json::from_str(&out).unwrap();
         let csv = std::fs::read(dir.join("gitsmc.csv")).unwrap();
         results.push((s, csv));
-        let _ = std::fs::remove_dir_all(&dir);
     }
     let (sim, sim_csv) = &results[0];
     let (net, net_csv) = &results[1];

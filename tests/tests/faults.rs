@@ -208,7 +208,6 @@ fn lockstep_in_callbacks_survives_a_killed_and_restarted_controller() {
         "area 2 df at the end {}",
         df.last().unwrap()
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -290,7 +289,6 @@ fn a_killed_controller_is_replaced_by_the_fallback_and_a_restarted_one_rejoins_b
 
     let rec = coordinator::record::read_recording(dir.join("run.mcap")).unwrap();
     assert!(rec.finished && rec.messages > 10_000);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -393,7 +391,6 @@ fn malformed_payloads_on_every_key_and_invalid_commands_are_counted_never_applie
         "{:?}",
         rec.topics.keys().collect::<Vec<_>>()
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A coordinator far behind its data: stopped (SIGSTOP) longer than the nodes wait for `Stop`

@@ -230,6 +230,4 @@ fn python_pi_controller_replaces_controller_one_and_matches_simulate() {
         out.display()
     );
     println!("pi.csv identical to simulate's ({} bytes)", run_csv.len());
-    let _ = std::fs::remove_dir_all(&dir);
-    let _ = std::fs::remove_dir_all(&sim_dir);
 }

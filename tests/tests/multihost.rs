@@ -96,6 +96,4 @@ fn paper_scenario_across_namespaces_through_the_router_matches_simulate() {
     let left = Command::new("ip").args(["netns", "list"]).output().unwrap();
     let left = String::from_utf8_lossy(&left.stdout);
     assert!(!left.contains(&prefix), "namespaces left behind: {left}");
-    let _ = std::fs::remove_dir_all(&out);
-    let _ = std::fs::remove_dir_all(&sim_dir);
 }

@@ -318,8 +318,6 @@ fn udp_loss_on_the_real_link_shows_up_as_lost_commands_at_the_configured_rate() 
             lost * 100.0
         );
     }
-    let _ = std::fs::remove_dir_all(&clean.dir);
-    let _ = std::fs::remove_dir_all(&lossy.dir);
 }
 
 #[test]
@@ -378,8 +376,6 @@ fn tcp_loss_on_the_real_link_loses_nothing_but_shows_up_as_retransmission_latenc
         p1 * 1e3,
         p0 * 1e3
     );
-    let _ = std::fs::remove_dir_all(&clean.dir);
-    let _ = std::fs::remove_dir_all(&lossy.dir);
 }
 
 #[test]

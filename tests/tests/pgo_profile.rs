@@ -355,7 +355,6 @@ fn main() {
     let bad = pgo_check(&profile, &host_kind);
     let bad_stderr = String::from_utf8_lossy(&bad.stderr).into_owned();
     let missing = pgo_check(&dir.join("no-such.profdata"), &as_trained);
-    let _ = std::fs::remove_dir_all(&dir);
     assert_eq!(good.status.code(), Some(0), "{good_stderr}");
     assert!(good_stderr.contains("profile matches"), "{good_stderr}");
     assert_eq!(bad.status.code(), Some(1), "{bad_stderr}");

@@ -215,7 +215,6 @@ fn systemd_analyze_verify_accepts_every_unit() {
         "systemd-analyze verify (status {}):\n{stderr}",
         out.status
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -378,5 +377,4 @@ fn a_deployment_started_from_the_units_runs_the_scenario_and_its_nodes_exit_with
         end.status,
         log("router.log")
     );
-    let _ = std::fs::remove_dir_all(&root);
 }
