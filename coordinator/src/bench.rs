@@ -2064,6 +2064,8 @@ fn bench_lockstep(
             "scheduling": t["scheduling"],
             "link": t["link"],
             "control_steps_per_s": sps,
+            // The run's rate over the coordinator's wall (the figure before 2026-12-24).
+            "control_steps_per_s_over_coordinator_wall": t["control_steps_per_s_over_coordinator_wall"],
             "cpu_us_per_step_all_processes": cpu_us_per_step,
             "deliveries_per_step": deliveries,
             "cpu_us_per_delivery": cpu_us_per_step / deliveries,

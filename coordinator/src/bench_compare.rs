@@ -218,7 +218,17 @@ const FIGURES: &[(&str, &str, Better, Getter)] = &[
         "lockstep 4 areas, default",
         "steps/s",
         Better::Higher,
-        |b| lockstep_row(b, 4, "auto").and_then(|r| num(r, &["control_steps_per_s"])),
+        |b| lockstep_row(b, 4, "auto").and_then(over_coordinator_wall),
+    ),
+    (
+        "lockstep 4 areas, default, by the plants' clocks (since 2026-12-24)",
+        "steps/s",
+        Better::Higher,
+        |b| {
+            lockstep_row(b, 4, "auto")
+                .filter(|r| r.get("control_steps_per_s_over_coordinator_wall").is_some())
+                .and_then(|r| num(r, &["control_steps_per_s"]))
+        },
     ),
     (
         "lockstep 4 areas, default, of crowded ceiling",
@@ -230,31 +240,25 @@ const FIGURES: &[(&str, &str, Better, Getter)] = &[
         "lockstep 4 areas, scheduling = fifo",
         "steps/s",
         Better::Higher,
-        |b| {
-            lockstep_row_in(b, 4, "auto", "areas", "fifo")
-                .and_then(|r| num(r, &["control_steps_per_s"]))
-        },
+        |b| lockstep_row_in(b, 4, "auto", "areas", "fifo").and_then(over_coordinator_wall),
     ),
     (
         "lockstep 4 areas, unpinned",
         "steps/s",
         Better::Higher,
-        |b| {
-            lockstep_row_in(b, 4, "auto", "none", "inherit")
-                .and_then(|r| num(r, &["control_steps_per_s"]))
-        },
+        |b| lockstep_row_in(b, 4, "auto", "none", "inherit").and_then(over_coordinator_wall),
     ),
     (
         "lockstep 4 areas, record = all",
         "steps/s",
         Better::Higher,
-        |b| lockstep_row(b, 4, "all").and_then(|r| num(r, &["control_steps_per_s"])),
+        |b| lockstep_row(b, 4, "all").and_then(over_coordinator_wall),
     ),
     (
         "lockstep 16 areas, default",
         "steps/s",
         Better::Higher,
-        |b| lockstep_row(b, 16, "auto").and_then(|r| num(r, &["control_steps_per_s"])),
+        |b| lockstep_row(b, 16, "auto").and_then(over_coordinator_wall),
     ),
     (
         "realtime 100 Hz, p99 over paced ping-pong p99",
@@ -308,6 +312,13 @@ const FIGURES: &[(&str, &str, Better, Getter)] = &[
         |b| num(b, &["cost", "lockstep_4", "peak_rss_max_node_mb"]),
     ),
 ];
+
+/// A lockstep row's steps/s over the coordinator's wall: the one definition every report has
+/// (`control_steps_per_s` was that until 2026-12-24, and is over the plants' stepping since).
+fn over_coordinator_wall(row: &Value) -> Option<f64> {
+    num(row, &["control_steps_per_s_over_coordinator_wall"])
+        .or_else(|| num(row, &["control_steps_per_s"]))
+}
 
 /// Both files' figures and targets.
 pub fn compare(base: &Value, new: &Value) -> Comparison {
@@ -588,6 +599,19 @@ mod tests {
             row(&c_old, "lockstep 4 areas, scheduling = fifo").base,
             None
         );
+        // Since 2026-12-24 a row's control_steps_per_s is over the plants' stepping: rows
+        // compare over the coordinator's wall, the one definition both reports have.
+        let mut stepping = bench(0.020, 5000.0, 512, true);
+        stepping["lockstep"][3]["control_steps_per_s"] = json!(5200.0);
+        stepping["lockstep"][3]["control_steps_per_s_over_coordinator_wall"] = json!(5000.0);
+        let c_new = compare(&bench(0.040, 2000.0, 512, false), &stepping);
+        let lockstep = row(&c_new, "lockstep 4 areas, default");
+        assert_eq!((lockstep.base, lockstep.new), (Some(2000.0), Some(5000.0)));
+        let clocks = row(
+            &c_new,
+            "lockstep 4 areas, default, by the plants' clocks (since 2026-12-24)",
+        );
+        assert_eq!((clocks.base, clocks.new), (None, Some(5200.0)));
         let unpinned = row(&c, "lockstep 4 areas, unpinned");
         assert_eq!((unpinned.base, unpinned.new), (Some(2.0), Some(2.0)));
         let all = row(&c, "lockstep 4 areas, record = all");

@@ -602,6 +602,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     // By key kind, named only for the summary: a name per message was an allocation per message.
     let mut channel_counts: std::collections::HashMap<KeyKind, u64> = Default::default();
     let mut last_step_seen = vec![None::<u64>; n];
+    // Each plant's send times of x(0) and x(steps), by its own clock.
+    let mut stepping_ns = vec![(None::<u64>, None::<u64>); n];
     let stall = Duration::from_secs_f64(opts.stall_timeout_s);
     let mut last_progress = Instant::now();
     let mut interrupted = false;
@@ -632,6 +634,11 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             let k = m.header.step as usize;
             if i < n && k <= steps as usize && m.header.area == area {
                 trace_states[i][k] = Some(m.state);
+                if k == 0 {
+                    stepping_ns[i].0 = Some(m.sent_wall_ns);
+                } else if k == steps as usize {
+                    stepping_ns[i].1 = Some(m.sent_wall_ns);
+                }
                 if k > 0 {
                     trace_applied[i][k - 1] = Some((m.applied_command_pu, m.command_status));
                 }
@@ -1029,11 +1036,21 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     }
     let record_stats = recorder.finish()?;
     let wall = started.elapsed().as_secs_f64();
-    let effective = if wall > 0.0 {
-        steps as f64 * scenario.step_s() / wall
-    } else {
-        0.0
-    };
+    // How long the stepping itself took: from x(0) to x(steps) of each plant by its own clock
+    // (one clock per span, so hosts need not agree), the longest over areas. The coordinator's
+    // wall also holds the end of the run (Stop, the nodes' exits, closing the recording: 0.26 s
+    // of a 7.3 s lockstep paper run, 2026-12-24) and, in realtime, whatever it lags its data.
+    let stepping_wall_s = stepping_ns
+        .iter()
+        .map(|span| match *span {
+            (Some(first), Some(last)) if last > first => Some((last - first) as f64 * 1e-9),
+            _ => None,
+        })
+        .collect::<Option<Vec<f64>>>()
+        .and_then(|spans| spans.into_iter().reduce(f64::max));
+    let stepping_or_wall = stepping_wall_s.unwrap_or(wall);
+    let per_s = |count: f64, over: f64| if over > 0.0 { count / over } else { 0.0 };
+    let effective = per_s(steps as f64 * scenario.step_s(), stepping_or_wall);
 
     // The process of a node this coordinator started (None: attached, external, remote).
     let spawned = |name: &str| children.nodes.iter().find(|p| p.name == name);
@@ -1114,7 +1131,12 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         },
         "jitter_p99_max_over_areas_s": max_of(&|s| s.counters.jitter_p99_s),
         "wall_s": wall,
-        "control_steps_per_s": if wall > 0.0 { steps as f64 / wall } else { 0.0 },
+        // By the plants' clocks (null when a plant's x(0) or x(steps) was not seen: then the
+        // rates below are over the coordinator's wall).
+        "stepping_wall_s": stepping_wall_s,
+        "control_steps_per_s": per_s(steps as f64, stepping_or_wall),
+        // The figure of every report before 2026-12-24.
+        "control_steps_per_s_over_coordinator_wall": per_s(steps as f64, wall),
         "node_events": node_events,
         "record": record.name(),
         "record_setting": record_setting.name(),
@@ -1163,7 +1185,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         },
         "speed_factor": speed,
         // Realtime plants slip their schedule after an overrun instead of catching up, so the
-        // achieved ratio of simulated to wall time can be below the requested speed factor.
+        // achieved ratio of simulated to wall time (the plants' stepping wall, above) can be
+        // below the requested speed factor.
         "effective_speed_factor": effective,
         // Where the coordinator ran (the spawned nodes too, unless some were attached or
         // external): the same run on another host is another measurement.

@@ -59,6 +59,25 @@ fn process_socket_inodes(pid: u32) -> Vec<u64> {
         .unwrap_or_default()
 }
 
+/// The stepping (x(0) to x(steps) by the plants' clocks) lies within the coordinator's wall,
+/// which also holds the end of the run, and the rates follow from both.
+fn assert_stepping_within_the_coordinators_wall(t: &Value) {
+    let stepping = t["stepping_wall_s"].as_f64().expect("stepping_wall_s");
+    let wall = t["wall_s"].as_f64().unwrap();
+    assert!(
+        stepping > 0.0 && stepping < wall,
+        "stepping {stepping} s, wall {wall} s"
+    );
+    let per_s = t["control_steps_per_s"].as_f64().unwrap();
+    let over_wall = t["control_steps_per_s_over_coordinator_wall"]
+        .as_f64()
+        .unwrap();
+    assert!(
+        (per_s * stepping - over_wall * wall).abs() < 1e-6 * per_s * stepping,
+        "{t}"
+    );
+}
+
 fn indices(v: &Value) -> [f64; 4] {
     let ix = &v["indices"];
     ["ITAE", "IAE", "ITSE", "ISE"].map(|k| ix[k].as_f64().expect(k))
@@ -143,6 +162,7 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
             assert!(rel_diff(*a, b) <= 1e-9, "lockstep {a} vs simulate {b}");
         }
         assert_eq!(summary["transport"]["decode_errors"], 0);
+        assert_stepping_within_the_coordinators_wall(&summary["transport"]);
         // Nobody left or joined: the starting line-up is not reported as joins.
         assert_eq!(
             summary["transport"]["node_events"].as_array().map(Vec::len),
@@ -275,6 +295,14 @@ fn realtime_run(controller: &str, tag: &str) -> Value {
     assert!(ok, "realtime run failed: {err}");
     let s: Value = serde_json::from_str(&out).unwrap();
     assert_eq!(s["mode"], "realtime");
+    assert_stepping_within_the_coordinators_wall(&s["transport"]);
+    // The plants' speed, by their clocks, over the paper scenario's 400 s simulated.
+    let stepping = s["transport"]["stepping_wall_s"].as_f64().unwrap();
+    let effective = s["transport"]["effective_speed_factor"].as_f64().unwrap();
+    assert!(
+        (effective * stepping - 400.0).abs() < 1e-6,
+        "{effective} x {stepping} s"
+    );
     // `cpu_affinity = "auto"` leaves realtime nodes to the scheduler, and `scheduling =
     // "inherit"` leaves every process in the class it was started with (seen for all eight).
     assert_eq!(s["transport"]["cpu_affinity"], "none");
