@@ -69,17 +69,12 @@ fn controller_bin() -> PathBuf {
 fn plant_bin() -> PathBuf {
     let dir = controller_bin().parent().unwrap().to_path_buf();
     let bin = dir.join(format!("plant-node{}", std::env::consts::EXE_SUFFIX));
-    if !bin.exists() {
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let mut cmd = Command::new(cargo);
-        cmd.args(["build", "-p", "plant-node", "--bin", "plant-node"]);
-        if dir.ends_with("release") {
-            cmd.arg("--release");
-        }
-        let status = cmd.status().expect("running cargo build for plant-node");
-        assert!(status.success(), "building plant-node failed");
-    }
-    assert!(bin.exists(), "{} missing", bin.display());
+    // Cargo builds a test's own crate's binaries only; scripts/test.sh builds every one first.
+    assert!(
+        bin.exists(),
+        "{} is missing: build the workspace's binaries first (scripts/test.sh does)",
+        bin.display()
+    );
     bin
 }
 
@@ -507,9 +502,25 @@ fn lockstep_is_bit_identical_then_realtime_completes() {
                 assert_eq!(m.state, r.state, "step {}", m.header.step);
             }
         }
-        // The trajectory stays close to the lockstep one (one step of command delay).
-        let df_end = meas[END_STEP as usize].as_ref().unwrap().state[state_index::FREQUENCY];
-        assert!(df_end.is_finite());
+        // The trajectory stays close to the lockstep one: a step or two of command delay
+        // against time constants of 80 ms and more moves the frequency's peak by a few per cent.
+        let frequency = state_index::FREQUENCY;
+        let peak = |xs: &mut dyn Iterator<Item = f64>| xs.fold(0.0_f64, |m, x| m.max(x.abs()));
+        let reference_peak = peak(&mut reference.iter().map(|x| x[frequency]));
+        let realtime_peak = peak(&mut recorded.iter().map(|m| m.state[frequency]));
+        eprintln!("peak |df|: real time {realtime_peak:e}, lockstep {reference_peak:e}");
+        assert!(
+            reference_peak > 0.0 && (realtime_peak / reference_peak - 1.0).abs() < 0.25,
+            "peak frequency deviation {realtime_peak:e} in real time against {reference_peak:e} \
+             in lockstep"
+        );
+        let end_gap = (recorded[END_STEP as usize].state[frequency]
+            - reference[END_STEP as usize][frequency])
+            .abs();
+        assert!(
+            end_gap < 0.2 * reference_peak,
+            "the frequency at the end is {end_gap:e} from lockstep's (peak {reference_peak:e})"
+        );
         finish(&mut h, &mut plant, &mut ctl);
     }
 }
@@ -650,7 +661,7 @@ fn exit_paths_area_mismatch_startup_timeout_and_sigterm() {
     // No Start within startup_timeout_s: exit 2.
     let mut c = run(plant_bin(), "1", &pf);
     assert_eq!(c.wait_exit(Duration::from_secs(15)), Some(2));
-    // SIGTERM while waiting for Start: exit 130, with a last (Failed) status.
+    // SIGTERM to a controller waiting for Start: exit 130, with a last (Failed) status.
     plant_cfg.startup_timeout_s = 30.0;
     let ctl_cfg = ControllerNodeConfig {
         run_id: h.run.to_string(),
@@ -669,12 +680,32 @@ fn exit_paths_area_mismatch_startup_timeout_and_sigterm() {
     let cf = h.dir.join("ctl.json");
     std::fs::write(&cf, serde_json::to_string(&ctl_cfg).unwrap()).unwrap();
     let mut c = run(controller_bin(), "1", &cf);
-    std::thread::sleep(Duration::from_millis(1500));
+    // Its first status comes from its waiting loop, after its signal handlers are installed.
+    let controller_status = |state: NodeState| {
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while Instant::now() < deadline {
+            if let Ok(Ev::Status(s)) = h.events.recv_timeout(Duration::from_millis(100)) {
+                if s.header.role == Role::Controller && s.state == state {
+                    return true;
+                }
+            }
+        }
+        false
+    };
+    assert!(
+        controller_status(NodeState::Starting),
+        "no Starting status from the controller in 20 s"
+    );
     let pid = c.0.as_ref().unwrap().id() as i32;
+    // SAFETY: signalling a child this test started.
     unsafe {
         libc::kill(pid, libc::SIGTERM);
     }
     assert_eq!(c.wait_exit(Duration::from_secs(10)), Some(130));
+    assert!(
+        controller_status(NodeState::Failed),
+        "no last Failed status from the controller"
+    );
 }
 
 #[test]
@@ -691,7 +722,16 @@ fn nodes_exit_when_the_coordinator_goes_away() {
         step_s: STEP_S,
         speed_factor: 1.0,
     });
-    std::thread::sleep(Duration::from_millis(500));
+    // The coordinator leaves in the middle of the run: once the plant has stepped.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        assert!(Instant::now() < deadline, "the plant did not step in 20 s");
+        if let Ok(Ev::Meas(m)) = h.events.recv_timeout(Duration::from_millis(100)) {
+            if m.header.step > 0 {
+                break;
+            }
+        }
+    }
     h.session.close().wait().unwrap();
     assert_eq!(
         plant.wait_exit(Duration::from_secs(10)),

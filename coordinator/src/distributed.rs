@@ -315,11 +315,21 @@ pub fn write_node_configs_with_outside(
         };
         let p = dir.join(format!("plant-{}.json", i + 1));
         let c = dir.join(format!("controller-{}.json", i + 1));
-        std::fs::write(&p, serde_json::to_string_pretty(&plant)?)?;
-        std::fs::write(&c, serde_json::to_string_pretty(&ctrl)?)?;
+        write_whole(&p, &serde_json::to_string_pretty(&plant)?)?;
+        write_whole(&c, &serde_json::to_string_pretty(&ctrl)?)?;
         out.push((p, c));
     }
     Ok(out)
+}
+
+/// Writes a file under a temporary name and renames it into place: a node started by hand
+/// (`--attach`) or by a script the moment the file appears never reads half of it.
+fn write_whole(path: &Path, contents: &str) -> Result<()> {
+    let partial = path.with_extension("json.partial");
+    std::fs::write(&partial, contents).with_context(|| format!("writing {}", partial.display()))?;
+    std::fs::rename(&partial, path)
+        .with_context(|| format!("renaming {} to {}", partial.display(), path.display()))?;
+    Ok(())
 }
 
 /// The longest path a Unix socket may have (`sun_path` is 108 bytes with the terminating NUL).

@@ -706,7 +706,9 @@ mod tests {
     }
 
     #[test]
-    fn large_run_renders_quickly() {
+    fn large_run_renders() {
+        // Its speed is the decimation's (tested in decimation_keeps_extremes_and_breaks_at_nan:
+        // at most four points per pixel column), not a wall-clock bound here.
         let dir = temp_dir("large");
         let traces: Vec<RunTrace> = ["gitsmc", "pi", "other"]
             .iter()
@@ -719,9 +721,6 @@ mod tests {
         let elapsed = start.elapsed();
         check_files(&dir, &written);
         eprintln!("3 traces x 4 areas x 40,001 samples: {elapsed:?}");
-        if !cfg!(debug_assertions) {
-            assert!(elapsed.as_secs_f64() < 2.0, "took {elapsed:?}");
-        }
         std::fs::remove_dir_all(&dir).ok();
     }
 

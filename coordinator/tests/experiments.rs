@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 use std::process::Command;
+use std::time::Duration;
 
 use controller_node::ControllerKind;
 use coordinator::compare::delay_margin_on;
@@ -14,6 +15,7 @@ use coordinator::indices::is_stable;
 use coordinator::scenario::Scenario;
 use coordinator::sim::simulate;
 use indicatif::ProgressBar;
+use lfc_test_support::output_within;
 
 fn paper() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper.toml")
@@ -257,10 +259,11 @@ fn bad_lists_are_refused_naming_the_argument() {
 }
 
 fn coordinator(args: &[&str]) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_coordinator"))
-        .args(args)
-        .output()
-        .expect("coordinator runs");
+    let out = output_within(
+        Command::new(env!("CARGO_BIN_EXE_coordinator")).args(args),
+        Duration::from_secs(300),
+    )
+    .expect("coordinator runs");
     (
         out.status.success(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
@@ -379,10 +382,11 @@ fn margin_command_keeps_its_delay_output_and_json() {
             tmp.to_str().unwrap(),
         ];
         args.extend_from_slice(extra);
-        let out = Command::new(env!("CARGO_BIN_EXE_coordinator"))
-            .args(&args)
-            .output()
-            .unwrap();
+        let out = output_within(
+            Command::new(env!("CARGO_BIN_EXE_coordinator")).args(&args),
+            Duration::from_secs(300),
+        )
+        .unwrap();
         assert!(
             out.status.success(),
             "{}",

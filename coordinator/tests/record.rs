@@ -6,6 +6,7 @@ use std::process::Command;
 use std::time::Duration;
 
 use coordinator::record::{read_recording, Recorder, RecorderOptions, RunMetadata};
+use lfc_test_support::output_within;
 use proto::{
     encode, ChannelCounters, ChannelKind, CommandStatus, DisturbanceBlock, DisturbanceSample,
     FrequencyShare, GovernorCommand, Header, Measurement, MessageKind, NodeCounters, NodeState,
@@ -381,9 +382,10 @@ fn metadata_toml() -> String {
 
 /// Reads the file with the `mcap` PyPI package, if python3 has it.
 fn python_reads(path: &std::path::Path, messages: u64) {
-    let probe = Command::new("python3")
-        .args(["-c", "import mcap.reader"])
-        .output();
+    let probe = output_within(
+        Command::new("python3").args(["-c", "import mcap.reader"]),
+        Duration::from_secs(120),
+    );
     match probe {
         Ok(out) if out.status.success() => {}
         _ => {
@@ -405,12 +407,11 @@ with open(sys.argv[1], "rb") as f:
     names = sorted(m.name for m in reader.iter_metadata())
 print(n, ",".join(names))
 "#;
-    let out = Command::new("python3")
-        .arg("-c")
-        .arg(script)
-        .arg(path)
-        .output()
-        .unwrap();
+    let out = output_within(
+        Command::new("python3").arg("-c").arg(script).arg(path),
+        Duration::from_secs(120),
+    )
+    .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     if !out.status.success() {
         let stderr = String::from_utf8_lossy(&out.stderr);

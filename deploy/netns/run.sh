@@ -59,8 +59,13 @@ ip netns exec "$prefix-co" "$bin/coordinator" run "$scenario" --mode "$mode" --a
   > "$out/summary.json" 2> "$out/logs/coordinator.log" &
 coord=$!
 
-for _ in $(seq 600); do ls "$out/run/nodes/"controller-*.json >/dev/null 2>&1 && break; sleep 0.1; done
-sleep 0.2
+# The coordinator writes every node config, then says so (attach mode) and waits for the nodes.
+for _ in $(seq 600); do
+  grep -q "attach mode" "$out/logs/coordinator.log" 2>/dev/null && break
+  kill -0 "$coord" 2>/dev/null || break
+  sleep 0.1
+done
+grep -q "attach mode" "$out/logs/coordinator.log" || { echo "run.sh: the coordinator did not get to attach mode" >&2; cat "$out/logs/coordinator.log" >&2; exit 1; }
 areas=$(ls "$out/run/nodes/" | sed -n 's/^plant-\([0-9]*\)\.json$/\1/p' | sort -n)
 count=$(echo "$areas" | wc -w)
 [ "$count" -gt 0 ] || { echo "run.sh: no node configs in $out/run/nodes" >&2; exit 1; }

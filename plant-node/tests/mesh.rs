@@ -63,8 +63,8 @@ fn peers_connecting_to_a_third_session_reach_each_other() {
     // direct by closing the hub.
     hub.close().wait().unwrap();
     drop(hub);
-    std::thread::sleep(Duration::from_millis(200));
-    while rx.try_recv().is_ok() {}
+    // Once close() returned no message can pass through the hub, and wait_for matches the new
+    // payload only (old "first"s still queued are skipped).
     assert!(
         wait_for(&rx, &publisher, b"second", Duration::from_secs(5)),
         "b and c lost each other when the hub closed: no direct link"

@@ -1,8 +1,9 @@
 //! Helpers for the end-to-end tests: locating the release binaries, running commands with a
 //! time bound, and guaranteeing that no child outlives a test.
 
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// `target/release-nolto` when run by scripts/test.sh (whichever profile directory holds this
@@ -82,54 +83,7 @@ impl Drop for TestDir {
     }
 }
 
-/// A child that is killed (its whole process group) and reaped when dropped.
-pub struct Guard(pub Option<Child>);
-
-impl Guard {
-    pub fn spawn(cmd: &mut Command) -> Guard {
-        use std::os::unix::process::CommandExt;
-        cmd.process_group(0);
-        Guard(Some(cmd.spawn().expect("spawn")))
-    }
-
-    pub fn pid(&self) -> u32 {
-        self.0.as_ref().unwrap().id()
-    }
-
-    /// Waits up to `limit`; on timeout kills the group and panics.
-    pub fn wait_bounded(&mut self, limit: Duration) -> Output {
-        let deadline = Instant::now() + limit;
-        loop {
-            let child = self.0.as_mut().unwrap();
-            if child.try_wait().expect("try_wait").is_some() {
-                let child = self.0.take().unwrap();
-                return child.wait_with_output().expect("output");
-            }
-            if Instant::now() > deadline {
-                self.kill();
-                panic!("command did not finish within {limit:?}");
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-
-    pub fn kill(&mut self) {
-        if let Some(mut c) = self.0.take() {
-            // SAFETY: signalling the process group we created for this child.
-            unsafe {
-                libc::kill(-(c.id() as i32), libc::SIGKILL);
-            }
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        self.kill();
-    }
-}
+pub use lfc_test_support::{output_within, Guard};
 
 /// Runs `coordinator ARGS`, bounded in time; returns (status success, stdout, stderr).
 pub fn coordinator(args: &[&str], limit: Duration) -> (bool, String, String) {
@@ -247,13 +201,15 @@ pub fn python_with(modules: &[&str]) -> Result<PathBuf, String> {
     let probe = format!("import {}", modules.join(", "));
     let mut why = Vec::new();
     for python in candidates {
-        match Command::new(&python)
+        let probe_run = Command::new(&python)
             .args(["-c", &probe])
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
-            .output()
-        {
+            .process_group(0)
+            .spawn()
+            .map(|child| Guard(Some(child)).wait_bounded(Duration::from_secs(120)));
+        match probe_run {
             Ok(out) if out.status.success() => return Ok(python),
             Ok(out) => why.push(format!(
                 "{}: {}",

@@ -100,6 +100,10 @@ fn attacked_run(acl: bool) -> Attacked {
         dep.to_str().unwrap(),
         "--router",
         &router_ep,
+        // The router's default listener is every interface (tls/0.0.0.0:port, what a
+        // deployment needs); a test listens on loopback only.
+        "--router-listen",
+        &router_ep,
         "--extra-cert",
         "rogue",
     ];
@@ -166,7 +170,9 @@ fn attacked_run(acl: bool) -> Attacked {
     // Flooders (2 kHz blind plus an answer to every measurement they see) and quiet askers that
     // only query the clock for the Start, as a restarted controller does: a flooder's own link
     // can break under its load when nothing restrains it, which would say nothing about the ACL.
-    let rogue = |cfg: &str, asker: bool| {
+    let rogue = |cfg: &str, asker: bool, ready: &Path| {
+        let zcfg = p(&dep.join(cfg));
+        let ready = p(&ready.to_path_buf());
         let mut args = vec![
             "--run-id",
             run_id.as_str(),
@@ -178,21 +184,30 @@ fn attacked_run(acl: bool) -> Attacked {
             "3000",
             "--listen",
             "tls/127.0.0.1:0",
+            "--zenoh-config",
+            zcfg.as_str(),
+            "--ready-file",
+            ready.as_str(),
         ];
         if asker {
             args.extend(["--rate-hz", "1", "--no-reply", "--query-clock"]);
         } else {
             args.extend(["--rate-hz", "2000"]);
         }
-        let zcfg = p(&dep.join(cfg));
-        args.extend(["--zenoh-config", zcfg.as_str()]);
         spawn("lfc-rogue", &args, None)
     };
-    let stolen = rogue("controller-2.json5", false);
-    let unknown = rogue("rogue.json5", false);
-    let stolen_asker = rogue("controller-2.json5", true);
-    let unknown_asker = rogue("rogue.json5", true);
-    std::thread::sleep(Duration::from_millis(500));
+    let ready: Vec<PathBuf> = (0..4)
+        .map(|i| dir.join(format!("rogue-{i}.ready")))
+        .collect();
+    let stolen = rogue("controller-2.json5", false, &ready[0]);
+    let unknown = rogue("rogue.json5", false, &ready[1]);
+    let stolen_asker = rogue("controller-2.json5", true, &ready[2]);
+    let unknown_asker = rogue("rogue.json5", true, &ready[3]);
+    // The nodes start once every rogue is in place (session open or refused), so the attack
+    // covers the whole run.
+    wait_for("the rogues in place", Duration::from_secs(60), || {
+        ready.iter().all(|r| r.exists())
+    });
     let mut nodes = Vec::new();
     for a in 1..=4 {
         for role in ["plant", "controller"] {
@@ -260,13 +275,16 @@ fn node<'a>(summary: &'a Value, name: &str) -> &'a Value {
 }
 
 fn counter(summary: &Value, name: &str, field: &str) -> u64 {
-    node(summary, name)["counters"][field].as_u64().unwrap_or(0)
+    // A missing counter is a failure, not a zero: the zero checks below would pass vacuously.
+    node(summary, name)["counters"][field]
+        .as_u64()
+        .unwrap_or_else(|| panic!("{name} has no counter {field}"))
 }
 
 fn channel(summary: &Value, key: &str) -> u64 {
     summary["transport"]["messages_per_channel"][key]
         .as_u64()
-        .unwrap_or(0)
+        .unwrap_or_else(|| panic!("no channel {key} in the summary's messages_per_channel"))
 }
 
 #[test]

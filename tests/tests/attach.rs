@@ -157,8 +157,19 @@ fn a_realtime_controller_of_an_outside_plant_answers_on_its_node_thread() {
     );
     let nodes = dir.join("nodes");
     let deadline = Instant::now() + Duration::from_secs(60);
-    while json_file(&nodes.join("plant-2.json")).is_none() {
-        assert!(Instant::now() < deadline, "plant-2.json never appeared");
+    // Every config this test reads, whole (the coordinator writes them one after another).
+    let read_by_this_test = [
+        "plant-2.json",
+        "controller-1.json",
+        "controller-2.json",
+        "controller-3.json",
+        "controller-4.json",
+    ];
+    while !read_by_this_test
+        .iter()
+        .all(|f| json_file(&nodes.join(f)).is_some())
+    {
+        assert!(Instant::now() < deadline, "the node configs never appeared");
         std::thread::sleep(Duration::from_millis(20));
     }
     let controller = |a: usize| json_file(&nodes.join(format!("controller-{a}.json"))).unwrap();

@@ -371,12 +371,11 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     // imports zenoh (CI installs it), it ran both ways with the same messages.
     let peer = &pingpong["python_peer"];
     let zenoh_python = python.as_ref().is_ok_and(|p| {
-        std::process::Command::new(p)
-            .args(["-c", "import zenoh"])
-            .stdin(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
+        output_within(
+            std::process::Command::new(p).args(["-c", "import zenoh"]),
+            Duration::from_secs(120),
+        )
+        .is_ok_and(|o| o.status.success())
     });
     if zenoh_python {
         for way in ["placed_by_scheduler", "same_cpu"] {

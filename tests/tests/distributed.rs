@@ -486,8 +486,12 @@ fn sigint_leaves_no_process_behind_and_a_readable_recording() {
         std::thread::sleep(Duration::from_millis(50));
     }
     let needle = dir.to_str().unwrap().to_string();
-    let nodes = processes_mentioning(&needle);
-    assert!(!nodes.is_empty(), "no node processes seen");
+    // The coordinator's own command line names the directory too: only the nodes count.
+    let nodes: Vec<(u32, String)> = processes_mentioning(&needle)
+        .into_iter()
+        .filter(|(_, c)| c.contains("-node "))
+        .collect();
+    assert_eq!(nodes.len(), 8, "node processes: {nodes:?}");
     // The coordinator started every node, so they talk over Unix sockets in its run's own
     // directory (`runtime.link = "auto"`), and none of them has a TCP connection open.
     let coordinator_pid = run.pid();
@@ -495,7 +499,7 @@ fn sigint_leaves_no_process_behind_and_a_readable_recording() {
     assert_eq!(socket_dirs.len(), 1, "{socket_dirs:?}");
     let tcp = socket_inodes("/proc/net/tcp");
     let unix = socket_inodes("/proc/net/unix");
-    for (pid, cmdline) in nodes.iter().filter(|(_, c)| c.contains("-node ")) {
+    for (pid, cmdline) in &nodes {
         let fds = process_socket_inodes(*pid);
         assert!(
             fds.iter().any(|inode| unix.contains(inode)),
@@ -561,7 +565,14 @@ fn a_coordinator_killed_by_sigkill_takes_its_nodes_and_the_next_run_removes_its_
     let socket_dirs = run_socket_dirs(coordinator_pid);
     assert_eq!(socket_dirs.len(), 1, "{socket_dirs:?}");
     let needle = dir.join("killed").display().to_string();
-    assert!(!processes_mentioning(&needle).is_empty());
+    let nodes = processes_mentioning(&needle)
+        .into_iter()
+        .filter(|(_, c)| c.contains("-node "))
+        .count();
+    assert_eq!(
+        nodes, 8,
+        "node processes of the run before the coordinator is killed"
+    );
     // SAFETY: killing the coordinator process this test spawned (not its group: the nodes must
     // go by themselves).
     unsafe {

@@ -169,7 +169,12 @@ fn lockstep_in_callbacks_survives_a_killed_and_restarted_controller() {
     );
     let (plant_log, mut restarted) = kill_and_restart_controller_2(&dir);
     let out = coordinator.wait_bounded(Duration::from_secs(300));
-    restarted.wait_bounded(Duration::from_secs(30));
+    let restarted = restarted.wait_bounded(Duration::from_secs(30));
+    assert!(
+        restarted.status.success(),
+        "the restarted controller exited with {}",
+        restarted.status
+    );
     assert!(
         out.status.success(),
         "{}",
@@ -233,7 +238,12 @@ fn a_killed_controller_is_replaced_by_the_fallback_and_a_restarted_one_rejoins_b
         "plant-2 never left the fallback after the controller restarted"
     );
     let out = coordinator.wait_bounded(Duration::from_secs(180));
-    restarted.wait_bounded(Duration::from_secs(30));
+    let restarted = restarted.wait_bounded(Duration::from_secs(30));
+    assert!(
+        restarted.status.success(),
+        "the restarted controller exited with {}",
+        restarted.status
+    );
     assert!(
         out.status.success(),
         "{}",

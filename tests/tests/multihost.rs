@@ -16,11 +16,10 @@ struct Namespaces(String);
 
 impl Drop for Namespaces {
     fn drop(&mut self) {
-        let _ = Command::new(workspace().join("deploy/netns/down.sh"))
-            .arg(&self.0)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .status();
+        let _ = output_within(
+            Command::new(workspace().join("deploy/netns/down.sh")).arg(&self.0),
+            Duration::from_secs(60),
+        );
     }
 }
 
@@ -29,19 +28,24 @@ fn netns_permitted(probe: &str) -> Result<(), String> {
     if unsafe { libc::geteuid() } != 0 {
         return Err("not root".into());
     }
-    let add = Command::new("ip")
-        .args(["netns", "add", probe])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .output()
-        .map_err(|e| format!("`ip` not runnable: {e}"))?;
+    let add = output_within(
+        Command::new("ip").args(["netns", "add", probe]),
+        Duration::from_secs(30),
+    )
+    .map_err(|e| format!("`ip` not runnable: {e}"))?;
     if !add.status.success() {
         return Err(format!(
             "`ip netns add` refused: {}",
             String::from_utf8_lossy(&add.stderr).trim()
         ));
     }
-    let _ = Command::new("ip").args(["netns", "del", probe]).status();
+    let deleted = output_within(
+        Command::new("ip").args(["netns", "del", probe]),
+        Duration::from_secs(30),
+    );
+    if !deleted.as_ref().is_ok_and(|o| o.status.success()) {
+        return Err(format!("`ip netns del {probe}` failed: {deleted:?}"));
+    }
     Ok(())
 }
 
@@ -93,7 +97,11 @@ fn paper_scenario_across_namespaces_through_the_router_matches_simulate() {
     );
     drop(g);
     // Nothing of the run is left: no namespace of ours.
-    let left = Command::new("ip").args(["netns", "list"]).output().unwrap();
+    let left = output_within(
+        Command::new("ip").args(["netns", "list"]),
+        Duration::from_secs(30),
+    )
+    .unwrap();
     let left = String::from_utf8_lossy(&left.stdout);
     assert!(!left.contains(&prefix), "namespaces left behind: {left}");
 }

@@ -14,7 +14,7 @@ use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
-use lfc_tests::{binary, paper_scenario, temp_dir, workspace, Guard, TestDir};
+use lfc_tests::{binary, output_within, paper_scenario, temp_dir, workspace, Guard, TestDir};
 use serde_json::Value;
 
 /// The configured loss, controller -> plant, in percent.
@@ -40,11 +40,7 @@ fn unsupported() -> Option<String> {
         return Some("not root: network namespaces need root".into());
     }
     let ok = |cmd: &mut Command| {
-        cmd.stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
+        output_within(cmd, Duration::from_secs(30)).is_ok_and(|o| o.status.success())
     };
     if !ok(Command::new("ip").arg("-V")) {
         return Some("`ip` (iproute2) is missing".into());
@@ -60,7 +56,11 @@ fn unsupported() -> Option<String> {
     if !ok(Command::new("ip").args(["netns", "add", &probe])) {
         return Some("`ip netns add` is not permitted here".into());
     }
-    let _ = ok(Command::new("ip").args(["netns", "del", &probe]));
+    if !ok(Command::new("ip").args(["netns", "del", &probe])) {
+        return Some(format!(
+            "`ip netns del {probe}` failed (the probe may be left behind)"
+        ));
+    }
     None
 }
 
@@ -98,10 +98,10 @@ impl Testbed {
 
 impl Drop for Testbed {
     fn drop(&mut self) {
-        let _ = Command::new(netem_dir().join("down.sh"))
-            .arg(&self.prefix)
-            .stdin(Stdio::null())
-            .status();
+        let _ = output_within(
+            Command::new(netem_dir().join("down.sh")).arg(&self.prefix),
+            Duration::from_secs(60),
+        );
     }
 }
 
@@ -408,11 +408,13 @@ fn testbed_scripts_create_impair_and_remove_the_namespaces() {
     assert_eq!(bed.namespaces_left().len(), 3);
     let (code, text) = sh("impair.sh", &[p, "pl", "pc0", "--loss", "10", "--ingress"]);
     assert_eq!(code, Some(0), "{text}");
-    let rules = Command::new("ip")
-        .args(["netns", "exec", &format!("{p}-pl")])
-        .args(["nft", "list", "table", "inet", "lfc_netem"])
-        .output()
-        .unwrap();
+    let rules = output_within(
+        Command::new("ip")
+            .args(["netns", "exec", &format!("{p}-pl")])
+            .args(["nft", "list", "table", "inet", "lfc_netem"]),
+        Duration::from_secs(30),
+    )
+    .unwrap();
     let rules = String::from_utf8_lossy(&rules.stdout);
     assert!(
         rules.contains("numgen random mod 100 < 10") && rules.contains("iifname \"pc0\""),

@@ -37,9 +37,7 @@ fn profile_llvm_major() -> String {
 
 /// The value of the line starting with `key` in `rustc -vV`.
 fn rustc_vv(key: &str) -> String {
-    let out = Command::new("rustc")
-        .arg("-vV")
-        .output()
+    let out = output_within(Command::new("rustc").arg("-vV"), Duration::from_secs(60))
         .expect("rustc -vV");
     let text = String::from_utf8_lossy(&out.stdout).into_owned();
     text.lines()
@@ -76,7 +74,7 @@ fn dry_run_with_path(pgo: Option<&str>, path_first: Option<&Path>) -> Output {
         Some(v) => cmd.env("LFC_PGO", v),
         None => cmd.env_remove("LFC_PGO"),
     };
-    let out = cmd.output().expect("bash scripts/build.sh");
+    let out = output_within(&mut cmd, Duration::from_secs(120)).expect("bash scripts/build.sh");
     assert!(out.status.success(), "build.sh dry run failed: {out:?}");
     out
 }
@@ -165,15 +163,17 @@ fn compile_with_profile(profile: &Path, dir: &Path) -> Output {
         "pub fn area_step(x: &mut [f64], k: f64) { for v in x { *v = v.mul_add(k, 1.0); } }\n",
     )
     .unwrap();
-    Command::new("rustc")
-        .args(["--edition", "2021", "--crate-type", "lib", "-Copt-level=3"])
-        .arg(format!("-Cprofile-use={}", profile.display()))
-        .arg("-Cllvm-args=-no-pgo-warn-mismatch")
-        .arg("--out-dir")
-        .arg(dir)
-        .arg(&src)
-        .output()
-        .expect("rustc")
+    output_within(
+        Command::new("rustc")
+            .args(["--edition", "2021", "--crate-type", "lib", "-Copt-level=3"])
+            .arg(format!("-Cprofile-use={}", profile.display()))
+            .arg("-Cllvm-args=-no-pgo-warn-mismatch")
+            .arg("--out-dir")
+            .arg(dir)
+            .arg(&src),
+        Duration::from_secs(120),
+    )
+    .expect("rustc")
 }
 
 #[test]
@@ -217,10 +217,11 @@ fn this_rustc_reads_the_committed_profile_and_warns_of_a_damaged_one() {
 
 /// rustup's llvm-tools for this toolchain, or why not.
 fn llvm_tool(name: &str) -> Result<PathBuf, String> {
-    let out = Command::new("rustc")
-        .args(["--print", "sysroot"])
-        .output()
-        .map_err(|e| format!("rustc --print sysroot: {e}"))?;
+    let out = output_within(
+        Command::new("rustc").args(["--print", "sysroot"]),
+        Duration::from_secs(60),
+    )
+    .map_err(|e| format!("rustc --print sysroot: {e}"))?;
     let sysroot = String::from_utf8_lossy(&out.stdout).trim().to_string();
     let tool = Path::new(&sysroot)
         .join("lib/rustlib")
@@ -272,12 +273,14 @@ fn cargo_build(dir: &Path, target_dir: &Path, rustflags: &str, target: Option<&s
 }
 
 fn pgo_check(profile: &Path, binary: &Path) -> Output {
-    Command::new("bash")
-        .arg(workspace().join("scripts/pgo-check.sh"))
-        .arg(profile)
-        .arg(binary)
-        .output()
-        .expect("bash scripts/pgo-check.sh")
+    output_within(
+        Command::new("bash")
+            .arg(workspace().join("scripts/pgo-check.sh"))
+            .arg(profile)
+            .arg(binary),
+        Duration::from_secs(120),
+    )
+    .expect("bash scripts/pgo-check.sh")
 }
 
 #[test]

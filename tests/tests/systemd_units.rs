@@ -168,12 +168,11 @@ fn exited(child: &mut Guard) -> Option<std::process::ExitStatus> {
 
 #[test]
 fn systemd_analyze_verify_accepts_every_unit() {
-    if Command::new("systemd-analyze")
-        .arg("--version")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_err()
+    if output_within(
+        Command::new("systemd-analyze").arg("--version"),
+        Duration::from_secs(30),
+    )
+    .is_err()
     {
         eprintln!("SKIPPED systemd unit verification: systemd-analyze is not installed");
         return;
@@ -204,11 +203,13 @@ fn systemd_analyze_verify_accepts_every_unit() {
         ],
         "the units docs/deploy.md describes"
     );
-    let out = Command::new("systemd-analyze")
-        .arg("verify")
-        .args(names.iter().map(|n| dir.join(n)))
-        .output()
-        .unwrap();
+    let out = output_within(
+        Command::new("systemd-analyze")
+            .arg("verify")
+            .args(names.iter().map(|n| dir.join(n))),
+        Duration::from_secs(120),
+    )
+    .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
         out.status.success() && stderr.trim().is_empty(),

@@ -57,6 +57,10 @@ struct Cli {
     /// Also query the clock for the run's Start, every 300 ms until one arrives.
     #[arg(long)]
     query_clock: bool,
+    /// Written once the session is open and the publisher and subscriber are declared (or the
+    /// session was refused): the test starts the nodes after every rogue is in place.
+    #[arg(long)]
+    ready_file: Option<std::path::PathBuf>,
     #[command(flatten)]
     zenoh: transport::ZenohArgs,
 }
@@ -73,9 +77,15 @@ fn main() {
             .insert_json5("access_control/enabled", "false")
             .expect("acl off");
     }
+    let ready = |what: &str| {
+        if let Some(path) = &cli.ready_file {
+            std::fs::write(path, what).expect("ready file");
+        }
+    };
     let session = match transport::open_session_with(config) {
         Ok(s) => s,
         Err(e) => {
+            ready("refused");
             // E.g. no client certificate: the router refused the TLS handshake.
             println!(
                 "{}",
@@ -149,6 +159,7 @@ fn main() {
                 .expect("subscriber"),
         )
     };
+    ready("connected");
     let start_fetched = Arc::new(AtomicBool::new(false));
     let _querier = cli.query_clock.then(|| {
         let (session, fetched, key) = (
