@@ -48,7 +48,16 @@ pub enum DesignError {
     NonFinite,
     #[error("surface = \"explicit\" needs controller.gitsmc.surface_row (7 numbers)")]
     MissingSurfaceRow,
-    #[error("the Riccati iteration did not converge (weights must be >= 0, r_governor > 0)")]
+    #[error(
+        "controller.gitsmc.design: the weights q_* must be finite and >= 0, r_governor finite \
+         and > 0"
+    )]
+    InvalidWeights,
+    #[error(
+        "the Riccati iteration did not converge: the area's model (system.area.<i>: a zero \
+         gain or time constant, say) leaves a mode of tie line, frequency, turbine and ACE \
+         integral that the governor command cannot move"
+    )]
     RiccatiDiverged,
     #[error("the model's governor has no input from the command")]
     NoGovernorInput,
@@ -90,7 +99,7 @@ pub fn design_surface(
     // NaN weights must be refused too, hence the explicit finiteness checks.
     let r_ok = design.r_governor.is_finite() && design.r_governor > 0.0;
     if !r_ok || q.iter().any(|v| *v < 0.0 || !v.is_finite()) {
-        return Err(DesignError::RiccatiDiverged);
+        return Err(DesignError::InvalidWeights);
     }
     let h = period_s.min(0.01);
     let (ad, bd) = zoh_discretise(&a, &b, h);

@@ -46,6 +46,8 @@ fn default_startup_timeout_s() -> f64 {
 
 /// Configuration of one controller node, written as JSON by the coordinator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+// A misspelt field in a hand-written config must not silently take its default.
+#[serde(deny_unknown_fields)]
 pub struct ControllerNodeConfig {
     pub run_id: String,
     /// 0-based area index (wire area = area + 1).
@@ -90,8 +92,14 @@ impl ControllerNodeConfig {
     pub fn from_file(path: &std::path::Path) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("reading controller config {}", path.display()))?;
-        serde_json::from_str(&text)
-            .with_context(|| format!("parsing controller config {}", path.display()))
+        let config: Self = serde_json::from_str(&text)
+            .with_context(|| format!("parsing controller config {}", path.display()))?;
+        if let Some(problem) =
+            transport::node_timing_problem(config.step_s, config.startup_timeout_s)
+        {
+            anyhow::bail!("controller config {}: {problem}", path.display());
+        }
+        Ok(config)
     }
 
     pub fn wire_area(&self) -> anyhow::Result<u16> {
@@ -643,7 +651,9 @@ fn begin_run(
     }
     let first = rc.header.step;
     ctl.window = Some((first, end_step));
-    ctl.compute = Samples::with_capacity((end_step - first) as usize + 16);
+    ctl.compute = Samples::with_capacity(
+        ((end_step - first) as usize + 16).min(transport::SAMPLES_PREALLOCATED_MAX),
+    );
     ctl.run_started = true;
     ctl.start_seq = Some(rc.header.seq);
     let law = build_law(

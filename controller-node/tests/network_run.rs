@@ -658,6 +658,24 @@ fn exit_paths_area_mismatch_startup_timeout_and_sigterm() {
     // --area must match the file.
     let mut c = run(plant_bin(), "2", &pf);
     assert_eq!(c.wait_exit(Duration::from_secs(10)), Some(1));
+    // A config out of range or with a field the node does not know: exit 1 before anything.
+    let mut wrong = serde_json::to_value(&plant_cfg).unwrap();
+    wrong["startup_timeout_s"] = serde_json::json!(1e300);
+    let wrong_timeout = h.dir.join("plant-wrong-timeout.json");
+    std::fs::write(&wrong_timeout, wrong.to_string()).unwrap();
+    let mut wrong = serde_json::to_value(&plant_cfg).unwrap();
+    wrong["step_seconds"] = serde_json::json!(0.01);
+    let misspelt = h.dir.join("plant-misspelt.json");
+    std::fs::write(&misspelt, wrong.to_string()).unwrap();
+    for cfg in [&wrong_timeout, &misspelt] {
+        let mut c = run(plant_bin(), "1", cfg);
+        assert_eq!(
+            c.wait_exit(Duration::from_secs(10)),
+            Some(1),
+            "{}",
+            cfg.display()
+        );
+    }
     // No Start within startup_timeout_s: exit 2.
     let mut c = run(plant_bin(), "1", &pf);
     assert_eq!(c.wait_exit(Duration::from_secs(15)), Some(2));
@@ -870,4 +888,52 @@ fn plant_refuses_wrong_sender_replays_out_of_bound_and_floods() {
         reason: StopReason::Completed,
     });
     assert_eq!(plant.wait_exit(Duration::from_secs(10)), Some(0));
+}
+
+/// A Start that decodes but cannot start a run (a negative speed factor, an end before the
+/// first step) is counted as rejected and dropped by both nodes, which then run the next,
+/// valid Start exactly as if the bad ones had never come.
+#[test]
+fn an_unusable_start_is_counted_and_dropped_and_the_next_one_runs() {
+    let model = isolated_area();
+    let cc = controller_config();
+    let reference = reference(&model, &cc);
+    let mut h = Harness::new("nettest-bad-start");
+    let (mut plant, mut ctl) = h.spawn(&model, &cc);
+    h.wait_ready(Duration::from_secs(20));
+    h.publish_disturbance();
+    for speed_factor in [-1.0, 1e-300] {
+        h.publish_clock(RunCommand::Start {
+            end_step: END_STEP,
+            step_s: STEP_S,
+            speed_factor,
+        });
+    }
+    // An end before the first step: this Start's first step is 1, its end 0.
+    let rc = RunControl {
+        header: Header::new(
+            MessageKind::RunControl,
+            Role::Coordinator,
+            0,
+            h.clock.next_seq(),
+            1,
+            0.0,
+        ),
+        command: RunCommand::Start {
+            end_step: 0,
+            step_s: STEP_S,
+            speed_factor: 0.0,
+        },
+    };
+    h.clock.put(&rc).unwrap();
+    h.publish_clock(RunCommand::Start {
+        end_step: END_STEP,
+        step_s: STEP_S,
+        speed_factor: 0.0,
+    });
+    let (meas, ps, cs) = h.collect(Duration::from_secs(60));
+    assert_bit_identical(&meas, &reference);
+    assert_eq!(ps.counters.rejected, 3, "plant: {:?}", ps.counters);
+    assert_eq!(cs.counters.rejected, 3, "controller: {:?}", cs.counters);
+    finish(&mut h, &mut plant, &mut ctl);
 }

@@ -419,9 +419,10 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         format!("r{}-{}", std::process::id(), t)
     });
     let run = RunId::new(run_id.clone()).map_err(|e| anyhow::anyhow!("run id {run_id}: {e}"))?;
-    std::fs::create_dir_all(&opts.out)?;
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("creating the output directory {}", opts.out.display()))?;
     let logs = opts.out.join("logs");
-    std::fs::create_dir_all(&logs)?;
+    std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
     let configs = write_node_configs_with_outside(
         scenario,
         &opts.controller,

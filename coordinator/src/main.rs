@@ -228,8 +228,32 @@ fn run(cli: Cli) -> Result<()> {
                 None => scenario.file.controller.kind,
             };
             let speed_factor = speed.unwrap_or(scenario.file.runtime.speed_factor);
-            if !(speed_factor.is_finite() && speed_factor > 0.0) {
-                anyhow::bail!("--speed {speed_factor}: must be > 0");
+            let allowed = coordinator::scenario::SPEED_FACTOR_RANGE;
+            let (lo, hi) = (*allowed.start(), *allowed.end());
+            if !allowed.contains(&speed_factor) {
+                anyhow::bail!("--speed {speed_factor:?}: outside the allowed range [{lo}, {hi}]");
+            }
+            if !(stall_timeout_s.is_finite()
+                && stall_timeout_s > 0.0
+                && stall_timeout_s <= 86_400.0)
+            {
+                anyhow::bail!(
+                    "--stall-timeout-s {stall_timeout_s:?}: outside the allowed range (0, 86400]"
+                );
+            }
+            let areas = scenario.area_count();
+            for name in &external {
+                let known = name
+                    .split_once('-')
+                    .filter(|(role, _)| *role == "plant" || *role == "controller")
+                    .and_then(|(_, area)| area.parse::<usize>().ok())
+                    .is_some_and(|area| (1..=areas).contains(&area));
+                if !known {
+                    anyhow::bail!(
+                        "--external {name}: not a node of this scenario; allowed are plant-I and \
+                         controller-I with I in 1..={areas}"
+                    );
+                }
             }
             let opts = coordinator::distributed::RunOptions {
                 mode: match mode {

@@ -14,23 +14,31 @@ use serde::{Deserialize, Serialize};
 use crate::disturbance::DisturbanceSchedule;
 
 /// A scenario error that names the file, the line (where known), the field and what is allowed.
+/// An error in a value a `--set` override gave names the override (`set`) instead of a line.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ScenarioError {
     pub file: String,
     pub line: Option<usize>,
     pub field: String,
     pub message: String,
+    /// The `--set key=value` the failing value came from (then `line` is None).
+    pub set: Option<String>,
 }
 
 impl fmt::Display for ScenarioError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self.line {
-            Some(line) => write!(
+        match (&self.set, self.line) {
+            (Some(set), _) => write!(
+                f,
+                "{}: --set {}: field `{}`: {}",
+                self.file, set, self.field, self.message
+            ),
+            (None, Some(line)) => write!(
                 f,
                 "{}:{}: field `{}`: {}",
                 self.file, line, self.field, self.message
             ),
-            None => write!(f, "{}: field `{}`: {}", self.file, self.field, self.message),
+            (None, None) => write!(f, "{}: field `{}`: {}", self.file, self.field, self.message),
         }
     }
 }
@@ -38,11 +46,38 @@ impl fmt::Display for ScenarioError {
 impl std::error::Error for ScenarioError {}
 
 /// A selector of areas in disturbance events: a 1-based area number or "all".
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(untagged)]
 pub enum AreaSelector {
     One(i64),
     Named(String),
+}
+
+/// What [`AreaSelector`]'s deserializer expects; [`Scenario::from_str`] adds the preset's areas.
+const AREA_EXPECTED: &str = "an area number or \"all\"";
+
+impl<'de> Deserialize<'de> for AreaSelector {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = AreaSelector;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str(AREA_EXPECTED)
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<AreaSelector, E> {
+                Ok(AreaSelector::One(v))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<AreaSelector, E> {
+                i64::try_from(v)
+                    .map(AreaSelector::One)
+                    .map_err(|_| E::invalid_value(serde::de::Unexpected::Unsigned(v), &self))
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<AreaSelector, E> {
+                Ok(AreaSelector::Named(v.to_string()))
+            }
+        }
+        d.deserialize_any(V)
+    }
 }
 
 impl AreaSelector {
@@ -232,6 +267,12 @@ impl LinkSetting {
         }
     }
 }
+
+/// `runtime.speed_factor` (and the command line's `--speed`): from one simulated second per
+/// about 17 wall minutes to 10^4 times the wall clock. Below, the nodes' periods would be
+/// absurd. The wire's own limits: a node drops a `Start` outside them.
+pub const SPEED_FACTOR_RANGE: std::ops::RangeInclusive<f64> =
+    proto::SPEED_FACTOR_MIN..=proto::SPEED_FACTOR_MAX;
 
 /// The default `runtime.fifo_priority`: above every ordinary process, below the kernel's
 /// interrupt threads (50), so the network path that delivers a node's messages still runs.
@@ -519,6 +560,7 @@ impl Scenario {
             line: None,
             field: "-".into(),
             message: format!("cannot read: {e}"),
+            set: None,
         })?;
         Scenario::from_str(&text, &file, overrides)
     }
@@ -533,48 +575,37 @@ impl Scenario {
                 .map_err(|e: toml_edit::TomlError| ScenarioError {
                     file: file.into(),
                     line: e.span().map(|s| line_at(text, s.start)),
-                    field: "-".into(),
+                    field: e
+                        .span()
+                        .and_then(|s| field_at_bad_token(text, s))
+                        .unwrap_or_else(|| "-".into()),
                     message: format!("not valid TOML: {}", e.message()),
+                    set: None,
                 })?;
         for o in overrides {
             apply_override(&mut doc, o).map_err(|message| ScenarioError {
                 file: file.into(),
                 line: None,
-                field: o.split('=').next().unwrap_or("").trim().to_string(),
+                field: override_key(o).to_string(),
                 message,
+                set: Some(o.trim().to_string()),
             })?;
         }
         let resolved = doc.to_string();
-        let parsed: ScenarioFile = toml::from_str(&resolved).map_err(|e| {
-            let line = e
-                .span()
-                .map(|s| line_at(&resolved, s.start))
-                .or_else(|| line_of_named_key(&resolved, e.message()));
-            ScenarioError {
-                file: file.into(),
-                line,
-                field: e
-                    .span()
-                    .and_then(|s| field_at(&resolved, s.start))
-                    .unwrap_or_else(|| "-".into()),
-                message: e.message().to_string(),
-            }
-        })?;
+        let origin = Origin {
+            file,
+            text,
+            resolved: &resolved,
+            overrides,
+        };
+        let parsed: ScenarioFile =
+            toml::from_str(&resolved).map_err(|e| origin.deserialize_error(&e))?;
         let problems = validate(&parsed);
         if let Some((field, message)) = problems.into_iter().next() {
-            return Err(ScenarioError {
-                file: file.into(),
-                line: line_of_field(&resolved, &field),
-                field,
-                message,
-            });
+            return Err(origin.error(field, message));
         }
-        let system = resolve_system(&parsed.system).map_err(|(field, message)| ScenarioError {
-            file: file.into(),
-            line: line_of_field(&resolved, &field),
-            field,
-            message,
-        })?;
+        let system = resolve_system(&parsed.system)
+            .map_err(|(field, message)| origin.error(field, message))?;
         let steps = (parsed.time.duration_s / parsed.time.step_s).round() as u64;
         let n = system.model.area_count();
         for (kind, events) in [
@@ -588,26 +619,23 @@ impl Scenario {
                     AreaSelector::Named(s) => s == "all",
                 };
                 if !ok {
-                    let field = format!("disturbances.{kind}.{k}.area");
-                    return Err(ScenarioError {
-                        file: file.into(),
-                        line: line_of_field(&resolved, &field),
-                        field,
-                        message: format!("must be an area number in 1..={n} or \"all\""),
-                    });
+                    return Err(origin.error(
+                        format!("disturbances.{kind}.{k}.area"),
+                        format!("must be an area number in 1..={n} or \"all\""),
+                    ));
                 }
             }
         }
         for key in parsed.impairments.area.keys() {
             if key.parse::<usize>().is_ok_and(|a| a > n) {
-                let field = format!("impairments.area.{key}");
-                return Err(ScenarioError {
-                    file: file.into(),
-                    line: line_of_field(&resolved, &field),
-                    field,
-                    message: format!("must be an area number in 1..={n}"),
-                });
+                return Err(origin.error(
+                    format!("impairments.area.{key}"),
+                    format!("must be an area number in 1..={n}"),
+                ));
             }
+        }
+        for w in warnings(&parsed) {
+            tracing::warn!("{file}: {w}");
         }
         let disturbances = DisturbanceSchedule::new(&parsed.disturbances, n, parsed.time.step_s);
         Ok(Scenario {
@@ -619,6 +647,248 @@ impl Scenario {
             disturbances,
         })
     }
+}
+
+/// Where a scenario's values came from: the file's text and the `--set` overrides applied to
+/// it (giving `resolved`, the text that is parsed). Errors in a value an override set name the
+/// override; all others the line of the file.
+struct Origin<'a> {
+    file: &'a str,
+    text: &'a str,
+    resolved: &'a str,
+    overrides: &'a [String],
+}
+
+impl Origin<'_> {
+    /// The last override that set `field` (its key is the field, or one is a prefix of the
+    /// other at a segment boundary).
+    fn override_of(&self, field: &str) -> Option<&str> {
+        self.overrides
+            .iter()
+            .rev()
+            .map(|o| o.as_str())
+            .find(|o| keys_overlap(override_key(o), field))
+    }
+
+    /// An error in the dotted `field`.
+    fn error(&self, field: String, message: String) -> ScenarioError {
+        match self.override_of(&field) {
+            Some(o) => ScenarioError {
+                file: self.file.into(),
+                line: None,
+                field,
+                message,
+                set: Some(o.trim().to_string()),
+            },
+            None => ScenarioError {
+                file: self.file.into(),
+                line: line_of_field(self.text, &field),
+                field,
+                message,
+                set: None,
+            },
+        }
+    }
+
+    /// An error of the deserializer, which knows the position in `resolved` (mostly) but not
+    /// the field.
+    fn deserialize_error(&self, e: &toml::de::Error) -> ScenarioError {
+        let message = e.message().to_string();
+        let mut field = e
+            .span()
+            .and_then(|s| field_at_offset(self.resolved, s.start));
+        let unknown = unknown_field_name(&message);
+        if let Some(x) = unknown {
+            // The span is that of the table holding the unknown key, or of the key itself.
+            field = Some(match field {
+                Some(p) if p == x || p.ends_with(&format!(".{x}")) => p,
+                Some(p) if !p.is_empty() => format!("{p}.{x}"),
+                _ => x.to_string(),
+            });
+        }
+        let by_field = field.as_deref().and_then(|f| self.override_of(f));
+        // An unknown key an override added (not one written in the file): the override whose
+        // path has that segment.
+        let by_segment = || {
+            let x = unknown?;
+            if field
+                .as_deref()
+                .is_some_and(|f| locate_field(self.text, f).is_some_and(|(_, whole)| whole))
+            {
+                return None;
+            }
+            self.overrides
+                .iter()
+                .rev()
+                .find(|o| override_key(o).split('.').any(|s| s == x))
+        };
+        if let Some(o) = by_field.or_else(|| by_segment().map(|o| o.as_str())) {
+            let key = override_key(o);
+            let field = match (field, unknown) {
+                (Some(f), _) if keys_overlap(key, &f) => f,
+                (_, Some(x)) => {
+                    let segs: Vec<&str> = key.split('.').collect();
+                    let end = segs
+                        .iter()
+                        .position(|s| *s == x)
+                        .map_or(segs.len(), |i| i + 1);
+                    segs[..end].join(".")
+                }
+                _ => key.to_string(),
+            };
+            let message = self.explain(&field, message);
+            return ScenarioError {
+                file: self.file.into(),
+                line: None,
+                field,
+                message,
+                set: Some(o.trim().to_string()),
+            };
+        }
+        let line = field
+            .as_deref()
+            .and_then(|f| line_of_field(self.text, f))
+            .or_else(|| {
+                // Without overrides `resolved` is the file as written.
+                if self.overrides.is_empty() {
+                    e.span().map(|s| line_at(self.resolved, s.start))
+                } else {
+                    None
+                }
+            })
+            .or_else(|| line_of_named_key(self.text, &message));
+        let field = field.unwrap_or_else(|| "-".into());
+        let message = self.explain(&field, message);
+        ScenarioError {
+            file: self.file.into(),
+            line,
+            field,
+            message,
+            set: None,
+        }
+    }
+
+    /// The deserializer's message, with what `field` allows where it does not say.
+    fn explain(&self, field: &str, message: String) -> String {
+        if message.contains(AREA_EXPECTED) && is_event_area(field) {
+            let allowed = match area_count(self.resolved) {
+                Some(n) => format!("an area number in 1..={n} or \"all\""),
+                None => AREA_EXPECTED.to_string(),
+            };
+            return message.replace(AREA_EXPECTED, &allowed);
+        }
+        if let Some(names) = choices_of(field) {
+            if !message.contains("expected one of") {
+                let names: Vec<String> = names.iter().map(|n| format!("\"{n}\"")).collect();
+                return format!("{message}; allowed: {}", names.join(", "));
+            }
+        }
+        message
+    }
+}
+
+/// The dotted key of a `--set key=value`.
+fn override_key(spec: &str) -> &str {
+    spec.split_once('=').map_or(spec, |(k, _)| k).trim()
+}
+
+/// Whether an override of `key` sets `field`: the same path, or one a prefix of the other at a
+/// segment boundary.
+fn keys_overlap(key: &str, field: &str) -> bool {
+    let under = |long: &str, short: &str| {
+        long.strip_prefix(short)
+            .is_some_and(|rest| rest.starts_with('.'))
+    };
+    !key.is_empty() && !field.is_empty() && (key == field || under(key, field) || under(field, key))
+}
+
+/// The key named by an "unknown field `x`, expected ..." message.
+fn unknown_field_name(message: &str) -> Option<&str> {
+    message.strip_prefix("unknown field `")?.split('`').next()
+}
+
+/// `disturbances.<kind>.<index>.area`.
+fn is_event_area(field: &str) -> bool {
+    let segs: Vec<&str> = field.split('.').collect();
+    matches!(segs.as_slice(), ["disturbances", "load" | "pv" | "wind", i, "area"] if i.parse::<usize>().is_ok())
+}
+
+/// The number of areas of the preset `resolved` names (the default one where it names none).
+fn area_count(resolved: &str) -> Option<usize> {
+    let doc: toml_edit::ImDocument<&str> = toml_edit::ImDocument::parse(resolved).ok()?;
+    let name = match doc.get("system").and_then(|s| s.get("preset")) {
+        Some(p) => p.as_str()?.to_string(),
+        None => SystemSection::default().preset,
+    };
+    Some(Preset::from_name(&name)?.system().model.area_count())
+}
+
+/// The names a field of an enum type accepts (`choices_are_accepted` checks them against the
+/// types).
+fn choices_of(field: &str) -> Option<&'static [&'static str]> {
+    let last = field.rsplit('.').next()?;
+    let section = field.split('.').next()?;
+    Some(match (section, last) {
+        ("controller", "kind") => &["gitsmc", "pi", "none"],
+        ("runtime", "record") => &["auto", "all", "measurements", "blocks"],
+        ("runtime", "cpu_affinity") => &["auto", "none", "areas"],
+        ("runtime", "dispatch") => &["auto", "thread"],
+        ("runtime", "scheduling") => &["inherit", "normal", "fifo"],
+        ("runtime", "link") => &["auto", "tcp", "unix"],
+        ("impairments", "jitter") => &["uniform", "normal"],
+        ("impairments", "loss") => &["bernoulli", "gilbert-elliott"],
+        ("resilience", "stale_policy") => &["hold", "extrapolate"],
+        _ => return None,
+    })
+}
+
+/// Things that are allowed but probably not meant: events that start after the run's end and
+/// impairment delays longer than the whole run (both happen when `--set` shortens a run).
+/// `load` logs each as a warning.
+pub fn warnings(f: &ScenarioFile) -> Vec<String> {
+    let mut out = Vec::new();
+    let d = f.time.duration_s;
+    for (kind, events) in [
+        ("load", &f.disturbances.load),
+        ("pv", &f.disturbances.pv),
+        ("wind", &f.disturbances.wind),
+    ] {
+        for (k, ev) in events.iter().enumerate() {
+            if ev.from_s >= d {
+                let when = if ev.from_s == d { "at" } else { "after" };
+                out.push(format!(
+                    "disturbances.{kind}.{k} starts at {} s, {when} the run's end ({d} s): it has no effect",
+                    ev.from_s
+                ));
+            }
+        }
+    }
+    let imp = &f.impairments;
+    let mut specs: Vec<(String, &transport::channel::ChannelSpec)> = vec![
+        ("impairments.measurement".into(), &imp.measurement),
+        ("impairments.command".into(), &imp.command),
+        ("impairments.frequency".into(), &imp.frequency),
+    ];
+    for (key, a) in &imp.area {
+        for (name, spec) in [
+            ("measurement", &a.measurement),
+            ("command", &a.command),
+            ("frequency", &a.frequency),
+        ] {
+            if let Some(spec) = spec {
+                specs.push((format!("impairments.area.{key}.{name}"), spec));
+            }
+        }
+    }
+    for (prefix, spec) in specs {
+        if spec.delay_s > d {
+            out.push(format!(
+                "{prefix}.delay_s is {} s, longer than the whole run ({d} s): nothing sent on it arrives",
+                spec.delay_s
+            ));
+        }
+    }
+    out
 }
 
 fn resolve_system(section: &SystemSection) -> Result<PlantSystem, (String, String)> {
@@ -722,13 +992,33 @@ fn area_param_ranges(p: &AreaParams) -> Vec<(&'static str, f64, f64, f64)> {
 /// Every range check, as (dotted field, message). Empty when the file is valid.
 fn validate(f: &ScenarioFile) -> Vec<(String, String)> {
     let mut out = Vec::new();
+    let t = &f.time;
+    // A run shorter than one step would run no step at all (or one step rounded up).
+    if t.step_s > 0.0
+        && t.step_s <= 1.0
+        && t.duration_s > 0.0
+        && t.duration_s <= 1e6
+        && t.duration_s < t.step_s
+    {
+        out.push((
+            "time.duration_s".to_string(),
+            format!(
+                "{} is outside the allowed range [step_s, 1000000] = [{}, 1000000]: the run must be at least one step of time.step_s",
+                number(t.duration_s),
+                number(t.step_s)
+            ),
+        ));
+    }
     let mut range = |field: &str, v: f64, lo: f64, hi: f64, lo_open: bool| {
         let ok = v.is_finite() && (if lo_open { v > lo } else { v >= lo }) && v <= hi;
         if !ok {
             let open = if lo_open { "(" } else { "[" };
             out.push((
                 field.to_string(),
-                format!("{v} is outside the allowed range {open}{lo}, {hi}]"),
+                format!(
+                    "{} is outside the allowed range {open}{lo}, {hi}]",
+                    number(v)
+                ),
             ));
         }
     };
@@ -746,9 +1036,9 @@ fn validate(f: &ScenarioFile) -> Vec<(String, String)> {
     range(
         "runtime.speed_factor",
         f.runtime.speed_factor,
-        0.0,
-        1e4,
-        true,
+        *SPEED_FACTOR_RANGE.start(),
+        *SPEED_FACTOR_RANGE.end(),
+        false,
     );
     let (lo, hi) = FIFO_PRIORITY_RANGE.into_inner();
     range(
@@ -944,6 +1234,15 @@ fn validate(f: &ScenarioFile) -> Vec<(String, String)> {
     out
 }
 
+/// `v` as written in a message: in exponent form where the plain one would be very long.
+fn number(v: f64) -> String {
+    if v != 0.0 && v.is_finite() && !(1e-6..1e15).contains(&v.abs()) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
+    }
+}
+
 /// Applies `a.b.c=value`; numeric segments index arrays (0-based). The value is parsed as a TOML
 /// value, and taken as a string when it does not parse.
 fn apply_override(doc: &mut toml_edit::DocumentMut, spec: &str) -> Result<(), String> {
@@ -1023,15 +1322,41 @@ fn line_of_named_key(text: &str, message: &str) -> Option<usize> {
         .map(|i| i + 1)
 }
 
-/// The dotted field whose value starts at `byte` (`table.key` from the nearest table header
-/// above and the key on its line), for errors the TOML parser reports by position only (a value
-/// of the wrong type, an unknown choice).
-fn field_at(text: &str, byte: usize) -> Option<String> {
+/// The dotted field of the bad token at `span` of a file the TOML parser rejects (a number too
+/// large for its type, a malformed value): the token is replaced by `0` (the offsets kept) and
+/// the field found at that offset in the document that then parses. None where the file is
+/// broken beyond one value.
+fn field_at_bad_token(text: &str, span: std::ops::Range<usize>) -> Option<String> {
+    let start = span.start.min(text.len());
+    // The parser may point at the token's first character only: take the whole bare token.
+    let token = |c: char| c.is_ascii_alphanumeric() || matches!(c, '_' | '.' | '+' | '-' | ':');
+    let end = text[start..]
+        .find(|c: char| !token(c))
+        .map_or(text.len(), |i| start + i)
+        .max(span.end.min(text.len()));
+    if start < end && text.is_char_boundary(start) && text.is_char_boundary(end) {
+        let patched = format!(
+            "{}0{}{}",
+            &text[..start],
+            " ".repeat(end - start - 1),
+            &text[end..]
+        );
+        if let Some(field) = field_at_offset(&patched, start) {
+            return Some(field);
+        }
+    }
+    field_at_line(text, start)
+}
+
+/// The dotted field assigned on the line of `byte` (`table.key` from the nearest table header
+/// above and a bare key before the `=`), where the document does not parse.
+fn field_at_line(text: &str, byte: usize) -> Option<String> {
     let byte = byte.min(text.len());
     let start = text[..byte].rfind('\n').map_or(0, |i| i + 1);
     let (key, _) = text[start..byte].split_once('=')?;
-    let key = key.trim().trim_matches('"');
-    if key.is_empty() {
+    let key = key.trim();
+    let bare = |c: char| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.');
+    if key.is_empty() || !key.chars().all(bare) {
         return None;
     }
     let table = text[..start].lines().rev().find_map(|l| {
@@ -1045,6 +1370,91 @@ fn field_at(text: &str, byte: usize) -> Option<String> {
     })
 }
 
+/// The dotted field (array elements by 0-based index) of the innermost key or value of the
+/// document `text` whose span holds `byte`: the inverse of [`line_of_field`].
+fn field_at_offset(text: &str, byte: usize) -> Option<String> {
+    use toml_edit::{Item, Value};
+    type Span = Option<std::ops::Range<usize>>;
+    struct Walk {
+        byte: usize,
+        path: Vec<String>,
+        best: Option<Vec<String>>,
+    }
+    impl Walk {
+        fn holds(&self, span: &Span) -> bool {
+            span.as_ref()
+                .is_some_and(|s| s.start <= self.byte && self.byte < s.end.max(s.start + 1))
+        }
+        fn mark(&mut self) {
+            if self.best.as_ref().is_none_or(|b| b.len() < self.path.len()) {
+                self.best = Some(self.path.clone());
+            }
+        }
+        fn entry(&mut self, seg: &str, key_span: Span, item: &Item) {
+            self.path.push(seg.to_string());
+            if self.holds(&key_span) || self.holds(&item.span()) {
+                self.mark();
+            }
+            self.item(item);
+            self.path.pop();
+        }
+        fn table(&mut self, t: &toml_edit::Table) {
+            for (k, _) in t.iter() {
+                if let Some((key, item)) = t.get_key_value(k) {
+                    self.entry(k, key.span(), item);
+                }
+            }
+        }
+        fn item(&mut self, item: &Item) {
+            match item {
+                Item::Table(t) => self.table(t),
+                Item::ArrayOfTables(a) => {
+                    for (i, t) in a.iter().enumerate() {
+                        self.path.push(i.to_string());
+                        if self.holds(&t.span()) {
+                            self.mark();
+                        }
+                        self.table(t);
+                        self.path.pop();
+                    }
+                }
+                Item::Value(v) => self.value(v),
+                Item::None => {}
+            }
+        }
+        fn value(&mut self, v: &Value) {
+            match v {
+                Value::Array(a) => {
+                    for (i, e) in a.iter().enumerate() {
+                        self.path.push(i.to_string());
+                        if self.holds(&e.span()) {
+                            self.mark();
+                        }
+                        self.value(e);
+                        self.path.pop();
+                    }
+                }
+                Value::InlineTable(t) => {
+                    for (k, _) in t.iter() {
+                        if let Some((key, item)) = t.get_key_value(k) {
+                            self.entry(k, key.span(), item);
+                        }
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+    let doc: toml_edit::ImDocument<&str> = toml_edit::ImDocument::parse(text).ok()?;
+    let mut walk = Walk {
+        byte,
+        path: Vec::new(),
+        best: None,
+    };
+    walk.table(doc.as_table());
+    walk.best.map(|p| p.join("."))
+}
+
 fn line_at(text: &str, byte: usize) -> usize {
     text[..byte.min(text.len())].matches('\n').count() + 1
 }
@@ -1052,6 +1462,11 @@ fn line_at(text: &str, byte: usize) -> usize {
 /// The line on which a dotted field (numeric segments index arrays) is written, or the line of
 /// its closest written parent.
 fn line_of_field(text: &str, field: &str) -> Option<usize> {
+    locate_field(text, field).map(|(line, _)| line)
+}
+
+/// [`line_of_field`], and whether the whole field is written (not only a parent).
+fn locate_field(text: &str, field: &str) -> Option<(usize, bool)> {
     enum Node<'a> {
         Item(&'a toml_edit::Item),
         Table(&'a toml_edit::Table),
@@ -1060,6 +1475,7 @@ fn line_of_field(text: &str, field: &str) -> Option<usize> {
     let doc: toml_edit::ImDocument<&str> = toml_edit::ImDocument::parse(text).ok()?;
     let mut best: Option<std::ops::Range<usize>> = None;
     let mut cur = Node::Item(doc.as_item());
+    let mut whole = true;
     for seg in field.split('.') {
         let index = seg.parse::<usize>().ok();
         let next = match (&cur, index) {
@@ -1092,10 +1508,13 @@ fn line_of_field(text: &str, field: &str) -> Option<usize> {
                 best = span.or(best);
                 cur = node;
             }
-            None => break,
+            None => {
+                whole = false;
+                break;
+            }
         }
     }
-    best.map(|s| line_at(text, s.start))
+    best.map(|s| (line_at(text, s.start), whole))
 }
 
 #[cfg(test)]
@@ -1111,5 +1530,264 @@ mod cpu_affinity_tests {
             assert_eq!(explicit.resolved(true), explicit);
             assert_eq!(explicit.resolved(false), explicit);
         }
+    }
+}
+
+#[cfg(test)]
+mod error_tests {
+    use super::*;
+
+    fn paper() -> String {
+        std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../deploy/scenarios/paper.toml"
+        ))
+        .unwrap()
+    }
+
+    fn err(text: &str, set: &[&str]) -> ScenarioError {
+        let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+        Scenario::from_str(text, "p.toml", &set).unwrap_err()
+    }
+
+    /// The 1-based line of `text` on which `needle` starts.
+    fn line_of(text: &str, needle: &str) -> usize {
+        text[..text.find(needle).unwrap()].matches('\n').count() + 1
+    }
+
+    #[test]
+    fn errors_in_overridden_values_name_the_override_not_a_line() {
+        let text = paper();
+        let e = err(&text, &["controller.pi.kp=abc"]);
+        assert_eq!((e.line, e.field.as_str()), (None, "controller.pi.kp"));
+        assert_eq!(e.set.as_deref(), Some("controller.pi.kp=abc"));
+        assert_eq!(
+            e.to_string(),
+            "p.toml: --set controller.pi.kp=abc: field `controller.pi.kp`: \
+             invalid type: string \"abc\", expected f64"
+        );
+        // An unknown key: the real field, never `-`.
+        let e = err(&text, &["nonexistent.field=1"]);
+        assert_eq!((e.line, e.field.as_str()), (None, "nonexistent"));
+        assert_eq!(e.set.as_deref(), Some("nonexistent.field=1"));
+        let e = err(&text, &["time.step_s=0.01", "time.bogus.deeper=1"]);
+        assert_eq!((e.line, e.field.as_str()), (None, "time.bogus"));
+        assert_eq!(e.set.as_deref(), Some("time.bogus.deeper=1"));
+        // Range errors, and an override that replaces the parent of the failing field.
+        let e = err(&text, &["controller.gitsmc.alpha=3"]);
+        assert_eq!(
+            (e.line, e.set.as_deref()),
+            (None, Some("controller.gitsmc.alpha=3"))
+        );
+        let e = err(
+            &text,
+            &["disturbances.load=[{area=7, from_s=1.0, value_pu=0.1}]"],
+        );
+        assert_eq!(e.field, "disturbances.load.0.area");
+        assert_eq!((e.line, e.set.is_some()), (None, true));
+        // The override that set the value last.
+        let e = err(
+            &text,
+            &["runtime.speed_factor=1e9", "runtime.speed_factor=2e9"],
+        );
+        assert_eq!(e.set.as_deref(), Some("runtime.speed_factor=2e9"));
+        // Overrides that cannot be applied.
+        let e = err(&text, &["disturbances.load.9.area=1"]);
+        assert_eq!(e.set.as_deref(), Some("disturbances.load.9.area=1"));
+        assert!(e.to_string().starts_with("p.toml: --set "), "{e}");
+    }
+
+    #[test]
+    fn errors_in_untouched_fields_keep_the_file_line_under_overrides() {
+        // The overrides change the line count before [disturbances.noise] in `resolved`.
+        let set = ["disturbances.load=[]", "controller.command_limit_pu=1"];
+        for (bad, field) in [
+            ("load_std_pu = -1", "disturbances.noise.load_std_pu"),
+            ("seed = \"x\"", "disturbances.noise.seed"),
+        ] {
+            let text = paper().replace("enabled = false", &format!("enabled = false\n{bad}"));
+            let line = line_of(&text, bad);
+            let mut doc: toml_edit::DocumentMut = text.parse().unwrap();
+            for o in set {
+                apply_override(&mut doc, o).unwrap();
+            }
+            assert_ne!(
+                line_of(&doc.to_string(), bad),
+                line,
+                "the overrides move it"
+            );
+            let e = err(&text, &set);
+            assert_eq!(e.field, field, "{e}");
+            assert_eq!((e.line, e.set.as_deref()), (Some(line), None), "{e}");
+        }
+    }
+
+    #[test]
+    fn errors_inside_inline_tables_name_the_dotted_field() {
+        let text = paper();
+        let area = text.replacen("area = 1,", "area = 1.5,", 1);
+        let e = err(&area, &[]);
+        assert_eq!(e.field, "disturbances.load.0.area");
+        assert_eq!(e.line, Some(line_of(&text, "{ area = 1,")));
+        assert!(
+            e.message.contains("an area number in 1..=4 or \"all\""),
+            "{e}"
+        );
+        let big = text.replacen("value_pu = 1.0 }", "value_pu = \"big\" }", 2);
+        let e = err(&big, &[]);
+        assert_eq!(e.field, "disturbances.load.1.value_pu", "{e}");
+        assert_eq!(e.line, Some(line_of(&text, "{ area = 2,")));
+        let unknown = text.replacen("area = 3,", "area = 3, bogus = 1,", 1);
+        let e = err(&unknown, &[]);
+        assert_eq!(e.field, "disturbances.load.2.bogus", "{e}");
+        assert_eq!(e.line, Some(line_of(&text, "{ area = 3,")));
+        // The same through overrides.
+        for (set, field) in [
+            ("disturbances.load.0.area=1.5", "disturbances.load.0.area"),
+            (
+                "disturbances.pv.0.value_pu=\"big\"",
+                "disturbances.pv.0.value_pu",
+            ),
+            ("disturbances.wind.1.bogus=1", "disturbances.wind.1.bogus"),
+        ] {
+            let e = err(&text, &[set]);
+            assert_eq!(
+                (e.field.as_str(), e.set.as_deref()),
+                (field, Some(set)),
+                "{e}"
+            );
+        }
+        let e = err(&text, &["disturbances.load.0.area=1.5"]);
+        assert!(e.message.contains("1..=4 or \"all\""), "{e}");
+        // The preset's area count.
+        let e = err(
+            &text,
+            &[
+                "system.preset=two-area-textbook",
+                "disturbances.load=[{area=1.5, from_s=1.0, value_pu=0.1}]",
+            ],
+        );
+        assert!(e.message.contains("1..=2 or \"all\""), "{e}");
+    }
+
+    #[test]
+    fn wrong_types_of_choice_fields_list_the_allowed_values() {
+        let e = err(&paper(), &["controller.kind=1"]);
+        assert_eq!(e.field, "controller.kind");
+        assert!(
+            e.message.contains("allowed: \"gitsmc\", \"pi\", \"none\""),
+            "{e}"
+        );
+        let e = err(&paper(), &["impairments.command.loss=[1]"]);
+        assert!(e.message.contains("\"gilbert-elliott\""), "{e}");
+    }
+
+    #[test]
+    fn listed_choices_are_the_ones_the_types_accept() {
+        use serde::de::value::{Error, StrDeserializer};
+        fn accepts<T: serde::de::DeserializeOwned>(field: &str) {
+            for name in choices_of(field).unwrap() {
+                let r = T::deserialize(StrDeserializer::<Error>::new(name));
+                assert!(r.is_ok(), "{field}: {name}");
+            }
+        }
+        accepts::<controller_node::ControllerKind>("controller.kind");
+        accepts::<RecordSelection>("runtime.record");
+        accepts::<CpuAffinity>("runtime.cpu_affinity");
+        accepts::<Dispatch>("runtime.dispatch");
+        accepts::<SchedulingSetting>("runtime.scheduling");
+        accepts::<LinkSetting>("runtime.link");
+        accepts::<transport::channel::JitterKind>("impairments.area.1.command.jitter");
+        accepts::<transport::channel::LossKind>("impairments.command.loss");
+        accepts::<transport::channel::StalePolicy>("resilience.stale_policy");
+    }
+
+    #[test]
+    fn invalid_toml_names_the_field_where_the_position_allows() {
+        let text = paper();
+        let bad = text.replacen("area = 1,", "area = 99999999999999999999,", 1);
+        let e = err(&bad, &[]);
+        assert_eq!(e.field, "disturbances.load.0.area", "{e}");
+        assert_eq!(e.line, Some(line_of(&text, "{ area = 1,")));
+        assert!(e.message.contains("number too large"), "{e}");
+        let bad = text.replace("step_s = 0.01", "step_s = 1e999999999999999999999");
+        assert_eq!(err(&bad, &[]).field, "time.step_s");
+        // Broken beyond one value: no field is made up.
+        let bad = text.replace("[time]", "[time");
+        assert_eq!(err(&bad, &[]).field, "-");
+    }
+
+    #[test]
+    fn runs_shorter_than_one_step_are_rejected() {
+        let text = paper();
+        for set in [
+            &["time.duration_s=0.001"][..],
+            &["time.duration_s=0.5", "time.step_s=1.0"],
+        ] {
+            let e = err(&text, set);
+            assert_eq!(e.field, "time.duration_s", "{e}");
+            assert!(e.message.contains("[step_s, 1000000]"), "{e}");
+        }
+        let s = Scenario::from_str(&text, "p.toml", &["time.duration_s=0.01".into()]).unwrap();
+        assert_eq!(s.steps, 1);
+        // The upper bounds stay.
+        assert!(err(&text, &["time.duration_s=2e6"])
+            .message
+            .contains("(0, 1000000]"));
+    }
+
+    #[test]
+    fn speed_factor_is_bounded_by_its_exported_range() {
+        let text = paper();
+        let e = err(&text, &["runtime.speed_factor=1e-300"]);
+        assert_eq!(e.field, "runtime.speed_factor");
+        assert_eq!(
+            e.message,
+            "1e-300 is outside the allowed range [0.001, 10000]"
+        );
+        for ok in [*SPEED_FACTOR_RANGE.start(), *SPEED_FACTOR_RANGE.end()] {
+            let set = format!("runtime.speed_factor={ok:e}");
+            Scenario::from_str(&text, "p.toml", &[set]).unwrap();
+        }
+        assert!(err(&text, &["runtime.speed_factor=1e5"])
+            .message
+            .contains("10000]"));
+    }
+
+    #[test]
+    fn warnings_name_late_events_and_delays_longer_than_the_run() {
+        let text = paper();
+        let load = |set: &[&str]| {
+            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+            Scenario::from_str(&text, "p.toml", &set).unwrap()
+        };
+        assert_eq!(warnings(&load(&[]).file), Vec::<String>::new());
+        let w = warnings(&load(&["time.duration_s=150"]).file);
+        assert_eq!(
+            w,
+            [
+                "disturbances.load.1 starts at 150 s, at the run's end (150 s): it has no effect",
+                "disturbances.load.2 starts at 250 s, after the run's end (150 s): it has no effect",
+                "disturbances.load.3 starts at 250 s, after the run's end (150 s): it has no effect",
+            ]
+        );
+        let w = warnings(
+            &load(&[
+                "impairments.command.delay_s=500",
+                "impairments.area.2.measurement.delay_s=401",
+                "impairments.area.3.frequency.delay_s=399",
+            ])
+            .file,
+        );
+        assert_eq!(w.len(), 2, "{w:?}");
+        assert!(
+            w[0].starts_with("impairments.command.delay_s is 500 s"),
+            "{w:?}"
+        );
+        assert!(w[0].contains("(400 s)"), "{w:?}");
+        assert!(
+            w[1].starts_with("impairments.area.2.measurement.delay_s is 401 s"),
+            "{w:?}"
+        );
     }
 }

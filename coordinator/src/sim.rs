@@ -28,10 +28,11 @@ use crate::trace::{AreaNetwork, AreaTrace, RunTrace};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
-    #[error("area {area}: controller design failed: {source}")]
+    // `reason`, not `source`: as the error's source it would be printed twice in a chain.
+    #[error("area {area}: controller design failed: {reason}")]
     Design {
         area: usize,
-        source: controller_node::design::DesignError,
+        reason: controller_node::design::DesignError,
     },
     #[error("area {area}: {source}")]
     Stepper {
@@ -74,9 +75,9 @@ pub fn laws(
         .iter()
         .enumerate()
         .map(|(i, m)| {
-            build_law(config, m, scenario.step_s(), i).map_err(|source| SimError::Design {
+            build_law(config, m, scenario.step_s(), i).map_err(|reason| SimError::Design {
                 area: i + 1,
-                source,
+                reason,
             })
         })
         .collect()

@@ -305,7 +305,9 @@ fn bad_scenarios_name_file_line_field_and_range() {
     let err =
         Scenario::from_str(&text, "p.toml", &["disturbances.load.0.area=9".into()]).unwrap_err();
     assert_eq!(err.field, "disturbances.load.0.area");
-    assert!(err.line.is_some());
+    // The value came from the override, not from a line of the file.
+    assert_eq!(err.line, None);
+    assert_eq!(err.set.as_deref(), Some("disturbances.load.0.area=9"));
 
     let err = Scenario::from_str(&text, "p.toml", &["system.preset=nope".into()]).unwrap_err();
     assert!(err.to_string().contains("ieee39-4area"), "{err}");

@@ -323,11 +323,71 @@ fn the_commands_refuse_bad_input_with_the_argument_named() {
             ],
             "--zenoh-config peer.json5: the nodes this run starts need an endpoint",
         ),
+        (
+            vec![
+                "run", scenario, "--mode", "realtime", "--speed", "1e-300", "--out", out,
+            ],
+            "--speed 1e-300: outside the allowed range [0.001, 10000]",
+        ),
+        (
+            vec!["run", scenario, "--speed", "1e6", "--out", out],
+            "--speed 1000000.0: outside the allowed range [0.001, 10000]",
+        ),
+        (
+            vec!["run", scenario, "--stall-timeout-s", "NaN", "--out", out],
+            "--stall-timeout-s NaN: outside the allowed range (0, 86400]",
+        ),
+        (
+            vec!["run", scenario, "--stall-timeout-s=-1", "--out", out],
+            "--stall-timeout-s -1.0: outside the allowed range",
+        ),
+        (
+            vec!["run", scenario, "--external", "plant-9", "--out", out],
+            "--external plant-9: not a node of this scenario; allowed are plant-I and \
+             controller-I with I in 1..=4",
+        ),
+        (
+            vec!["run", scenario, "--external", "bogus", "--out", out],
+            "--external bogus: not a node",
+        ),
+        (
+            vec![
+                "margin",
+                scenario,
+                "--quantity",
+                "loss",
+                "--loss-tolerance",
+                "1e-300",
+                "--out",
+                out,
+            ],
+            "--loss-tolerance 1e-300: must be in [0.000001, 0.5]",
+        ),
     ] {
         let (ok, stderr) = coordinator(&args);
         assert!(!ok, "{args:?} succeeded");
         assert!(stderr.contains(needle), "{args:?}: {stderr}");
     }
+    // A model the surface design cannot serve: the reason once, blaming the model.
+    let (ok, stderr) = coordinator(&[
+        "simulate",
+        scenario,
+        "--no-plots",
+        "--set",
+        "system.area.1.turbine_gain=0",
+        "--out",
+        out,
+    ]);
+    assert!(!ok);
+    assert_eq!(
+        stderr.matches("did not converge").count(),
+        1,
+        "the reason once: {stderr}"
+    );
+    assert!(
+        stderr.contains("area 1: controller design failed") && stderr.contains("system.area"),
+        "{stderr}"
+    );
     assert!(
         !tmp.exists(),
         "nothing is written when the arguments are bad"

@@ -63,6 +63,8 @@ const _: () = assert!(RECORD_BLOCK_MEASUREMENTS <= proto::MAX_BLOCK_MEASUREMENTS
 
 /// Configuration of one plant node, written as JSON by the coordinator (`--config FILE`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+// A misspelt field in a hand-written config must not silently take its default.
+#[serde(deny_unknown_fields)]
 pub struct PlantNodeConfig {
     pub run_id: String,
     /// 0-based area index (wire area = area + 1).
@@ -127,8 +129,14 @@ impl PlantNodeConfig {
     pub fn from_file(path: &std::path::Path) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("reading plant config {}", path.display()))?;
-        serde_json::from_str(&text)
-            .with_context(|| format!("parsing plant config {}", path.display()))
+        let config: Self = serde_json::from_str(&text)
+            .with_context(|| format!("parsing plant config {}", path.display()))?;
+        if let Some(problem) =
+            transport::node_timing_problem(config.step_s, config.startup_timeout_s)
+        {
+            anyhow::bail!("plant config {}: {problem}", path.display());
+        }
+        Ok(config)
     }
 
     pub fn wire_area(&self) -> anyhow::Result<u16> {
@@ -1012,8 +1020,9 @@ fn run_plant(
     }
     plant.run_started = true;
     let steps = (end_step - first_step) as usize;
-    plant.latency = Samples::with_capacity(steps + 16);
-    plant.jitter = Samples::with_capacity(if speed_factor > 0.0 { steps + 16 } else { 0 });
+    let prepared = (steps + 16).min(transport::SAMPLES_PREALLOCATED_MAX);
+    plant.latency = Samples::with_capacity(prepared);
+    plant.jitter = Samples::with_capacity(if speed_factor > 0.0 { prepared } else { 0 });
     plant.k = first_step;
     tracing::info!(
         "area {}: Start steps {first_step}..{end_step}, step_s {step_s}, speed_factor {speed_factor}",

@@ -47,5 +47,6 @@ pub use messages::{
     state_index, AreaState, ChannelCounters, ChannelKind, CommandStatus, DisturbanceBlock,
     DisturbanceSample, FrequencyShare, GovernorCommand, Measurement, MeasurementBlock,
     NodeCounters, NodeState, NodeStatus, ProcessReport, RunCommand, RunControl, SchedulingClass,
-    StopReason, CHANNEL_KINDS, MAX_BLOCK_MEASUREMENTS, MAX_DISTURBANCE_SAMPLES, STATE_LEN,
+    StopReason, CHANNEL_KINDS, MAX_BLOCK_MEASUREMENTS, MAX_DISTURBANCE_SAMPLES, MAX_RUN_STEPS,
+    SPEED_FACTOR_MAX, SPEED_FACTOR_MIN, STATE_LEN,
 };

@@ -24,6 +24,15 @@ pub const MAX_DISTURBANCE_SAMPLES: usize = 4096;
 /// under 25 kB).
 pub const MAX_BLOCK_MEASUREMENTS: usize = 256;
 
+/// Most steps one run may have (a [`RunCommand::Start`] beyond is invalid): 1e8, the scenario
+/// files' own limit (11.6 days at a 10 ms step).
+pub const MAX_RUN_STEPS: u64 = 100_000_000;
+
+/// The realtime speed factors a [`RunCommand::Start`] may carry (besides 0, lockstep):
+/// simulated seconds per wall second, from one per 17 wall minutes to 10,000x.
+pub const SPEED_FACTOR_MIN: f64 = 1e-3;
+pub const SPEED_FACTOR_MAX: f64 = 1e4;
+
 /// Positions in [`Measurement::state`]. The order is part of the wire format.
 pub mod state_index {
     /// Metered tie-line power deviation dP_tie, positive when the area
@@ -345,11 +354,11 @@ pub enum RunCommand {
     /// Run steps `header.step .. end_step` (end exclusive).
     Start {
         end_step: u64,
-        /// Simulated time per step; receivers must reject `<= 0`.
+        /// Simulated time per step; receivers must reject `<= 0` ([`RunControl::start_problem`]).
         step_s: f64,
         /// Simulated seconds per wall-clock second; `0` means lockstep (a
         /// step advances as soon as every input for it has arrived).
-        /// Receivers must reject negative values.
+        /// Receivers reject other values than 0 and [`SPEED_FACTOR_MIN`]..=[`SPEED_FACTOR_MAX`].
         speed_factor: f64,
     },
     Stop {
@@ -363,6 +372,37 @@ pub enum RunCommand {
     Recorded {
         step: u64,
     },
+}
+
+impl RunControl {
+    /// Why this message cannot start a run (`None`: it can, or it is no `Start`). A decodable
+    /// `Start` may still be nonsense: a negative, NaN or tiny speed factor would make a plant's
+    /// period infinite or negative, an end before the first step or beyond [`MAX_RUN_STEPS`]
+    /// would make it size its buffers from garbage. Receivers count such a message as rejected
+    /// and drop it.
+    pub fn start_problem(&self) -> Option<&'static str> {
+        let RunCommand::Start {
+            end_step,
+            step_s,
+            speed_factor,
+        } = self.command
+        else {
+            return None;
+        };
+        if !(step_s.is_finite() && step_s > 0.0) {
+            return Some("step_s is not a positive number");
+        }
+        if !(speed_factor == 0.0 || (SPEED_FACTOR_MIN..=SPEED_FACTOR_MAX).contains(&speed_factor)) {
+            return Some("speed_factor is neither 0 (lockstep) nor in [1e-3, 1e4]");
+        }
+        if end_step <= self.header.step {
+            return Some("end_step is not after the first step");
+        }
+        if end_step - self.header.step > MAX_RUN_STEPS {
+            return Some("more steps than MAX_RUN_STEPS");
+        }
+        None
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]

@@ -493,3 +493,52 @@ fn errors_display_their_details() {
         let _: Box<dyn std::error::Error> = Box::new(error);
     }
 }
+
+/// A `Start` that decodes (every float finite) can still be unusable: `start_problem` says why,
+/// and receivers drop it.
+#[test]
+fn a_decodable_start_with_an_unusable_speed_step_or_length_has_a_problem() {
+    let start = |first_step: u64, end_step: u64, step_s: f64, speed_factor: f64| {
+        let mut rc = RunControl {
+            command: RunCommand::Start {
+                end_step,
+                step_s,
+                speed_factor,
+            },
+            ..run_start()
+        };
+        rc.header.step = first_step;
+        rc
+    };
+    assert_eq!(run_start().start_problem(), None);
+    assert_eq!(run_stop().start_problem(), None);
+    for usable in [
+        start(0, 40_000, 0.01, 0.0),
+        start(0, 40_000, 0.01, proto::SPEED_FACTOR_MIN),
+        start(0, 40_000, 0.01, proto::SPEED_FACTOR_MAX),
+        start(5, 6, 0.01, 1.0),
+        start(0, proto::MAX_RUN_STEPS, 0.01, 1.0),
+    ] {
+        assert_eq!(usable.start_problem(), None, "{usable:?}");
+    }
+    for (unusable, why) in [
+        (start(0, 10, 0.0, 0.0), "step_s"),
+        (start(0, 10, -0.01, 0.0), "step_s"),
+        (start(0, 10, 0.01, -1.0), "speed_factor"),
+        (start(0, 10, 0.01, 1e-300), "speed_factor"),
+        (start(0, 10, 0.01, 1e6), "speed_factor"),
+        (start(11, 10, 0.01, 1.0), "not after the first step"),
+        (start(10, 10, 0.01, 1.0), "not after the first step"),
+        (
+            start(0, proto::MAX_RUN_STEPS + 1, 0.01, 1.0),
+            "MAX_RUN_STEPS",
+        ),
+        (start(0, u64::MAX, 0.01, 1.0), "MAX_RUN_STEPS"),
+    ] {
+        let problem = unusable.start_problem();
+        assert!(
+            problem.is_some_and(|p| p.contains(why)),
+            "{unusable:?}: {problem:?}"
+        );
+    }
+}

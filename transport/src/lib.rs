@@ -541,14 +541,7 @@ pub fn plausible<T: WireMessage + 'static>(message: &T) -> bool {
         return m.applied_command_pu.abs() <= MAX_ABS_COMMAND_PU;
     }
     if let Some(rc) = any.downcast_ref::<proto::RunControl>() {
-        if let proto::RunCommand::Start {
-            end_step,
-            step_s,
-            speed_factor,
-        } = rc.command
-        {
-            return step_s > 0.0 && speed_factor >= 0.0 && end_step > rc.header.step;
-        }
+        return rc.start_problem().is_none();
     }
     true
 }
@@ -907,6 +900,29 @@ pub fn init_tracing(crate_target: &str) {
         .try_init();
 }
 
+/// Checks the timing fields every node config has (`step_s`, `startup_timeout_s`) and returns
+/// the first field outside its range, as "field `F`: V is outside the allowed range R". The
+/// coordinator writes valid ones; a file written or edited by hand (`--attach`, hardware in the
+/// loop) is checked here before a node sizes or times anything by it.
+pub fn node_timing_problem(step_s: f64, startup_timeout_s: f64) -> Option<String> {
+    for (field, value, hi) in [
+        ("step_s", step_s, 1.0),
+        ("startup_timeout_s", startup_timeout_s, 1e6),
+    ] {
+        if !(value.is_finite() && value > 0.0 && value <= hi) {
+            return Some(format!(
+                "field `{field}`: {value:?} is outside the allowed range (0, {hi}]"
+            ));
+        }
+    }
+    None
+}
+
+/// The most samples a node keeps for one percentile (8.4 M, 67 MB: every step of 23 hours at
+/// 100 Hz). The capacity comes from a run's length, which arrives over the network: a longer
+/// run's percentiles are of its first this-many steps (the rest are counted as dropped).
+pub const SAMPLES_PREALLOCATED_MAX: usize = 1 << 23;
+
 /// A bounded sample store for percentiles: capacity fixed up front, so recording never
 /// allocates; samples beyond the capacity are counted but not stored.
 #[derive(Debug, Clone)]
@@ -1162,6 +1178,32 @@ pub fn node_main<C, O: std::fmt::Debug>(
         Err(e) => {
             eprintln!("{binary} area {}: {e:#}", args.area);
             ExitCode::from(1)
+        }
+    }
+}
+
+#[cfg(test)]
+mod node_timing_tests {
+    use super::node_timing_problem;
+
+    #[test]
+    fn node_timing_fields_outside_their_ranges_are_named() {
+        assert_eq!(node_timing_problem(0.01, 60.0), None);
+        assert_eq!(node_timing_problem(1.0, 1e6), None);
+        for (step_s, startup_timeout_s, field) in [
+            (-1.0, 60.0, "step_s"),
+            (0.0, 60.0, "step_s"),
+            (f64::NAN, 60.0, "step_s"),
+            (2.0, 60.0, "step_s"),
+            (0.01, 1e300, "startup_timeout_s"),
+            (0.01, 0.0, "startup_timeout_s"),
+            (0.01, f64::INFINITY, "startup_timeout_s"),
+        ] {
+            let problem = node_timing_problem(step_s, startup_timeout_s).unwrap_or_default();
+            assert!(
+                problem.contains(&format!("`{field}`")) && problem.contains("allowed range"),
+                "{step_s} {startup_timeout_s}: {problem:?}"
+            );
         }
     }
 }

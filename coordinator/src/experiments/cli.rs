@@ -206,9 +206,10 @@ pub fn margin(args: &MarginArgs, set: &[String]) -> Result<()> {
             args.max_delay_s
         );
     }
-    if !(args.loss_tolerance > 0.0 && args.loss_tolerance <= 0.5) {
+    let min = super::margin::LOSS_TOLERANCE_MIN;
+    if !(min..=0.5).contains(&args.loss_tolerance) {
         bail!(
-            "--loss-tolerance {}: must be in (0, 0.5]",
+            "--loss-tolerance {:?}: must be in [{min}, 0.5]",
             args.loss_tolerance
         );
     }

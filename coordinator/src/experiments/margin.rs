@@ -50,6 +50,11 @@ pub fn stable_with_loss(
     Ok(is_stable(&simulate(&s, config)?))
 }
 
+/// The finest loss-margin resolution: rates are rounded to 1e-9 and counted in u32 steps of
+/// the tolerance, so a finer one would search a different grid than it reports (1e-300 once
+/// reported "stable up to 1" after two runs at 0).
+pub const LOSS_TOLERANCE_MIN: f64 = 1e-6;
+
 /// The loss margin to `tolerance` (e.g. 0.01), scanning in steps of `coarse` (a multiple of
 /// `tolerance`, e.g. 0.1) first.
 pub fn loss_margin(
@@ -60,8 +65,8 @@ pub fn loss_margin(
     tolerance: f64,
     coarse: f64,
 ) -> Result<LossMargin> {
-    if !(tolerance > 0.0 && tolerance <= 0.5) {
-        bail!("--loss-tolerance {tolerance}: must be in (0, 0.5]");
+    if !(LOSS_TOLERANCE_MIN..=0.5).contains(&tolerance) {
+        bail!("--loss-tolerance {tolerance:?}: must be in [{LOSS_TOLERANCE_MIN}, 0.5]");
     }
     // Rates are k * tolerance, k = 0..=n.
     let n = (1.0 / tolerance).round() as u32;
