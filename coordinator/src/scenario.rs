@@ -562,7 +562,13 @@ impl Scenario {
             message: format!("cannot read: {e}"),
             set: None,
         })?;
-        Scenario::from_str(&text, &file, overrides)
+        let scenario = Scenario::from_str(&text, &file, overrides)?;
+        // Here, once per file the user names, not in from_str: sweeps and Monte Carlo derive a
+        // scenario per cell from the resolved text.
+        for w in warnings(&scenario.file) {
+            tracing::warn!("{file}: {w}");
+        }
+        Ok(scenario)
     }
 
     pub fn from_str(
@@ -633,9 +639,6 @@ impl Scenario {
                     format!("must be an area number in 1..={n}"),
                 ));
             }
-        }
-        for w in warnings(&parsed) {
-            tracing::warn!("{file}: {w}");
         }
         let disturbances = DisturbanceSchedule::new(&parsed.disturbances, n, parsed.time.step_s);
         Ok(Scenario {

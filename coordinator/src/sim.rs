@@ -39,6 +39,8 @@ pub enum SimError {
         area: usize,
         source: plant_node::stepper::StepperError,
     },
+    #[error("{0}")]
+    TooLarge(String),
 }
 
 /// The plant steppers of a scenario (true plant parameters).
@@ -179,6 +181,8 @@ impl TraceRecorder {
 
 /// Runs the whole scenario in this process.
 pub fn simulate(scenario: &Scenario, config: &ControllerConfig) -> Result<RunTrace, SimError> {
+    crate::trace::check_trace_fits(scenario.steps, scenario.area_count(), 1)
+        .map_err(SimError::TooLarge)?;
     let steppers = steppers(scenario)?;
     let mut laws = laws(scenario, config)?;
     Ok(simulate_with(

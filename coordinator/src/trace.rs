@@ -3,6 +3,43 @@
 
 use plant_node::model::{state_index, STATE_DIM};
 
+/// Bytes a run's in-memory trace takes: per step its time, and per area and step the state, the
+/// command and the three disturbance inputs.
+pub fn trace_bytes(steps: u64, areas: usize) -> u64 {
+    let per_area_step = (STATE_DIM + 4) * std::mem::size_of::<f64>();
+    (steps + 1).saturating_mul(areas as u64 * per_area_step as u64 + 8)
+}
+
+/// Refuses a run whose trace (times `copies`: the distributed coordinator holds it twice while
+/// it assembles it) would not fit in the memory this machine has available, before anything is
+/// allocated: the allocation would otherwise abort the process or wake the OOM killer. The
+/// message names the fields that set the size. Where `/proc/meminfo` cannot be read, nothing
+/// is checked.
+pub fn check_trace_fits(steps: u64, areas: usize, copies: u64) -> Result<(), String> {
+    let needed = trace_bytes(steps, areas).saturating_mul(copies);
+    let Some(available) = mem_available_bytes() else {
+        return Ok(());
+    };
+    if needed <= available {
+        return Ok(());
+    }
+    let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
+    Err(format!(
+        "fields `time.duration_s` and `time.step_s`: {steps} steps x {areas} areas need \
+         {:.1} GiB of trace in memory, more than the {:.1} GiB this machine has available; \
+         shorten time.duration_s or lengthen time.step_s",
+        gib(needed),
+        gib(available)
+    ))
+}
+
+fn mem_available_bytes() -> Option<u64> {
+    let meminfo = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = meminfo.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
 /// One area's samples, one entry per step `k` at time `k * step_s` (k = 0..=steps).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct AreaTrace {
@@ -70,5 +107,27 @@ impl RunTrace {
 
     pub fn is_empty(&self) -> bool {
         self.time_s.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod size_tests {
+    use super::*;
+
+    #[test]
+    fn a_trace_beyond_the_available_memory_is_refused_naming_the_fields() {
+        // 4 areas x 40,001 steps of the paper scenario: 3.2 MB.
+        assert_eq!(trace_bytes(40_000, 4), 40_001 * (4 * 88 + 8));
+        assert!(check_trace_fits(40_000, 4, 2).is_ok());
+        if mem_available_bytes().is_none() {
+            eprintln!("SKIPPED the refusal: /proc/meminfo is not readable here");
+            return;
+        }
+        // 1e8 steps x 1024 areas: 9 TB, more than any machine this runs on.
+        let e = check_trace_fits(100_000_000, 1024, 1).unwrap_err();
+        assert!(
+            e.contains("`time.duration_s`") && e.contains("GiB") && e.contains("available"),
+            "{e}"
+        );
     }
 }

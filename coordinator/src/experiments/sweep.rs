@@ -140,6 +140,18 @@ pub fn run_sweep(base: &Scenario, spec: &SweepSpec, bar: &ProgressBar) -> Result
     spec.validate()?;
     let started = std::time::Instant::now();
     let h = base.step_s();
+    // In-process a delay is a whole number of steps: delays closer than a step are one cell run
+    // again (a grid of 0.1 ms at a 10 ms step ran each cell about 100 times).
+    let distinct: std::collections::BTreeSet<u64> =
+        spec.delays_s.iter().map(|&d| delay_steps(d, h)).collect();
+    if distinct.len() < spec.delays_s.len() {
+        tracing::warn!(
+            "--delay: {} delays are {} distinct whole steps of time.step_s = {h} s; the others \
+             repeat a cell",
+            spec.delays_s.len(),
+            distinct.len()
+        );
+    }
     let mut jobs = Vec::new();
     for &kind in &spec.controllers {
         for &d in &spec.delays_s {
