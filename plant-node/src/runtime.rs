@@ -1103,6 +1103,10 @@ fn run_plant(
         }
         let left = grace_end.saturating_duration_since(Instant::now());
         if left.is_zero() {
+            tracing::info!(
+                "area {}: no Stop within {FINISH_GRACE:?} of finishing: leaving",
+                plant.wire
+            );
             return Ok(Outcome::Completed);
         }
         match events.recv_timeout(left.min(Duration::from_millis(50))) {

@@ -455,6 +455,11 @@ fn a_coordinator_far_behind_its_data_completes_a_run_whose_nodes_finished_and_le
         left,
         "the nodes did not exit while the coordinator was stopped"
     );
+    // They left because no Stop came (the coordinator was stopped in time), not on a Stop.
+    assert!(
+        file_contains(&plant_log, "no Stop within"),
+        "plant-1 did not wait out its grace period: the coordinator was stopped too late"
+    );
     let out = coordinator.wait_bounded(Duration::from_secs(120));
     assert!(
         out.status.success(),
