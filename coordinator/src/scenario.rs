@@ -866,7 +866,22 @@ pub fn warnings(f: &ScenarioFile) -> Vec<String> {
             }
         }
     }
-    let imp = &f.impairments;
+    for (prefix, spec) in channel_specs(&f.impairments) {
+        if spec.delay_s > d {
+            out.push(format!(
+                "{prefix}.delay_s is {} s, longer than the whole run ({d} s): nothing sent on it arrives",
+                spec.delay_s
+            ));
+        }
+    }
+    out
+}
+
+/// Every channel spec of `[impairments]` with its dotted prefix: the three defaults, then each
+/// area's overrides that are set.
+fn channel_specs(
+    imp: &transport::channel::Impairments,
+) -> Vec<(String, &transport::channel::ChannelSpec)> {
     let mut specs: Vec<(String, &transport::channel::ChannelSpec)> = vec![
         ("impairments.measurement".into(), &imp.measurement),
         ("impairments.command".into(), &imp.command),
@@ -883,15 +898,7 @@ pub fn warnings(f: &ScenarioFile) -> Vec<String> {
             }
         }
     }
-    for (prefix, spec) in specs {
-        if spec.delay_s > d {
-            out.push(format!(
-                "{prefix}.delay_s is {} s, longer than the whole run ({d} s): nothing sent on it arrives",
-                spec.delay_s
-            ));
-        }
-    }
-    out
+    specs
 }
 
 fn resolve_system(section: &SystemSection) -> Result<PlantSystem, (String, String)> {
@@ -1202,30 +1209,15 @@ fn validate(f: &ScenarioFile) -> Vec<(String, String)> {
         false,
     );
     let mut channel_problems: Vec<(String, String)> = Vec::new();
-    let imp = &f.impairments;
-    let mut specs: Vec<(String, &transport::channel::ChannelSpec)> = vec![
-        ("impairments.measurement".into(), &imp.measurement),
-        ("impairments.command".into(), &imp.command),
-        ("impairments.frequency".into(), &imp.frequency),
-    ];
-    for (key, a) in &imp.area {
+    for key in f.impairments.area.keys() {
         if !key.parse::<usize>().is_ok_and(|n| n >= 1) {
             channel_problems.push((
                 format!("impairments.area.{key}"),
                 format!("`{key}` is not an area: use a 1-based area number"),
             ));
         }
-        for (name, spec) in [
-            ("measurement", &a.measurement),
-            ("command", &a.command),
-            ("frequency", &a.frequency),
-        ] {
-            if let Some(spec) = spec {
-                specs.push((format!("impairments.area.{key}.{name}"), spec));
-            }
-        }
     }
-    for (prefix, spec) in specs {
+    for (prefix, spec) in channel_specs(&f.impairments) {
         if let Err(e) = spec.validate() {
             channel_problems.push((format!("{prefix}.{}", e.field), e.message));
         }
