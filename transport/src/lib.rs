@@ -211,12 +211,59 @@ pub fn close_session(session: Session) {
     }
 }
 
-/// A TCP port on 127.0.0.1 that was free a moment ago (the kernel's choice for port 0), for a
-/// node's or a test's listen endpoint. Another process may take it before it is bound again;
-/// on loopback, between processes this project starts, that has not been seen.
+/// A TCP port on 127.0.0.1 that was free a moment ago, for a node's or a test's listen
+/// endpoint, chosen **below the kernel's ephemeral range** (`net.ipv4.ip_local_port_range`).
+///
+/// The kernel's own choice for port 0 comes from the ephemeral range, the same range it takes
+/// the local ports of outgoing connections from: a port picked that way and bound again a moment
+/// later can meanwhile be the local end of another session's dial (CI, 2026-12-20: "Address
+/// already in use"). A port below the range is never handed out for a dial, so only another
+/// explicit bind can take it; the candidates are spread by process id, time and a counter, so
+/// that tests picking ports at the same moment do not try the same ones. Falls back to the
+/// kernel's choice when no candidate is free (or the range cannot be read).
 pub fn free_loopback_port() -> std::io::Result<u16> {
+    static CALLS: AtomicU64 = AtomicU64::new(0);
+    let range = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+        .ok()
+        .and_then(|text| parse_port_range(&text));
+    if let Some(ports) = range.and_then(|(ephemeral_low, _)| ports_below(ephemeral_low)) {
+        let span = u64::from(ports.end - ports.start);
+        for _ in 0..64 {
+            let call = CALLS.fetch_add(1, Ordering::Relaxed);
+            let mix = splitmix64(wall_ns() ^ (u64::from(std::process::id()) << 32) ^ call);
+            let port = ports.start + (mix % span) as u16;
+            if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
+                return Ok(port);
+            }
+        }
+    }
     let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
     Ok(listener.local_addr()?.port())
+}
+
+/// `net.ipv4.ip_local_port_range`'s two numbers.
+fn parse_port_range(text: &str) -> Option<(u16, u16)> {
+    let mut numbers = text.split_whitespace().map(str::parse::<u16>);
+    match (numbers.next(), numbers.next()) {
+        (Some(Ok(low)), Some(Ok(high))) if low <= high => Some((low, high)),
+        _ => None,
+    }
+}
+
+/// The ports [`free_loopback_port`] picks from: from 10000 (clear of the well-known and most
+/// registered services' ports) up to the ephemeral range; `None` when fewer than 1000 are left.
+fn ports_below(ephemeral_low: u16) -> Option<std::ops::Range<u16>> {
+    const LOWEST: u16 = 10_000;
+    (ephemeral_low >= LOWEST + 1000).then_some(LOWEST..ephemeral_low)
+}
+
+/// A 64-bit mixing function (SplitMix64's finaliser): neighbouring inputs, such as two
+/// processes' ids or two calls' counters, give unrelated outputs.
+fn splitmix64(x: u64) -> u64 {
+    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
 }
 
 /// A directory of Unix sockets (Zenoh's `unixsock-stream` endpoints) that only its owner may
@@ -1001,6 +1048,32 @@ impl Samples {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn free_ports_are_below_the_ephemeral_range_and_bindable() {
+        assert_eq!(parse_port_range("32768\t60999\n"), Some((32768, 60999)));
+        assert_eq!(parse_port_range("61000 32768"), None);
+        assert_eq!(parse_port_range("1024"), None);
+        assert_eq!(ports_below(32768), Some(10_000..32768));
+        assert_eq!(
+            ports_below(10_500),
+            None,
+            "too few ports below the range: use port 0"
+        );
+        let range = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+            .ok()
+            .and_then(|t| parse_port_range(&t));
+        let mut seen = std::collections::HashSet::new();
+        for _ in 0..20 {
+            let port = free_loopback_port().unwrap();
+            if let Some(below) = range.and_then(|(low, _)| ports_below(low)) {
+                assert!(below.contains(&port), "{port} is outside {below:?}");
+            }
+            std::net::TcpListener::bind(("127.0.0.1", port)).expect("the port is free");
+            seen.insert(port);
+        }
+        assert!(seen.len() >= 15, "successive calls spread: {seen:?}");
+    }
 
     #[test]
     fn default_config_builds() {
