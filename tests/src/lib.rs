@@ -182,7 +182,8 @@ pub fn file_contains(path: &std::path::Path, needle: &str) -> bool {
     std::fs::read_to_string(path).is_ok_and(|t| t.contains(needle))
 }
 
-/// A TCP port on 127.0.0.1 that was free a moment ago.
+/// A TCP port on 127.0.0.1 that was free a moment ago, below the kernel's ephemeral range
+/// ([`transport::free_loopback_port`]), so no dial's local port takes it before it is bound.
 pub fn free_port() -> u16 {
     transport::free_loopback_port().expect("a free loopback port")
 }

@@ -42,8 +42,9 @@ fn accepted_connections(ports: &HashSet<u16>) -> usize {
 
 /// A session listening on a port that was free a moment ago, connecting to `connect`. The
 /// sessions already open dial each other while this one starts, and a dial's ephemeral local
-/// port can be the very port just picked (CI, 2026-12-20: "Address already in use"), so a
-/// refused listen is retried on a new port.
+/// port could be the very port just picked (CI, 2026-12-20: "Address already in use"). Ports
+/// are now picked below the ephemeral range, which dials never use; the retry on a new port
+/// stays for another process's explicit bind.
 fn open_listening(connect: &[String]) -> (u16, transport::zenoh::Session) {
     const ATTEMPTS: usize = 10;
     for attempt in 1..=ATTEMPTS {
