@@ -383,8 +383,17 @@ impl ControlLaw for Gitsmc {
         self.theta
     }
     fn linearization(&self) -> Option<LinearLaw> {
-        // alpha > 1 makes the terminal term second order at the origin; inside the boundary
-        // layer the switching term is the linear gain eta2 / phi.
+        // alpha > 1 makes the terminal term second order at the origin (it drops out);
+        // alpha = 1 makes it linear (it adds to lambda1); alpha < 1 gives it an infinite slope
+        // at the origin, where the law has no linearization. Inside the boundary layer the
+        // switching term is the linear gain eta2 / phi.
+        let lambda = if self.lambda2 == 0.0 || self.alpha > 1.0 {
+            self.lambda1
+        } else if self.alpha == 1.0 {
+            self.lambda1 + self.lambda2
+        } else {
+            return None;
+        };
         let k = self.eta1
             + if self.boundary_layer > 0.0 {
                 self.eta2 / self.boundary_layer
@@ -395,9 +404,9 @@ impl ControlLaw for Gitsmc {
         let row_a = DMatrix::from_row_slice(1, STATE_DIM, self.row_a.as_slice());
         Some(LinearLaw {
             a: DMatrix::from_element(1, 1, 1.0),
-            b: &row * (self.period_s * self.lambda1),
+            b: &row * (self.period_s * lambda),
             c: DMatrix::from_element(1, 1, -self.inv_row_b * k),
-            d: (row_a + &row * (self.lambda1 + k)) * -self.inv_row_b,
+            d: (row_a + &row * (lambda + k)) * -self.inv_row_b,
         })
     }
 }
@@ -520,6 +529,37 @@ mod tests {
         law.align_to(&state(), 0.0);
         law.command(&state());
         assert!(law.diagnostic().abs() < 1e-12, "Theta {}", law.diagnostic());
+    }
+
+    #[test]
+    fn the_gitsmc_linearization_follows_alpha() {
+        // Small enough that Theta stays inside the boundary layer, where the law is linear
+        // but for its terminal term.
+        let x = state() * 1e-6;
+        let command_and_linear = |alpha: f64| {
+            let config = GitsmcConfig {
+                alpha,
+                ..Default::default()
+            };
+            let mut law = Gitsmc::new(&config, &model(), 0.01).unwrap();
+            let lin = law.linearization();
+            let mu = law.command(&x);
+            assert!(law.diagnostic().abs() < config.boundary_layer);
+            // The integral starts at 0: the first command is D x.
+            let linear =
+                lin.map(|l| (&l.d * DMatrix::from_column_slice(STATE_DIM, 1, x.as_slice()))[0]);
+            (mu, linear)
+        };
+        // alpha = 1: the terminal term is linear and the linearization exact.
+        let (mu, linear) = command_and_linear(1.0);
+        let linear = linear.expect("a linearization at alpha = 1");
+        assert!((mu - linear).abs() <= 1e-9 * mu.abs(), "{mu} vs {linear}");
+        // alpha = 1.7: the terminal term is of higher order and left out.
+        let (mu, linear) = command_and_linear(1.7);
+        let linear = linear.expect("a linearization at alpha = 1.7");
+        assert!((mu - linear).abs() <= 1e-3 * mu.abs(), "{mu} vs {linear}");
+        // alpha < 1: an infinite slope at the origin, no linearization.
+        assert_eq!(command_and_linear(0.5).1, None);
     }
 
     #[test]

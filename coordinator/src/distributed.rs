@@ -27,6 +27,7 @@ use serde_json::json;
 use transport::{TypedPublisher, ZenohArgs};
 use zenoh::Wait;
 
+use crate::clock_skew::clock_skew;
 use crate::departures::{Departure, Departures, How};
 use crate::launch::{self, node_binary, Children};
 use crate::record::{Recorder, RunMetadata};
@@ -35,6 +36,11 @@ use crate::trace::{AreaNetwork, AreaTrace, RunTrace};
 
 /// How often the listening loop checks liveliness, child processes and the end of the run.
 const HOUSEKEEPING_PERIOD: Duration = Duration::from_millis(10);
+
+/// Realtime: the areas' clock skew (`clock_skew`) beyond which the run warns: half a second
+/// of simulated time at the default step, beyond what the plants' neighbour lead allows
+/// across the paper's grid at speed 20 (2 x 10 steps plus a share's delivery).
+pub const AREA_CLOCK_SKEW_WARN_STEPS: u64 = 50;
 
 /// Longest command delay (in steps) the loop-delay check of a realtime run simulates.
 pub const LOOP_DELAY_MARGIN_LIMIT_STEPS: u32 = 64;
@@ -53,7 +59,8 @@ pub const LOOP_DELAY_MARGIN_MAX_AREA_STEPS: u64 = 5_000_000;
 /// L wall seconds after x(k) left is applied from step k + 1 + floor(L / period): the loop has
 /// one step of delay even when L is zero, as in the in-process model with one step of delay.
 /// Warns when the p99 delay is beyond the margin: the run then measures a loop outside its
-/// design (lower the speed factor, or this is the experiment).
+/// design (lower the speed factor, or this is the experiment). `speed` is the speed the plants
+/// stepped at (the achieved one when they could not keep the requested pace).
 fn loop_delay(
     scenario: &Scenario,
     controller: &ControllerConfig,
@@ -95,14 +102,16 @@ fn loop_delay(
         _ => None,
     };
     if p99_within == Some(false) {
+        let margin = match stable_steps {
+            Some(m) => format!("is stable in-process with at most {m} steps of it"),
+            None => "is not stable in-process even with one step of it".to_string(),
+        };
         tracing::warn!(
             "the p99 measurement-to-command latency is {} steps of command delay at speed \
-             {speed}; {} is stable in-process with at most {} steps on this scenario: the \
-             loop ran outside its delay margin (a lower speed factor shortens the delay in \
-             steps)",
+             {speed}; {} {margin} on this scenario: the loop ran outside its delay margin (a \
+             lower speed factor shortens the delay in steps)",
             p99.unwrap_or(0),
             controller.kind.name(),
-            stable_steps.map_or("no".to_string(), |m| m.to_string())
         );
     }
     json!({
@@ -618,6 +627,13 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     let mut last_step_seen = vec![None::<u64>; n];
     // Each plant's send times of x(0) and x(steps), by its own clock.
     let mut stepping_ns = vec![(None::<u64>, None::<u64>); n];
+    // Realtime only: each plant's send time of each step, for how far the areas' clocks
+    // drifted apart (`clock_skew`).
+    let mut sent_walls: Vec<Vec<u64>> = if opts.mode == TimeMode::Realtime {
+        vec![vec![0; steps as usize + 1]; n]
+    } else {
+        Vec::new()
+    };
     let stall = Duration::from_secs_f64(opts.stall_timeout_s);
     let mut last_progress = Instant::now();
     let mut interrupted = false;
@@ -648,6 +664,9 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             let k = m.header.step as usize;
             if i < n && k <= steps as usize && m.header.area == area {
                 trace_states[i][k] = Some(m.state);
+                if let Some(w) = sent_walls.get_mut(i) {
+                    w[k] = m.sent_wall_ns;
+                }
                 if k == 0 {
                     stepping_ns[i].0 = Some(m.sent_wall_ns);
                 } else if k == steps as usize {
@@ -1184,7 +1203,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             // The plants stay this many steps within what is recorded (0: not paced), told by
             // this many `Recorded` messages.
             "recorder_window_steps": recorder_window_steps,
-            "recorded_messages": recorded_messages,
+            "recorded_acknowledgements": recorded_messages,
         },
         "cpu_affinity": cpu_affinity.name(),
         "area_cpus": area_cpus,
@@ -1206,11 +1225,53 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         // external): the same run on another host is another measurement.
         "coordinator_machine": crate::machine::Machine::probe(),
     });
+    if let Some(skew) = clock_skew(&sent_walls) {
+        let step_s = scenario.step_s();
+        transport["area_clock_skew"] = json!({
+            "max_steps": skew.max_steps,
+            "max_simulated_s": skew.max_steps as f64 * step_s,
+            "p99_steps": skew.p99_steps,
+            // What the plants hold themselves to between neighbours.
+            "neighbour_lead_bound_steps": plant_node::runtime::max_neighbour_lead_steps(
+                scenario.step_s() / speed
+            ),
+            // From the plants' own send times: one host, or synchronised clocks.
+            "from": "the plants' wall clocks",
+        });
+        if skew.max_steps > AREA_CLOCK_SKEW_WARN_STEPS {
+            tracing::warn!(
+                "the areas' simulated clocks were up to {} steps ({:.3} s) apart: events and \
+                 tie-line shares met across areas up to that far from their simulated time \
+                 (a lower speed factor keeps them together)",
+                skew.max_steps,
+                skew.max_steps as f64 * step_s
+            );
+        }
+    }
+    if lockstep {
+        // No deadlines, no pace: a lockstep run has no overruns, jitter or speed factor to
+        // report, and a 0 would read as a measurement.
+        for key in [
+            "deadline_overruns",
+            "jitter_p99_max_over_areas_s",
+            "speed_factor",
+        ] {
+            transport[key] = serde_json::Value::Null;
+        }
+    }
     if opts.mode == TimeMode::Realtime {
+        // A plant that could not keep the requested pace stepped at the achieved one, and a
+        // latency counts in the steps it actually took: the mean achieved period, not the
+        // requested (the same while the plants keep up).
+        let stepped_speed = if effective > 0.0 && effective < speed {
+            effective
+        } else {
+            speed
+        };
         transport["loop_delay"] = loop_delay(
             scenario,
             &opts.controller,
-            speed,
+            stepped_speed,
             &transport["latency_measurement_to_command_s"],
             LOOP_DELAY_MARGIN_MAX_AREA_STEPS,
         );

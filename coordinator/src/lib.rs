@@ -11,7 +11,8 @@
 //! - [`plots`]: PNG figures in the spirit of the paper's Figures 3-5.
 //! - [`distributed`]: `run`, the scenario as node processes over Zenoh (lockstep or realtime);
 //!   [`departures`] judges a node that left only once everything it sent is read;
-//!   [`launch`] starts and always stops the children; [`record`] writes the MCAP recording.
+//!   [`launch`] starts and always stops the children; [`record`] writes the MCAP recording;
+//!   [`clock_skew`] says how far a realtime run's areas drifted apart in simulated time.
 //! - [`bench`]: `coordinator bench`, every speed figure beside its baseline;
 //!   [`bench_compare`] sets two of its reports side by side.
 //! - [`machine`]: which CPU, caches, memory and kernel a benchmark ran on.
@@ -19,6 +20,7 @@
 
 pub mod bench;
 pub mod bench_compare;
+pub mod clock_skew;
 pub mod compare;
 pub mod departures;
 pub mod deploy;

@@ -498,13 +498,29 @@ fn cmd_run(
         print!("{}", area_table(&summary));
         let t = &outcome.transport;
         let lat = &t["latency_measurement_to_command_s"];
+        // The pace only means something in realtime: there, whether the plants kept the
+        // requested speed comes first (a run at half the speed is another experiment).
+        let pace = match (
+            t["speed_factor"].as_f64(),
+            t["effective_speed_factor"].as_f64(),
+        ) {
+            (Some(requested), Some(achieved)) => format!(
+                " at speed {achieved:.2} of the {requested} requested{}, {} deadline overruns",
+                if achieved < 0.95 * requested {
+                    " (the plants could not keep the pace)"
+                } else {
+                    ""
+                },
+                t["deadline_overruns"]
+            ),
+            _ => String::new(),
+        };
         println!(
-            "\ntransport: {} messages recorded, {:.0} control steps/s, {} deadline overruns, \
+            "\ntransport: {} messages recorded, {:.0} control steps/s{pace}, \
              measurement-to-command p50 {:.3} ms p99 {:.3} ms, {} decode errors, {} rejected \
              (all figures in {}.summary.json)",
             t["recorded_messages"],
             t["control_steps_per_s"].as_f64().unwrap_or(0.0),
-            t["deadline_overruns"],
             lat["p50_max_over_areas"].as_f64().unwrap_or(0.0) * 1e3,
             lat["p99_max_over_areas"].as_f64().unwrap_or(0.0) * 1e3,
             t["decode_errors"],
@@ -523,7 +539,7 @@ fn cmd_run(
                 (Some(m), _) => format!("in-process delay margin {m} steps"),
                 (None, _) => match ld["delay_margin_error"].as_str() {
                     Some(why) => format!("delay margin {why}"),
-                    None => "unstable in-process even without delay".to_string(),
+                    None => "unstable in-process even with one step of delay".to_string(),
                 },
             };
             println!(
@@ -535,6 +551,15 @@ fn cmd_run(
                     Some(false) => "p99 BEYOND it",
                     None => "not compared",
                 }
+            );
+        }
+        let skew = &t["area_clock_skew"];
+        if let (Some(max), Some(p99)) = (skew["max_steps"].as_u64(), skew["p99_steps"].as_u64()) {
+            println!(
+                "area clock skew: p99 {p99} / max {max} steps ({:.3} s simulated) between two \
+                 areas' clocks (neighbours held within {} steps)",
+                skew["max_simulated_s"].as_f64().unwrap_or(0.0),
+                skew["neighbour_lead_bound_steps"]
             );
         }
         println!(

@@ -866,6 +866,38 @@ pub fn warnings(f: &ScenarioFile) -> Vec<String> {
             }
         }
     }
+    // The stability verdict (`indices::is_stable`) compares the last two windows of
+    // min(20 s, T/4): a disturbance that changes inside them is judged as the controller's.
+    let window_s = (20.0f64).min(d / 4.0);
+    let judged_from = d - 2.0 * window_s;
+    let latest_edge = [
+        ("load", &f.disturbances.load),
+        ("pv", &f.disturbances.pv),
+        ("wind", &f.disturbances.wind),
+    ]
+    .into_iter()
+    .flat_map(|(kind, events)| {
+        events.iter().enumerate().flat_map(move |(k, ev)| {
+            [
+                (ev.from_s, "starts"),
+                (ev.until_s.unwrap_or(f64::NAN), "ends"),
+            ]
+            .into_iter()
+            .map(move |(at, what)| (at, kind, k, what))
+        })
+    })
+    .filter(|(at, ..)| *at > judged_from && *at < d)
+    .max_by(|a, b| a.0.total_cmp(&b.0));
+    if let Some((at, kind, k, what)) = latest_edge {
+        out.push(format!(
+            "disturbances.{kind}.{k} {what} at {at} s, within the last {} s of the run ({d} s) \
+             that the stability verdict compares (two windows of {window_s} s): `stable` and the \
+             settling time then judge the disturbance, not the controller (lengthen \
+             time.duration_s to at least {} s)",
+            2.0 * window_s,
+            at + 40.0
+        ));
+    }
     for (prefix, spec) in channel_specs(&f.impairments) {
         if spec.delay_s > d {
             out.push(format!(
@@ -1765,6 +1797,18 @@ mod error_tests {
                 "disturbances.load.2 starts at 250 s, after the run's end (150 s): it has no effect",
                 "disturbances.load.3 starts at 250 s, after the run's end (150 s): it has no effect",
             ]
+        );
+        // 60 s: the verdict compares 30..60 s, where the load step of 50 s falls.
+        let w = warnings(&load(&["time.duration_s=60"]).file);
+        let judged: Vec<&String> = w
+            .iter()
+            .filter(|w| w.contains("stability verdict"))
+            .collect();
+        assert_eq!(judged.len(), 1, "{w:?}");
+        assert!(
+            judged[0].contains(" at 50 s, within the last 30 s of the run (60 s)")
+                && judged[0].contains("at least 90 s"),
+            "{judged:?}"
         );
         let w = warnings(
             &load(&[

@@ -142,6 +142,10 @@ impl CommandInput {
 pub struct NeighbourInputs {
     /// (neighbour area, channel of (df, angle)), in model order.
     links: Vec<(usize, Channel<(f64, f64)>)>,
+    /// Per link, the newest step any share of it arrived for and that arrival's tick, before
+    /// the channel's emulated impairments: how far the neighbour itself has got. (0, 0) until
+    /// its first share.
+    newest_arrival: Vec<(u64, u64)>,
 }
 
 impl NeighbourInputs {
@@ -161,6 +165,7 @@ impl NeighbourInputs {
                     )
                 })
                 .collect(),
+            newest_arrival: vec![(0, 0); neighbours.len()],
         }
     }
 
@@ -175,6 +180,22 @@ impl NeighbourInputs {
     pub fn offer(&mut self, neighbour: usize, step: u64, now_tick: u64, df: f64, angle: f64) {
         let s = self.slot(neighbour);
         self.links[s].1.offer(step, now_tick, (df, angle));
+        let newest = &mut self.newest_arrival[s];
+        if step >= newest.0 {
+            *newest = (step, now_tick);
+        }
+    }
+
+    /// The step of the slowest neighbour that is still heard from: the least newest arrived
+    /// step over the neighbours whose newest share arrived within `silent_after_ticks` of
+    /// `now_tick` (None: no neighbours, or all silent). A silent neighbour (stopped, gone, cut
+    /// off) is left out, so that waiting for it can never stop this area for good.
+    pub fn slowest_heard_step(&self, now_tick: u64, silent_after_ticks: u64) -> Option<u64> {
+        self.newest_arrival
+            .iter()
+            .filter(|(_, tick)| now_tick.saturating_sub(*tick) <= silent_after_ticks)
+            .map(|(step, _)| *step)
+            .min()
     }
 
     /// Whether every neighbour's channel is the identity (no impairment).
@@ -316,5 +337,33 @@ mod tests {
         assert_eq!((n.df(1), n.df(2), n.angle(2)), (0.5, -0.5, 0.2));
         assert_eq!(n.oldest_applied_step(), Some(0));
         assert_eq!(n.counters().offered, 2);
+    }
+
+    #[test]
+    fn the_slowest_neighbour_is_the_one_heard_from_least_far_along() {
+        // 50 % loss on the channel: what a neighbour's progress is read from is the arrival,
+        // not what the emulated channel lets through.
+        let lossy = ChannelSpec {
+            loss_probability: 0.5,
+            ..Default::default()
+        };
+        let mut n = NeighbourInputs::new(&lossy, 0, &[1, 2], 1e9);
+        // Before any share both neighbours count as at step 0, heard at tick 0.
+        assert_eq!(n.slowest_heard_step(0, 1000), Some(0));
+        n.offer(1, 10, 100, 0.0, 0.0);
+        n.offer(2, 7, 100, 0.0, 0.0);
+        assert_eq!(n.slowest_heard_step(100, 1000), Some(7));
+        // An older share arriving late does not move a neighbour back.
+        n.offer(2, 5, 150, 0.0, 0.0);
+        assert_eq!(n.slowest_heard_step(150, 1000), Some(7));
+        // Neighbour 2 falls silent: after the silence bound only neighbour 1 counts.
+        n.offer(1, 30, 1000, 0.0, 0.0);
+        assert_eq!(n.slowest_heard_step(1200, 1000), Some(30));
+        // Both silent: nobody to wait for.
+        assert_eq!(n.slowest_heard_step(5000, 1000), None);
+        assert_eq!(
+            NeighbourInputs::new(&lossy, 0, &[], 1e9).slowest_heard_step(0, 1000),
+            None
+        );
     }
 }

@@ -329,6 +329,9 @@ struct Plant {
     local_rejected: u64,
     local_stale: u64,
     overruns: u64,
+    /// Real time: ticks this plant let pass without stepping, to stay within
+    /// [`max_neighbour_lead_steps`] of a slower neighbour.
+    neighbour_waits: u64,
     latency: Samples,
     jitter: Samples,
     /// Current step (the state x is x(k)).
@@ -898,6 +901,7 @@ pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::
         local_rejected: 0,
         local_stale: 0,
         overruns: 0,
+        neighbour_waits: 0,
         latency: Samples::with_capacity(0),
         jitter: Samples::with_capacity(0),
         k: 0,
@@ -1273,6 +1277,21 @@ fn step_with_inputs(
     next
 }
 
+/// Real time: a neighbour whose newest share is older than this (wall ns) is not waited for.
+/// A VM stall (up to 150 ms here) or a stopped neighbour is waited out; a neighbour silent
+/// for a second is stopped or gone, which the coordinator reports.
+const NEIGHBOUR_SILENT_NS: u64 = 1_000_000_000;
+
+/// Real time: how many steps a plant may be ahead of its slowest neighbour before it waits.
+/// At least 2, and at least 20 ms of wall time, so that the ordinary delivery latency of a
+/// share (1-8 ms at p99 on this VM: docs/benchmarks.md) never makes plants wait for each other
+/// and only a real slip does.
+pub fn max_neighbour_lead_steps(period_s: f64) -> u64 {
+    const MIN_STEPS: u64 = 2;
+    const MIN_WALL_S: f64 = 0.005;
+    MIN_STEPS.max((MIN_WALL_S / period_s).ceil() as u64)
+}
+
 /// Sleeps to the deadline. No spinning: on this kind of VM thread sleep to an absolute deadline
 /// is as precise as sleep-then-spin (shared/notes/zenoh-facts.md), and four spinning plants at
 /// sub-millisecond periods would eat the CPU the controllers need.
@@ -1299,6 +1318,7 @@ fn realtime(
 ) -> anyhow::Result<Outcome> {
     let period_s = step_s / speed_factor;
     let period = Duration::from_secs_f64(period_s);
+    let max_lead_steps = max_neighbour_lead_steps(period_s);
     let mut plant = shared.work();
     let mut x = PlantState::default();
     let t0 = Instant::now();
@@ -1358,6 +1378,22 @@ fn realtime(
                 return Ok(o);
             }
         }
+        // Every plant slips on its own (above); without this the areas' simulated clocks
+        // drift apart without bound when the machine cannot keep the pace (287 steps, 2.9 s of
+        // simulated time, in 100 s at speed 20 on the 2-vCPU VM), and events and tie-line
+        // shares meet across areas at different simulated times. A plant that is ahead of a
+        // neighbour by more than the lead lets this tick pass, slipping too, so the grid slips
+        // together, like a VM stall that stops every process.
+        if let Some(slowest) = plant
+            .neighbour_inputs
+            .slowest_heard_step(plant.tick_now(), NEIGHBOUR_SILENT_NS)
+        {
+            if plant.k > slowest + max_lead_steps {
+                plant.neighbour_waits += 1;
+                periodic_status(&mut plant, &mut next_status);
+                continue;
+            }
+        }
         let k = plant.k;
         match plant.disturbance_for(k) {
             Some(d) => held_d = d,
@@ -1374,11 +1410,13 @@ fn realtime(
     }
     let wall = t0.elapsed().as_secs_f64();
     tracing::info!(
-        "area {}: {} real-time steps in {:.3} s (period {:.1} us)",
+        "area {}: {} real-time steps in {:.3} s (period {:.1} us); {} ticks waited for a \
+         neighbour more than {max_lead_steps} steps behind",
         plant.wire,
         plant.k - first_step,
         wall,
-        period_s * 1e6
+        period_s * 1e6,
+        plant.neighbour_waits
     );
     Ok(Outcome::Completed)
 }

@@ -203,11 +203,11 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
         if paced {
             let steps = summary["steps"].as_u64().unwrap();
             assert!(
-                d["recorded_messages"].as_u64().unwrap() >= steps / window,
+                d["recorded_acknowledgements"].as_u64().unwrap() >= steps / window,
                 "{d}"
             );
         } else {
-            assert_eq!(d["recorded_messages"], 0, "{d}");
+            assert_eq!(d["recorded_acknowledgements"], 0, "{d}");
         }
         let cpus = summary["transport"]["area_cpus"].as_array().unwrap();
         assert_eq!(cpus.len(), 4);
