@@ -4,16 +4,23 @@
 //! Scheme. Each area carries, besides its seven states, its angle deviation
 //! `angle_i = int df_i dt` (pu*s). At the start of every step the tie-line flow is re-anchored to
 //! the physical relation `dP_tie,i = sum_j 2 pi T_ij (angle_i - angle_j)` from the angles shared
-//! by the neighbours; both ends of a line then agree on its flow, and `sum_i dP_tie,i = 0` holds
-//! exactly at every step whatever the sampling (in realtime the neighbours' angles may be a few
-//! steps old: that is a bounded error, not a drift). Over the step, with every nonlinearity off
-//! (the default), the area's 8-state linear dynamics (seven states and the angle) are discretised
-//! exactly under a zero-order hold of the inputs (`Phi = e^{A h}`, `Gamma = int_0^h e^{A s} ds G`,
-//! from the matrix exponential of `[[A, G], [0, 0]] h`); the inputs held are the command, the three
-//! disturbances and the neighbours' frequency deviations at the start of the step (a plant node
-//! knows nothing else of its neighbours). That hold is the only discretisation error (first order
-//! in `h`); the tests measure it against a fine reference. With a nonlinearity on, the 8 states are
-//! integrated by classical RK4 with `rk4_substeps` substeps per step, inputs held the same way.
+//! by the neighbours; both ends of a line then start the step from the same flow, and these
+//! anchored flows sum to zero to rounding when every area uses the same angles (lockstep; in
+//! realtime the neighbours' angles may be a few steps old: a bounded error, not a drift). The
+//! flow that `step` returns, and that the plant records and sends as its measurement, is not
+//! re-anchored: it is `Phi z + Gamma u` at the end of the step, integrated with the neighbours'
+//! df held, so the two ends of a line differ by one step's hold error (paper scenario, 10 ms: max
+//! |sum_i dP_tie,i| = 5.4e-5 pu, at t = 300.01 s; docs/paper-fidelity.md). Over the step, with
+//! every nonlinearity off (the default), the area's 8-state linear dynamics (seven states and the
+//! angle) are discretised exactly under a zero-order hold of the inputs (`Phi = e^{A h}`,
+//! `Gamma = int_0^h e^{A s} ds G`, from the matrix exponential of `[[A, G], [0, 0]] h`); the
+//! inputs held are the command, the three disturbances and the neighbours' frequency deviations
+//! at the start of the step (a plant node knows nothing else of its neighbours). That hold is the
+//! only discretisation error; the re-anchoring keeps it from accumulating in the flow, and the
+//! error is second order in `h` (ratio 4.0 between 10 and 5 ms, for the anchored and the returned
+//! flow alike); the tests measure it against a fine reference. With a nonlinearity on, the 8
+//! states are integrated by classical RK4 with `rk4_substeps` substeps per step, inputs held the
+//! same way.
 
 use nalgebra::{DMatrix, SMatrix};
 use serde::{Deserialize, Serialize};
