@@ -5,9 +5,10 @@
 //! `z = (dP_tie, df, dP_m, dE)` driven by the "virtual input" dP_g = -K z, where vartheta =
 //! [K_tie, K_f, K_m, K_E, 1, 0, 0] / B_g. K is the LQ-optimal gain of the area's own reduced
 //! model with its neighbours as an infinite bus (Utkin and Young's optimal sliding surface),
-//! computed from the discrete Riccati equation at the control period. The LQ design guarantees
-//! the local sliding dynamics are stable; the interconnected closed loop is then checked by the
-//! spectrum of the exact discrete closed loop ([`closed_loop_spectral_radius`]).
+//! computed from the discrete Riccati equation at min(control period, 10 ms) (see
+//! [`design_surface`]). The LQ design guarantees the local sliding dynamics are stable at that
+//! sampling; the interconnected closed loop is then checked by the spectrum of the exact discrete
+//! closed loop ([`closed_loop_spectral_radius`]).
 
 use nalgebra::{DMatrix, SMatrix, SVector};
 use plant_node::model::INPUT_DIM;
@@ -101,6 +102,8 @@ pub fn design_surface(
     if !r_ok || q.iter().any(|v| *v < 0.0 || !v.is_finite()) {
         return Err(DesignError::InvalidWeights);
     }
+    // Capped at 10 ms: for a longer period the row is the 10 ms design (near the continuous-time
+    // LQ surface), not the LQ optimum at the period run (docs/controller-design.md).
     let h = period_s.min(0.01);
     let (ad, bd) = zoh_discretise(&a, &b, h);
     // The continuous cost int z'Qz + r u^2 sampled at h.
