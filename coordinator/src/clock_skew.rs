@@ -61,8 +61,18 @@ pub fn clock_skew(sent_wall_ns: &[Vec<u64>]) -> Option<ClockSkew> {
                 while *c + 1 < other.len() && other[*c + 1].1 <= w {
                     *c += 1;
                 }
-                // Area j's step at the moment i sent step k (before its first send: its first).
-                let k_j = if other[*c].1 <= w { other[*c].0 } else { 0 };
+                // Area j's step at the moment i sent step k (before its first send: 0;
+                // across measurements missing from the record: interpolated, so that a gap
+                // does not read as a lag).
+                let (k_c, w_c) = other[*c];
+                let k_j = match other.get(*c + 1) {
+                    _ if w_c > w => 0,
+                    Some(&(k_n, w_n)) if k_n > k_c + 1 && w_n > w_c => {
+                        let fraction = (w - w_c) as f64 / (w_n - w_c) as f64;
+                        k_c + (fraction * (k_n - k_c) as f64) as u64
+                    }
+                    _ => k_c,
+                };
                 worst = worst.max(k.saturating_sub(k_j));
             }
             per_measurement.push(worst);

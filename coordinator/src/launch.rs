@@ -420,7 +420,9 @@ mod tests {
         assert_eq!(cpu.exit.and_then(|s| s.code()), Some(3));
         let usage = cpu.usage_at_exit.expect("the loop's usage");
         assert!(usage.cpu_user_s + usage.cpu_system_s > 0.05, "{usage:?}");
-        assert!(usage.peak_rss_kib < 24 * 1024, "{usage:?}");
+        // No upper bound on the loop's peak: a child's ru_maxrss keeps the high-water mark of
+        // the process it was forked from (the test binary, tens of MB while other tests run
+        // beside it), so only dd's lower bound says something.
         use std::os::unix::process::ExitStatusExt;
         assert_eq!(
             sleeper.exit.and_then(|s| s.signal()),
