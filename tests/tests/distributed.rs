@@ -162,6 +162,15 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
             assert!(rel_diff(*a, b) <= 1e-9, "lockstep {a} vs simulate {b}");
         }
         assert_eq!(summary["transport"]["decode_errors"], 0);
+        // No deadlines, no pace, no drift between areas in lockstep: nothing reported as if.
+        for key in [
+            "deadline_overruns",
+            "jitter_p99_max_over_areas_s",
+            "speed_factor",
+        ] {
+            assert!(summary["transport"][key].is_null(), "{key}");
+        }
+        assert!(summary["transport"].get("area_clock_skew").is_none());
         assert_stepping_within_the_coordinators_wall(&summary["transport"]);
         // Nobody left or joined: the starting line-up is not reported as joins.
         assert_eq!(
@@ -372,7 +381,26 @@ fn realtime_run(controller: &str, tag: &str) -> Value {
     // on the same scenario: GITSMC's is below the 64 steps tried, PI is stable at all of them.
     let ld = &t["loop_delay"];
     let period = ld["control_period_wall_s"].as_f64().unwrap();
-    assert!((period - 0.01 / 20.0).abs() < 1e-15, "{ld}");
+    // The period the plants stepped at: the requested 0.5 ms, or the achieved one when they
+    // could not keep the pace.
+    let stepped_speed = if effective < 20.0 { effective } else { 20.0 };
+    assert!(
+        (period - 0.01 / stepped_speed).abs() < 1e-12,
+        "{ld} (effective speed {effective})"
+    );
+    // The areas' clocks stay within the plants' neighbour lead of each other, per tie line:
+    // the paper's grid is at most two lines across, plus the skew's own resolution of a step.
+    let skew = &t["area_clock_skew"];
+    let lead = skew["neighbour_lead_bound_steps"].as_u64().unwrap();
+    assert_eq!(lead, 10, "max(2 steps, 5 ms) at 0.5 ms per step: {skew}");
+    let (skew_p99, skew_max) = (
+        skew["p99_steps"].as_u64().unwrap(),
+        skew["max_steps"].as_u64().unwrap(),
+    );
+    assert!(
+        skew_p99 <= skew_max && skew_max <= 2 * (lead + 1) + 1,
+        "{skew}"
+    );
     let steps = |k: &str| ld[k].as_u64().unwrap_or_else(|| panic!("{k}: {ld}"));
     let (d50, d99) = (
         steps("command_delay_steps_p50"),
