@@ -151,7 +151,7 @@ pub enum Outcome {
     Completed,
     /// `RunControl::Stop` before the end.
     Stopped(StopReason),
-    /// SIGINT / SIGTERM.
+    /// SIGINT / SIGTERM / SIGHUP.
     Interrupted,
     /// The coordinator's liveliness token went away during the run.
     Orphaned,

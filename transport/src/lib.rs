@@ -11,8 +11,8 @@
 //!   [`subscribe_routed`] and [`Shared`] let a callback handle the message itself (the lockstep
 //!   fast path: no hand-off to the node thread).
 //! - [`watch_liveliness`]: liveliness token appear/disappear events into the same kind of channel.
-//! - Small helpers the node runtimes share: [`wall_ns`], [`free_loopback_port`], [`install_signal_handlers`],
-//!   [`init_tracing`], [`Samples`] (percentiles without allocation per sample).
+//! - Small helpers the node runtimes share: [`wall_ns`], [`free_loopback_port`], [`install_signal_handlers`]
+//!   (SIGINT, SIGTERM, SIGHUP), [`init_tracing`], [`Samples`] (percentiles without allocation per sample).
 //! - [`channel`]: the emulated channel impairments (delay, jitter, loss, duplication,
 //!   reordering) and the never-twice, never-backwards rule; pure, also used in-process.
 //! - [`sched`]: the node process's scheduling class (`SCHED_FIFO` for real-time runs).
@@ -915,20 +915,31 @@ where
         })
 }
 
-/// Set by SIGINT / SIGTERM once [`install_signal_handlers`] ran.
+/// Set by SIGINT / SIGTERM / SIGHUP once [`install_signal_handlers`] ran.
 pub static SHUTDOWN: AtomicBool = AtomicBool::new(false);
 
 extern "C" fn on_signal(_signal: libc::c_int) {
     SHUTDOWN.store(true, Ordering::SeqCst);
 }
 
-/// Installs SIGINT and SIGTERM handlers that set [`SHUTDOWN`]; loops poll [`shutdown_requested`].
+/// Installs SIGINT, SIGTERM and SIGHUP handlers that set [`SHUTDOWN`]; loops poll
+/// [`shutdown_requested`]. SIGHUP is treated like SIGTERM: a closed terminal (or an ssh session
+/// that dropped) must end a run the same orderly way, summary written and recording finished,
+/// instead of killing it with nothing flushed. A SIGHUP that is already ignored (`nohup`) stays
+/// ignored, since whoever started the process asked for it to outlive the terminal.
 pub fn install_signal_handlers() {
     let handler = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
-    // SAFETY: the handler only stores into an atomic, which is async-signal-safe.
+    // SAFETY: the handler only stores into an atomic, which is async-signal-safe; sigaction
+    // with a null new action only reads the current disposition.
     unsafe {
         libc::signal(libc::SIGINT, handler);
         libc::signal(libc::SIGTERM, handler);
+        let mut old: libc::sigaction = std::mem::zeroed();
+        let hup_ignored = libc::sigaction(libc::SIGHUP, std::ptr::null(), &mut old) == 0
+            && old.sa_sigaction == libc::SIG_IGN;
+        if !hup_ignored {
+            libc::signal(libc::SIGHUP, handler);
+        }
     }
 }
 
