@@ -34,6 +34,16 @@ fn pi_ise(scenario: &Scenario, base: &ControllerConfig, kp: f64, ki: f64) -> Res
 }
 
 pub fn ise_optimal_pi(scenario: &Scenario, base: &ControllerConfig) -> Result<PiSearch, SimError> {
+    Ok(ise_optimal_pi_until(scenario, base, &|| false)?.expect("a search that is never stopped"))
+}
+
+/// [`ise_optimal_pi`] that gives up (None) once `stop` returns true, checked before every run:
+/// a search stopped half-way has no optimum to report.
+pub fn ise_optimal_pi_until(
+    scenario: &Scenario,
+    base: &ControllerConfig,
+    stop: &dyn Fn() -> bool,
+) -> Result<Option<PiSearch>, SimError> {
     let kp_range = [1e-3, 30.0];
     let ki_range = [1e-3, 30.0];
     let grid = |r: [f64; 2], n: usize| -> Vec<f64> {
@@ -45,6 +55,9 @@ pub fn ise_optimal_pi(scenario: &Scenario, base: &ControllerConfig) -> Result<Pi
     let mut best = (0.1, 0.05, f64::INFINITY);
     for &kp in &grid(kp_range, 9) {
         for &ki in &grid(ki_range, 9) {
+            if stop() {
+                return Ok(None);
+            }
             let ise = pi_ise(scenario, base, kp, ki)?;
             evaluations += 1;
             if ise < best.2 {
@@ -62,6 +75,9 @@ pub fn ise_optimal_pi(scenario: &Scenario, base: &ControllerConfig) -> Result<Pi
             if kp < kp_range[0] || kp > kp_range[1] || ki < ki_range[0] || ki > ki_range[1] {
                 continue;
             }
+            if stop() {
+                return Ok(None);
+            }
             let ise = pi_ise(scenario, base, kp, ki)?;
             evaluations += 1;
             if ise < best.2 {
@@ -73,14 +89,14 @@ pub fn ise_optimal_pi(scenario: &Scenario, base: &ControllerConfig) -> Result<Pi
             factor = factor.sqrt();
         }
     }
-    Ok(PiSearch {
+    Ok(Some(PiSearch {
         kp: best.0,
         ki: best.1,
         ise: best.2,
         evaluations,
         kp_range,
         ki_range,
-    })
+    }))
 }
 
 /// The largest fixed delay (whole steps) on one channel at which a controller keeps the

@@ -14,6 +14,7 @@
 //!   [`launch`] starts and always stops the children; [`record`] writes the MCAP recording.
 //! - [`bench`]: `coordinator bench`, every speed figure beside its baseline;
 //!   [`bench_compare`] sets two of its reports side by side.
+//! - [`output`]: result files whose errors name them, stdout that tolerates a closed pipe.
 //! - [`machine`]: which CPU, caches, memory and kernel a benchmark ran on.
 //! - [`deploy`]: `deploy-config`, per-node Zenoh configs, certificates and access control.
 
@@ -28,6 +29,7 @@ pub mod experiments;
 pub mod indices;
 pub mod launch;
 pub mod machine;
+pub mod output;
 pub mod plots;
 pub mod record;
 pub mod report;

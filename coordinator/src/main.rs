@@ -6,10 +6,12 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use controller_node::{ControllerConfig, ControllerKind};
+use coordinator::output::{create_dir, write_file};
 use coordinator::report::{area_table, index_table, summarize, write_csv, Summary};
 use coordinator::scenario::Scenario;
 use coordinator::sim::{linear_spectral_radius, simulate};
 use coordinator::trace::RunTrace;
+use coordinator::{out, outln};
 
 #[derive(Parser)]
 #[command(
@@ -313,15 +315,15 @@ fn run_inprocess(scenario: &Scenario, cfg: &ControllerConfig) -> Result<(RunTrac
 }
 
 fn write_run(out: &Path, trace: &RunTrace, summary: &Summary, scenario: &Scenario) -> Result<()> {
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    create_dir(out)?;
     let stem = &summary.controller;
-    write_csv(&out.join(format!("{stem}.csv")), trace)
-        .with_context(|| format!("writing {stem}.csv in {}", out.display()))?;
-    std::fs::write(
-        out.join(format!("{stem}.summary.json")),
+    let csv = out.join(format!("{stem}.csv"));
+    write_csv(&csv, trace).with_context(|| format!("writing {}", csv.display()))?;
+    write_file(
+        &out.join(format!("{stem}.summary.json")),
         serde_json::to_string_pretty(summary)?,
     )?;
-    std::fs::write(out.join("scenario.resolved.toml"), &scenario.resolved_toml)?;
+    write_file(&out.join("scenario.resolved.toml"), &scenario.resolved_toml)?;
     Ok(())
 }
 
@@ -348,37 +350,46 @@ fn cmd_simulate(
     let summaries: Vec<&Summary> = runs.iter().map(|(_, s)| s).collect();
     if json {
         if summaries.len() == 1 {
-            println!("{}", serde_json::to_string(summaries[0])?);
+            outln!("{}", serde_json::to_string(summaries[0])?);
         } else {
-            println!("{}", serde_json::to_string(&summaries)?);
+            outln!("{}", serde_json::to_string(&summaries)?);
         }
     } else {
-        println!(
+        outln!(
             "scenario {} ({} areas, {} steps of {} s)",
             scenario.name(),
             scenario.area_count(),
             scenario.steps,
             scenario.step_s()
         );
-        print!("{}", index_table(&summaries));
+        out!("{}", index_table(&summaries));
         for s in &summaries {
-            println!("\n{}:", s.controller);
-            print!("{}", area_table(s));
+            outln!("\n{}:", s.controller);
+            out!("{}", area_table(s));
         }
-        println!("\nresults in {}", out.display());
+        outln!("\nresults in {}", out.display());
     }
     Ok(())
 }
 
 fn cmd_compare(path: &Path, set: &[String], out: &Path, json: bool) -> Result<()> {
     let scenario = load(path, set)?;
-    std::fs::create_dir_all(out)?;
+    create_dir(out)?;
+    // The search is most of the time; Ctrl-C there keeps the two runs that finished.
+    transport::install_signal_handlers();
     let (g_trace, mut gitsmc) =
         run_inprocess(&scenario, &config_for(&scenario, ControllerKind::Gitsmc))?;
     let (p_trace, mut pi) = run_inprocess(&scenario, &config_for(&scenario, ControllerKind::Pi))?;
     gitsmc.controller = "gitsmc".into();
     pi.controller = "pi-paper".into();
-    let search = coordinator::compare::ise_optimal_pi(&scenario, &scenario.file.controller)?;
+    let Some(search) = coordinator::compare::ise_optimal_pi_until(
+        &scenario,
+        &scenario.file.controller,
+        &transport::shutdown_requested,
+    )?
+    else {
+        return compare_interrupted(out, &scenario, [(g_trace, gitsmc), (p_trace, pi)]);
+    };
     let mut best_cfg = config_for(&scenario, ControllerKind::Pi);
     best_cfg.pi.kp = search.kp;
     best_cfg.pi.ki = search.ki;
@@ -422,10 +433,11 @@ fn cmd_compare(path: &Path, set: &[String], out: &Path, json: bool) -> Result<()
         ));
     }
     md.push_str("\nimprovement = (PI - GITSMC) / PI: positive means GITSMC is lower (better).\n");
-    std::fs::write(out.join("compare.md"), &md)?;
+    write_file(&out.join("compare.md"), &md)?;
     let result = serde_json::json!({
         "schema": "lfc-compare/1",
         "scenario": scenario.name(),
+        "complete": true,
         "gitsmc": gitsmc,
         "pi_paper": pi,
         "pi_ise_optimal": best,
@@ -435,17 +447,61 @@ fn cmd_compare(path: &Path, set: &[String], out: &Path, json: bool) -> Result<()
             "vs_pi_ise_optimal": {"ITAE": rel(gitsmc.indices.itae, best.indices.itae), "IAE": rel(gitsmc.indices.iae, best.indices.iae), "ITSE": rel(gitsmc.indices.itse, best.indices.itse), "ISE": rel(gitsmc.indices.ise, best.indices.ise)},
         }
     });
-    std::fs::write(
-        out.join("compare.json"),
+    write_file(
+        &out.join("compare.json"),
         serde_json::to_string_pretty(&result)?,
     )?;
     if json {
-        println!("{}", serde_json::to_string(&result)?);
+        outln!("{}", serde_json::to_string(&result)?);
     } else {
-        print!("{md}");
-        println!("\nresults in {}", out.display());
+        out!("{md}");
+        outln!("\nresults in {}", out.display());
     }
     Ok(())
+}
+
+/// `compare` stopped during the PI search: the two runs that finished are written as usual,
+/// and compare.json / compare.md say that the comparison itself is missing (overwriting an
+/// earlier run's, which would otherwise pass for this one's).
+fn compare_interrupted(
+    out: &Path,
+    scenario: &Scenario,
+    finished: [(RunTrace, Summary); 2],
+) -> Result<()> {
+    let mut names = Vec::new();
+    for (mut t, s) in finished {
+        t.controller = s.controller.clone();
+        write_run(out, &t, &s, scenario)?;
+        names.push(s);
+    }
+    let result = serde_json::json!({
+        "schema": "lfc-compare/1",
+        "scenario": scenario.name(),
+        "complete": false,
+        "interrupted": true,
+        "finished": names.iter().map(|s| s.controller.as_str()).collect::<Vec<_>>(),
+        "gitsmc": names[0],
+        "pi_paper": names[1],
+        "pi_ise_optimal": null,
+        "pi_search": null,
+    });
+    write_file(
+        &out.join("compare.json"),
+        serde_json::to_string_pretty(&result)?,
+    )?;
+    write_file(
+        &out.join("compare.md"),
+        format!(
+            "# {}: GITSMC vs PI\n\ninterrupted during the ISE-optimal PI search: no comparison. \
+             Finished: gitsmc and pi-paper (gitsmc.summary.json, pi-paper.summary.json).\n",
+            scenario.name()
+        ),
+    )?;
+    eprintln!(
+        "compare interrupted during the ISE-optimal PI search: gitsmc and pi-paper finished and \
+         were written; no comparison (compare.json: \"complete\": false)"
+    );
+    anyhow::bail!("interrupted; partial results written to {}", out.display())
 }
 
 fn cmd_run(
@@ -484,9 +540,9 @@ fn cmd_run(
         }
     }
     if json {
-        println!("{}", serde_json::to_string(&summary)?);
+        outln!("{}", serde_json::to_string(&summary)?);
     } else {
-        println!(
+        outln!(
             "scenario {} distributed ({}), {} areas, {} steps, {:.2} s wall",
             scenario.name(),
             opts.mode.name(),
@@ -494,11 +550,11 @@ fn cmd_run(
             outcome.trace.len().saturating_sub(1),
             wall
         );
-        print!("{}", index_table(&[&summary]));
-        print!("{}", area_table(&summary));
+        out!("{}", index_table(&[&summary]));
+        out!("{}", area_table(&summary));
         let t = &outcome.transport;
         let lat = &t["latency_measurement_to_command_s"];
-        println!(
+        outln!(
             "\ntransport: {} messages recorded, {:.0} control steps/s, {} deadline overruns, \
              measurement-to-command p50 {:.3} ms p99 {:.3} ms, {} decode errors, {} rejected \
              (all figures in {}.summary.json)",
@@ -526,7 +582,7 @@ fn cmd_run(
                     None => "unstable in-process even without delay".to_string(),
                 },
             };
-            println!(
+            outln!(
                 "loop delay: p50 {} / p99 {p99} / p99.9 {} steps of command delay ({margin}; {})",
                 ld["command_delay_steps_p50"],
                 ld["command_delay_steps_p999"],
@@ -537,7 +593,7 @@ fn cmd_run(
                 }
             );
         }
-        println!(
+        outln!(
             "results in {} (recording {})",
             opts.out.display(),
             outcome.recording.display()

@@ -496,3 +496,141 @@ fn margin_command_keeps_its_delay_output_and_json() {
     }
     let _ = std::fs::remove_dir_all(&tmp);
 }
+
+#[test]
+fn a_stopped_sweep_keeps_the_cells_that_finished_in_grid_order_and_says_it_is_partial() {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let s = load(&["time.duration_s=40"]);
+    let spec = SweepSpec {
+        delays_s: vec![0.0, 0.05, 0.1],
+        losses: vec![0.0, 0.1],
+        controllers: vec![ControllerKind::Gitsmc, ControllerKind::Pi],
+        delay_channel: Channel::Command,
+        loss_channel: Channel::Measurement,
+        jobs: 2,
+    };
+    // Every item taken is preceded by one call of `stop`: three calls that say "go on" are
+    // three cells, whatever the threads do.
+    let calls = AtomicUsize::new(0);
+    let stop = || calls.fetch_add(1, Ordering::SeqCst) >= 3;
+    let r =
+        coordinator::experiments::sweep::run_sweep_until(&s, &spec, &ProgressBar::hidden(), &stop)
+            .unwrap();
+    assert!(!r.complete);
+    assert_eq!((r.cells_done, r.cells_planned, r.cells.len()), (3, 12, 3));
+    let full = run_sweep(&s, &spec, &ProgressBar::hidden()).unwrap();
+    assert!(full.complete);
+    assert_eq!((full.cells_done, full.cells_planned), (12, 12));
+    for (i, c) in r.cells.iter().enumerate() {
+        assert_eq!(c.metrics, full.cells[i].metrics, "cell {i}");
+        assert_eq!(c.overrides, full.cells[i].overrides, "cell {i}");
+    }
+    assert!(r.get_cell(0, 1, 1).is_none());
+    assert_eq!(r.csv().lines().count(), 1 + 3);
+    assert!(r.table().contains("not run"));
+    let json = serde_json::to_value(&r).unwrap();
+    assert_eq!(json["complete"], false);
+}
+
+#[test]
+fn a_montecarlo_stopped_before_its_first_sample_writes_valid_json() {
+    let s = load(&["time.duration_s=40"]);
+    let spec = MonteCarloSpec {
+        samples: 5,
+        spread_percent: 10.0,
+        controllers: vec![ControllerKind::Gitsmc],
+        seed: 1,
+        jobs: 1,
+    };
+    let r = coordinator::experiments::montecarlo::run_montecarlo_until(
+        &s,
+        &spec,
+        &ProgressBar::hidden(),
+        &|| true,
+    )
+    .unwrap();
+    assert!(!r.complete);
+    assert_eq!((r.samples_done, r.samples, r.runs.len()), (0, 5, 0));
+    // 0 of 0 stable, not NaN (which serde_json writes as null).
+    assert_eq!(r.summary[0].fraction_stable, 0.0);
+    assert!(r.table().contains("0 of 5 samples (interrupted)"));
+}
+
+#[test]
+fn an_out_that_cannot_be_made_fails_before_the_runs_and_unwritable_results_are_named() {
+    let scenario = paper();
+    let scenario = scenario.to_str().unwrap();
+    let tmp = std::env::temp_dir().join(format!("lfc-exp-unwritable-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).unwrap();
+    // A file where --out's parent should be (a read-only directory is no test as root).
+    let file = tmp.join("file");
+    std::fs::write(&file, "").unwrap();
+    let blocked = file.join("out");
+    let blocked = blocked.to_str().unwrap();
+    // Each would compute for hours on one job before writing anything: the bound below is
+    // what fails if --out is only checked at the end.
+    for args in [
+        vec!["sweep", scenario, "--delay", "0:99:0.01", "--jobs", "1"],
+        vec![
+            "montecarlo",
+            scenario,
+            "--samples",
+            "1000000",
+            "--jobs",
+            "1",
+        ],
+        vec!["margin", scenario, "--quantity", "both", "--jobs", "1"],
+    ] {
+        let out = output_within(
+            Command::new(env!("CARGO_BIN_EXE_coordinator"))
+                .args(&args)
+                .args(["--out", blocked]),
+            Duration::from_secs(60),
+        )
+        .expect("refused at once, not after the runs");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?}");
+        assert!(
+            stderr.contains(&format!("creating {blocked}: ")),
+            "{args:?}: {stderr}"
+        );
+    }
+    // A result file that is a directory: the error names it.
+    let sweep_dir = tmp.join("sweep");
+    std::fs::create_dir_all(sweep_dir.join("sweep.csv")).unwrap();
+    let (ok, stderr) = coordinator(&[
+        "sweep",
+        scenario,
+        "--controller",
+        "gitsmc",
+        "--set",
+        "time.duration_s=40",
+        "--out",
+        sweep_dir.to_str().unwrap(),
+    ]);
+    assert!(!ok);
+    let csv = sweep_dir.join("sweep.csv");
+    assert!(
+        stderr.contains(&format!("writing {}: ", csv.display())),
+        "{stderr}"
+    );
+    let sim_dir = tmp.join("simulate");
+    std::fs::create_dir_all(sim_dir.join("gitsmc.summary.json")).unwrap();
+    let (ok, stderr) = coordinator(&[
+        "simulate",
+        scenario,
+        "--no-plots",
+        "--set",
+        "time.duration_s=40",
+        "--out",
+        sim_dir.to_str().unwrap(),
+    ]);
+    assert!(!ok);
+    let summary = sim_dir.join("gitsmc.summary.json");
+    assert!(
+        stderr.contains(&format!("writing {}: ", summary.display())),
+        "{stderr}"
+    );
+    let _ = std::fs::remove_dir_all(&tmp);
+}

@@ -1,7 +1,9 @@
 //! Fault tests: a controller killed and restarted mid-run, malformed payloads on every key,
 //! a stand-in controller that only ever sends NaN, infinite and out-of-range commands, and a
-//! coordinator that falls far behind its data while its nodes finish and leave.
-//! Each asserts the counters, the fallback and a readable recording afterwards.
+//! coordinator that falls far behind its data while its nodes finish and leave, a run ended by
+//! SIGHUP (terminal closed), a sweep ended by Ctrl-C, and stdout closed under `simulate`.
+//! Each asserts the counters, the fallback or what was written, and a readable recording
+//! afterwards.
 
 use std::process::{Command, Stdio};
 use std::time::Duration;
@@ -492,4 +494,140 @@ fn a_coordinator_far_behind_its_data_completes_a_run_whose_nodes_finished_and_le
     assert!(rec.finished);
     let c = &node(&s, "plant-4")["counters"];
     assert_eq!(c["last_step"].as_u64(), Some(500), "{c}");
+}
+
+/// A terminal that closes sends SIGHUP: the run ends as on SIGTERM, with the summary written
+/// and the recording finished (footer and summary section), not killed with nothing flushed.
+#[test]
+fn sighup_ends_a_run_with_its_summary_written_and_its_recording_finished() {
+    let _serial = serial();
+    // Long enough (400,000 lockstep steps) that the signal lands mid-run.
+    let (mut coordinator, dir, _run, _port) =
+        start_run_in("lockstep", "sighup", &["--set", "time.duration_s=4000"]);
+    let plant_log = dir.join("logs").join("plant-1.log");
+    assert!(
+        wait_for(Duration::from_secs(90), || file_contains(
+            &plant_log,
+            "Start steps"
+        )),
+        "the run did not start"
+    );
+    // SAFETY: signalling the coordinator this test started.
+    unsafe {
+        libc::kill(coordinator.pid() as i32, libc::SIGHUP);
+    }
+    let out = coordinator.wait_bounded(Duration::from_secs(60));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "a hung-up run must not report success"
+    );
+    assert!(
+        stderr.contains("interrupted; partial results written to"),
+        "{stderr}"
+    );
+    let s = summary(&out);
+    // `steps` is the plan; `duration_s` what was run.
+    let ran = s["duration_s"].as_f64().unwrap();
+    assert!(ran < 4000.0, "the run was not cut short: {ran} s");
+    assert!(dir.join("gitsmc.summary.json").exists(), "no summary file");
+    let rec = coordinator::record::read_recording(dir.join("run.mcap")).unwrap();
+    assert!(rec.finished, "run.mcap has no footer: {:?}", rec.read_error);
+    assert!(rec.messages > 0);
+}
+
+/// CPU seconds (user + system) the process `pid` has used so far.
+fn cpu_seconds(pid: u32) -> f64 {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return 0.0;
+    };
+    // Fields after the command name (which may hold spaces), from field 3 on: utime and stime
+    // are fields 14 and 15.
+    let rest = &stat[stat.rfind(')').map_or(0, |i| i + 1)..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f[11].parse::<f64>().unwrap_or(0.0) + f[12].parse::<f64>().unwrap_or(0.0);
+    // SAFETY: sysconf has no preconditions.
+    ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
+}
+
+/// Ctrl-C on a sweep keeps the cells that finished: sweep.json/csv/md are written, marked
+/// partial with the count done and planned, and the command fails saying so.
+#[test]
+fn sigint_on_a_sweep_writes_the_cells_that_finished_marked_partial() {
+    let dir = temp_dir("sweep-sigint");
+    // 2 x 501 cells of 0.3 s on one job: minutes, far more than the test waits.
+    let mut cmd = Command::new(binary("coordinator"));
+    cmd.current_dir(workspace())
+        .args(["sweep", paper_scenario().to_str().unwrap()])
+        .args(["--delay", "0:5:0.01", "--jobs", "1", "--out"])
+        .arg(dir.as_os_str())
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let mut sweep = Guard::spawn(&mut cmd);
+    // A cell once started always finishes, and the process spends CPU time on cells only
+    // (loading the scenario takes milliseconds): a second of it means at least one cell will
+    // be in the result.
+    let pid = sweep.pid();
+    assert!(
+        wait_for(Duration::from_secs(120), || cpu_seconds(pid) > 1.0),
+        "the sweep never got going"
+    );
+    // SAFETY: signalling the coordinator this test started.
+    unsafe {
+        libc::kill(pid as i32, libc::SIGINT);
+    }
+    let out = sweep.wait_bounded(Duration::from_secs(60));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "an interrupted sweep must not report success"
+    );
+    assert!(
+        stderr.contains(&format!(
+            "interrupted; partial results written to {}",
+            dir.display()
+        )),
+        "{stderr}"
+    );
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("sweep.json")).unwrap()).unwrap();
+    assert_eq!(json["complete"], false);
+    let done = json["cells_done"].as_u64().unwrap();
+    let planned = json["cells_planned"].as_u64().unwrap();
+    assert_eq!(planned, 2 * 501);
+    assert!(0 < done && done < planned, "{done} of {planned}");
+    assert_eq!(json["cells"].as_array().unwrap().len() as u64, done);
+    assert!(
+        stderr.contains(&format!("{done} of {planned} cells ran")),
+        "{stderr}"
+    );
+    let csv = std::fs::read_to_string(dir.join("sweep.csv")).unwrap();
+    assert_eq!(csv.lines().count() as u64, 1 + done);
+    assert!(file_contains(&dir.join("sweep.md"), "not run"));
+    // The table of what finished is printed too.
+    assert!(String::from_utf8_lossy(&out.stdout).contains("not run"));
+}
+
+/// `coordinator simulate ... | head -1`: a reader that leaves early is no panic (exit 101);
+/// the results are written and the command ends as it would have.
+#[test]
+fn simulate_with_its_stdout_closed_early_neither_panics_nor_fails() {
+    let dir = temp_dir("closed-stdout");
+    let mut cmd = Command::new(binary("coordinator"));
+    cmd.current_dir(workspace())
+        .args(["simulate", paper_scenario().to_str().unwrap(), "--no-plots"])
+        .args(["--set", "time.duration_s=40", "--out"])
+        .arg(dir.as_os_str())
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let mut g = Guard::spawn(&mut cmd);
+    // Closing the read end before the simulation ends: every print finds the pipe closed.
+    drop(g.0.as_mut().unwrap().stdout.take());
+    let out = g.wait_bounded(Duration::from_secs(60));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{:?}: {stderr}", out.status);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(dir.join("gitsmc.summary.json").exists());
 }

@@ -7,17 +7,20 @@ use anyhow::{bail, Context, Result};
 use serde::Serialize;
 
 use super::margin::{loss_margin, LossMargin};
-use super::montecarlo::{run_montecarlo, MonteCarloSpec};
-use super::sweep::{run_sweep, SweepSpec, STABILITY_CRITERION};
+use super::montecarlo::{run_montecarlo_until, MonteCarloSpec};
+use super::sweep::{run_sweep_until, SweepSpec, STABILITY_CRITERION};
 use super::{
-    config_for, jobs_or_default, par_map, parse_controllers, parse_list, progress, Channel,
+    config_for, interrupted, jobs_or_default, par_map_until, parse_controllers, parse_list,
+    progress, Channel,
 };
 use crate::compare::{delay_margin_on, DelayMargin};
+use crate::output::{create_dir, write_file};
 use crate::plots::{
     write_heat_map, write_margin_plot, write_spread_plot, HeatMap, HeatPanel, MarginBar,
     MarginPanel, SpreadGroup, SpreadPanel,
 };
 use crate::scenario::Scenario;
+use crate::{out, outln};
 
 fn load(path: &Path, set: &[String]) -> Result<Scenario> {
     Scenario::load(path, set).map_err(anyhow::Error::new)
@@ -25,6 +28,23 @@ fn load(path: &Path, set: &[String]) -> Result<Scenario> {
 
 fn show_progress() -> bool {
     std::io::stderr().is_terminal()
+}
+
+/// Ctrl-C (SIGINT, SIGTERM, SIGHUP) ends an experiment with what finished written rather than
+/// losing every finished run: the handlers only set a flag the run loops poll.
+fn catch_interrupts() {
+    transport::install_signal_handlers();
+}
+
+/// A plot an interrupted experiment does not draw (a partial grid would show the cells that
+/// did not run as unstable) must not be left from an earlier run beside the partial results.
+fn remove_stale(path: &Path) -> Result<()> {
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            Err(e).with_context(|| format!("removing the stale {}", path.display()))
+        }
+        _ => Ok(()),
+    }
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -73,18 +93,54 @@ pub fn sweep(args: &SweepArgs, set: &[String]) -> Result<()> {
     };
     spec.validate()?;
     let scenario = load(&args.scenario, set)?;
+    let out = &args.out;
+    // Before the runs, not after: an --out that cannot be made fails in a moment, not once
+    // every cell has been computed and thrown away.
+    create_dir(out)?;
     let total = spec.controllers.len() * spec.delays_s.len() * spec.losses.len();
     let bar = progress(total as u64, "sweep", show_progress());
-    let result = run_sweep(&scenario, &spec, &bar)?;
-    let out = &args.out;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    std::fs::write(
-        out.join("sweep.json"),
+    catch_interrupts();
+    let result = run_sweep_until(&scenario, &spec, &bar, &interrupted)?;
+    write_file(
+        &out.join("sweep.json"),
         serde_json::to_string_pretty(&result)?,
     )?;
-    std::fs::write(out.join("sweep.csv"), result.csv())?;
+    write_file(&out.join("sweep.csv"), result.csv())?;
     let table = result.table();
-    std::fs::write(out.join("sweep.md"), &table)?;
+    write_file(&out.join("sweep.md"), &table)?;
+    if result.complete {
+        write_sweep_plot(out, &result)?;
+    } else {
+        remove_stale(&out.join("sweep.png"))?;
+    }
+    if args.json {
+        outln!("{}", serde_json::to_string(&result)?);
+    } else {
+        outln!(
+            "scenario {} ({} s, step {} s): {} runs in {:.2} s on {} jobs; loss seed {}",
+            result.scenario,
+            result.duration_s,
+            result.step_s,
+            result.cells.len(),
+            result.wall_s,
+            spec.jobs,
+            result.loss_seed
+        );
+        outln!("stable = {STABILITY_CRITERION}\n");
+        out!("{table}");
+        outln!("results in {}", out.display());
+    }
+    if !result.complete {
+        eprintln!(
+            "sweep interrupted: {} of {} cells ran (sweep.json: \"complete\": false; no sweep.png)",
+            result.cells_done, result.cells_planned
+        );
+        bail!("interrupted; partial results written to {}", out.display());
+    }
+    Ok(())
+}
+
+fn write_sweep_plot(out: &Path, result: &super::sweep::SweepResult) -> Result<()> {
     let x_labels: Vec<String> = result.delays_s.iter().map(|d| format!("{d}")).collect();
     let y_labels: Vec<String> = result.losses.iter().map(|l| format!("{l}")).collect();
     let panels: Vec<HeatPanel> = result
@@ -120,23 +176,6 @@ pub fn sweep(args: &SweepArgs, set: &[String]) -> Result<()> {
         },
     )
     .context("writing sweep.png")?;
-    if args.json {
-        println!("{}", serde_json::to_string(&result)?);
-    } else {
-        println!(
-            "scenario {} ({} s, step {} s): {} runs in {:.2} s on {} jobs; loss seed {}",
-            result.scenario,
-            result.duration_s,
-            result.step_s,
-            result.cells.len(),
-            result.wall_s,
-            spec.jobs,
-            result.loss_seed
-        );
-        println!("stable = {STABILITY_CRITERION}\n");
-        print!("{table}");
-        println!("results in {}", out.display());
-    }
     Ok(())
 }
 
@@ -191,6 +230,11 @@ pub struct MarginResult {
     pub stability_criterion: &'static str,
     pub delay: Vec<DelayMargin>,
     pub loss: Vec<LossMargin>,
+    /// False when interrupted (Ctrl-C): `delay` and `loss` then hold the searches that
+    /// finished, the first `searches_done` of the planned order (quantity, channel, controller).
+    pub complete: bool,
+    pub searches_done: usize,
+    pub searches_planned: usize,
 }
 
 enum Search {
@@ -224,6 +268,8 @@ pub fn margin(args: &MarginArgs, set: &[String]) -> Result<()> {
     }
     let jobs = jobs_or_default(args.jobs)?;
     let scenario = load(&args.scenario, set)?;
+    // Before the searches: an --out that cannot be made fails at once, not after them.
+    create_dir(&args.out)?;
     let limit = (args.max_delay_s / scenario.step_s()).round().max(1.0) as u32;
     let mut searches = Vec::new();
     for q in [Quantity::Delay, Quantity::Loss] {
@@ -237,20 +283,29 @@ pub fn margin(args: &MarginArgs, set: &[String]) -> Result<()> {
         }
     }
     let bar = progress(searches.len() as u64, "margin", show_progress());
-    let results = par_map(&searches, jobs, &bar, |&(q, ch, k)| -> Result<Search> {
-        let cfg = config_for(&scenario, k);
-        Ok(match q {
-            Quantity::Delay => Search::Delay(delay_margin_on(&scenario, &cfg, ch, limit)?),
-            _ => Search::Loss(loss_margin(
-                &scenario,
-                &cfg,
-                ch,
-                args.seed,
-                args.loss_tolerance,
-                args.loss_scan_step,
-            )?),
-        })
-    });
+    catch_interrupts();
+    // A search is the unit: one interrupted half-way has no margin to report, so the ones in
+    // progress run to their end and only those that finished are written.
+    let results = par_map_until(
+        &searches,
+        jobs,
+        &bar,
+        &interrupted,
+        |&(q, ch, k)| -> Result<Search> {
+            let cfg = config_for(&scenario, k);
+            Ok(match q {
+                Quantity::Delay => Search::Delay(delay_margin_on(&scenario, &cfg, ch, limit)?),
+                _ => Search::Loss(loss_margin(
+                    &scenario,
+                    &cfg,
+                    ch,
+                    args.seed,
+                    args.loss_tolerance,
+                    args.loss_scan_step,
+                )?),
+            })
+        },
+    );
     bar.finish_and_clear();
     let mut result = MarginResult {
         schema: "lfc-margin/1",
@@ -260,6 +315,9 @@ pub fn margin(args: &MarginArgs, set: &[String]) -> Result<()> {
         stability_criterion: STABILITY_CRITERION,
         delay: Vec::new(),
         loss: Vec::new(),
+        complete: results.len() == searches.len(),
+        searches_done: results.len(),
+        searches_planned: searches.len(),
     };
     for r in results {
         match r? {
@@ -268,16 +326,50 @@ pub fn margin(args: &MarginArgs, set: &[String]) -> Result<()> {
         }
     }
     write_margin_files(&args.out, &result, limit)?;
+    print_margins(args, &result)?;
+    if !result.complete {
+        let finished: Vec<String> = searches[..result.searches_done]
+            .iter()
+            .map(|(q, ch, k)| {
+                let q = if *q == Quantity::Delay {
+                    "delay"
+                } else {
+                    "loss"
+                };
+                format!("{} {q} on {}", k.name(), ch.name())
+            })
+            .collect();
+        eprintln!(
+            "margin interrupted: {} of {} searches finished{} (margin.json: \"complete\": false)",
+            result.searches_done,
+            result.searches_planned,
+            if finished.is_empty() {
+                ", none: nothing to report".to_string()
+            } else {
+                format!(": {}", finished.join(", "))
+            }
+        );
+        bail!(
+            "interrupted; partial results written to {}",
+            args.out.display()
+        );
+    }
+    Ok(())
+}
+
+fn print_margins(args: &MarginArgs, result: &MarginResult) -> Result<()> {
     if args.json {
         match args.quantity {
-            Quantity::Delay => println!("{}", serde_json::to_string(&result.delay)?),
-            Quantity::Loss => println!("{}", serde_json::to_string(&result.loss)?),
-            Quantity::Both => println!("{}", serde_json::to_string(&result)?),
+            // The bare arrays have no room for a `complete` flag: margin.json and stderr say
+            // when they are partial.
+            Quantity::Delay => outln!("{}", serde_json::to_string(&result.delay)?),
+            Quantity::Loss => outln!("{}", serde_json::to_string(&result.loss)?),
+            Quantity::Both => outln!("{}", serde_json::to_string(&result)?),
         }
         return Ok(());
     }
     for m in &result.delay {
-        println!("{}", delay_line(m));
+        outln!("{}", delay_line(m));
     }
     let horizon = result.duration_s / 20.0;
     if result
@@ -293,9 +385,9 @@ pub fn margin(args: &MarginArgs, set: &[String]) -> Result<()> {
         );
     }
     for m in &result.loss {
-        println!("{}", loss_line(m));
+        outln!("{}", loss_line(m));
     }
-    println!("results in {}", args.out.display());
+    outln!("results in {}", args.out.display());
     Ok(())
 }
 
@@ -343,9 +435,9 @@ pub fn loss_line(m: &LossMargin) -> String {
 }
 
 fn write_margin_files(out: &Path, result: &MarginResult, limit_steps: u32) -> Result<()> {
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    std::fs::write(
-        out.join("margin.json"),
+    create_dir(out)?;
+    write_file(
+        &out.join("margin.json"),
         serde_json::to_string_pretty(result)?,
     )?;
     let opt = |v: Option<f64>| v.map_or(String::new(), super::csv_f64);
@@ -374,7 +466,7 @@ fn write_margin_files(out: &Path, result: &MarginResult, limit_steps: u32) -> Re
             m.evaluations
         ));
     }
-    std::fs::write(out.join("margin.csv"), csv)?;
+    write_file(&out.join("margin.csv"), csv)?;
     let h = result.step_s;
     let mut panels = Vec::new();
     if !result.delay.is_empty() {
@@ -428,6 +520,9 @@ fn write_margin_files(out: &Path, result: &MarginResult, limit_steps: u32) -> Re
                 .collect(),
         });
     }
+    if panels.is_empty() {
+        return remove_stale(&out.join("margin.png"));
+    }
     write_margin_plot(
         &out.join("margin.png"),
         &format!("Stability margins, scenario {}", result.scenario),
@@ -469,17 +564,19 @@ pub fn montecarlo(args: &MonteCarloArgs, set: &[String]) -> Result<()> {
     };
     spec.validate()?;
     let scenario = load(&args.scenario, set)?;
-    let bar = progress(spec.samples as u64, "montecarlo", show_progress());
-    let result = run_montecarlo(&scenario, &spec, &bar)?;
     let out = &args.out;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    std::fs::write(
-        out.join("montecarlo.json"),
+    // Before the samples: an --out that cannot be made fails at once, not after them.
+    create_dir(out)?;
+    let bar = progress(spec.samples as u64, "montecarlo", show_progress());
+    catch_interrupts();
+    let result = run_montecarlo_until(&scenario, &spec, &bar, &interrupted)?;
+    write_file(
+        &out.join("montecarlo.json"),
         serde_json::to_string_pretty(&result)?,
     )?;
-    std::fs::write(out.join("montecarlo.csv"), result.csv())?;
+    write_file(&out.join("montecarlo.csv"), result.csv())?;
     let table = result.table();
-    std::fs::write(out.join("montecarlo.md"), &table)?;
+    write_file(&out.join("montecarlo.md"), &table)?;
     let panel = |title: &str, get: fn(&super::RunMetrics) -> f64| SpreadPanel {
         title: title.to_string(),
         y_desc: format!("{title} (log scale)"),
@@ -506,8 +603,8 @@ pub fn montecarlo(args: &MonteCarloArgs, set: &[String]) -> Result<()> {
     write_spread_plot(
         &out.join("montecarlo.png"),
         &format!(
-            "Monte Carlo: {} plants within +-{} % (seed {}); box p5-p95, whiskers min-max, diamond nominal",
-            result.samples, result.spread_percent, result.seed
+            "Monte Carlo: {} within +-{} % (seed {}); box p5-p95, whiskers min-max, diamond nominal",
+            result.samples_label(), result.spread_percent, result.seed
         ),
         &[
             panel("ISE", |m| m.ise),
@@ -517,18 +614,25 @@ pub fn montecarlo(args: &MonteCarloArgs, set: &[String]) -> Result<()> {
     )
     .context("writing montecarlo.png")?;
     if args.json {
-        println!("{}", serde_json::to_string(&result)?);
+        outln!("{}", serde_json::to_string(&result)?);
     } else {
-        println!(
-            "scenario {}: {} samples x {} controllers in {:.2} s on {} jobs",
+        outln!(
+            "scenario {}: {} x {} controllers in {:.2} s on {} jobs",
             result.scenario,
-            result.samples,
+            result.samples_label(),
             result.controllers.len(),
             result.wall_s,
             spec.jobs
         );
-        print!("{table}");
-        println!("results in {}", out.display());
+        out!("{table}");
+        outln!("results in {}", out.display());
+    }
+    if !result.complete {
+        eprintln!(
+            "montecarlo interrupted: {} of {} samples ran (montecarlo.json: \"complete\": false)",
+            result.samples_done, result.samples
+        );
+        bail!("interrupted; partial results written to {}", out.display());
     }
     Ok(())
 }

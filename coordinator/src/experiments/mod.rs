@@ -257,28 +257,76 @@ pub fn par_map<T: Sync, R: Send>(
     bar: &ProgressBar,
     f: impl Fn(&T) -> R + Sync,
 ) -> Vec<R> {
+    let results = par_map_until(items, jobs, bar, &|| false, f);
+    assert_eq!(results.len(), items.len(), "every item ran");
+    results
+}
+
+/// [`par_map`] that stops taking new items once `stop` returns true (Ctrl-C: see
+/// [`interrupted`]). Items already started run to the end, so what comes back is the results of
+/// a prefix of `items`, in order: a thread only ever takes the next index and always finishes
+/// it, hence no gaps.
+pub fn par_map_until<T: Sync, R: Send>(
+    items: &[T],
+    jobs: usize,
+    bar: &ProgressBar,
+    stop: &(dyn Fn() -> bool + Sync),
+    f: impl Fn(&T) -> R + Sync,
+) -> Vec<R> {
     let next = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<R>>> = Mutex::new((0..items.len()).map(|_| None).collect());
     let threads = jobs.clamp(1, items.len().max(1));
     std::thread::scope(|s| {
+        let (alive, watch) = std::sync::mpsc::channel::<()>();
         for _ in 0..threads {
-            s.spawn(|| loop {
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                if i >= items.len() {
-                    break;
+            let alive = alive.clone();
+            s.spawn(|| {
+                let _alive = alive;
+                loop {
+                    if stop() {
+                        break;
+                    }
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    if i >= items.len() {
+                        break;
+                    }
+                    let r = f(&items[i]);
+                    results.lock().unwrap_or_else(|e| e.into_inner())[i] = Some(r);
+                    bar.inc(1);
                 }
-                let r = f(&items[i]);
-                results.lock().unwrap_or_else(|e| e.into_inner())[i] = Some(r);
-                bar.inc(1);
             });
+        }
+        drop(alive);
+        // A run can take minutes: say at once that the interrupt was seen and what it waits
+        // for, rather than look hung until the runs in progress end. The channel disconnects
+        // when the last worker returns.
+        let mut told = false;
+        while let Err(std::sync::mpsc::RecvTimeoutError::Timeout) =
+            watch.recv_timeout(std::time::Duration::from_millis(50))
+        {
+            if !told && stop() {
+                told = true;
+                bar.suspend(|| {
+                    eprintln!(
+                        "interrupted: taking no new runs; waiting for the ones in progress, then \
+                         writing what finished"
+                    )
+                });
+            }
         }
     });
     results
         .into_inner()
         .unwrap_or_else(|e| e.into_inner())
         .into_iter()
-        .map(|r| r.expect("every item ran"))
+        .map_while(|r| r)
         .collect()
+}
+
+/// The stop condition of an experiment run from the command line: SIGINT, SIGTERM or SIGHUP
+/// (after [`transport::install_signal_handlers`]).
+pub fn interrupted() -> bool {
+    transport::shutdown_requested()
 }
 
 /// A float for CSV: shortest round-trip form, `nan`/`inf` spelled out.

@@ -17,7 +17,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use super::{config_for, metrics, par_map, RunMetrics};
+use super::{config_for, metrics, par_map_until, RunMetrics};
 use crate::scenario::Scenario;
 use crate::sim::{laws, simulate_with, steppers};
 
@@ -126,7 +126,13 @@ pub struct ControllerSpread {
 pub struct MonteCarloResult {
     pub schema: &'static str,
     pub scenario: String,
+    /// Samples planned (`--samples`).
     pub samples: usize,
+    /// Samples that ran: `samples` unless interrupted (Ctrl-C), then the first this-many, and
+    /// `summary` is over them.
+    pub samples_done: usize,
+    /// False when the run was interrupted before every sample ran.
+    pub complete: bool,
     pub spread_percent: f64,
     pub seed: u64,
     pub parameters: &'static str,
@@ -180,11 +186,25 @@ impl MonteCarloResult {
         s
     }
 
+    /// "100 samples", or "37 of 100 samples (interrupted)".
+    pub fn samples_label(&self) -> String {
+        if self.complete {
+            format!("{} samples", self.samples)
+        } else {
+            format!(
+                "{} of {} samples (interrupted)",
+                self.samples_done, self.samples
+            )
+        }
+    }
+
     pub fn table(&self) -> String {
         let mut s = format!(
-            "{} samples, parameters within +-{} % (seed {}); spreads over stable samples\n\n\
+            "{}, parameters within +-{} % (seed {}); spreads over stable samples\n\n\
              | controller | stable | ISE nominal | ISE min / p5 / median / p95 / max | ITAE median | peak abs(df) median / max |\n|---|---|---|---|---|---|\n",
-            self.samples, self.spread_percent, self.seed
+            self.samples_label(),
+            self.spread_percent,
+            self.seed
         );
         use super::fmt4 as f;
         for c in &self.summary {
@@ -276,6 +296,17 @@ pub fn run_montecarlo(
     spec: &MonteCarloSpec,
     bar: &ProgressBar,
 ) -> Result<MonteCarloResult> {
+    run_montecarlo_until(base, spec, bar, &|| false)
+}
+
+/// [`run_montecarlo`] that starts no new sample once `stop` returns true: the result then holds
+/// the samples that finished (the first `samples_done`) with `complete` false.
+pub fn run_montecarlo_until(
+    base: &Scenario,
+    spec: &MonteCarloSpec,
+    bar: &ProgressBar,
+    stop: &(dyn Fn() -> bool + Sync),
+) -> Result<MonteCarloResult> {
     spec.validate()?;
     let started = std::time::Instant::now();
     // Nominal reference runs, and a check that the preset has parameters.
@@ -294,7 +325,7 @@ pub fn run_montecarlo(
         })
         .collect::<Result<Vec<_>>>()?;
     let indices: Vec<usize> = (0..spec.samples).collect();
-    let runs = par_map(&indices, spec.jobs, bar, |&i| -> Result<Sample> {
+    let runs = par_map_until(&indices, spec.jobs, bar, stop, |&i| -> Result<Sample> {
         let (plant, areas, tie_lines) =
             perturbed_scenario(base, spec.spread_percent, spec.seed, i)?;
         let st = steppers(&plant).with_context(|| format!("sample {i}"))?;
@@ -329,7 +360,8 @@ pub fn run_montecarlo(
                 nominal: nominal[ci],
                 samples: runs.len(),
                 stable: stable.len(),
-                fraction_stable: stable.len() as f64 / runs.len() as f64,
+                // 0 of 0 when interrupted before the first sample, not NaN (null in the JSON).
+                fraction_stable: stable.len() as f64 / runs.len().max(1) as f64,
                 ise: of(|m| m.ise),
                 itae: of(|m| m.itae),
                 peak_abs_df: of(|m| m.peak_abs_df),
@@ -340,6 +372,8 @@ pub fn run_montecarlo(
         schema: "lfc-montecarlo/1",
         scenario: base.name().to_string(),
         samples: spec.samples,
+        samples_done: runs.len(),
+        complete: runs.len() == spec.samples,
         spread_percent: spec.spread_percent,
         seed: spec.seed,
         parameters: "per area H, D, R, T_t, T_g and per tie line T_ij, each nominal * (1 + P/100 * U[-1, 1)); ChaCha8, seed, stream = sample",

@@ -7,7 +7,7 @@ use serde::Serialize;
 
 use super::{
     check_delays, check_losses, config_for, delay_override, delay_steps, derive, loss_override,
-    metrics, par_map, Channel, RunMetrics,
+    metrics, par_map_until, Channel, RunMetrics,
 };
 use crate::scenario::Scenario;
 use crate::sim::simulate;
@@ -63,8 +63,13 @@ pub struct SweepResult {
     pub losses: Vec<f64>,
     pub controllers: Vec<String>,
     pub stability_criterion: &'static str,
-    /// Controller-major, then delay, then loss.
+    /// Controller-major, then delay, then loss. An interrupted sweep has only the first
+    /// `cells_done` of them.
     pub cells: Vec<SweepCell>,
+    /// False when the sweep was interrupted (Ctrl-C) before every cell ran.
+    pub complete: bool,
+    pub cells_done: usize,
+    pub cells_planned: usize,
     pub wall_s: f64,
 }
 
@@ -75,7 +80,14 @@ sum_i(|df_i| + |dP_tie,i|) over the last window <= 1.5 x the peak of the window 
 impl SweepResult {
     /// The cell of controller index `c`, delay index `d`, loss index `l`.
     pub fn cell(&self, c: usize, d: usize, l: usize) -> &SweepCell {
-        &self.cells[(c * self.delays_s.len() + d) * self.losses.len() + l]
+        self.get_cell(c, d, l)
+            .expect("the cell of a complete sweep")
+    }
+
+    /// [`SweepResult::cell`], None for a cell an interrupted sweep did not reach.
+    pub fn get_cell(&self, c: usize, d: usize, l: usize) -> Option<&SweepCell> {
+        self.cells
+            .get((c * self.delays_s.len() + d) * self.losses.len() + l)
     }
 
     pub fn csv(&self) -> String {
@@ -101,8 +113,8 @@ impl SweepResult {
         s
     }
 
-    /// One Markdown table per controller: rows are loss rates, columns delays, cells ISE or
-    /// `unstable`.
+    /// One Markdown table per controller: rows are loss rates, columns delays, cells ISE,
+    /// `unstable` or (interrupted sweep) `not run`.
     pub fn table(&self) -> String {
         let mut s = String::new();
         for (ci, name) in self.controllers.iter().enumerate() {
@@ -120,11 +132,12 @@ impl SweepResult {
             for (li, l) in self.losses.iter().enumerate() {
                 s.push_str(&format!("| {l} |"));
                 for di in 0..self.delays_s.len() {
-                    let c = self.cell(ci, di, li);
-                    if c.metrics.stable {
-                        s.push_str(&format!(" {} |", super::fmt4(c.metrics.ise)));
-                    } else {
-                        s.push_str(" unstable |");
+                    match self.get_cell(ci, di, li) {
+                        Some(c) if c.metrics.stable => {
+                            s.push_str(&format!(" {} |", super::fmt4(c.metrics.ise)))
+                        }
+                        Some(_) => s.push_str(" unstable |"),
+                        None => s.push_str(" not run |"),
                     }
                 }
                 s.push('\n');
@@ -137,6 +150,17 @@ impl SweepResult {
 
 /// Runs every cell of the grid on `spec.jobs` threads.
 pub fn run_sweep(base: &Scenario, spec: &SweepSpec, bar: &ProgressBar) -> Result<SweepResult> {
+    run_sweep_until(base, spec, bar, &|| false)
+}
+
+/// [`run_sweep`] that starts no new cell once `stop` returns true: the result then holds the
+/// cells that finished (a prefix of the grid) with `complete` false.
+pub fn run_sweep_until(
+    base: &Scenario,
+    spec: &SweepSpec,
+    bar: &ProgressBar,
+    stop: &(dyn Fn() -> bool + Sync),
+) -> Result<SweepResult> {
     spec.validate()?;
     let started = std::time::Instant::now();
     let h = base.step_s();
@@ -160,10 +184,11 @@ pub fn run_sweep(base: &Scenario, spec: &SweepSpec, bar: &ProgressBar) -> Result
             }
         }
     }
-    let cells = par_map(
+    let cells = par_map_until(
         &jobs,
         spec.jobs,
         bar,
+        stop,
         |&(kind, d, l)| -> Result<SweepCell> {
             let mut overrides = Vec::new();
             if d > 0.0 {
@@ -203,6 +228,9 @@ pub fn run_sweep(base: &Scenario, spec: &SweepSpec, bar: &ProgressBar) -> Result
             .map(|k| k.name().to_string())
             .collect(),
         stability_criterion: STABILITY_CRITERION,
+        complete: cells.len() == jobs.len(),
+        cells_done: cells.len(),
+        cells_planned: jobs.len(),
         cells,
         wall_s: started.elapsed().as_secs_f64(),
     })
