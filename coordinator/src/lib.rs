@@ -15,6 +15,7 @@
 //!   [`clock_skew`] says how far a realtime run's areas drifted apart in simulated time.
 //! - [`bench`]: `coordinator bench`, every speed figure beside its baseline;
 //!   [`bench_compare`] sets two of its reports side by side.
+//! - [`output`]: result files whose errors name them, stdout that tolerates a closed pipe.
 //! - [`machine`]: which CPU, caches, memory and kernel a benchmark ran on.
 //! - [`deploy`]: `deploy-config`, per-node Zenoh configs, certificates and access control.
 
@@ -30,6 +31,7 @@ pub mod experiments;
 pub mod indices;
 pub mod launch;
 pub mod machine;
+pub mod output;
 pub mod plots;
 pub mod record;
 pub mod report;
