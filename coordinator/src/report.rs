@@ -172,19 +172,23 @@ pub fn csv_header(areas: usize) -> String {
     h
 }
 
-/// Writes the time series; floats in Rust's shortest round-trip form, so equal runs give equal
-/// bytes and the file reloads to the same f64 values.
+/// Writes the time series. Values are in the shortest round-trip scientific form (`2.08e-38`,
+/// `-4.81527538148623e-3`, and `0` for either zero), which pandas, numpy, MATLAB and Excel read:
+/// equal runs give equal bytes and the file reloads to the same f64 values. Rust's `{}` never uses
+/// an exponent, so a value near 1e-38 took 56 characters. The time is the step index times
+/// `step_s`, printed with the decimals `step_s` needs (`0.35`, not `0.35000000000000003`).
 pub fn write_csv(path: &Path, trace: &RunTrace) -> std::io::Result<()> {
     let file = std::fs::File::create(path)?;
     let mut w = std::io::BufWriter::new(file);
     writeln!(w, "{}", csv_header(trace.areas.len()))?;
-    let mut line = String::with_capacity(64 * 11 * trace.areas.len());
+    let decimals = time_decimals(trace.step_s);
+    let mut line = String::with_capacity(24 * 11 * trace.areas.len());
     for k in 0..trace.len() {
         line.clear();
-        let _ = write!(line, "{}", trace.time_s[k]);
+        push_time(&mut line, trace.time_s[k], decimals);
         for a in &trace.areas {
             for v in a.states[k] {
-                let _ = write!(line, ",{v}");
+                push_value(&mut line, v);
             }
             for v in [
                 a.command_pu[k],
@@ -192,12 +196,48 @@ pub fn write_csv(path: &Path, trace: &RunTrace) -> std::io::Result<()> {
                 a.pv_input_pu[k],
                 a.wind_input_pu[k],
             ] {
-                let _ = write!(line, ",{v}");
+                push_value(&mut line, v);
             }
         }
         writeln!(w, "{line}")?;
     }
     w.flush()
+}
+
+/// The decimals of `step_s` in its shortest form (0.01: 2), None when it is not a usable step.
+fn time_decimals(step_s: f64) -> Option<usize> {
+    if !(step_s.is_finite() && step_s > 0.0) {
+        return None;
+    }
+    let text = format!("{step_s}");
+    Some(text.split_once('.').map_or(0, |(_, f)| f.len()))
+}
+
+/// A time stamp with `decimals` decimals, trailing zeros trimmed (`0.35`, `1`).
+fn push_time(line: &mut String, t: f64, decimals: Option<usize>) {
+    let Some(decimals) = decimals.filter(|_| t.is_finite()) else {
+        let _ = write!(line, "{t:e}");
+        return;
+    };
+    let start = line.len();
+    let _ = write!(line, "{t:.decimals$}");
+    if line[start..].contains('.') {
+        let end = line.trim_end_matches('0').trim_end_matches('.').len();
+        line.truncate(end);
+    }
+    if &line[start..] == "-0" {
+        line.truncate(start);
+        line.push('0');
+    }
+}
+
+/// `,value`: shortest round-trip scientific form, `0` for -0 and 0.
+fn push_value(line: &mut String, v: f64) {
+    if v == 0.0 {
+        line.push_str(",0");
+    } else {
+        let _ = write!(line, ",{v:e}");
+    }
 }
 
 /// The index table of one or more summaries, as plain text.
@@ -245,4 +285,46 @@ pub fn area_table(summary: &Summary) -> String {
         );
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn csv_values_are_short_and_round_trip() {
+        for v in [
+            2.08e-38,
+            -4.81527538148623e-3,
+            0.8,
+            1.0,
+            -1.5e300,
+            f64::MIN_POSITIVE,
+        ] {
+            let mut s = String::new();
+            push_value(&mut s, v);
+            assert_eq!(s[1..].parse::<f64>().unwrap().to_bits(), v.to_bits(), "{s}");
+        }
+        let mut s = String::new();
+        push_value(&mut s, -0.0);
+        push_value(&mut s, 2.08e-38);
+        assert_eq!(s, ",0,2.08e-38");
+    }
+
+    #[test]
+    fn csv_time_has_the_decimals_of_the_step() {
+        let stamp = |k: u32, h: f64| {
+            let mut s = String::new();
+            push_time(&mut s, f64::from(k) * h, time_decimals(h));
+            s
+        };
+        assert_eq!(f64::from(35) * 0.01, 0.35000000000000003);
+        assert_eq!(stamp(35, 0.01), "0.35");
+        assert_eq!(stamp(0, 0.01), "0");
+        assert_eq!(stamp(100, 0.01), "1");
+        assert_eq!(stamp(40_000, 0.01), "400");
+        assert_eq!(stamp(3, 0.25), "0.75");
+        assert_eq!(stamp(7, 2.0), "14");
+        assert_eq!(stamp(3, 1e-7), "0.0000003");
+    }
 }
