@@ -87,7 +87,8 @@ pub enum PlotError {
 /// 4. `command.png`: the control command of each area, every trace overlaid.
 ///
 /// Each trace gets the colour of its index in `traces` (consistently across files) and a legend
-/// entry named after its `controller`. Existing files are overwritten. Traces may have different
+/// entry named after its `controller`. The first trace is the primary one (GITSMC in `compare`):
+/// it is drawn last, on top, so the lines of the others (the PIs oscillate more) do not hide it. Existing files are overwritten. Traces may have different
 /// lengths and area counts; one panel is drawn per area of the trace with the most areas, and a
 /// series is cut at the shortest of its time and value vectors. Non-finite samples are left out
 /// (the line is broken there).
@@ -142,7 +143,7 @@ pub fn write_plots(dir: &Path, traces: &[&RunTrace]) -> Result<Vec<PathBuf>, Plo
             .collect();
         let figure = Figure {
             title: format!(
-                "Disturbances: load, PV and wind inputs{scenario} (from run `{}`)",
+                "Disturbances: load, PV and wind inputs{scenario} (from run {})",
                 legend_name(first, 0)
             ),
             y_desc: "disturbance (pu)",
@@ -194,6 +195,7 @@ pub fn write_plots(dir: &Path, traces: &[&RunTrace]) -> Result<Vec<PathBuf>, Plo
             traces
                 .iter()
                 .enumerate()
+                .rev()
                 .filter_map(|(i, t)| {
                     let a = t.areas.get(area)?;
                     Some(Series {
@@ -327,8 +329,14 @@ fn draw_figure<'a>(
     let panels = body.split_evenly((rows, cols));
     let (panel_w, panel_h) = panels[0].dim_in_pixel();
     let scale = panel_scale(panel_w, panel_h);
+    // One y range for every panel: the areas are meant to be compared (which area swings most,
+    // and by how much), and a reader of a paper figure compares panels by their lines, not by
+    // reading each panel's tick labels. Per-panel ranges made area 1's +-0.02 look like the
+    // others' +-0.04.
+    let series: Vec<Vec<Series<'a>>> = (0..n).map(&series_of_panel).collect();
+    let shared = ranges(series.iter().flatten());
     for (area, panel) in panels.iter().enumerate().take(n) {
-        draw_panel(panel, area, figure.y_desc, &series_of_panel(area), scale)?;
+        draw_panel(panel, area, figure.y_desc, &series[area], shared, scale)?;
     }
     root.present()?;
     Ok(())
@@ -395,9 +403,9 @@ fn draw_panel(
     area: usize,
     y_desc: &str,
     series: &[Series<'_>],
+    (x_range, y_range): ((f64, f64), (f64, f64)),
     scale: f64,
 ) -> Result<(), BoxError> {
-    let (x_range, y_range) = ranges(series);
     let px = |v: f64| (v * scale).round().max(1.0) as u32;
     let y_fmt = |v: &f64| format_tick(*v, y_range.1 - y_range.0);
     let x_fmt = |v: &f64| format_tick(*v, x_range.1 - x_range.0);
@@ -432,7 +440,9 @@ fn draw_panel(
 }
 
 /// The x and y ranges covering every finite sample of `series`, padded so that neither is empty.
-fn ranges(series: &[Series<'_>]) -> ((f64, f64), (f64, f64)) {
+fn ranges<'s, 'a: 's>(
+    series: impl IntoIterator<Item = &'s Series<'a>>,
+) -> ((f64, f64), (f64, f64)) {
     let mut x = (f64::INFINITY, f64::NEG_INFINITY);
     let mut y = (f64::INFINITY, f64::NEG_INFINITY);
     for s in series {
