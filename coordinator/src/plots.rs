@@ -12,6 +12,8 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use plant_node::model::{state_index, STATE_DIM};
+use plotters::coord::ranged1d::{DefaultFormatting, KeyPointHint};
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::register_font;
@@ -510,6 +512,121 @@ fn format_tick(v: f64, span: f64) -> String {
     }
 }
 
+/// Ticks at the multiples of the smallest 1-2-5 step that gives at most `max` of them over
+/// [lo, hi] (at least 2 on a non-empty range when `max` >= 4).
+fn linear_ticks(lo: f64, hi: f64, max: usize) -> Vec<f64> {
+    let span = hi - lo;
+    if !(span.is_finite() && span > 0.0) {
+        return Vec::new();
+    }
+    let max = max.max(1) as i64;
+    let magnitude = 10f64.powf((span / max as f64).log10().floor());
+    let range = |step: f64| ((lo / step).ceil() as i64, (hi / step).floor() as i64);
+    let step = [1.0, 2.0, 5.0, 10.0, 20.0, 50.0]
+        .into_iter()
+        .map(|m| m * magnitude)
+        .find(|s| {
+            let (first, last) = range(*s);
+            last - first < max
+        })
+        .unwrap_or(100.0 * magnitude);
+    let (first, last) = range(step);
+    (first..=last).map(|k| k as f64 * step).collect()
+}
+
+/// The ticks of a log10 axis over [lo, hi] (log10 units), as (labelled, grid only) positions:
+/// every decade (every n-th past 8 decades), 1-2-5 within each decade up to 3 decades, and on
+/// less than a decade 1-2-5 steps of the values themselves (1.5, 2, 2.5, ...), so never the odd
+/// 10^0.2 = 1.58 a linear tick of the log10 would give.
+fn log_ticks(lo: f64, hi: f64) -> (Vec<f64>, Vec<f64>) {
+    let span = hi - lo;
+    if !(span.is_finite() && span > 0.0) {
+        return (Vec::new(), Vec::new());
+    }
+    let decades = (lo.floor() as i64)..=(hi.ceil() as i64);
+    let at = |mantissas: &[f64], every: i64| -> Vec<f64> {
+        decades
+            .clone()
+            .filter(|d| d.rem_euclid(every) == 0)
+            .flat_map(|d| mantissas.iter().map(move |m| d as f64 + m.log10()))
+            .filter(|e| *e >= lo - 1e-9 && *e <= hi + 1e-9)
+            .collect()
+    };
+    const TWO_TO_NINE: [f64; 8] = [2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0];
+    if span > 8.0 {
+        (at(&[1.0], (span / 8.0).ceil() as i64), at(&[1.0], 1))
+    } else if span > 3.0 {
+        (at(&[1.0], 1), at(&TWO_TO_NINE, 1))
+    } else if span > 1.0 {
+        (
+            at(&[1.0, 2.0, 5.0], 1),
+            at(&[3.0, 4.0, 6.0, 7.0, 8.0, 9.0], 1),
+        )
+    } else {
+        let values = linear_ticks(10f64.powf(lo), 10f64.powf(hi), 6);
+        let bold = values.into_iter().filter(|v| *v > 0.0).map(f64::log10);
+        (bold.collect(), Vec::new())
+    }
+}
+
+/// An f64 axis over `range` with the given ticks: `bold` labelled, `light` grid only. (plotters'
+/// `WithKeyPoints` over f64 loses the label formatter `configure_mesh` requires; the labels
+/// here always come from a formatter closure.)
+struct TickedAxis {
+    range: RangedCoordf64,
+    bold: Vec<f64>,
+    light: Vec<f64>,
+}
+
+impl TickedAxis {
+    fn new(lo: f64, hi: f64, (bold, light): (Vec<f64>, Vec<f64>)) -> Self {
+        TickedAxis {
+            range: (lo..hi).into(),
+            bold,
+            light,
+        }
+    }
+}
+
+impl Ranged for TickedAxis {
+    type FormatOption = DefaultFormatting;
+    type ValueType = f64;
+
+    fn map(&self, value: &f64, limit: (i32, i32)) -> i32 {
+        self.range.map(value, limit)
+    }
+
+    fn key_points<Hint: KeyPointHint>(&self, hint: Hint) -> Vec<f64> {
+        if hint.weight().allow_light_points() {
+            self.light.clone()
+        } else {
+            self.bold.clone()
+        }
+    }
+
+    fn range(&self) -> std::ops::Range<f64> {
+        self.range.range()
+    }
+}
+
+/// Whether the labels of log ticks `ticks` (log10 units) can all be plain decimals (every
+/// value in [1e-3, 1e5)); one axis uses one form for all its labels.
+fn log_labels_plain(ticks: &[f64]) -> bool {
+    ticks.iter().all(|e| (-3.0 - 1e-9..5.0 - 1e-9).contains(e))
+}
+
+/// The label of the log tick at `e` (log10 units): the value to 6 significant digits in its
+/// shortest form, a plain decimal (`0.02`, `5`, `1000`) or scientific (`2e-5`, `1e6`).
+fn log_label(e: f64, plain: bool) -> String {
+    let x = 10f64.powf(e);
+    let x: f64 = format!("{x:.5e}").parse().unwrap_or(x);
+    if plain {
+        format!("{x}")
+    } else {
+        format!("{x:e}")
+    }
+}
+
 /// Splits `points` into runs of finite samples and reduces every run to at most four points per
 /// pixel column (the first, minimum, maximum and last sample of the column, in time order).
 ///
@@ -853,6 +970,45 @@ mod tests {
     }
 
     #[test]
+    fn log_ticks_are_decades_or_1_2_5() {
+        let labels = |lo: f64, hi: f64| {
+            let (ticks, _) = log_ticks(lo, hi);
+            let plain = log_labels_plain(&ticks);
+            ticks
+                .iter()
+                .map(|e| log_label(*e, plain))
+                .collect::<Vec<_>>()
+        };
+        // A margin axis from 0.05 s to 10 s: 1-2-5, one plain form.
+        assert_eq!(
+            labels(0.05f64.log10(), 1.0),
+            ["0.05", "0.1", "0.2", "0.5", "1", "2", "5", "10"]
+        );
+        assert_eq!(labels(-3.2, 0.1), ["0.001", "0.01", "0.1", "1"]);
+        assert_eq!(labels(-7.5, -4.2), ["1e-7", "1e-6", "1e-5"]);
+        assert_eq!(labels(-7.0, -4.5).len(), 8);
+        // Less than a decade (Monte Carlo ISE 1.5 .. 4): steps of the values.
+        assert_eq!(
+            labels(1.5f64.log10(), 4f64.log10()),
+            ["1.5", "2", "2.5", "3", "3.5", "4"]
+        );
+        assert_eq!(
+            labels(-40.0, 2.0),
+            ["1e-36", "1e-30", "1e-24", "1e-18", "1e-12", "1e-6", "1e0"]
+        );
+        assert!(log_ticks(1.0, 1.0).0.is_empty());
+        assert_eq!(
+            labels(15.5f64.log10(), 121f64.log10()),
+            ["20", "40", "60", "80", "100", "120"]
+        );
+        assert_eq!(
+            labels(0.0083f64.log10(), 0.027f64.log10()),
+            ["0.01", "0.015", "0.02", "0.025"]
+        );
+        assert_eq!(linear_ticks(0.0, 1.22, 10).len(), 7);
+    }
+
+    #[test]
     fn ranges_are_padded() {
         assert_eq!(
             pad_range((f64::INFINITY, f64::NEG_INFINITY), 0.05),
@@ -968,12 +1124,24 @@ fn draw_heat_map(path: &Path, map: &HeatMap<'_>) -> Result<(), BoxError> {
                 c.filled(),
             ))?;
         }
-        let fmt = |e: f64| format!("{:.2e}", 10f64.powf(e));
-        let left = format!("{} {}", map.colour_desc, fmt(lo));
+        // Ticks under the bar, labelled with the values (the bar is linear in their log10).
+        let (ticks, _) = log_ticks(lo, hi);
+        let plain = log_labels_plain(&ticks);
+        let small = TextStyle::from((FONT_FAMILY, 13).into_font()).color(&BLACK);
+        for e in ticks {
+            let x = bar_x + ((e - lo) / (hi - lo) * f64::from(bar_w - 1)).round() as i32;
+            header.draw(&PathElement::new(
+                vec![(x, bar_y + 16), (x, bar_y + 21)],
+                BLACK.stroke_width(1),
+            ))?;
+            let label = log_label(e, plain);
+            let (lw, _) = header.estimate_text_size(&label, &small)?;
+            header.draw_text(&label, &small, (x - lw as i32 / 2, bar_y + 23))?;
+        }
+        let left = format!("{} (log scale)", map.colour_desc);
         let (lw, _) = header.estimate_text_size(&left, &text)?;
         header.draw_text(&left, &text, (bar_x - lw as i32 - 10, bar_y))?;
-        header.draw_text(&fmt(hi), &text, (bar_x + bar_w + 10, bar_y))?;
-        let (ux, uy) = (bar_x + bar_w + 120, bar_y);
+        let (ux, uy) = (bar_x + bar_w + 40, bar_y);
         header.draw(&Rectangle::new(
             [(ux, uy), (ux + 16, uy + 16)],
             RGBColor(200, 200, 200).filled(),
@@ -1168,21 +1336,22 @@ fn draw_margins(path: &Path, title: &str, panels: &[MarginPanel]) -> Result<(), 
         }
         let floor = lo;
         let n = panel.bars.len().max(1);
+        let log = panel.log_x;
+        let ticks = if log {
+            log_ticks(lo, hi)
+        } else {
+            (linear_ticks(lo, hi, 10), linear_ticks(lo, hi, 50))
+        };
+        let plain = log_labels_plain(&ticks.0);
         let mut chart = ChartBuilder::on(area)
             .caption(&panel.title, (FONT_FAMILY, 20))
             .margin(12)
             .x_label_area_size(44)
             .y_label_area_size(230)
-            .build_cartesian_2d(lo..hi, 0f64..n as f64)?;
-        let log = panel.log_x;
+            .build_cartesian_2d(TickedAxis::new(lo, hi, ticks), 0f64..n as f64)?;
         let x_fmt = |v: &f64| {
             if log {
-                let x = 10f64.powf(*v);
-                if x >= 1.0 {
-                    format!("{x:.3}")
-                } else {
-                    format!("{x:.1e}")
-                }
+                log_label(*v, plain)
             } else {
                 format_tick(*v, hi - lo)
             }
@@ -1315,13 +1484,15 @@ fn draw_spread(path: &Path, title: &str, panels: &[SpreadPanel]) -> Result<(), B
             0.08,
         );
         let n = panel.groups.len().max(1);
+        let ticks = log_ticks(lo, hi);
+        let plain = log_labels_plain(&ticks.0);
         let mut chart = ChartBuilder::on(area)
             .caption(&panel.title, (FONT_FAMILY, 20))
             .margin(14)
             .x_label_area_size(40)
             .y_label_area_size(80)
-            .build_cartesian_2d(0f64..n as f64, lo..hi)?;
-        let y_fmt = |v: &f64| format!("{:.2e}", 10f64.powf(*v));
+            .build_cartesian_2d(0f64..n as f64, TickedAxis::new(lo, hi, ticks))?;
+        let y_fmt = |v: &f64| log_label(*v, plain);
         chart
             .configure_mesh()
             .disable_x_mesh()
