@@ -172,10 +172,11 @@ pub fn csv_header(areas: usize) -> String {
     h
 }
 
-/// Writes the time series. Values are in the shortest round-trip scientific form (`2.08e-38`,
-/// `-4.81527538148623e-3`, and `0` for either zero), which pandas, numpy, MATLAB and Excel read:
-/// equal runs give equal bytes and the file reloads to the same f64 values. Rust's `{}` never uses
-/// an exponent, so a value near 1e-38 took 56 characters. The time is the step index times
+/// Writes the time series. Values are in Rust's shortest round-trip form with an exponent only
+/// where it is shorter (`0.8`, `-0.00481527538148623`, `2.08e-38`, and `0` for either zero),
+/// which pandas, numpy, MATLAB and Excel read: equal runs give equal bytes and the file reloads
+/// to the same f64 values. Rust's `{}` never uses an exponent, so a value near 1e-38 took 56
+/// characters; `{:e}` everywhere made `0.8` read `8e-1` and the file no smaller. The time is the step index times
 /// `step_s`, printed with the decimals `step_s` needs (`0.35`, not `0.35000000000000003`).
 pub fn write_csv(path: &Path, trace: &RunTrace) -> std::io::Result<()> {
     let file = std::fs::File::create(path)?;
@@ -231,12 +232,13 @@ fn push_time(line: &mut String, t: f64, decimals: Option<usize>) {
     }
 }
 
-/// `,value`: shortest round-trip scientific form, `0` for -0 and 0.
+/// `,value`: shortest round-trip form (`{:?}`: an exponent below 1e-4 and from 1e16), `0` for
+/// -0 and 0.
 fn push_value(line: &mut String, v: f64) {
     if v == 0.0 {
         line.push_str(",0");
     } else {
-        let _ = write!(line, ",{v:e}");
+        let _ = write!(line, ",{v:?}");
     }
 }
 
@@ -308,7 +310,9 @@ mod tests {
         let mut s = String::new();
         push_value(&mut s, -0.0);
         push_value(&mut s, 2.08e-38);
-        assert_eq!(s, ",0,2.08e-38");
+        push_value(&mut s, 0.8);
+        push_value(&mut s, -4.81527538148623e-3);
+        assert_eq!(s, ",0,2.08e-38,0.8,-0.00481527538148623");
     }
 
     #[test]
