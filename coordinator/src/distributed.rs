@@ -639,6 +639,15 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     let mut interrupted = false;
     let mut failure: Option<String> = None;
 
+    // The first failure to write the recording (a full disk, say): the run then stops as a
+    // failed run and still writes its summary and trace, which need no more than memory.
+    let record_failure: std::cell::RefCell<Option<String>> = Default::default();
+    let recording_path = opts.out.join("run.mcap");
+    let note_record_failure = |e: &dyn std::fmt::Display| {
+        record_failure.borrow_mut().get_or_insert_with(|| {
+            format!("writing the recording {}: {e}", recording_path.display())
+        });
+    };
     let mut handle = |msg: Incoming,
                       recorder: &mut Recorder,
                       reports: &mut BTreeMap<String, NodeReport>,
@@ -648,10 +657,21 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         // A block is recorded as its measurements, on the meas channel.
         let block = match kind {
             Some(KeyKind::Record { .. }) => {
-                recorder.record_block(&msg.key, &msg.payload, msg.wall_ns)?
+                match recorder.record_block(&msg.key, &msg.payload, msg.wall_ns) {
+                    Ok(block) => block,
+                    Err(e) => {
+                        note_record_failure(&e);
+                        // Not recorded, still traced.
+                        proto::decode::<proto::MeasurementBlock>(&msg.payload)
+                            .map(|b| b.measurements)
+                            .unwrap_or_default()
+                    }
+                }
             }
             _ => {
-                recorder.record(&msg.key, &msg.payload, msg.wall_ns)?;
+                if let Err(e) = recorder.record(&msg.key, &msg.payload, msg.wall_ns) {
+                    note_record_failure(&e);
+                }
                 Vec::new()
             }
         };
@@ -911,11 +931,16 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             // Idle: push the open chunk to disk so a crash now loses nothing received.
             Err(mpsc::RecvTimeoutError::Timeout) => {
                 departures.caught_up(Instant::now());
-                recorder.flush()?
+                if let Err(e) = recorder.flush() {
+                    note_record_failure(&e);
+                }
             }
             Err(mpsc::RecvTimeoutError::Disconnected) => bail!("subscriber closed"),
         }
         last_housekeeping = Instant::now();
+        if let Some(f) = record_failure.borrow().as_ref() {
+            failure.get_or_insert_with(|| f.clone());
+        }
         // Recorded is dropped rather than waited for on a full link, so say it again while
         // the plants may be waiting for it.
         if pacing && recorded_sent > 0 && recorded_sent_at.elapsed() >= RECORDED_REPEAT {
@@ -1067,7 +1092,17 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         let Ok(msg) = rx.try_recv() else { break };
         let _ = handle(msg, &mut recorder, &mut reports, &mut last_step_seen);
     }
-    let record_stats = recorder.finish()?;
+    let record_stats = match recorder.finish() {
+        Ok(stats) => stats,
+        Err(e) => {
+            note_record_failure(&e);
+            Default::default()
+        }
+    };
+    if let Some(f) = record_failure.borrow().as_ref() {
+        tracing::warn!("{f}: the recording is incomplete; the summary and trace are kept");
+        failure.get_or_insert_with(|| f.clone());
+    }
     let wall = started.elapsed().as_secs_f64();
     // How long the stepping itself took: from x(0) to x(steps) of each plant by its own clock
     // (one clock per span, so hosts need not agree), the longest over areas. The coordinator's
@@ -1083,7 +1118,15 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         .and_then(|spans| spans.into_iter().reduce(f64::max));
     let stepping_or_wall = stepping_wall_s.unwrap_or(wall);
     let per_s = |count: f64, over: f64| if over > 0.0 { count / over } else { 0.0 };
-    let effective = per_s(steps as f64 * scenario.step_s(), stepping_or_wall);
+    // The steps every plant took: the planned ones unless the run ended early, when rates over
+    // the planned steps would claim steps never run.
+    let steps_run = last_step_seen
+        .iter()
+        .map(|s| s.unwrap_or(0))
+        .min()
+        .unwrap_or(0)
+        .min(steps);
+    let effective = per_s(steps_run as f64 * scenario.step_s(), stepping_or_wall);
 
     // The process of a node this coordinator started (None: attached, external, remote).
     let spawned = |name: &str| children.nodes.iter().find(|p| p.name == name);
@@ -1107,6 +1150,11 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                     "cpu_system_s": u.cpu_system_s,
                 })),
                 "exit_status": proc.and_then(|p| p.exit).map(|s| s.code()),
+                // A node killed by a signal has no exit code: which signal it was.
+                "exit_signal": proc.and_then(|p| p.exit).and_then(|s| {
+                    use std::os::unix::process::ExitStatusExt;
+                    s.signal()
+                }),
                 "state": r.status.as_ref().map(|s| format!("{:?}", s.state)),
                 "counters": r.status.as_ref().map(|s| counters_json(&s.counters)),
             })
@@ -1144,7 +1192,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     let mut transport = json!({
         // The key prefix lfc/<run_id>/ of every message: what names the run on a shared router.
         "run_id": run_id,
-        "cost": cost_json(&costs, &reported, n, steps as f64 * scenario.step_s()),
+        "cost": cost_json(&costs, &reported, n, steps_run as f64 * scenario.step_s()),
         "recorded_messages": record_stats.messages,
         "recorded_undecodable": record_stats.undecodable,
         "messages_per_channel": channel_counts
@@ -1167,9 +1215,9 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         // By the plants' clocks (null when a plant's x(0) or x(steps) was not seen: then the
         // rates below are over the coordinator's wall).
         "stepping_wall_s": stepping_wall_s,
-        "control_steps_per_s": per_s(steps as f64, stepping_or_wall),
+        "control_steps_per_s": per_s(steps_run as f64, stepping_or_wall),
         // The figure of every report before 2026-12-24.
-        "control_steps_per_s_over_coordinator_wall": per_s(steps as f64, wall),
+        "control_steps_per_s_over_coordinator_wall": per_s(steps_run as f64, wall),
         "node_events": node_events,
         "record": record.name(),
         "record_setting": record_setting.name(),

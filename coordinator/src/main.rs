@@ -317,13 +317,15 @@ fn run_inprocess(scenario: &Scenario, cfg: &ControllerConfig) -> Result<(RunTrac
 fn write_run(out: &Path, trace: &RunTrace, summary: &Summary, scenario: &Scenario) -> Result<()> {
     create_dir(out)?;
     let stem = &summary.controller;
-    let csv = out.join(format!("{stem}.csv"));
-    write_csv(&csv, trace).with_context(|| format!("writing {}", csv.display()))?;
+    // Smallest first: on a full disk the summary (a few KB) still gets written when the
+    // trace (tens of MB) no longer fits.
     write_file(
         &out.join(format!("{stem}.summary.json")),
         serde_json::to_string_pretty(summary)?,
     )?;
     write_file(&out.join("scenario.resolved.toml"), &scenario.resolved_toml)?;
+    let csv = out.join(format!("{stem}.csv"));
+    write_csv(&csv, trace).with_context(|| format!("writing {}", csv.display()))?;
     Ok(())
 }
 
@@ -532,6 +534,13 @@ fn cmd_run(
     );
     summary.nodes = Some(outcome.nodes.clone());
     summary.transport = Some(outcome.transport.clone());
+    if outcome.interrupted || error.is_some() {
+        summary.complete = false;
+        summary.stop_reason = Some(match &error {
+            Some(e) => e.clone(),
+            None => "interrupted".to_string(),
+        });
+    }
     // Whatever happened, what was recorded is written.
     write_run(&opts.out, &outcome.trace, &summary, scenario)?;
     if !no_plots && outcome.trace.len() > 1 {

@@ -30,7 +30,15 @@ pub struct Summary {
     pub wall_s: f64,
     pub preset: String,
     pub step_s: f64,
+    /// Steps in the trace: `steps_planned` unless the run ended early.
     pub steps: u64,
+    pub steps_planned: u64,
+    /// False when the run ended before its last step (Ctrl-C, a node lost): `stable`,
+    /// `regulated` and the indices then judge only the part that ran.
+    pub complete: bool,
+    /// Why an incomplete run ended ("interrupted", or the failure).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stop_reason: Option<String>,
     /// Spectral radius of the linearised discrete closed loop (< 1: asymptotically stable).
     pub linear_spectral_radius: Option<f64>,
     pub integration: &'static str,
@@ -83,7 +91,10 @@ pub fn summarize(
         wall_s,
         preset: scenario.system.preset.clone(),
         step_s: scenario.step_s(),
-        steps: scenario.steps,
+        steps: trace.len().saturating_sub(1) as u64,
+        steps_planned: scenario.steps,
+        complete: trace.len().saturating_sub(1) as u64 == scenario.steps,
+        stop_reason: None,
         linear_spectral_radius,
         integration: INTEGRATION,
         version: env!("CARGO_PKG_VERSION"),

@@ -561,10 +561,18 @@ fn sigint_leaves_no_process_behind_and_a_readable_recording() {
         rec.messages
     );
     assert!(rec.topics.keys().any(|t| t.ends_with("/meas")));
-    assert!(
-        dir.join("gitsmc.summary.json").exists(),
-        "partial summary not written"
+    let summary: Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("gitsmc.summary.json")).expect("partial summary written"),
+    )
+    .expect("the partial summary is JSON");
+    // It says it is partial, and its figures are of the steps that ran.
+    assert_eq!(summary["complete"], false, "{summary}");
+    assert_eq!(summary["stop_reason"], "interrupted", "{summary}");
+    let (ran, planned) = (
+        summary["steps"].as_u64().unwrap(),
+        summary["steps_planned"].as_u64().unwrap(),
     );
+    assert!(ran < planned, "{ran} of {planned}");
 }
 
 #[test]
