@@ -1156,7 +1156,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                     s.signal()
                 }),
                 "state": r.status.as_ref().map(|s| format!("{:?}", s.state)),
-                "counters": r.status.as_ref().map(|s| counters_json(&s.counters)),
+                "counters": r.status.as_ref().map(|s| counters_json(&s.counters, s.header.role)),
             })
         })
         .collect();
@@ -1524,8 +1524,11 @@ fn cost_json(
     })
 }
 
-fn counters_json(c: &proto::NodeCounters) -> serde_json::Value {
-    json!({
+/// A node's counters. The wire's three latency percentiles mean measurement-to-command for a
+/// plant and the time to compute a command for a controller, so a controller's are named
+/// `compute_*` here.
+fn counters_json(c: &proto::NodeCounters, role: Role) -> serde_json::Value {
+    let mut v = json!({
         "messages_sent": c.messages_sent,
         "messages_received": c.messages_received,
         "decode_errors": c.decode_errors,
@@ -1545,7 +1548,17 @@ fn counters_json(c: &proto::NodeCounters) -> serde_json::Value {
             v["channel"] = json!(k.name());
             v
         }).collect::<Vec<_>>(),
-    })
+    });
+    if role == Role::Controller {
+        if let Some(map) = v.as_object_mut() {
+            for p in ["p50", "p99", "p999"] {
+                if let Some(x) = map.remove(&format!("latency_{p}_s")) {
+                    map.insert(format!("compute_{p}_s"), x);
+                }
+            }
+        }
+    }
+    v
 }
 
 /// Spells of `CommandStatus::Fallback` in the plant's per-step reports: (first, end exclusive).
