@@ -536,7 +536,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         RunMetadata {
             run_id: run_id.clone(),
             scenario_name: scenario.name().to_string(),
-            scenario_toml: scenario.resolved_toml.clone(),
+            // Complete (defaults written out), as scenario.resolved.toml beside the summary.
+            scenario_toml: scenario.complete_toml(),
             software_version: env!("CARGO_PKG_VERSION").to_string(),
             mode: opts.mode.name().to_string(),
             extra: BTreeMap::from([
@@ -550,6 +551,10 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                     scenario.file.runtime.record.name().to_string(),
                 ),
                 ("steps".to_string(), steps.to_string()),
+                (
+                    "git_commit".to_string(),
+                    crate::provenance::GIT_COMMIT.to_string(),
+                ),
             ]),
         },
     )?;

@@ -15,7 +15,8 @@
 //!   [`clock_skew`] says how far a realtime run's areas drifted apart in simulated time.
 //! - [`bench`]: `coordinator bench`, every speed figure beside its baseline;
 //!   [`bench_compare`] sets two of its reports side by side.
-//! - [`output`]: result files whose errors name them, stdout that tolerates a closed pipe.
+//! - [`output`]: result files whose errors name them, stdout that tolerates a closed pipe;
+//!   [`provenance`]: the build, command line and `--set` every result file names.
 //! - [`machine`]: which CPU, caches, memory and kernel a benchmark ran on.
 //! - [`deploy`]: `deploy-config`, per-node Zenoh configs, certificates and access control.
 
@@ -33,6 +34,7 @@ pub mod launch;
 pub mod machine;
 pub mod output;
 pub mod plots;
+pub mod provenance;
 pub mod record;
 pub mod report;
 pub mod scenario;

@@ -145,6 +145,8 @@ enum ModeArg {
 }
 
 fn main() {
+    // The start time every result's provenance gives (a long sweep is written much later).
+    coordinator::provenance::mark_start();
     if std::env::var_os("ZENOH_RUNTIME").is_none() {
         // Same runtime layout as the spawned nodes (launch.rs); set before any thread exists.
         std::env::set_var("ZENOH_RUNTIME", coordinator::launch::ZENOH_RUNTIME_HANDOVER);
@@ -323,7 +325,10 @@ fn write_run(out: &Path, trace: &RunTrace, summary: &Summary, scenario: &Scenari
         &out.join(format!("{stem}.summary.json")),
         serde_json::to_string_pretty(summary)?,
     )?;
-    write_file(&out.join("scenario.resolved.toml"), &scenario.resolved_toml)?;
+    write_file(
+        &out.join("scenario.resolved.toml"),
+        scenario.complete_toml(),
+    )?;
     Ok(())
 }
 
@@ -375,6 +380,10 @@ fn cmd_simulate(
 fn cmd_compare(path: &Path, set: &[String], out: &Path, json: bool) -> Result<()> {
     let scenario = load(path, set)?;
     create_dir(out)?;
+    write_file(
+        &out.join("scenario.resolved.toml"),
+        scenario.complete_toml(),
+    )?;
     // The search is most of the time; Ctrl-C there keeps the two runs that finished.
     transport::install_signal_handlers();
     let (g_trace, mut gitsmc) =
@@ -437,6 +446,8 @@ fn cmd_compare(path: &Path, set: &[String], out: &Path, json: bool) -> Result<()
     let result = serde_json::json!({
         "schema": "lfc-compare/1",
         "scenario": scenario.name(),
+        "provenance": coordinator::provenance::Provenance::of(&scenario),
+        "base_overrides": scenario.overrides,
         "complete": true,
         "gitsmc": gitsmc,
         "pi_paper": pi,
@@ -477,6 +488,8 @@ fn compare_interrupted(
     let result = serde_json::json!({
         "schema": "lfc-compare/1",
         "scenario": scenario.name(),
+        "provenance": coordinator::provenance::Provenance::of(scenario),
+        "base_overrides": scenario.overrides,
         "complete": false,
         "interrupted": true,
         "finished": names.iter().map(|s| s.controller.as_str()).collect::<Vec<_>>(),

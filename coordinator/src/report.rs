@@ -34,7 +34,10 @@ pub struct Summary {
     /// Spectral radius of the linearised discrete closed loop (< 1: asymptotically stable).
     pub linear_spectral_radius: Option<f64>,
     pub integration: &'static str,
+    /// The crate version (also in `provenance`, kept here for readers of `lfc-summary/1`).
     pub version: &'static str,
+    /// Build, command line, start time, `--set` and noise seed (crate::provenance).
+    pub provenance: crate::provenance::Provenance,
     /// Seeded impairments and what they did (present when one is configured).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub impairments: Option<serde_json::Value>,
@@ -87,6 +90,7 @@ pub fn summarize(
         linear_spectral_radius,
         integration: INTEGRATION,
         version: env!("CARGO_PKG_VERSION"),
+        provenance: crate::provenance::Provenance::of(scenario),
         impairments: impairments(scenario, trace),
         nodes: None,
         transport: None,

@@ -700,3 +700,71 @@ fn every_node_configuration_carries_the_runs_scheduling_class() {
             priority: coordinator::scenario::DEFAULT_FIFO_PRIORITY as u8
         }));
 }
+
+/// `scenario.resolved.toml` (`Scenario::complete_toml`) loaded back is the same scenario: the
+/// same plant, controllers, disturbances and impairments, bit-identical runs, and the same text.
+#[test]
+fn the_complete_scenario_file_loads_back_to_the_same_runs() {
+    let scenarios = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios");
+    let cases: [(&str, &[&str]); 5] = [
+        ("paper.toml", &["time.duration_s=60"]),
+        (
+            "paper.toml",
+            &[
+                "time.duration_s=60",
+                "system.area.all.inertia_h_s=8",
+                "system.area.2.damping_d_pu=1.5",
+                "controller.pi.kp=2.71",
+                "controller.sample_period_s=0.05",
+                "nonlinear.governor_deadband_pu=0.0006",
+                "impairments.command.delay_s=0.05",
+                "impairments.area.2.measurement.loss_probability=0.1",
+                "resilience.stale_policy=\"extrapolate\"",
+            ],
+        ),
+        ("paper-noisy.toml", &["time.duration_s=60"]),
+        ("paper-aggressive.toml", &["time.duration_s=60"]),
+        (
+            "paper.toml",
+            &["time.duration_s=30", "system.preset=\"paper-appendix-b\""],
+        ),
+    ];
+    let dir = std::env::temp_dir().join(format!("lfc-complete-toml-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for (k, (file, set)) in cases.iter().enumerate() {
+        let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+        let a = Scenario::load(&scenarios.join(file), &set).unwrap();
+        let path = dir.join(format!("{k}.toml"));
+        std::fs::write(&path, a.complete_toml()).unwrap();
+        let b = Scenario::load(&path, &[]).unwrap_or_else(|e| panic!("case {k}: {e}"));
+        let body = |s: &Scenario| {
+            s.complete_toml()
+                .lines()
+                .filter(|l| !l.starts_with('#'))
+                .collect::<Vec<_>>()
+                .join("\n")
+        };
+        assert_eq!(body(&a), body(&b), "case {k}: written again, the same text");
+        assert_eq!(a.system, b.system, "case {k}");
+        assert_eq!(a.steps, b.steps, "case {k}");
+        let (fa, fb) = (&a.file, &b.file);
+        assert_eq!(fa.time, fb.time, "case {k}");
+        assert_eq!(fa.controller, fb.controller, "case {k}");
+        assert_eq!(fa.disturbances, fb.disturbances, "case {k}");
+        assert_eq!(fa.impairments, fb.impairments, "case {k}");
+        assert_eq!(fa.resilience, fb.resilience, "case {k}");
+        assert_eq!(fa.runtime, fb.runtime, "case {k}");
+        assert_eq!(fa.report, fb.report, "case {k}");
+        for kind in [ControllerKind::Gitsmc, ControllerKind::Pi] {
+            let ta = simulate(&a, &cfg(&a, kind)).unwrap();
+            let tb = simulate(&b, &cfg(&b, kind)).unwrap();
+            // Debug prints each f64 so that it parses back to the same bits (and tells -0.0).
+            assert_eq!(format!("{ta:?}"), format!("{tb:?}"), "case {k}, {kind:?}");
+            let (ia, ib) = (indices(&ta), indices(&tb));
+            for (x, y) in [(ia.ise, ib.ise), (ia.itae, ib.itae), (ia.iae, ib.iae)] {
+                assert_eq!(x.to_bits(), y.to_bits(), "case {k}, {kind:?}");
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

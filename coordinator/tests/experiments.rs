@@ -425,6 +425,48 @@ fn sweep_command_writes_json_csv_and_heat_map() {
         .starts_with("controller,"));
     let png = std::fs::read(tmp.join("sweep.png")).unwrap();
     assert_eq!(&png[1..4], b"PNG");
+    // The sweep's own --set is recorded and heads every cell's replay list, and the replay
+    // (`simulate --set <each>`) gives the cell's numbers.
+    assert_eq!(
+        json["base_overrides"],
+        serde_json::json!(["time.duration_s=100"])
+    );
+    assert_eq!(json["provenance"]["overrides"], json["base_overrides"]);
+    let cell = &json["cells"][1];
+    assert_eq!(
+        cell["overrides"],
+        serde_json::json!(["time.duration_s=100", "impairments.command.delay_s=0.2"])
+    );
+    let set: Vec<String> = cell["overrides"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| o.as_str().unwrap().to_string())
+        .collect();
+    let replay = Scenario::load(&paper(), &set).unwrap();
+    let m = metrics(&simulate(&replay, &config_for(&replay, ControllerKind::Gitsmc)).unwrap());
+    assert_eq!(cell["ISE"].as_f64().unwrap().to_bits(), m.ise.to_bits());
+    let p = &json["provenance"];
+    assert_eq!(p["version"], env!("CARGO_PKG_VERSION"));
+    assert!(
+        p["git_commit"].as_str().is_some_and(|c| !c.is_empty()),
+        "{p}"
+    );
+    assert_eq!(p["command_line"][1], "sweep");
+    let started = p["started_utc"].as_str().unwrap();
+    assert!(started.len() == 20 && started.ends_with('Z'), "{started}");
+    assert!(
+        p.get("noise_seed").is_none(),
+        "the paper scenario has no noise: {p}"
+    );
+    // The complete scenario beside the results, with the base override applied.
+    let resolved = std::fs::read_to_string(tmp.join("scenario.resolved.toml")).unwrap();
+    let doc: toml::Table = resolved.parse().unwrap();
+    assert_eq!(doc["time"]["duration_s"].as_float(), Some(100.0));
+    assert!(
+        doc["controller"]["pi"].get("kp").is_some(),
+        "defaults written out"
+    );
     let _ = std::fs::remove_dir_all(&tmp);
 }
 
@@ -491,9 +533,18 @@ fn margin_command_keeps_its_delay_output_and_json() {
         m["unstable_probability"].as_f64().unwrap(),
     );
     assert!((q - p - 0.01).abs() < 1e-9 && p > 0.5, "{m}");
-    for f in ["margin.json", "margin.csv", "margin.png"] {
+    for f in [
+        "margin.json",
+        "margin.csv",
+        "margin.png",
+        "scenario.resolved.toml",
+    ] {
         assert!(tmp.join(f).exists(), "{f}");
     }
+    let written: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(tmp.join("margin.json")).unwrap()).unwrap();
+    assert_eq!(written["base_overrides"], serde_json::json!([]));
+    assert_eq!(written["provenance"]["command_line"][1], "margin");
     let _ = std::fs::remove_dir_all(&tmp);
 }
 

@@ -37,12 +37,18 @@ pub struct Nonlinearities {
     pub governor_deadband_pu: Option<f64>,
     /// Saturation |mu| <= limit (pu) applied by the plant to the received command.
     pub command_limit_pu: Option<f64>,
-    /// RK4 substeps per step when a state nonlinearity is on.
+    /// RK4 substeps per step when a state nonlinearity is on ([`DEFAULT_RK4_SUBSTEPS`] when
+    /// absent).
     pub rk4_substeps: Option<u32>,
 }
 
+/// `rk4_substeps` when a scenario does not say: named so that the coordinator's complete
+/// scenario file can write the value out.
+pub const DEFAULT_RK4_SUBSTEPS: u32 = 10;
+
 impl Nonlinearities {
-    fn has_state_nonlinearity(&self) -> bool {
+    /// Whether the step integrates with RK4 (`rk4_substeps`) instead of the exact discretisation.
+    pub fn has_state_nonlinearity(&self) -> bool {
         self.governor_rate_limit_pu_per_s.is_some() || self.governor_deadband_pu.is_some()
     }
 }
@@ -204,7 +210,11 @@ impl AreaStepper {
         let mut u = input.vector();
         u[0] = self.applied_command(input.command_pu);
         let next = if self.nonlinear.has_state_nonlinearity() {
-            let n = self.nonlinear.rk4_substeps.unwrap_or(10).max(1);
+            let n = self
+                .nonlinear
+                .rk4_substeps
+                .unwrap_or(DEFAULT_RK4_SUBSTEPS)
+                .max(1);
             let h = self.step_s / n as f64;
             for _ in 0..n {
                 let k1 = self.derivative(&z, &u);

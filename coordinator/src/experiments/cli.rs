@@ -26,6 +26,15 @@ fn load(path: &Path, set: &[String]) -> Result<Scenario> {
     Scenario::load(path, set).map_err(anyhow::Error::new)
 }
 
+/// The complete scenario every run of the experiment starts from, as beside `simulate`'s
+/// results (`Scenario::complete_toml`); written first, so an interrupted run has it too.
+fn write_resolved(out: &Path, scenario: &Scenario) -> Result<()> {
+    write_file(
+        &out.join("scenario.resolved.toml"),
+        scenario.complete_toml(),
+    )
+}
+
 fn show_progress() -> bool {
     std::io::stderr().is_terminal()
 }
@@ -97,6 +106,7 @@ pub fn sweep(args: &SweepArgs, set: &[String]) -> Result<()> {
     // Before the runs, not after: an --out that cannot be made fails in a moment, not once
     // every cell has been computed and thrown away.
     create_dir(out)?;
+    write_resolved(out, &scenario)?;
     let total = spec.controllers.len() * spec.delays_s.len() * spec.losses.len();
     let bar = progress(total as u64, "sweep", show_progress());
     catch_interrupts();
@@ -225,6 +235,11 @@ pub struct MarginArgs {
 pub struct MarginResult {
     pub schema: &'static str,
     pub scenario: String,
+    /// Build, command line, start time, noise seed (crate::provenance).
+    pub provenance: crate::provenance::Provenance,
+    /// The `--set` the margin was given (`provenance.overrides`): a bracket end is rerun with
+    /// them and then its `delay_s` or `loss_probability` (and the loss seed).
+    pub base_overrides: Vec<String>,
     pub step_s: f64,
     pub duration_s: f64,
     pub stability_criterion: &'static str,
@@ -270,6 +285,7 @@ pub fn margin(args: &MarginArgs, set: &[String]) -> Result<()> {
     let scenario = load(&args.scenario, set)?;
     // Before the searches: an --out that cannot be made fails at once, not after them.
     create_dir(&args.out)?;
+    write_resolved(&args.out, &scenario)?;
     let limit = (args.max_delay_s / scenario.step_s()).round().max(1.0) as u32;
     let mut searches = Vec::new();
     for q in [Quantity::Delay, Quantity::Loss] {
@@ -310,6 +326,8 @@ pub fn margin(args: &MarginArgs, set: &[String]) -> Result<()> {
     let mut result = MarginResult {
         schema: "lfc-margin/1",
         scenario: scenario.name().to_string(),
+        provenance: crate::provenance::Provenance::of(&scenario),
+        base_overrides: scenario.overrides.clone(),
         step_s: scenario.step_s(),
         duration_s: scenario.file.time.duration_s,
         stability_criterion: STABILITY_CRITERION,
@@ -567,6 +585,7 @@ pub fn montecarlo(args: &MonteCarloArgs, set: &[String]) -> Result<()> {
     let out = &args.out;
     // Before the samples: an --out that cannot be made fails at once, not after them.
     create_dir(out)?;
+    write_resolved(out, &scenario)?;
     let bar = progress(spec.samples as u64, "montecarlo", show_progress());
     catch_interrupts();
     let result = run_montecarlo_until(&scenario, &spec, &bar, &interrupted)?;

@@ -91,7 +91,12 @@ pub fn derive(base: &Scenario, overrides: &[String]) -> Result<Scenario> {
     if overrides.is_empty() {
         return Ok(base.clone());
     }
-    Scenario::from_str(&base.resolved_toml, &base.source, overrides).map_err(anyhow::Error::new)
+    let mut s = Scenario::from_str(&base.resolved_toml, &base.source, overrides)
+        .map_err(anyhow::Error::new)?;
+    // The replay list is the base's `--set` and then the cell's, as if given on one command
+    // line (`resolved_toml` has the base's applied already).
+    s.overrides = base.overrides.iter().chain(&s.overrides).cloned().collect();
+    Ok(s)
 }
 
 /// The scenario's controller section with another law.

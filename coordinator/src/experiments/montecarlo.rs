@@ -126,6 +126,10 @@ pub struct ControllerSpread {
 pub struct MonteCarloResult {
     pub schema: &'static str,
     pub scenario: String,
+    /// Build, command line, start, the `--set` applied to every sample (crate::provenance).
+    pub provenance: crate::provenance::Provenance,
+    /// The `--set` the run was given (`provenance.overrides`), under every sample.
+    pub base_overrides: Vec<String>,
     /// Samples planned (`--samples`).
     pub samples: usize,
     /// Samples that ran: `samples` unless interrupted (Ctrl-C), then the first this-many, and
@@ -371,6 +375,8 @@ pub fn run_montecarlo_until(
     Ok(MonteCarloResult {
         schema: "lfc-montecarlo/1",
         scenario: base.name().to_string(),
+        provenance: crate::provenance::Provenance::of(base),
+        base_overrides: base.overrides.clone(),
         samples: spec.samples,
         samples_done: runs.len(),
         complete: runs.len() == spec.samples,

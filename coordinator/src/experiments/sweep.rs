@@ -45,7 +45,8 @@ pub struct SweepCell {
     pub loss: f64,
     #[serde(flatten)]
     pub metrics: RunMetrics,
-    /// The `--set` overrides that reproduce this cell with `coordinator simulate`.
+    /// The `--set` overrides that reproduce this cell with `coordinator simulate --controller
+    /// <controller>`: the sweep's own (`base_overrides`), then the cell's delay and loss.
     pub overrides: Vec<String>,
 }
 
@@ -53,6 +54,11 @@ pub struct SweepCell {
 pub struct SweepResult {
     pub schema: &'static str,
     pub scenario: String,
+    /// Build, command line, start time, noise seed (crate::provenance).
+    pub provenance: crate::provenance::Provenance,
+    /// The `--set` the sweep was given (`provenance.overrides`), under every cell: each cell's
+    /// `overrides` starts with them.
+    pub base_overrides: Vec<String>,
     pub step_s: f64,
     pub duration_s: f64,
     pub delay_channel: Channel,
@@ -206,7 +212,7 @@ pub fn run_sweep_until(
                 delay_steps: delay_steps(d, h),
                 loss: l,
                 metrics: metrics(&trace),
-                overrides,
+                overrides: scenario.overrides,
             })
         },
     );
@@ -215,6 +221,8 @@ pub fn run_sweep_until(
     Ok(SweepResult {
         schema: "lfc-sweep/1",
         scenario: base.name().to_string(),
+        provenance: crate::provenance::Provenance::of(base),
+        base_overrides: base.overrides.clone(),
         step_s: h,
         duration_s: base.file.time.duration_s,
         delay_channel: spec.delay_channel,
