@@ -235,7 +235,10 @@ fn judge_departure(
         }),
     };
     if node.starts_with("controller-") {
-        tracing::warn!("{node} {what} at {at_s:.3} s of the run (plant at step {plant_step:?})");
+        tracing::warn!(
+            "{node} {what} at {at_s:.3} s of the run (plant at {})",
+            plant_at(plant_step)
+        );
         node_events.push(event);
     } else if plant_step == Some(last_step) {
         tracing::warn!(
@@ -246,10 +249,14 @@ fn judge_departure(
     } else {
         failure.get_or_insert(match how {
             How::LivelinessLost => {
-                format!("{node} {what} at {at_s:.3} s of the run, last step {plant_step:?}")
+                format!(
+                    "{node} {what} at {at_s:.3} s of the run (plant at {})",
+                    plant_at(plant_step)
+                )
             }
             How::Exited(_) => format!(
-                "{node} {what} during the run, last step {plant_step:?}; see {}",
+                "{node} {what} during the run (plant at {}); see {}",
+                plant_at(plant_step),
                 logs.display()
             ),
         });
@@ -940,7 +947,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             if alive {
                 if role == Role::Controller && !finished {
                     tracing::warn!(
-                        "{name} (re)joined at {at_s:.3} s of the run (plant at step {plant_step:?})"
+                        "{name} (re)joined at {at_s:.3} s of the run (plant at {})",
+                        plant_at(plant_step)
                     );
                     node_events.push(json!({
                         "node": name,
@@ -1016,9 +1024,14 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         }
         if last_progress.elapsed() > stall {
             failure = Some(format!(
-                "no progress for {:.0} s; last steps per area {:?}",
+                "no progress for {:.0} s; plants at {}",
                 stall.as_secs_f64(),
                 last_step_seen
+                    .iter()
+                    .enumerate()
+                    .map(|(i, k)| format!("area {}: {}", i + 1, plant_at(*k)))
+                    .collect::<Vec<_>>()
+                    .join(", ")
             ));
         }
     }
@@ -1543,6 +1556,11 @@ fn publish_recorded(
     };
     clock.put_or_drop(session, &message)?;
     Ok(())
+}
+
+/// `step N`, or `no step yet` before the plant's first measurement.
+fn plant_at(step: Option<u64>) -> String {
+    step.map_or_else(|| "no step yet".to_string(), |k| format!("step {k}"))
 }
 
 #[cfg(test)]

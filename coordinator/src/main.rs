@@ -154,6 +154,7 @@ fn main() {
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
         )
         .with_writer(std::io::stderr)
+        .with_ansi(transport::stderr_colours())
         .init();
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {e:#}");

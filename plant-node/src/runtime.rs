@@ -1017,9 +1017,15 @@ fn run_plant(
     }
     if !plant.peers_ready() {
         tracing::warn!(
-            "area {}: Start before every peer's liveliness token was seen: {:?}",
+            "area {}: Start before every peer's liveliness token was seen (missing: {})",
             plant.wire,
-            plant.peers_alive
+            plant
+                .peers_alive
+                .iter()
+                .filter(|(_, _, alive)| !alive)
+                .map(|(role, i, _)| format!("{role}-{i}"))
+                .collect::<Vec<_>>()
+                .join(", ")
         );
     }
     plant.run_started = true;
@@ -1087,11 +1093,11 @@ fn run_plant(
         c.jitter_p99_s * 1e6
     );
     tracing::info!(
-        "area {}: command fallbacks {} steps in {:?}; refused commands: sender {}, bound {}, rate {}; \
-         command channel {:?}; frequency channels {:?}",
+        "area {}: command fallbacks {} steps in {}; refused commands: sender {}, bound {}, rate {}; \
+         command channel {}; frequency channels {}",
         plant.wire,
         c.fallbacks,
-        plant.command_input.episodes(),
+        fallback_episodes(plant.command_input.episodes()),
         plant.rejected_sender,
         plant.command_input.refused_bound(),
         plant.rejected_rate,
@@ -1230,12 +1236,20 @@ fn lockstep_loop(
                     plant.lockstep.waiting_since = Instant::now();
                 } else if plant.lockstep.waiting_since.elapsed() >= LOCKSTEP_RESEND_AFTER {
                     let k = plant.k;
+                    let have = |yes: bool| if yes { "in" } else { "missing" };
                     tracing::warn!(
-                        "area {}: step {k} stalled (command {}, disturbance {}, neighbours {:?}); re-publishing",
+                        "area {}: step {k} stalled (command {}, disturbance {}, shares of \
+                         neighbours {}); re-publishing",
                         plant.wire,
-                        plant.commands.get(k).is_some(),
-                        plant.disturbance_for(k).is_some(),
-                        plant.neighbour_df.iter().map(|r| r.get(k).is_some()).collect::<Vec<_>>()
+                        have(plant.commands.get(k).is_some()),
+                        have(plant.disturbance_for(k).is_some()),
+                        plant
+                            .neighbour_areas
+                            .iter()
+                            .zip(&plant.neighbour_df)
+                            .map(|(j, r)| format!("{j} {}", have(r.get(k).is_some())))
+                            .collect::<Vec<_>>()
+                            .join(", ")
                     );
                     let x = plant.lockstep.x;
                     plant.publish_step(&x)?;
@@ -1419,4 +1433,19 @@ fn realtime(
         plant.neighbour_waits
     );
     Ok(Outcome::Completed)
+}
+
+/// Command fallback episodes as `none` or `steps 100-150, 300-end`, for the end-of-run line.
+fn fallback_episodes(episodes: &[crate::inputs::FallbackEpisode]) -> String {
+    if episodes.is_empty() {
+        return "none".to_string();
+    }
+    let spans: Vec<String> = episodes
+        .iter()
+        .map(|e| match e.end_step {
+            Some(end) => format!("{}-{end}", e.start_step),
+            None => format!("{}-end", e.start_step),
+        })
+        .collect();
+    format!("steps {}", spans.join(", "))
 }

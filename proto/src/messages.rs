@@ -568,3 +568,22 @@ pub struct ChannelCounters {
     /// Applied messages that were not the newest the sender had sent by then (age >= 1 tick).
     pub applied_late: u64,
 }
+
+/// `offered=N delivered=N dropped=N ...`, the serialized field names, for log lines.
+impl fmt::Display for ChannelCounters {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "offered={} delivered={} dropped={} duplicated={} delayed={} \
+             discarded_duplicate={} discarded_out_of_order={} applied_late={}",
+            self.offered,
+            self.delivered,
+            self.dropped,
+            self.duplicated,
+            self.delayed,
+            self.discarded_duplicate,
+            self.discarded_out_of_order,
+            self.applied_late
+        )
+    }
+}

@@ -196,7 +196,7 @@ fn u(v: &Value) -> u64 {
 
 /// Commands plant `area` received: its command channel's `offered` (NodeCounters v2
 /// `channels[1]`), from the summary when it carries the channels, else from the plant's final
-/// log line (`command channel ChannelCounters { offered: N, ...`), which prints the same counter.
+/// log line (`command channel offered=N delivered=N ...`), which prints the same counter.
 fn commands_received(r: &RunResult, area: usize) -> u64 {
     let counters = &node(&r.summary, &format!("plant-{area}"))["counters"];
     if let Some(offered) = counters["channels"][1]["offered"].as_u64() {
@@ -204,7 +204,7 @@ fn commands_received(r: &RunResult, area: usize) -> u64 {
     }
     let log = std::fs::read_to_string(r.dir.join(format!("logs/plant-{area}.log"))).unwrap();
     let tail = log
-        .split("command channel ChannelCounters { offered: ")
+        .split("command channel offered=")
         .nth(1)
         .unwrap_or_else(|| panic!("plant-{area} logged no command channel counters:\n{log}"));
     tail.split(|c: char| !c.is_ascii_digit())

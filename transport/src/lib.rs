@@ -955,7 +955,15 @@ pub fn init_tracing(crate_target: &str) {
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(stderr_colours())
         .try_init();
+}
+
+/// Whether log lines on stderr may carry ANSI colours: only when stderr is a terminal (not a
+/// node's log file, a pipe or CI) and `NO_COLOR` is unset or empty (<https://no-color.org>).
+pub fn stderr_colours() -> bool {
+    use std::io::IsTerminal;
+    std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none_or(|v| v.is_empty())
 }
 
 /// Checks the timing fields every node config has (`step_s`, `startup_timeout_s`) and returns
