@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use controller_node::{ControllerConfig, ControllerKind};
-use coordinator::output::{create_dir, write_file};
+use coordinator::output::{count, create_dir, write_file};
 use coordinator::report::{area_table, index_table, summarize, write_csv, Summary};
 use coordinator::scenario::Scenario;
 use coordinator::sim::{linear_spectral_radius, simulate};
@@ -562,13 +562,17 @@ fn cmd_run(
             t["effective_speed_factor"].as_f64(),
         ) {
             (Some(requested), Some(achieved)) => format!(
-                " at speed {achieved:.2} of the {requested} requested{}, {} deadline overruns",
+                " at speed {achieved:.2} of the {requested} requested{}, {}",
                 if achieved < 0.95 * requested {
                     " (the plants could not keep the pace)"
                 } else {
                     ""
                 },
-                t["deadline_overruns"]
+                count(
+                    t["deadline_overruns"].as_u64().unwrap_or(0),
+                    "deadline overrun",
+                    "deadline overruns"
+                )
             ),
             _ => String::new(),
         };

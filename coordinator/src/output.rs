@@ -54,9 +54,41 @@ macro_rules! out {
     };
 }
 
+/// `1 run`, `2 runs`: a count with its noun in the right number.
+pub fn count(n: impl Into<u64>, one: &str, many: &str) -> String {
+    let n = n.into();
+    format!("{n} {}", if n == 1 { one } else { many })
+}
+
+/// Decimals that show multiples of `resolution` exactly (0.01 -> 2, 0.005 -> 3, 1 -> 0): a
+/// time on a 0.01 s step grid prints as `9.29`, not `9.29000000000002`.
+pub fn decimals_for(resolution: f64) -> usize {
+    (0..=9)
+        .find(|&d| {
+            let scaled = resolution * 10f64.powi(d as i32);
+            (scaled - scaled.round()).abs() <= 1e-9 * scaled.abs().max(1.0)
+        })
+        .unwrap_or(9)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn counts_and_decimals() {
+        assert_eq!(count(1u64, "run", "runs"), "1 run");
+        assert_eq!(count(0u64, "run", "runs"), "0 runs");
+        assert_eq!(count(121u64, "run", "runs"), "121 runs");
+        assert_eq!(decimals_for(0.01), 2);
+        assert_eq!(decimals_for(0.005), 3);
+        assert_eq!(decimals_for(1.0), 0);
+        assert_eq!(decimals_for(0.1), 1);
+        assert_eq!(
+            format!("{:.*}", decimals_for(0.01), 9.29000000000002),
+            "9.29"
+        );
+    }
 
     #[test]
     fn a_result_file_or_directory_that_cannot_be_made_is_named() {

@@ -276,9 +276,10 @@ pub fn area_table(summary: &Summary) -> String {
         "area", "max|df|", "max|tie|", "final df", "final tie", "settle s", "TV(mu)"
     );
     for a in &summary.areas {
+        // On the step grid: to the step's precision (the JSON keeps the f64).
         let settle = a
             .settling_s
-            .map(|v| format!("{v:.2}"))
+            .map(|v| format!("{v:.*}", crate::output::decimals_for(summary.step_s)))
             .unwrap_or_else(|| "-".into());
         let _ = writeln!(
             s,

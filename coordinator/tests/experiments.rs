@@ -454,11 +454,12 @@ fn margin_command_keeps_its_delay_output_and_json() {
         );
         String::from_utf8(out.stdout).unwrap()
     };
-    // The default is the measurement-to-command delay margin, printed as before.
+    // The default is the measurement-to-command delay margin, its channel named like the loss
+    // margin's.
     let text = run(&[]);
     assert!(
         text.starts_with(
-            "gitsmc   delay margin 0.140 s (14 steps stable, 15 unstable; resolution 0.01 s,"
+            "gitsmc   delay margin on command 0.140 s (14 steps stable, 15 unstable; resolution 0.01 s,"
         ),
         "{text}"
     );

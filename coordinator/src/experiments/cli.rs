@@ -14,7 +14,7 @@ use super::{
     progress, Channel,
 };
 use crate::compare::{delay_margin_on, DelayMargin};
-use crate::output::{create_dir, write_file};
+use crate::output::{count, create_dir, write_file};
 use crate::plots::{
     write_heat_map, write_margin_plot, write_spread_plot, HeatMap, HeatPanel, MarginBar,
     MarginPanel, SpreadGroup, SpreadPanel,
@@ -117,13 +117,13 @@ pub fn sweep(args: &SweepArgs, set: &[String]) -> Result<()> {
         outln!("{}", serde_json::to_string(&result)?);
     } else {
         outln!(
-            "scenario {} ({} s, step {} s): {} runs in {:.2} s on {} jobs; loss seed {}",
+            "scenario {} ({} s, step {} s): {} in {:.2} s on {}; loss seed {}",
             result.scenario,
             result.duration_s,
             result.step_s,
-            result.cells.len(),
+            count(result.cells.len() as u64, "run", "runs"),
             result.wall_s,
-            spec.jobs,
+            count(spec.jobs as u64, "job", "jobs"),
             result.loss_seed
         );
         outln!("stable = {STABILITY_CRITERION}\n");
@@ -391,45 +391,52 @@ fn print_margins(args: &MarginArgs, result: &MarginResult) -> Result<()> {
     Ok(())
 }
 
-fn channel_note(channel: &str) -> String {
-    if channel == "command" {
-        String::new()
-    } else {
-        format!(" on {channel}")
-    }
-}
-
-/// The line `margin` has always printed for the (command-channel) delay margin.
+/// One delay margin, worded like [`loss_line`]: `gitsmc   delay margin on command 0.140 s (...)`.
 pub fn delay_line(m: &DelayMargin) -> String {
-    let on = channel_note(&m.channel);
+    let runs = count(m.evaluations as u64, "run", "runs");
     match (m.stable_s, m.unstable_steps) {
-        (None, _) => format!("{:<8} unstable even without delay", m.controller),
+        (None, _) => format!(
+            "{:<8} unstable on {} even without delay ({runs})",
+            m.controller, m.channel
+        ),
         (Some(s), Some(u)) => format!(
-            "{:<8} delay margin{on} {:.3} s ({} steps stable, {} unstable; resolution {} s, {} runs)",
+            "{:<8} delay margin on {} {:.3} s ({} stable, {} unstable; resolution {} s, {runs})",
             m.controller,
+            m.channel,
             s,
-            m.stable_steps.unwrap_or(0),
+            count(m.stable_steps.unwrap_or(0) as u64, "step", "steps"),
             u,
             m.tolerance_s,
-            m.evaluations
         ),
         (Some(s), None) => format!(
-            "{:<8} stable{on} up to the search limit {:.3} s",
-            m.controller, s
+            "{:<8} stable on {} at every delay up to the search limit {:.3} s ({runs})",
+            m.controller, m.channel, s
         ),
     }
 }
 
+/// One loss margin: `gitsmc   loss margin on command 0.88 (...)`, to the resolution's decimals.
 pub fn loss_line(m: &LossMargin) -> String {
+    let runs = count(m.evaluations as u64, "run", "runs");
+    let p = |v: f64| format!("{v:.*}", crate::output::decimals_for(m.tolerance));
     match (m.stable_probability, m.unstable_probability) {
-        (None, _) => format!("{:<8} unstable even without loss", m.controller),
+        (None, _) => format!(
+            "{:<8} unstable on {} even without loss ({runs})",
+            m.controller, m.channel
+        ),
         (Some(s), Some(u)) => format!(
-            "{:<8} loss margin on {} {s} (stable at {s}, unstable at {u}; resolution {}, seed {}, {} runs)",
-            m.controller, m.channel, m.tolerance, m.seed, m.evaluations
+            "{:<8} loss margin on {} {} (stable at {}, unstable at {}; resolution {}, seed {}, {runs})",
+            m.controller,
+            m.channel,
+            p(s),
+            p(s),
+            p(u),
+            m.tolerance,
+            m.seed
         ),
         (Some(_), None) => format!(
-            "{:<8} stable on {} at every loss rate up to 1 (seed {}, {} runs)",
-            m.controller, m.channel, m.seed, m.evaluations
+            "{:<8} stable on {} at every loss rate up to 1 (seed {}, {runs})",
+            m.controller, m.channel, m.seed
         ),
     }
 }
@@ -617,12 +624,12 @@ pub fn montecarlo(args: &MonteCarloArgs, set: &[String]) -> Result<()> {
         outln!("{}", serde_json::to_string(&result)?);
     } else {
         outln!(
-            "scenario {}: {} x {} controllers in {:.2} s on {} jobs",
+            "scenario {}: {} x {} in {:.2} s on {}",
             result.scenario,
             result.samples_label(),
-            result.controllers.len(),
+            count(result.controllers.len() as u64, "controller", "controllers"),
             result.wall_s,
-            spec.jobs
+            count(spec.jobs as u64, "job", "jobs")
         );
         out!("{table}");
         outln!("results in {}", out.display());

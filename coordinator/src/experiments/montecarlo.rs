@@ -189,7 +189,7 @@ impl MonteCarloResult {
     /// "100 samples", or "37 of 100 samples (interrupted)".
     pub fn samples_label(&self) -> String {
         if self.complete {
-            format!("{} samples", self.samples)
+            crate::output::count(self.samples as u64, "sample", "samples")
         } else {
             format!(
                 "{} of {} samples (interrupted)",
