@@ -34,6 +34,7 @@ use serde_json::{json, Value};
 use transport::sched::Scheduling;
 
 use crate::indices::{indices, Indices};
+use crate::output::{create_dir, write_file};
 use crate::scenario::{Dispatch, Scenario};
 use crate::sim::{laws, simulate, simulate_with, steppers};
 
@@ -578,11 +579,10 @@ pub fn cmd_export(args: &ExportArgs, set: &[String]) -> Result<()> {
     let scenario = Scenario::load(&args.scenario, set).map_err(anyhow::Error::new)?;
     let model = export_model(&scenario)?;
     if let Some(dir) = args.out.parent() {
-        std::fs::create_dir_all(dir)?;
+        create_dir(dir)?;
     }
-    std::fs::write(&args.out, serde_json::to_string(&model)?)
-        .with_context(|| format!("writing {}", args.out.display()))?;
-    println!(
+    write_file(&args.out, serde_json::to_string(&model)?)?;
+    crate::outln!(
         "model of {} ({} areas, {} steps) written to {}",
         scenario.name(),
         scenario.area_count(),
@@ -639,7 +639,7 @@ fn bench_recorder(out: &Path, steps: u64) -> Result<Value> {
             messages.push((format!("lfc/bench/area/{area}/freq"), proto::encode(&share)));
         }
     }
-    std::fs::create_dir_all(out)?;
+    create_dir(out)?;
     let path = out.join("recorder-bench.mcap");
     let run = |generic_json: bool| -> Result<(f64, u64)> {
         let options = RecorderOptions {
@@ -796,7 +796,8 @@ fn read_proc(pid: u32) -> Option<(u32, String, u64, u64)> {
 fn run_polled(mut cmd: Command) -> Result<(String, Vec<ProcFigures>, f64)> {
     let started = Instant::now();
     let stdout_path = std::env::temp_dir().join(format!("lfc-bench-{}.out", std::process::id()));
-    let file = std::fs::File::create(&stdout_path)?;
+    let file = std::fs::File::create(&stdout_path)
+        .with_context(|| format!("creating {}", stdout_path.display()))?;
     // A bench that is killed takes its runs with it: SIGTERM, so that the run stops its nodes.
     crate::launch::end_with_parent(&mut cmd, libc::SIGTERM);
     let mut child = cmd
@@ -1039,7 +1040,7 @@ impl BenchArgs {
 /// `coordinator bench`.
 pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
     let started = Instant::now();
-    std::fs::create_dir_all(&args.out)?;
+    create_dir(&args.out)?;
     let scenario = Scenario::load(&args.scenario, set).map_err(anyhow::Error::new)?;
     let quick = args.quick;
     let mut report = serde_json::Map::new();
@@ -1185,12 +1186,12 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
         ),
     );
     let path = args.out.join("bench.json");
-    std::fs::write(
+    write_file(
         &path,
         serde_json::to_string_pretty(&Value::Object(report.clone()))?,
     )?;
-    print_table(&Value::Object(report), &targets);
-    println!(
+    print_table(&Value::Object(report), &targets)?;
+    crate::outln!(
         "\nwritten: {} ({:.0} s)",
         path.display(),
         started.elapsed().as_secs_f64()
@@ -1229,7 +1230,7 @@ fn bench_inprocess(
     // 2. Peers.
     let model_path = args.out.join("model.json");
     let model = export_model(scenario)?;
-    std::fs::write(&model_path, serde_json::to_string(&model)?)?;
+    write_file(&model_path, serde_json::to_string(&model)?)?;
     let peers = if args.no_python {
         eprintln!("[bench] python peers skipped (--no-python)");
         None
@@ -2731,13 +2732,13 @@ pub fn p_rate_at_most(
     tail.min(1.0)
 }
 
-fn print_table(r: &Value, targets: &[Target]) {
-    println!(
+fn print_table(r: &Value, targets: &[Target]) -> Result<()> {
+    crate::outln!(
         "\n== in-process, paper scenario ({} steps) ==",
         r["inprocess"]["steps"]
     );
     let t = &r["inprocess"]["times"];
-    println!(
+    crate::outln!(
         "ours: GITSMC {:.2} ms  PI {:.2} ms  none {:.2} ms (best of {})",
         f(t, &["gitsmc_s"]) * 1e3,
         f(t, &["pi_s"]) * 1e3,
@@ -2745,15 +2746,19 @@ fn print_table(r: &Value, targets: &[Target]) {
         r["inprocess"]["best_of"]
     );
     if let Some(runs) = r["inprocess"]["peers"]["runs"].as_object() {
-        println!(
+        crate::outln!(
             "{:<8} {:<11} {:>10} {:>12} {:>12}",
-            "law", "peer", "wall s", "x ours", "max rel diff"
+            "law",
+            "peer",
+            "wall s",
+            "x ours",
+            "max rel diff"
         );
         for (ctrl, methods) in runs {
             let ours = f(t, &[&format!("{ctrl}_s")]);
             if let Some(m) = methods.as_object() {
                 for (name, v) in m {
-                    println!(
+                    crate::outln!(
                         "{:<8} {:<11} {:>10.3} {:>12.0} {:>12.1e}",
                         ctrl,
                         name,
@@ -2765,10 +2770,10 @@ fn print_table(r: &Value, targets: &[Target]) {
             }
         }
     }
-    println!("\n== scaling (GITSMC, sparse-random-N) ==");
+    crate::outln!("\n== scaling (GITSMC, sparse-random-N) ==");
     if let Some(runs) = r["scaling"]["runs"].as_array() {
         for s in runs {
-            println!(
+            crate::outln!(
                 "N={:<5} lines {:<5} simulate loop {:>9.2} ms  {:>7.1} ns/area-step  stable {} | kernel {:>6.1} | compact {:>6.1} ns/area-step (ISE diff {:.0e})",
                 s["areas"],
                 s["tie_lines"],
@@ -2780,7 +2785,7 @@ fn print_table(r: &Value, targets: &[Target]) {
                 f(s, &["compact_ise_rel_diff_to_simulate"])
             );
         }
-        println!(
+        crate::outln!(
             "exponent 64..1024: simulate {:.3}; kernel (same calls, no trace/channel layer) {:.3}; compact prototype {:.3}",
             f(&r["scaling"], &["exponent_64_1024_lsq"]),
             f(&r["scaling"], &["kernel_exponent_64_1024_lsq"]),
@@ -2789,11 +2794,11 @@ fn print_table(r: &Value, targets: &[Target]) {
     }
     if r["recorder"].is_object() {
         let rec = &r["recorder"];
-        println!(
+        crate::outln!(
             "\n== recorder ({} messages: measurement, command, frequency share) ==",
             rec["messages"]
         );
-        println!(
+        crate::outln!(
             "direct {:.2} us/message, serde_json::Value path {:.2} us/message ({:.2}x); {:.0} B/message in the file",
             f(rec, &["direct_us_per_message"]),
             f(rec, &["generic_us_per_message"]),
@@ -2803,11 +2808,11 @@ fn print_table(r: &Value, targets: &[Target]) {
     }
     if r["batch"].is_object() {
         let b = &r["batch"];
-        println!(
+        crate::outln!(
             "\n== batch ({} Monte Carlo runs of the paper scenario, GITSMC) ==",
             b["samples"]
         );
-        println!(
+        crate::outln!(
             "1 thread {:.1} runs/s ({:.1} ms per run, {:.2}x a bare simulate); {} threads {:.1} runs/s: \
              {:.2}x, efficiency {:.0} %; identical results: {}",
             f(b, &["runs_per_s_one_thread"]),
@@ -2822,7 +2827,7 @@ fn print_table(r: &Value, targets: &[Target]) {
     }
     if r["pingpong"].is_object() {
         let p = &r["pingpong"];
-        println!(
+        crate::outln!(
             "\n== bare zenoh ping-pong ({} B payload) ==",
             p["payload_bytes"]
         );
@@ -2869,7 +2874,7 @@ fn print_table(r: &Value, targets: &[Target]) {
             if !v.is_object() {
                 continue;
             }
-            println!(
+            crate::outln!(
                 "{label}: RTT p50 {:.1} us  p99 {:.1} us  p99.9 {:.1} us  1/RTT(p50) {:.0}/s  CPU {:.0} us per round trip (both processes)",
                 f(v, &["rtt_p50_s"]) * 1e6,
                 f(v, &["rtt_p99_s"]) * 1e6,
@@ -2880,7 +2885,7 @@ fn print_table(r: &Value, targets: &[Target]) {
         }
         let peer = &p["python_peer"];
         if peer["same_cpu"].is_object() {
-            println!(
+            crate::outln!(
                 "peer, eclipse-zenoh (Python) in callbacks: RTT p50 {:.1} us placed by the scheduler, {:.1} us on one CPU (ours {:.2}x / {:.2}x of it)",
                 f(peer, &["placed_by_scheduler", "rtt_p50_s"]) * 1e6,
                 f(peer, &["same_cpu", "rtt_p50_s"]) * 1e6,
@@ -2890,7 +2895,7 @@ fn print_table(r: &Value, targets: &[Target]) {
         }
         let d = &p["delivery_cpu_us"];
         if d.is_object() {
-            println!(
+            crate::outln!(
                 "CPU per delivery: zenoh in callbacks {:.1} us on one CPU, {:.1} us placed by the scheduler, {:.1} us crowded ({} pairs per CPU on every CPU); raw TCP {:.1} / {:.1} / {:.1} us (zenoh {:.2}x / {:.2}x / {:.2}x the raw socket)",
                 f(d, &["zenoh_in_callbacks_same_cpu"]),
                 f(d, &["zenoh_in_callbacks_placed_by_scheduler"]),
@@ -2909,7 +2914,7 @@ fn print_table(r: &Value, targets: &[Target]) {
                 .flatten()
                 .skip(1)
             {
-                println!(
+                crate::outln!(
                     "  crowded at {} pairs per CPU: zenoh {:.1} us, raw TCP {:.1} us per delivery ({:.2}x)",
                     c["pairs_per_cpu"],
                     f(c, &["zenoh_in_callbacks"]),
@@ -2920,17 +2925,17 @@ fn print_table(r: &Value, targets: &[Target]) {
         }
     }
     if let Some(ls) = r["lockstep"].as_array() {
-        println!("\n== lockstep ==");
+        crate::outln!("\n== lockstep ==");
         for l in ls {
             if let Some(why) = l["skipped"].as_str() {
-                println!(
+                crate::outln!(
                     "{} areas, scheduling = {}: skipped ({why})",
                     l["areas"],
                     l["scheduling"]["setting"].as_str().unwrap_or("?")
                 );
                 continue;
             }
-            println!(
+            crate::outln!(
                 "{} areas, record = {} ({}){}{}{}: {:.0} steps/s{} = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes), {:.1} us per delivery ({:.0} per step); the CPUs allow {:.0}/s at a lone zenoh delivery's cost, {:.0}/s at a crowded one's ({} pairs per CPU; reached: {:.0} %), {:.0}/s at a crowded raw socket's; peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
                 l["areas"],
                 l["record"].as_str().unwrap_or("?"),
@@ -2980,33 +2985,38 @@ fn print_table(r: &Value, targets: &[Target]) {
         }
     }
     if let Some(ratio) = r["lockstep_4_default_over_all"].as_f64() {
-        println!("4 areas: the default recording gives {ratio:.2}x the steps/s of record = all");
+        crate::outln!(
+            "4 areas: the default recording gives {ratio:.2}x the steps/s of record = all"
+        );
     }
     if let Some(ratio) = r["lockstep_4_fifo_over_default"].as_f64() {
-        println!("4 areas: scheduling = fifo gives {ratio:.2}x the steps/s of the default");
+        crate::outln!("4 areas: scheduling = fifo gives {ratio:.2}x the steps/s of the default");
     }
     if let Some(ratio) = r["lockstep_4_unix_over_tcp"].as_f64() {
-        println!(
+        crate::outln!(
             "4 areas: runtime.link = auto (Unix sockets) gives {ratio:.2}x the steps/s of TCP loopback"
         );
     }
     if let Some(ratio) = r["lockstep_4_pinned_over_unpinned"].as_f64() {
-        println!("4 areas: cpu_affinity = auto (pinned) gives {ratio:.2}x the steps/s of unpinned");
+        crate::outln!(
+            "4 areas: cpu_affinity = auto (pinned) gives {ratio:.2}x the steps/s of unpinned"
+        );
     }
     if let Some(rt) = r["realtime"].as_array() {
-        println!("\n== realtime ==");
+        crate::outln!("\n== realtime ==");
         for e in rt {
             if let Some(why) = e["skipped"].as_str() {
-                println!(
+                crate::outln!(
                     "{} Hz, scheduling = {}: skipped ({why})",
-                    e["control_hz"], e["scheduling"]
+                    e["control_hz"],
+                    e["scheduling"]
                 );
                 continue;
             }
             let lat = &e["latency_measurement_to_command_s"];
             let rounds = e["rounds"].as_u64().unwrap_or(1);
             if rounds > 1 {
-                println!(
+                crate::outln!(
                     "{} Hz, scheduling = {}: {rounds} rounds, overruns {} vs bare {} (summed below), p99 ratios {} (the median round below)",
                     e["control_hz"],
                     e["scheduling"]["setting"].as_str().unwrap_or("?"),
@@ -3015,7 +3025,7 @@ fn print_table(r: &Value, targets: &[Target]) {
                     e["rounds_latency_p99_ratio_to_paced_pingpong_p99"]
                 );
             }
-            println!(
+            crate::outln!(
                 "{} Hz, scheduling = {}, dispatch = {}: overruns/10k {:.1} (bare {:.1}); meas->cmd p50 {:.3} p99 {:.3} p99.9 {:.3} ms (p99 {} steps of command delay, margin {}); paced ping-pong RTT p50 {:.3} p99 {:.3} p99.9 {:.3} ms; p99 ratio {:.2}; CPU per area per simulated s {:.4} s",
                 e["control_hz"],
                 e["scheduling"]["setting"].as_str().unwrap_or("?"),
@@ -3035,13 +3045,14 @@ fn print_table(r: &Value, targets: &[Target]) {
             );
         }
     }
-    println!(
+    crate::outln!(
         "\nload average at start {} and end {} (2 vCPUs: above 2 means other work competed)",
-        r["loadavg_start"], r["loadavg_end"]
+        r["loadavg_start"],
+        r["loadavg_end"]
     );
     let cpu = &r["machine_cpu_time"]["whole_invocation"];
     if cpu.is_object() {
-        println!(
+        crate::outln!(
             "machine CPU time during the bench: busy {:.0} s, idle {:.0} s, stolen by the hypervisor {:.1} s ({:.2} %){}",
             f(cpu, &["busy_s"]),
             f(cpu, &["idle_s"]),
@@ -3062,13 +3073,13 @@ fn print_table(r: &Value, targets: &[Target]) {
     }
     let entry = &r["machine_kernel_entry_ns"];
     if let (Some(start), Some(end)) = (entry["start"].as_f64(), entry["end"].as_f64()) {
-        println!(
+        crate::outln!(
             "a kernel entry and exit (getppid, best of {}): {start:.0} ns at the start, \
              {end:.0} ns at the end",
             entry["best_of"]
         );
     }
-    println!(
+    crate::outln!(
         "machine: {}; code: {} {}; binaries: profile {}, {}",
         r["machine_summary"].as_str().unwrap_or("?"),
         r["build"]["git_commit_of_working_directory"]
@@ -3090,14 +3101,14 @@ fn print_table(r: &Value, targets: &[Target]) {
             ))
     );
     if r["build"]["pgo_check"]["status"] == json!("does not match") {
-        println!(
+        crate::outln!(
             "WARNING: the binaries were built with a PGO profile that does not match them: {}",
             r["build"]["pgo_check"]["detail"].as_str().unwrap_or("")
         );
     }
-    println!("\n== targets ==");
+    crate::outln!("\n== targets ==");
     if targets.is_empty() {
-        println!("(none among the parts run: {})", r["parts"]);
+        crate::outln!("(none among the parts run: {})", r["parts"]);
     }
     for t in targets {
         let mark = match t.pass {
@@ -3105,8 +3116,9 @@ fn print_table(r: &Value, targets: &[Target]) {
             Some(false) => "FAIL",
             None => "n/a ",
         };
-        println!("[{mark}] {}: {}", t.name, t.value);
+        crate::outln!("[{mark}] {}: {}", t.name, t.value);
     }
+    Ok(())
 }
 
 #[cfg(test)]

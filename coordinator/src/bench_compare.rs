@@ -518,7 +518,7 @@ fn read_bench(path: &Path) -> Result<Value> {
 /// `coordinator bench-compare BASE NEW`.
 pub fn cmd_bench_compare(base: &Path, new: &Path) -> Result<()> {
     let (b, n) = (read_bench(base)?, read_bench(new)?);
-    print!(
+    crate::out!(
         "{}",
         render(
             &compare(&b, &n),

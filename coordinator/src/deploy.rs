@@ -54,6 +54,7 @@ use rcgen::{
 };
 use serde_json::{json, Value};
 
+use crate::output::{create_dir, write_file};
 use crate::scenario::Scenario;
 
 /// Default port of the router.
@@ -441,7 +442,8 @@ fn write_secret(path: &Path, content: &str) -> Result<()> {
         .mode(0o600)
         .open(path)
         .with_context(|| format!("writing {}", path.display()))?;
-    f.write_all(content.as_bytes())?;
+    f.write_all(content.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 
@@ -511,8 +513,7 @@ pub fn write_deployment(scenario: &Scenario, opts: &DeployOptions) -> Result<Dep
         endpoint_host_port(l)?;
     }
 
-    std::fs::create_dir_all(opts.out.join("certs"))
-        .with_context(|| format!("creating {}", opts.out.display()))?;
+    create_dir(&opts.out.join("certs"))?;
     let out = opts
         .out
         .canonicalize()
@@ -521,7 +522,7 @@ pub fn write_deployment(scenario: &Scenario, opts: &DeployOptions) -> Result<Dep
     let mut files = Vec::new();
 
     let ca = new_ca(opts.valid_days)?;
-    std::fs::write(out.join("ca.pem"), &ca.cert_pem)?;
+    write_file(&out.join("ca.pem"), &ca.cert_pem)?;
     write_secret(&out.join("ca.key"), &ca.key_pem)?;
     files.push(out.join("ca.pem"));
     files.push(out.join("ca.key"));
@@ -537,7 +538,7 @@ pub fn write_deployment(scenario: &Scenario, opts: &DeployOptions) -> Result<Dep
         let (cert, key) = leaf(&ca.issuer, name, sans, opts.valid_days)?;
         let c = out.join("certs").join(format!("{name}.pem"));
         let k = out.join("certs").join(format!("{name}.key"));
-        std::fs::write(&c, cert)?;
+        write_file(&c, cert)?;
         write_secret(&k, &key)?;
         files.push(c);
         files.push(k);
@@ -563,7 +564,7 @@ pub fn write_deployment(scenario: &Scenario, opts: &DeployOptions) -> Result<Dep
     let acl = mesh_acl(&ids, &run, opts.acl);
     router["access_control"] = acl.clone();
     let path = out.join("router.json5");
-    std::fs::write(
+    write_file(
         &path,
         header_comment("router", scenario, opts) + &serde_json::to_string_pretty(&router)?,
     )?;
@@ -576,7 +577,7 @@ pub fn write_deployment(scenario: &Scenario, opts: &DeployOptions) -> Result<Dep
         c["transport"] = json!({"link": {"tls": tls_config(&cert_dir, &id.name)}});
         c["access_control"] = acl.clone();
         let path = node_config_path(&out, &id.role, id.area as usize);
-        std::fs::write(
+        write_file(
             &path,
             header_comment(&id.name, scenario, opts) + &serde_json::to_string_pretty(&c)?,
         )?;
@@ -593,8 +594,8 @@ pub fn write_deployment(scenario: &Scenario, opts: &DeployOptions) -> Result<Dep
         identities: ids,
         files,
     };
-    std::fs::write(
-        out.join("deployment.json"),
+    write_file(
+        &out.join("deployment.json"),
         serde_json::to_string_pretty(&deployment)?,
     )?;
     Ok(deployment)
@@ -603,29 +604,29 @@ pub fn write_deployment(scenario: &Scenario, opts: &DeployOptions) -> Result<Dep
 /// `coordinator deploy-config`: writes the deployment and says what is where.
 pub fn cmd_deploy_config(scenario: &Scenario, opts: &DeployOptions) -> Result<()> {
     let d = write_deployment(scenario, opts)?;
-    println!(
+    crate::outln!(
         "deployment for scenario {} in {} ({} identities + router, access control {})",
         d.scenario,
         d.dir.display(),
         d.identities.len(),
         if d.access_control { "on" } else { "OFF" }
     );
-    println!(
+    crate::outln!(
         "  router:      lfc-router --zenoh-config {}",
         d.dir.join("router.json5").display()
     );
-    println!(
+    crate::outln!(
         "  coordinator: coordinator run SCENARIO --attach --zenoh-config {}",
         d.dir.join("coordinator.json5").display()
     );
-    println!(
+    crate::outln!(
         "  nodes:       plant-node|controller-node --area I --config RUN_OUT/nodes/ROLE-I.json \\"
     );
-    println!(
+    crate::outln!(
         "                 --zenoh-config {}/ROLE-I.json5",
         d.dir.display()
     );
-    println!("  nodes connect to {}", d.routers.join(", "));
+    crate::outln!("  nodes connect to {}", d.routers.join(", "));
     Ok(())
 }
 
