@@ -41,9 +41,10 @@ use crate::sim::{laws, simulate, simulate_with, steppers};
 /// Arguments of `coordinator export-model`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct ExportArgs {
+    /// Scenario file (TOML), e.g. deploy/scenarios/paper.toml.
     pub scenario: PathBuf,
-    /// Output JSON file.
-    #[arg(long, default_value = "results/bench/model.json")]
+    /// Output JSON file (`coordinator bench` writes its own to results/bench/model.json).
+    #[arg(long, default_value = "results/model.json")]
     pub out: PathBuf,
 }
 
@@ -52,10 +53,15 @@ pub struct ExportArgs {
 pub enum BenchPart {
     /// The paper scenario in-process, and the scipy/numpy peers.
     InProcess,
+    /// In-process time against the number of areas, 64 to 1024 (target: ~ N^1.1 at most).
     Scaling,
+    /// The MCAP recorder's write rate on synthetic messages.
     Recorder,
+    /// `montecarlo` runs per second on one thread and on all.
     Batch,
+    /// 4-area lockstep over Zenoh in control steps/s, beside a bare Zenoh ping-pong.
     Lockstep,
+    /// 100 Hz and 1 kHz realtime: overruns and latency beside a bare sleep loop and ping-pong.
     Realtime,
 }
 
@@ -75,6 +81,7 @@ pub struct BenchArgs {
     /// The paper scenario (other parts derive from it with overrides).
     #[arg(default_value = "deploy/scenarios/paper.toml")]
     pub scenario: PathBuf,
+    /// Results directory (bench.json, model.json, peers.json, recorder-bench.mcap).
     #[arg(long, default_value = "results/bench")]
     pub out: PathBuf,
     /// Shorter runs everywhere (about 2.5 minutes instead of 7-12 on the 2-vCPU VM).

@@ -20,7 +20,9 @@ use coordinator::{out, outln};
     about = "Distributed real-time LFC testbed: scenarios, runs, reports"
 )]
 struct Cli {
-    /// Override any scenario field: --set dotted.path=value (repeatable).
+    /// Override any scenario field: --set dotted.path=value, e.g. controller.pi.kp=0.5 or
+    /// time.duration_s=20 (repeatable; for every subcommand that reads a scenario, not
+    /// bench-compare).
     #[arg(long = "set", global = true, value_name = "KEY=VALUE")]
     set: Vec<String>,
     #[command(subcommand)]
@@ -31,6 +33,7 @@ struct Cli {
 enum Command {
     /// Run a scenario in one process (no network).
     Simulate {
+        /// Scenario file (TOML), e.g. deploy/scenarios/paper.toml.
         scenario: PathBuf,
         /// Controller(s) to run; comma separated (gitsmc,pi,none). Default: the scenario's.
         #[arg(long, value_delimiter = ',')]
@@ -47,17 +50,26 @@ enum Command {
     },
     /// Run the scenario distributed: one plant and one controller process per area over Zenoh.
     Run {
+        /// Scenario file (TOML), e.g. deploy/scenarios/paper.toml.
         scenario: PathBuf,
+        /// Time mode: lockstep (deterministic, data driven, bit-identical to simulate) or
+        /// realtime (plants paced by the wall clock times --speed; overruns, jitter, latency).
         #[arg(long, value_enum, default_value = "lockstep")]
         mode: ModeArg,
-        /// Controller law for every area (default: the scenario's).
+        /// Controller law for every area: gitsmc, pi or none (default: the scenario's
+        /// controller.kind).
         #[arg(long)]
         controller: Option<String>,
-        /// Realtime speed factor (1 = wall clock; default: the scenario's runtime.speed_factor).
+        /// Realtime speed factor, simulated seconds per wall-clock second, in [0.001, 10000]
+        /// (1 = wall clock; default: the scenario's runtime.speed_factor, 1 unless set).
+        /// Realtime only: lockstep runs as fast as the nodes can.
         #[arg(long)]
         speed: Option<f64>,
+        /// Results directory (CSV, JSON summary, run.mcap recording, PNG plots,
+        /// scenario.resolved.toml, nodes/ configs, logs/ node logs).
         #[arg(long, default_value = "results/run")]
         out: PathBuf,
+        /// Print the JSON summary on stdout instead of the tables.
         #[arg(long)]
         json: bool,
         /// Drive nodes started by hand (configs are written to OUT/nodes/) instead of spawning.
@@ -73,9 +85,10 @@ enum Command {
         /// Run id used in the key expressions lfc/<run>/... (default: generated).
         #[arg(long)]
         run_id: Option<String>,
-        /// Give up when no step progress is seen for this many seconds.
+        /// Give up when no step progress is seen for this many wall-clock seconds, in (0, 86400].
         #[arg(long, default_value_t = 60.0)]
         stall_timeout_s: f64,
+        /// Skip the PNG plots.
         #[arg(long)]
         no_plots: bool,
         #[command(flatten)]
@@ -91,7 +104,10 @@ enum Command {
     /// Per-node Zenoh configs, a CA and certificates, and access-control rules for a scenario
     /// (mutual TLS through one router; docs/deploy.md).
     DeployConfig {
+        /// Scenario file (TOML), e.g. deploy/scenarios/paper.toml.
         scenario: PathBuf,
+        /// Directory for the CA, the certificates (certs/), the per-node Zenoh configs
+        /// (ROLE-I.json5, router.json5, coordinator.json5) and deployment.json.
         #[arg(long)]
         out: PathBuf,
         /// Router endpoint the nodes connect to, tls/HOST:PORT (repeatable; default
@@ -110,13 +126,16 @@ enum Command {
         /// Directory the configs name for ca.pem and certs/ (default: OUT, absolute).
         #[arg(long)]
         cert_dir: Option<PathBuf>,
+        /// Validity of the CA and the certificates, in days.
         #[arg(long, default_value_t = 365)]
         valid_days: u32,
         /// Also issue a certificate with no rights (repeatable), e.g. for a monitoring tool.
         #[arg(long = "extra-cert", value_name = "NAME")]
         extra_certs: Vec<String>,
     },
-    /// Every speed figure of issue 6 beside its baseline, in one invocation (results/bench/).
+    /// Every speed figure (in-process vs scipy, scaling, recorder, batch, lockstep and realtime
+    /// over Zenoh) beside the baseline it is judged against, in one invocation (results/bench/;
+    /// docs/benchmarks.md).
     Bench(coordinator::bench::BenchArgs),
     /// Two bench.json files side by side: each figure with NEW/BASE, both targets' verdicts,
     /// and a warning first when they ran on different machines.
@@ -130,9 +149,13 @@ enum Command {
     ExportModel(coordinator::bench::ExportArgs),
     /// GITSMC vs the paper-style PI vs an ISE-optimal PI, as the paper's table.
     Compare {
+        /// Scenario file (TOML), e.g. deploy/scenarios/paper.toml.
         scenario: PathBuf,
+        /// Results directory (compare.md, compare.json, each controller's CSV and JSON summary,
+        /// PNG plots).
         #[arg(long, default_value = "results/compare")]
         out: PathBuf,
+        /// Print compare.json on stdout instead of the table.
         #[arg(long)]
         json: bool,
     },
@@ -166,6 +189,9 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Bench(a) => coordinator::bench::cmd_bench(&a, &cli.set),
         Command::BenchCompare { base, new } => {
+            if let Some(s) = cli.set.first() {
+                anyhow::bail!("--set {s}: bench-compare reads no scenario (only two bench.json)");
+            }
             coordinator::bench_compare::cmd_bench_compare(&base, &new)
         }
         Command::ExportModel(a) => coordinator::bench::cmd_export(&a, &cli.set),

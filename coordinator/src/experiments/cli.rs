@@ -49,6 +49,7 @@ fn remove_stale(path: &Path) -> Result<()> {
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct SweepArgs {
+    /// Scenario file (TOML), e.g. deploy/scenarios/paper.toml.
     pub scenario: PathBuf,
     /// Fixed one-way delays in seconds: `0,0.05,0.1` or `0:0.2:0.02` (start:stop:step).
     #[arg(long, default_value = "0", allow_hyphen_values = true)]
@@ -188,7 +189,9 @@ pub enum Quantity {
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct MarginArgs {
+    /// Scenario file (TOML), e.g. deploy/scenarios/paper.toml.
     pub scenario: PathBuf,
+    /// Controllers, comma separated (gitsmc, pi, none).
     #[arg(long, value_delimiter = ',', default_value = "gitsmc,pi")]
     pub controller: Vec<String>,
     /// Channel(s) to impair, comma separated (measurement, command, frequency).
@@ -217,6 +220,8 @@ pub struct MarginArgs {
     /// Results directory (margin.json, margin.csv, margin.png).
     #[arg(long, default_value = "results/margin")]
     pub out: PathBuf,
+    /// Print JSON on stdout instead of the lines: the array of margins for --quantity delay or
+    /// loss, the whole margin.json for both.
     #[arg(long)]
     pub json: bool,
 }
@@ -541,22 +546,27 @@ fn write_margin_files(out: &Path, result: &MarginResult, limit_steps: u32) -> Re
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct MonteCarloArgs {
+    /// Scenario file (TOML), e.g. deploy/scenarios/paper.toml.
     pub scenario: PathBuf,
-    /// Number of perturbed plants.
+    /// Number of perturbed plants, in 1..=1000000.
     #[arg(long, default_value_t = 100)]
     pub samples: usize,
-    /// Half-width of the uniform parameter draw, in percent of the nominal value.
+    /// Half-width of the uniform parameter draw, in percent of the nominal value, in [0, 100).
     #[arg(long, default_value_t = 10.0, allow_hyphen_values = true)]
     pub spread: f64,
+    /// Controllers, comma separated (gitsmc, pi, none); each runs on every sampled plant.
     #[arg(long, value_delimiter = ',', default_value = "gitsmc,pi")]
     pub controller: Vec<String>,
+    /// Seed of the parameter draws (the same seed draws the same plants).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Parallel runs (default: available parallelism).
     #[arg(long)]
     pub jobs: Option<usize>,
-    /// Results directory (montecarlo.json, montecarlo.csv, montecarlo.png).
+    /// Results directory (montecarlo.json, montecarlo.csv, montecarlo.md, montecarlo.png).
     #[arg(long, default_value = "results/montecarlo")]
     pub out: PathBuf,
+    /// Print the JSON result on stdout instead of the table.
     #[arg(long)]
     pub json: bool,
 }
