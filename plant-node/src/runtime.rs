@@ -1297,9 +1297,10 @@ fn step_with_inputs(
 const NEIGHBOUR_SILENT_NS: u64 = 1_000_000_000;
 
 /// Real time: how many steps a plant may be ahead of its slowest neighbour before it waits.
-/// At least 2, and at least 20 ms of wall time, so that the ordinary delivery latency of a
-/// share (1-8 ms at p99 on this VM: docs/benchmarks.md) never makes plants wait for each other
-/// and only a real slip does.
+/// At least 2 steps and 5 ms of wall time: a share's ordinary delivery (well under 1 ms, up
+/// to 8 ms at p99 on a loaded VM: docs/benchmarks.md) then rarely holds a plant back, while a
+/// slip is caught within a few steps. 20 ms let the paper grid's clocks drift 84 steps apart
+/// at speed 20 (two tie lines across, each up to its lead), 5 ms 22.
 pub fn max_neighbour_lead_steps(period_s: f64) -> u64 {
     const MIN_STEPS: u64 = 2;
     const MIN_WALL_S: f64 = 0.005;
@@ -1393,8 +1394,9 @@ fn realtime(
             }
         }
         // Every plant slips on its own (above); without this the areas' simulated clocks
-        // drift apart without bound when the machine cannot keep the pace (287 steps, 2.9 s of
-        // simulated time, in 100 s at speed 20 on the 2-vCPU VM), and events and tie-line
+        // drift apart without bound when the machine cannot keep the pace (236-2,509 steps,
+        // 2.4-25 s of simulated time, in the 400 s paper run at speed 20 on the loaded 2-vCPU
+        // VM), and events and tie-line
         // shares meet across areas at different simulated times. A plant that is ahead of a
         // neighbour by more than the lead lets this tick pass, slipping too, so the grid slips
         // together, like a VM stall that stops every process.
