@@ -427,12 +427,21 @@ fn a_coordinator_far_behind_its_data_completes_a_run_whose_nodes_finished_and_le
         ],
     );
     let plant_log = dir.join("logs").join("plant-1.log");
+    // Every node, not only plant-1: stopped while its Start is still going out, the
+    // coordinator leaves the nodes it has not reached to fetch the Start by a query it cannot
+    // answer (CI, 2026-12-24 14:19: controllers 1 and 2 got it 300 ms late, after the run).
+    let log_dir = dir.join("logs");
+    let mut logs = Vec::new();
+    for role in ["plant", "controller"] {
+        for i in 1..=4 {
+            logs.push(log_dir.join(format!("{role}-{i}.log")));
+        }
+    }
     assert!(
-        wait_for(Duration::from_secs(90), || file_contains(
-            &plant_log,
-            "Start steps"
-        )),
-        "the run did not start"
+        wait_for(Duration::from_secs(90), || logs
+            .iter()
+            .all(|log| file_contains(log, "Start steps"))),
+        "the run did not start on every node"
     );
     let pid = coordinator.pid();
     // SAFETY: stopping and continuing the coordinator this test started.
