@@ -228,8 +228,45 @@ struct RecordBlock {
     enabled: bool,
     measurements: Vec<Measurement>,
     opened: Option<Instant>,
+    /// The step of the newest measurement taken into any block. A stalled step's
+    /// re-publication must not be recorded twice, and the block that held the first one may
+    /// already have closed (full, or older than [`RECORD_BLOCK_MAX_AGE`] when it was added).
+    newest_step: Option<u64>,
     /// Closed blocks the node thread has not sent yet ([`RecordSender`]).
     outbox: Vec<Vec<Measurement>>,
+}
+
+impl RecordBlock {
+    /// Keeps `meas` (once per step: a stalled step's re-publication was kept already) and
+    /// closes the block when it is full or, at `now`, old enough.
+    fn add(&mut self, meas: Measurement, now: Instant) {
+        if !self.enabled
+            || self
+                .newest_step
+                .is_some_and(|newest| newest >= meas.header.step)
+        {
+            return;
+        }
+        self.newest_step = Some(meas.header.step);
+        self.measurements.push(meas);
+        let opened = *self.opened.get_or_insert(now);
+        if self.measurements.len() >= RECORD_BLOCK_MEASUREMENTS
+            || now.duration_since(opened) >= RECORD_BLOCK_MAX_AGE
+        {
+            self.close();
+        }
+    }
+
+    fn close(&mut self) {
+        self.opened = None;
+        if !self.measurements.is_empty() {
+            let full = std::mem::replace(
+                &mut self.measurements,
+                Vec::with_capacity(RECORD_BLOCK_MEASUREMENTS),
+            );
+            self.outbox.push(full);
+        }
+    }
 }
 
 /// Closed record blocks waiting in the outbox beyond which a lockstep plant stops stepping
@@ -473,39 +510,15 @@ impl Plant {
         Ok(())
     }
 
-    /// Keeps `meas` for the recorder (a stalled step's re-publication is already there) and
-    /// closes the block when it is full or old enough; the node thread sends it.
+    /// Keeps `meas` for the recorder; the node thread sends the blocks it closes.
     fn add_to_record_block(&mut self, meas: Measurement) {
-        let block = &mut self.record_block;
-        if !block.enabled
-            || block
-                .measurements
-                .last()
-                .is_some_and(|last| last.header.step >= meas.header.step)
-        {
-            return;
-        }
-        block.measurements.push(meas);
-        let opened = *block.opened.get_or_insert_with(Instant::now);
-        if block.measurements.len() >= RECORD_BLOCK_MEASUREMENTS
-            || opened.elapsed() >= RECORD_BLOCK_MAX_AGE
-        {
-            self.close_record_block();
-        }
+        self.record_block.add(meas, Instant::now());
     }
 
     /// Moves the open block, if any, to the outbox (also on every exit path: a run keeps what
     /// it measured).
     fn close_record_block(&mut self) {
-        let block = &mut self.record_block;
-        block.opened = None;
-        if !block.measurements.is_empty() {
-            let full = std::mem::replace(
-                &mut block.measurements,
-                Vec::with_capacity(RECORD_BLOCK_MEASUREMENTS),
-            );
-            block.outbox.push(full);
-        }
+        self.record_block.close();
     }
 
     /// Takes step k -> k+1 if every input of step k is in (the command answering x(k), unless
@@ -918,6 +931,7 @@ pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::
                 0
             }),
             opened: None,
+            newest_step: None,
             outbox: Vec::new(),
         },
         lockstep: LockstepProgress {
@@ -1450,4 +1464,79 @@ fn fallback_episodes(episodes: &[crate::inputs::FallbackEpisode]) -> String {
         })
         .collect();
     format!("steps {}", spans.join(", "))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proto::CommandStatus;
+
+    fn measurement(step: u64, seq: u64) -> Measurement {
+        Measurement {
+            header: Header::new(MessageKind::Measurement, Role::Plant, 2, seq, step, 0.0),
+            state: [0.0; 7],
+            sent_wall_ns: 0,
+            applied_command_pu: 0.0,
+            command_status: CommandStatus::Fresh,
+        }
+    }
+
+    fn recorded_steps(block: &RecordBlock) -> Vec<u64> {
+        block
+            .outbox
+            .iter()
+            .flatten()
+            .chain(&block.measurements)
+            .map(|m| m.header.step)
+            .collect()
+    }
+
+    fn enabled_block() -> RecordBlock {
+        RecordBlock {
+            enabled: true,
+            measurements: Vec::new(),
+            opened: None,
+            newest_step: None,
+            outbox: Vec::new(),
+        }
+    }
+
+    /// CI 2026-12-24: a stalled step re-published after its block had closed on age was
+    /// recorded twice (100,002 measurements of area 2 for 100,001 steps).
+    #[test]
+    fn a_re_published_step_is_recorded_once_even_after_its_block_closed() {
+        let t0 = Instant::now();
+        let mut block = enabled_block();
+        block.add(measurement(0, 1), t0);
+        // Step 1 arrives after the block's age limit: it closes the block with it inside.
+        block.add(measurement(1, 2), t0 + RECORD_BLOCK_MAX_AGE);
+        assert_eq!(block.outbox.len(), 1);
+        assert!(block.measurements.is_empty());
+        // The plant stalls on step 1 and re-publishes it (new seq), then steps on.
+        block.add(measurement(1, 3), t0 + RECORD_BLOCK_MAX_AGE * 3);
+        block.add(measurement(2, 4), t0 + RECORD_BLOCK_MAX_AGE * 3);
+        block.add(measurement(2, 5), t0 + RECORD_BLOCK_MAX_AGE * 3);
+        assert_eq!(recorded_steps(&block), vec![0, 1, 2]);
+    }
+
+    #[test]
+    fn blocks_close_when_full_and_keep_every_step_in_order() {
+        let t0 = Instant::now();
+        let mut block = enabled_block();
+        let steps = 2 * RECORD_BLOCK_MEASUREMENTS as u64 + 5;
+        for k in 0..steps {
+            block.add(measurement(k, k), t0);
+        }
+        assert_eq!(block.outbox.len(), 2);
+        assert!(block
+            .outbox
+            .iter()
+            .all(|b| b.len() == RECORD_BLOCK_MEASUREMENTS));
+        block.close();
+        assert_eq!(recorded_steps(&block), (0..steps).collect::<Vec<_>>());
+        let mut disabled = enabled_block();
+        disabled.enabled = false;
+        disabled.add(measurement(0, 0), t0);
+        assert!(recorded_steps(&disabled).is_empty());
+    }
 }
