@@ -701,7 +701,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                 }
                 if k == 0 {
                     stepping_ns[i].0 = Some(m.sent_wall_ns);
-                } else if k == steps as usize {
+                } else if last_step_seen[i].is_none_or(|newest| k as u64 >= newest) {
+                    // The newest step so far: x(steps) in the end, unless the run ends early.
                     stepping_ns[i].1 = Some(m.sent_wall_ns);
                 }
                 if k > 0 {
@@ -1104,6 +1105,12 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         ),
         command: RunCommand::Stop { reason },
     });
+    if interrupted && children.nodes.iter().any(|n| n.exit.is_none()) {
+        tracing::info!(
+            "interrupted: waiting up to 5 s for the nodes to leave (signal again to kill them \
+             now; the recording and summary are written either way)"
+        );
+    }
     children.stop_all(Duration::from_secs(5));
     let drain_until = Instant::now() + Duration::from_millis(500);
     while Instant::now() < drain_until {
@@ -1122,7 +1129,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         failure.get_or_insert_with(|| f.clone());
     }
     let wall = started.elapsed().as_secs_f64();
-    // How long the stepping itself took: from x(0) to x(steps) of each plant by its own clock
+    // How long the stepping itself took: from x(0) to x(steps) (to the newest x(k) of a run
+    // that ended early) of each plant by its own clock
     // (one clock per span, so hosts need not agree), the longest over areas. The coordinator's
     // wall also holds the end of the run (Stop, the nodes' exits, closing the recording: 0.26 s
     // of a 7.3 s lockstep paper run, 2026-12-24) and, in realtime, whatever it lags its data.

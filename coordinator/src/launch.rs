@@ -227,34 +227,50 @@ impl Children {
         ended
     }
 
-    /// Polls until every child has exited or `limit` has passed; true when all have exited.
-    fn wait_all_exited(&mut self, limit: Duration) -> bool {
+    /// Polls until every child has exited, `limit` has passed or `cut_short` says to stop
+    /// waiting; true when all have exited.
+    fn wait_all_exited(&mut self, limit: Duration, cut_short: &dyn Fn() -> bool) -> bool {
         let deadline = Instant::now() + limit;
         loop {
             self.poll();
             if self.nodes.iter().all(|n| n.exit.is_some()) {
                 return true;
             }
-            if Instant::now() >= deadline {
+            if Instant::now() >= deadline || cut_short() {
                 return false;
             }
             std::thread::sleep(Duration::from_millis(20));
         }
     }
 
-    /// Waits up to `grace` for every child to exit on its own, then SIGTERM, then SIGKILL.
+    /// Waits up to `grace` for every child to exit on its own, then SIGTERM, then SIGKILL. A
+    /// second Ctrl-C (or SIGTERM, SIGHUP) skips the waiting and kills at once.
     pub fn stop_all(&mut self, grace: Duration) {
-        if self.wait_all_exited(grace) {
+        self.stop_all_unless(grace, &transport::shutdown_insisted);
+    }
+
+    /// [`Self::stop_all`], with the waits ended as soon as `cut_short` is true.
+    pub fn stop_all_unless(&mut self, grace: Duration, cut_short: &dyn Fn() -> bool) {
+        if self.wait_all_exited(grace, cut_short) {
             return;
         }
-        for n in self.nodes.iter().filter(|n| n.exit.is_none()) {
-            // SAFETY: plain kill(2) on a child we own and have not reaped.
-            unsafe {
-                libc::kill(n.child.id() as libc::pid_t, libc::SIGTERM);
+        let running = || self.nodes.iter().filter(|n| n.exit.is_none());
+        if cut_short() {
+            let names: Vec<&str> = running().map(|n| n.name.as_str()).collect();
+            tracing::warn!(
+                "signalled again: killing {} now without waiting",
+                names.join(", ")
+            );
+        } else {
+            for n in running() {
+                // SAFETY: plain kill(2) on a child we own and have not reaped.
+                unsafe {
+                    libc::kill(n.child.id() as libc::pid_t, libc::SIGTERM);
+                }
             }
-        }
-        if self.wait_all_exited(Duration::from_secs(2)) {
-            return;
+            if self.wait_all_exited(Duration::from_secs(2), cut_short) {
+                return;
+            }
         }
         for n in &mut self.nodes {
             if n.exit.is_none() {
@@ -431,5 +447,60 @@ mod tests {
             sleeper.exit
         );
         assert!(sleeper.usage_at_exit.is_some());
+    }
+
+    /// A node that ignores SIGTERM (hung, or stopped in a debugger) is killed at once, with no
+    /// grace and no SIGTERM wait, once the user signals a second time.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_second_signal_kills_a_node_that_ignores_sigterm_without_waiting() {
+        use std::os::unix::process::ExitStatusExt;
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let dir = std::env::temp_dir().join(format!("lfc-insist-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut children = Children::default();
+        let pid = children
+            .spawn(
+                "stubborn",
+                "probe",
+                1,
+                Path::new("/bin/sh"),
+                &["-c".into(), "trap '' TERM; exec sleep 3600".into()],
+                &dir.join("stubborn.log"),
+                None,
+            )
+            .unwrap();
+        let insisted = AtomicBool::new(false);
+        let (done_tx, done_rx) = std::sync::mpsc::channel();
+        std::thread::scope(|scope| {
+            scope.spawn(|| {
+                // An hour of grace: only the second signal can end it within the test's bound.
+                children.stop_all_unless(Duration::from_secs(3600), &|| {
+                    insisted.load(Ordering::SeqCst)
+                });
+                done_tx.send(()).unwrap();
+            });
+            assert!(
+                done_rx.recv_timeout(Duration::from_millis(300)).is_err(),
+                "stop_all returned before the grace was cut short"
+            );
+            insisted.store(true, Ordering::SeqCst);
+            let stopped = done_rx.recv_timeout(Duration::from_secs(60)).is_ok();
+            if !stopped {
+                // Ends the hour's wait, so that the scope can join and the test fail now.
+                // SAFETY: kill(2) on the child spawned above.
+                unsafe {
+                    libc::kill(pid as libc::pid_t, libc::SIGKILL);
+                }
+            }
+            assert!(stopped, "stop_all kept waiting after the second signal");
+        });
+        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!(
+            children.nodes[0].exit.and_then(|s| s.signal()),
+            Some(libc::SIGKILL),
+            "{:?}",
+            children.nodes[0].exit
+        );
     }
 }

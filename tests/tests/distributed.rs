@@ -59,7 +59,7 @@ fn process_socket_inodes(pid: u32) -> Vec<u64> {
         .unwrap_or_default()
 }
 
-/// The stepping (x(0) to x(steps) by the plants' clocks) lies within the coordinator's wall,
+/// The stepping (x(0) to x(steps), or to the newest x(k) of a partial run, by the plants' clocks) lies within the coordinator's wall,
 /// which also holds the end of the run, and the rates follow from both.
 fn assert_stepping_within_the_coordinators_wall(t: &Value) {
     let stepping = t["stepping_wall_s"].as_f64().expect("stepping_wall_s");
@@ -573,6 +573,8 @@ fn sigint_leaves_no_process_behind_and_a_readable_recording() {
         summary["steps_planned"].as_u64().unwrap(),
     );
     assert!(ran < planned, "{ran} of {planned}");
+    // Its rates are over the stepping that happened, by the plants' clocks, not null.
+    assert_stepping_within_the_coordinators_wall(&summary["transport"]);
 }
 
 #[test]

@@ -19,7 +19,7 @@
 
 use std::marker::PhantomData;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::mpsc::Sender;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -918,8 +918,13 @@ where
 /// Set by SIGINT / SIGTERM / SIGHUP once [`install_signal_handlers`] ran.
 pub static SHUTDOWN: AtomicBool = AtomicBool::new(false);
 
+/// How many SIGINT, SIGTERM or SIGHUP have arrived: a second one cuts the coordinator's wait
+/// for its nodes short ([`shutdown_insisted`]).
+static SHUTDOWN_SIGNALS: AtomicU32 = AtomicU32::new(0);
+
 extern "C" fn on_signal(_signal: libc::c_int) {
     SHUTDOWN.store(true, Ordering::SeqCst);
+    SHUTDOWN_SIGNALS.fetch_add(1, Ordering::SeqCst);
 }
 
 /// Installs SIGINT, SIGTERM and SIGHUP handlers that set [`SHUTDOWN`]; loops poll
@@ -945,6 +950,13 @@ pub fn install_signal_handlers() {
 
 pub fn shutdown_requested() -> bool {
     SHUTDOWN.load(Ordering::Relaxed)
+}
+
+/// A second signal has arrived (Ctrl-C pressed again): whoever asked is impatient, so waits
+/// that are a courtesy (nodes leaving on their own) end now. The run's own data is still
+/// written: only the waiting is skipped.
+pub fn shutdown_insisted() -> bool {
+    SHUTDOWN_SIGNALS.load(Ordering::Relaxed) >= 2
 }
 
 /// Logs to stderr; `RUST_LOG` overrides the default `<crate>=info,zenoh=warn,warn`.
