@@ -50,7 +50,9 @@ fn default_startup_timeout_s() -> f64 {
 #[serde(deny_unknown_fields)]
 pub struct ControllerNodeConfig {
     pub run_id: String,
-    /// 0-based area index (wire area = area + 1).
+    /// 0-based area index, `area_index` in the file (see `PlantNodeConfig::area`): wire area =
+    /// area + 1.
+    #[serde(rename = "area_index")]
     pub area: usize,
     /// The nominal model the law is designed from.
     pub nominal: AreaModel,

@@ -515,7 +515,8 @@ fn max_rel(a: &Indices, b: &Indices) -> f64 {
     .fold(0.0, f64::max)
 }
 
-/// The exported model of `scenario` as JSON (schema `lfc-model/1`), self-checked.
+/// The exported model of `scenario` as JSON (schema `lfc-model/2`; /1 named the neighbours'
+/// 0-based index `area`), self-checked.
 pub fn export_model(scenario: &Scenario) -> Result<Value> {
     let st = steppers(scenario)?;
     let mut areas = Vec::new();
@@ -528,7 +529,7 @@ pub fn export_model(scenario: &Scenario) -> Result<Value> {
             "e": mat_rows(&m.e),
             "bias_beta_pu": m.bias_beta_pu,
             "own_coupling_per_s": s.own_coupling(),
-            "neighbours": m.neighbours.iter().map(|n| json!({"area": n.area, "coupling_per_s": n.coupling_per_s})).collect::<Vec<_>>(),
+            "neighbours": m.neighbours.iter().map(|n| json!({"area_index": n.area, "coupling_per_s": n.coupling_per_s})).collect::<Vec<_>>(),
             "phi8": mat_rows(&phi),
             "gamma8": mat_rows(&gamma),
         }));
@@ -562,14 +563,14 @@ pub fn export_model(scenario: &Scenario) -> Result<Value> {
         );
     }
     Ok(json!({
-        "schema": "lfc-model/1",
+        "schema": "lfc-model/2",
         "scenario": scenario.name(),
         "step_s": scenario.step_s(),
         "steps": scenario.steps,
         "state_names": state_index::NAMES,
         "input_names": ["command", "load", "pv_input", "wind_input", "neighbour_coupling"],
         "description": "Per area x' = A x + B mu + E d - e_tie * sum_j c_j df_j (c_j = 2 pi T_ij, \
-            areas 0-based), plus the angle' = df. Each step k: record x(k); each law maps its own \
+            areas by 0-based area_index), plus the angle' = df. Each step k: record x(k); each law maps its own \
             x(k) to mu(k); re-anchor the tie-line flow x[0] := own_coupling*angle_i - sum_j \
             c_j angle_j (k) (areas with neighbours); integrate the 8 states over [kh, (k+1)h] with \
             mu(k), d(k) and sum_j c_j df_j(k) held (ZOH). phi8/gamma8 are our exact ZOH of \

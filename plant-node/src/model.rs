@@ -79,6 +79,8 @@ pub struct TieLine {
 /// neighbour's frequency deviation in this area's tie-line derivative.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Neighbour {
+    /// 0-based, `area_index` in files (areas a user reads count from 1).
+    #[serde(rename = "area_index")]
     pub area: usize,
     pub coupling_per_s: f64,
 }

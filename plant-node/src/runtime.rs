@@ -67,7 +67,10 @@ const _: () = assert!(RECORD_BLOCK_MEASUREMENTS <= proto::MAX_BLOCK_MEASUREMENTS
 #[serde(deny_unknown_fields)]
 pub struct PlantNodeConfig {
     pub run_id: String,
-    /// 0-based area index (wire area = area + 1).
+    /// 0-based area index, `area_index` in the file because every other place a user reads
+    /// (scenario files, `--area`, logs, summaries, the wire) counts areas from 1: wire area =
+    /// area + 1.
+    #[serde(rename = "area_index")]
     pub area: usize,
     /// The true plant model of this area.
     pub model: AreaModel,

@@ -61,7 +61,7 @@ class Model:
             self.g8[i, :7, 1:4] = np.array(ar["e"])
             self.g8[i, TIE, 4] = -1.0
             self.own[i] = ar["own_coupling_per_s"]
-            self.nb.append([(x["area"], x["coupling_per_s"]) for x in ar["neighbours"]])
+            self.nb.append([(x["area_index"], x["coupling_per_s"]) for x in ar["neighbours"]])
         # Block-diagonal whole-system matrices for solve_ivp.
         self.a_blk = np.zeros((8 * n, 8 * n))
         for i in range(n):

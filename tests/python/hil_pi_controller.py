@@ -129,7 +129,7 @@ class NodeConfig:
         pi = controller.get("pi", {})
         cfg = cls(
             run_id=wire.validate_run_id(raw["run_id"]),
-            area=int(raw["area"]),
+            area=int(raw["area_index"]),
             beta=float(raw["nominal"]["bias_beta_pu"]),
             kp=float(pi.get("kp", 0.1)),
             ki=float(pi.get("ki", 0.05)),

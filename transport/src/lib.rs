@@ -1252,7 +1252,7 @@ pub fn node_main<C, O: std::fmt::Debug>(
     let index = config_area(&config);
     if args.area != index + 1 {
         eprintln!(
-            "{binary}: --area {} does not match the config file {} (area index {index} = area {})",
+            "{binary}: --area {} does not match the config file {} (`area_index` {index} = area {})",
             args.area,
             args.config.display(),
             index + 1

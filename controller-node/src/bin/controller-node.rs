@@ -1,7 +1,7 @@
 //! `controller-node --area I --config FILE [--zenoh-config FILE] [--connect E]... [--listen E]...`
 //!
 //! Runs one area's controller (see `controller_node::runtime`). `--area` is 1-based and must
-//! equal the config file's 0-based `area` + 1.
+//! equal the config file's 0-based `area_index` + 1.
 
 use std::process::ExitCode;
 
