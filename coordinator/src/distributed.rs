@@ -419,8 +419,15 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     // for a Start that never reaches them, and the run would fail only after startup_timeout_s.
     let spawns_nodes = !opts.attach && opts.external.len() < 2 * n;
     // The states as they arrive and the trace assembled from them, and the in-process margin
-    // check's simulation afterwards: about two traces at a time.
-    crate::trace::check_trace_fits(scenario.steps, n, 2).map_err(anyhow::Error::msg)?;
+    // check's simulation afterwards: about two traces at a time; in realtime also each
+    // plant's send time of each step (`sent_walls`, for the clock skew).
+    let sent_wall_bytes = if opts.mode == TimeMode::Realtime {
+        std::mem::size_of::<u64>() as u64
+    } else {
+        0
+    };
+    crate::trace::check_trace_fits(scenario.steps, n, 2, sent_wall_bytes)
+        .map_err(anyhow::Error::msg)?;
     if let Some(path) = &opts.zenoh.zenoh_config {
         if spawns_nodes && opts.zenoh.connect.is_empty() {
             anyhow::bail!(

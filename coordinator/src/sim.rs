@@ -181,7 +181,7 @@ impl TraceRecorder {
 
 /// Runs the whole scenario in this process.
 pub fn simulate(scenario: &Scenario, config: &ControllerConfig) -> Result<RunTrace, SimError> {
-    crate::trace::check_trace_fits(scenario.steps, scenario.area_count(), 1)
+    crate::trace::check_trace_fits(scenario.steps, scenario.area_count(), 1, 0)
         .map_err(SimError::TooLarge)?;
     let steppers = steppers(scenario)?;
     let mut laws = laws(scenario, config)?;

@@ -13,10 +13,16 @@ pub fn trace_bytes(steps: u64, areas: usize) -> u64 {
 /// Refuses a run whose trace (times `copies`: the distributed coordinator holds it twice while
 /// it assembles it) would not fit in the memory this machine has available, before anything is
 /// allocated: the allocation would otherwise abort the process or wake the OOM killer. The
-/// message names the fields that set the size. Where `/proc/meminfo` cannot be read, nothing
+/// message names the fields that set the size. `extra_bytes_per_area_step`: what the caller
+/// keeps per area and step besides the copies. Where `/proc/meminfo` cannot be read, nothing
 /// is checked.
-pub fn check_trace_fits(steps: u64, areas: usize, copies: u64) -> Result<(), String> {
-    let needed = trace_bytes(steps, areas).saturating_mul(copies);
+pub fn check_trace_fits(
+    steps: u64,
+    areas: usize,
+    copies: u64,
+    extra_bytes_per_area_step: u64,
+) -> Result<(), String> {
+    let needed = bytes_needed(steps, areas, copies, extra_bytes_per_area_step);
     let Some(available) = mem_available_bytes() else {
         return Ok(());
     };
@@ -31,6 +37,14 @@ pub fn check_trace_fits(steps: u64, areas: usize, copies: u64) -> Result<(), Str
         gib(needed),
         gib(available)
     ))
+}
+
+fn bytes_needed(steps: u64, areas: usize, copies: u64, extra_bytes_per_area_step: u64) -> u64 {
+    let extra =
+        (steps + 1).saturating_mul((areas as u64).saturating_mul(extra_bytes_per_area_step));
+    trace_bytes(steps, areas)
+        .saturating_mul(copies)
+        .saturating_add(extra)
 }
 
 fn mem_available_bytes() -> Option<u64> {
@@ -118,13 +132,19 @@ mod size_tests {
     fn a_trace_beyond_the_available_memory_is_refused_naming_the_fields() {
         // 4 areas x 40,001 steps of the paper scenario: 3.2 MB.
         assert_eq!(trace_bytes(40_000, 4), 40_001 * (4 * 88 + 8));
-        assert!(check_trace_fits(40_000, 4, 2).is_ok());
+        assert!(check_trace_fits(40_000, 4, 2, 8).is_ok());
+        // A realtime run's coordinator also keeps 8 bytes of send time per area and step.
+        assert_eq!(
+            bytes_needed(40_000, 4, 2, 8),
+            2 * trace_bytes(40_000, 4) + 40_001 * 4 * 8
+        );
+        assert_eq!(bytes_needed(u64::MAX - 1, 1024, 2, 8), u64::MAX);
         if mem_available_bytes().is_none() {
             eprintln!("SKIPPED the refusal: /proc/meminfo is not readable here");
             return;
         }
         // 1e8 steps x 1024 areas: 9 TB, more than any machine this runs on.
-        let e = check_trace_fits(100_000_000, 1024, 1).unwrap_err();
+        let e = check_trace_fits(100_000_000, 1024, 1, 0).unwrap_err();
         assert!(
             e.contains("`time.duration_s`") && e.contains("GiB") && e.contains("available"),
             "{e}"
