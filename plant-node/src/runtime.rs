@@ -260,6 +260,8 @@ impl RecordBlock {
         }
     }
 
+    /// Moves the open block, if any, to the outbox; the node thread sends it. Also called on
+    /// every exit path: a run keeps what it measured.
     fn close(&mut self) {
         self.opened = None;
         if !self.measurements.is_empty() {
@@ -495,7 +497,7 @@ impl Plant {
             command_status: self.last_applied.1,
         };
         self.pubs.meas.put(&meas)?;
-        self.add_to_record_block(meas);
+        self.record_block.add(meas, Instant::now());
         let share = FrequencyShare {
             header: Header::new(
                 MessageKind::FrequencyShare,
@@ -511,17 +513,6 @@ impl Plant {
         self.pubs.freq.put(&share)?;
         self.published = Some(k);
         Ok(())
-    }
-
-    /// Keeps `meas` for the recorder; the node thread sends the blocks it closes.
-    fn add_to_record_block(&mut self, meas: Measurement) {
-        self.record_block.add(meas, Instant::now());
-    }
-
-    /// Moves the open block, if any, to the outbox (also on every exit path: a run keeps what
-    /// it measured).
-    fn close_record_block(&mut self) {
-        self.record_block.close();
     }
 
     /// Takes step k -> k+1 if every input of step k is in (the command answering x(k), unless
@@ -951,7 +942,7 @@ pub fn run_with_session(config: &PlantNodeConfig, session: &Session) -> anyhow::
     let result = run_plant(&shared, &rx_events, config, &mut record);
     let mut plant = shared.work();
     // Whatever ended the run (an error too), the recorder gets what was measured.
-    plant.close_record_block();
+    plant.record_block.close();
     if let Err(e) = send_records(&mut plant, &mut record) {
         tracing::warn!("area {wire}: last measurement blocks: {e}");
     }
@@ -1087,7 +1078,7 @@ fn run_plant(
     };
     let plant: &mut Plant = &mut guard;
     // Before Finished: the coordinator's end of run waits for the last step's measurement.
-    plant.close_record_block();
+    plant.record_block.close();
     send_records(plant, record)?;
     if outcome != Outcome::Completed {
         return Ok(outcome);

@@ -915,19 +915,16 @@ where
         })
 }
 
-/// Set by SIGINT / SIGTERM / SIGHUP once [`install_signal_handlers`] ran.
-pub static SHUTDOWN: AtomicBool = AtomicBool::new(false);
-
-/// How many SIGINT, SIGTERM or SIGHUP have arrived: a second one cuts the coordinator's wait
-/// for its nodes short ([`shutdown_insisted`]).
+/// How many SIGINT, SIGTERM or SIGHUP have arrived once [`install_signal_handlers`] ran: the
+/// first asks for shutdown ([`shutdown_requested`]), a second cuts the coordinator's wait for
+/// its nodes short ([`shutdown_insisted`]).
 static SHUTDOWN_SIGNALS: AtomicU32 = AtomicU32::new(0);
 
 extern "C" fn on_signal(_signal: libc::c_int) {
-    SHUTDOWN.store(true, Ordering::SeqCst);
     SHUTDOWN_SIGNALS.fetch_add(1, Ordering::SeqCst);
 }
 
-/// Installs SIGINT, SIGTERM and SIGHUP handlers that set [`SHUTDOWN`]; loops poll
+/// Installs SIGINT, SIGTERM and SIGHUP handlers that count the signals; loops poll
 /// [`shutdown_requested`]. SIGHUP is treated like SIGTERM: a closed terminal (or an ssh session
 /// that dropped) must end a run the same orderly way, summary written and recording finished,
 /// instead of killing it with nothing flushed. A SIGHUP that is already ignored (`nohup`) stays
@@ -949,7 +946,7 @@ pub fn install_signal_handlers() {
 }
 
 pub fn shutdown_requested() -> bool {
-    SHUTDOWN.load(Ordering::Relaxed)
+    SHUTDOWN_SIGNALS.load(Ordering::Relaxed) > 0
 }
 
 /// A second signal has arrived (Ctrl-C pressed again): whoever asked is impatient, so waits
