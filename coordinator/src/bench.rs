@@ -1959,7 +1959,9 @@ fn bench_lockstep(
     // `cpu_affinity = "auto"` is chosen against: as one run, on 2026-12-21, it came out above
     // the pinned median while four alternating pairs by hand had pinned ahead in every pair.
     // The `SCHED_FIFO` row is skipped, and says why, where the bench may not use that class.
-    let paper_duration = if quick { 100.0 } else { 400.0 };
+    // --quick: 5,000 steps a run, a few seconds each; the rate is timed from x(0) to the last
+    // x(k) by the plants' clocks, so the start-up of nine processes does not dilute it.
+    let paper_duration = if quick { 50.0 } else { 400.0 };
     let sixteen = if quick { 20.0 } else { 100.0 };
     let rounds = args.lockstep_rounds.unwrap_or(if quick { 1 } else { 3 });
     let fifo_priority = crate::scenario::DEFAULT_FIFO_PRIORITY as u8;

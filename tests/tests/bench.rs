@@ -120,6 +120,9 @@ fn assert_ordered(v: &Value, keys: [&str; 3], what: &str) {
     assert!(a <= b && b <= c, "{what}: percentiles out of order: {v}");
 }
 
+/// The first 160 s of the paper scenario (its disturbances at 50, 100 and 150 s).
+const PAPER_PREFIX: &str = "time.duration_s=160";
+
 /// `coordinator bench --quick`, every part: the harness runs end to end and measures every
 /// target, and the peers (where Python has numpy and scipy) agree with `simulate`. Whether a
 /// speed target passes is the bench's figure, not this test's (no wall-clock assertions).
@@ -132,8 +135,13 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     let dir = temp_dir("bench");
     let out = dir.join("bench");
     // Two rounds of the judged 1 kHz realtime rows and of the alternating 4-area lockstep rows,
-    // so that their pooling is checked.
+    // so that their pooling is checked. The paper scenario of the in-process part (and of the
+    // peers, who get its exported model) stops at 160 s, after the disturbances at 50, 100 and
+    // 150 s: scipy's RK45 and LSODA took 47 of the test's 225 s at 400 s (2026-12-24), and
+    // their agreement is a property of the model, not of its length.
     let mut args = vec![
+        "--set",
+        PAPER_PREFIX,
         "bench",
         "--quick",
         "--realtime-rounds",
@@ -216,12 +224,17 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         assert_eq!(peers["steps"], inprocess["steps"]);
         assert_eq!(peers["scenario"], "paper");
         let scenario = paper_scenario();
+        assert_eq!(inprocess["steps"], 16_000, "{inprocess}");
         let gitsmc = simulate_json(
             &scenario,
-            &["--controller", "gitsmc"],
+            &["--controller", "gitsmc", "--set", PAPER_PREFIX],
             &dir.join("sim-gitsmc"),
         );
-        let pi = simulate_json(&scenario, &["--controller", "pi"], &dir.join("sim-pi"));
+        let pi = simulate_json(
+            &scenario,
+            &["--controller", "pi", "--set", PAPER_PREFIX],
+            &dir.join("sim-pi"),
+        );
         let checked = assert_peers_agree(peers, &[("gitsmc", &gitsmc), ("pi", &pi)], "bench");
         // --quick: GITSMC with RK45 and PI with LSODA (the targets' pairs), both numpy loops.
         assert_eq!(checked, 4, "peer runs: {peers}");

@@ -88,32 +88,49 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
     let _serial = serial();
     let scenario = paper_scenario();
     let scenario = scenario.to_str().unwrap();
-    let sim_dir = temp_dir("sim");
-    let sim = simulate_json(Path::new(scenario), &[], &sim_dir);
+    // The default configuration (what scripts/paper.sh runs) goes the whole 400 s of the paper
+    // scenario; the other four stop at 120 s, after the steps at 50 and 100 s (12,001 steps,
+    // about 94 blocks of 128), against `simulate` of the same 120 s. At the full length the
+    // five runs took 125 s of the CI's 30 minutes (2026-12-24); what they check (the same bits
+    // under every recording, placement, dispatch, class and link) does not need 40,000 steps
+    // each.
+    const FULL_S: u64 = 400;
+    const SHORT_S: u64 = 120;
+    let mut sims = std::collections::BTreeMap::new();
+    for duration in [FULL_S, SHORT_S] {
+        let sim_dir = temp_dir(&format!("sim{duration}"));
+        let set = format!("time.duration_s={duration}");
+        let sim = simulate_json(Path::new(scenario), &["--set", &set], &sim_dir);
+        let csv = std::fs::read(sim_dir.join("gitsmc.csv")).unwrap();
+        sims.insert(duration, (sim, csv));
+    }
 
-    let mut csvs = Vec::new();
-    // The first run records every message, the second measurements and status only and leaves
-    // the processes unpinned (both with every node stepping inside its callbacks, paced by the
-    // recorder), the third gets the measurements in blocks (callbacks, not paced), the fourth
-    // the same on the node threads, the fifth the third with every node in SCHED_FIFO (the
-    // fastest lockstep, where permitted): the same numbers, fewer topics. Two of them talk over
-    // TCP, the others over Unix sockets (what `runtime.link = "auto"` gives these runs).
-    for (run, (record, affinity, dispatch, scheduling, link)) in [
-        ("all", "areas", "auto", "inherit", "tcp"),
-        ("measurements", "none", "auto", "inherit", "unix"),
-        ("blocks", "areas", "auto", "inherit", "auto"),
-        ("blocks", "areas", "thread", "inherit", "tcp"),
-        ("blocks", "areas", "auto", "fifo", "auto"),
+    // The lockstep CSVs of each duration, with the run they came from.
+    let mut csvs: std::collections::BTreeMap<u64, Vec<(usize, Vec<u8>)>> = Default::default();
+    // The first run has the defaults: the measurements in blocks, every node stepping inside its
+    // callbacks, Unix sockets. The second records every message over TCP, the third
+    // measurements and status only and leaves the processes unpinned (both with every node in
+    // its callbacks, paced by the recorder), the fourth is the first on the node threads over
+    // TCP, the fifth the first with every node in SCHED_FIFO (the fastest lockstep, where
+    // permitted): the same numbers, fewer topics.
+    for (run, (record, affinity, dispatch, scheduling, link, duration)) in [
+        ("blocks", "areas", "auto", "inherit", "auto", FULL_S),
+        ("all", "areas", "auto", "inherit", "tcp", SHORT_S),
+        ("measurements", "none", "auto", "inherit", "unix", SHORT_S),
+        ("blocks", "areas", "thread", "inherit", "tcp", SHORT_S),
+        ("blocks", "areas", "auto", "fifo", "auto", SHORT_S),
     ]
     .into_iter()
     .enumerate()
     {
+        let sim = &sims[&duration].0;
         let dir = temp_dir(&format!("lockstep{run}"));
         let record_set = format!("runtime.record=\"{record}\"");
         let affinity_set = format!("runtime.cpu_affinity=\"{affinity}\"");
         let dispatch_set = format!("runtime.dispatch=\"{dispatch}\"");
         let scheduling_set = format!("runtime.scheduling=\"{scheduling}\"");
         let link_set = format!("runtime.link=\"{link}\"");
+        let duration_set = format!("time.duration_s={duration}");
         let (ok, out, err) = coordinator(
             &[
                 "run",
@@ -134,6 +151,8 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
                 &scheduling_set,
                 "--set",
                 &link_set,
+                "--set",
+                &duration_set,
             ],
             Duration::from_secs(400),
         );
@@ -158,7 +177,12 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
                 assert_eq!(c[field].as_u64(), Some(0), "{}: {field} in {c}", n["name"]);
             }
         }
-        for (a, b) in indices(&summary).iter().zip(indices(&sim)) {
+        assert_eq!(
+            summary["steps"].as_u64(),
+            Some(duration * 100),
+            "10 ms steps"
+        );
+        for (a, b) in indices(&summary).iter().zip(indices(sim)) {
             assert!(rel_diff(*a, b) <= 1e-9, "lockstep {a} vs simulate {b}");
         }
         assert_eq!(summary["transport"]["decode_errors"], 0);
@@ -240,7 +264,11 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
             .keys()
             .find(|t| t.ends_with("/area/1/meas"))
             .unwrap();
-        assert_eq!(recording.topics[meas_topic], 40_001, "every x(k) recorded");
+        assert_eq!(
+            recording.topics[meas_topic],
+            duration * 100 + 1,
+            "every x(k) recorded"
+        );
         // Blocks are recorded as the measurements they carry.
         assert!(!has("/area/1/record"), "{:?}", recording.topics);
         assert_eq!(
@@ -255,16 +283,20 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
             "{:?}",
             recording.topics
         );
-        csvs.push(std::fs::read(dir.join("gitsmc.csv")).unwrap());
+        csvs.entry(duration)
+            .or_default()
+            .push((run, std::fs::read(dir.join("gitsmc.csv")).unwrap()));
     }
-    for (i, csv) in csvs.iter().enumerate().skip(1) {
-        assert!(
-            csvs[0] == *csv,
-            "lockstep run {i} (other recording, placement, dispatch or scheduling class) gave \
-             other CSV bytes than run 0"
-        );
+    for (duration, runs) in &csvs {
+        for (run, csv) in runs {
+            assert!(
+                *csv == sims[duration].1,
+                "lockstep run {run} ({duration} s; its recording, placement, dispatch, scheduling \
+                 class or link) gave other CSV bytes than simulate"
+            );
+        }
     }
-    assert!(csvs[0] == std::fs::read(sim_dir.join("gitsmc.csv")).unwrap());
+    assert!(csvs.contains_key(&FULL_S), "the full-length run ran");
 }
 
 /// `coordinator run` of the paper scenario in real time at `speed`, with `extra` options, into
