@@ -880,6 +880,12 @@ fn run_distributed_child(
     for s in sets {
         cmd.arg("--set").arg(s);
     }
+    // The bench shortens the paper scenario on purpose: the child's warnings that its later
+    // disturbances fall after the end (six per run, dozens per bench) would bury its own lines.
+    // The bench itself loaded the user's scenario with the user's overrides, and warned once.
+    if std::env::var_os("RUST_LOG").is_none() {
+        cmd.env("RUST_LOG", "warn,coordinator::scenario=error");
+    }
     let (stdout, procs, _wall) = run_polled(cmd)?;
     let line = stdout
         .lines()
@@ -1365,7 +1371,7 @@ fn bench_scaling(
         let mut sets: Vec<String> = set.to_vec();
         sets.push(format!("system.preset=\"sparse-random-{n}\""));
         sets.push(format!("time.duration_s={scale_duration}"));
-        let s = Scenario::load(&args.scenario, &sets).map_err(anyhow::Error::new)?;
+        let s = Scenario::load_quietly(&args.scenario, &sets).map_err(anyhow::Error::new)?;
         let cfg = config_for(&s, ControllerKind::Gitsmc);
         let setup_t = Instant::now();
         let st = steppers(&s)?;
@@ -2059,7 +2065,7 @@ fn bench_lockstep(
         // What the CPUs allow if every delivery cost what a ping-pong delivery costs and
         // nothing else did: the transport's ceiling, with Zenoh and with a raw socket, for a
         // lone pair on one CPU and for pairs crowded as the run's nodes are.
-        let system = Scenario::load(&args.scenario, &sets)
+        let system = Scenario::load_quietly(&args.scenario, &sets)
             .map_err(anyhow::Error::new)?
             .system;
         let deliveries = deliveries_per_step(&system, t["record"].as_str().unwrap_or("?"));

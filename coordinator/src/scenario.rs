@@ -625,8 +625,22 @@ impl Scenario {
         head + &body
     }
 
-    /// Loads `path`, applies `overrides` (`dotted.path=value`), validates, resolves.
+    /// Loads `path`, applies `overrides` (`dotted.path=value`), validates, resolves, and logs
+    /// what is allowed but probably not meant ([`warnings`]).
     pub fn load(path: &Path, overrides: &[String]) -> Result<Scenario, ScenarioError> {
+        let scenario = Scenario::load_quietly(path, overrides)?;
+        // Here, once per file the user names, not in from_str: sweeps and Monte Carlo derive a
+        // scenario per cell from the resolved text.
+        for w in warnings(&scenario.file) {
+            tracing::warn!("{}: {w}", path.display());
+        }
+        Ok(scenario)
+    }
+
+    /// [`Scenario::load`] without the warnings: for variants a tool derives itself (the bench
+    /// shortens the paper scenario to a few seconds, which leaves its disturbances after the
+    /// end on purpose).
+    pub fn load_quietly(path: &Path, overrides: &[String]) -> Result<Scenario, ScenarioError> {
         let file = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|e| ScenarioError {
             file: file.clone(),
@@ -635,13 +649,7 @@ impl Scenario {
             message: format!("cannot read: {e}"),
             set: None,
         })?;
-        let scenario = Scenario::from_str(&text, &file, overrides)?;
-        // Here, once per file the user names, not in from_str: sweeps and Monte Carlo derive a
-        // scenario per cell from the resolved text.
-        for w in warnings(&scenario.file) {
-            tracing::warn!("{file}: {w}");
-        }
-        Ok(scenario)
+        Scenario::from_str(&text, &file, overrides)
     }
 
     pub fn from_str(

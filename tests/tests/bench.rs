@@ -160,6 +160,12 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     let bench = read_json(&out.join("bench.json"));
     assert_eq!(bench["schema"], "lfc-bench/1");
     assert_eq!(bench["quick"], true);
+    // The user's scenario with the user's override warns once, about its two disturbances at
+    // 250 s; the bench's own shortened variants (scaling, lockstep and realtime children) do not.
+    if std::env::var_os("RUST_LOG").is_none() {
+        let late = stderr.matches("after the run's end").count();
+        assert_eq!(late, 2, "{stderr}");
+    }
     assert_eq!(
         bench["parts"],
         serde_json::json!([
