@@ -84,7 +84,7 @@ pub struct BenchArgs {
     /// Results directory (bench.json, model.json, peers.json, recorder-bench.mcap).
     #[arg(long, default_value = "results/bench")]
     pub out: PathBuf,
-    /// Shorter runs everywhere (about 2.5 minutes instead of 7-12 on the 2-vCPU VM).
+    /// Shorter runs everywhere (about 3 minutes instead of 7-12 on the 2-vCPU VM).
     #[arg(long)]
     pub quick: bool,
     /// Skip the Python peers.
