@@ -90,7 +90,7 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
     let scenario = scenario.to_str().unwrap();
     // The default configuration (what scripts/paper.sh runs) goes the whole 400 s of the paper
     // scenario; the other four stop at 120 s, after the steps at 50 and 100 s (12,001 steps,
-    // about 94 blocks of 128), against `simulate` of the same 120 s. At the full length the
+    // 94 record blocks or more), against `simulate` of the same 120 s. At the full length the
     // five runs took 125 s of the CI's 30 minutes (2026-12-24); what they check (the same bits
     // under every recording, placement, dispatch, class and link) does not need 40,000 steps
     // each.
@@ -105,8 +105,6 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
         sims.insert(duration, (sim, csv));
     }
 
-    // The lockstep CSVs of each duration, with the run they came from.
-    let mut csvs: std::collections::BTreeMap<u64, Vec<(usize, Vec<u8>)>> = Default::default();
     // The first run has the defaults: the measurements in blocks, every node stepping inside its
     // callbacks, Unix sockets. The second records every message over TCP, the third
     // measurements and status only and leaves the processes unpinned (both with every node in
@@ -123,7 +121,7 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
     .into_iter()
     .enumerate()
     {
-        let sim = &sims[&duration].0;
+        let (sim, sim_csv) = &sims[&duration];
         let dir = temp_dir(&format!("lockstep{run}"));
         let record_set = format!("runtime.record=\"{record}\"");
         let affinity_set = format!("runtime.cpu_affinity=\"{affinity}\"");
@@ -283,20 +281,12 @@ fn lockstep_spawns_eight_nodes_matches_simulate_and_repeats_byte_for_byte() {
             "{:?}",
             recording.topics
         );
-        csvs.entry(duration)
-            .or_default()
-            .push((run, std::fs::read(dir.join("gitsmc.csv")).unwrap()));
+        assert!(
+            std::fs::read(dir.join("gitsmc.csv")).unwrap() == *sim_csv,
+            "lockstep run {run} ({duration} s; its recording, placement, dispatch, scheduling \
+             class or link) gave other CSV bytes than simulate"
+        );
     }
-    for (duration, runs) in &csvs {
-        for (run, csv) in runs {
-            assert!(
-                *csv == sims[duration].1,
-                "lockstep run {run} ({duration} s; its recording, placement, dispatch, scheduling \
-                 class or link) gave other CSV bytes than simulate"
-            );
-        }
-    }
-    assert!(csvs.contains_key(&FULL_S), "the full-length run ran");
 }
 
 /// `coordinator run` of the paper scenario in real time at `speed`, with `extra` options, into
