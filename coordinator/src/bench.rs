@@ -1625,9 +1625,11 @@ fn bench_network(
     let cpus = crate::launch::allowed_cpus();
     let mut densities = vec![(4, pairs_per_cpu(4, cpus.len()))];
     if lockstep {
-        let sixteen = pairs_per_cpu(16, cpus.len());
-        if sixteen != densities[0].1 {
-            densities.push((16, sixteen));
+        for areas in [16, 2] {
+            let pairs = pairs_per_cpu(areas, cpus.len());
+            if densities.iter().all(|&(_, p)| p != pairs) {
+                densities.push((areas, pairs));
+            }
         }
     }
     // CPU per delivery (half a round trip, both processes, timed round trips only).
@@ -1676,11 +1678,18 @@ fn bench_network(
         pingpong["crowded_in_callbacks"] = zenoh;
         pingpong["crowded_raw_socket"] = raw;
     }
-    pingpong["crowded_denser"] = crowded_runs
+    // The other densities: the 16-area run's (denser) and the 2-area run's (sparser).
+    let four_pairs = densities[0].1;
+    let (denser, sparser): (Vec<_>, Vec<_>) = crowded_runs
         .map(|(areas, pairs, zenoh, raw)| {
-            json!({"for_areas": areas, "pairs_per_cpu": pairs, "in_callbacks": zenoh, "raw_socket": raw})
+            (
+                pairs > four_pairs,
+                json!({"for_areas": areas, "pairs_per_cpu": pairs, "in_callbacks": zenoh, "raw_socket": raw}),
+            )
         })
-        .collect();
+        .partition(|(denser, _)| *denser);
+    pingpong["crowded_denser"] = denser.into_iter().map(|(_, v)| v).collect();
+    pingpong["crowded_sparser"] = sparser.into_iter().map(|(_, v)| v).collect();
     pingpong["python_peer"] = python_peer;
     pingpong["inv_rtt_p50_best_per_s"] = json!(inv_rtt);
     pingpong["delivery_cpu_us"] = delivery_cost.to_json();
@@ -2005,6 +2014,14 @@ fn bench_lockstep(
             ..default_4
         });
         if round == 0 {
+            // Two areas (five processes, six deliveries a step) beside four and sixteen: how
+            // the steps/s fall as the deliveries per step grow, with the transport the same.
+            let two_areas = LockstepRow {
+                areas: 2,
+                preset: Some(TWO_AREA_PRESET),
+                ..default_4
+            };
+            plan.push(two_areas);
             let sixteen_areas = LockstepRow {
                 areas: 16,
                 preset: Some("sparse-random-16"),
@@ -2046,7 +2063,21 @@ fn bench_lockstep(
             tcp,
             ..
         } = config;
-        let sets = config.sets(fifo_priority);
+        let mut sets = config.sets(fifo_priority);
+        sets.extend(fold_disturbances(scenario, areas));
+        if config.preset.is_some() {
+            // A scenario this grid cannot take (an area's parameters or impairments set for an
+            // area it does not have) skips the row and says why; the bench goes on.
+            if let Err(e) = Scenario::load_quietly(&args.scenario, &sets) {
+                eprintln!("[bench] lockstep {areas} areas: skipped ({e})");
+                lockstep.push(json!({
+                    "areas": areas, "record": record, "cpu_affinity": config.cpu_affinity(),
+                    "dispatch": dispatch, "scheduling": {"setting": "inherit"},
+                    "skipped": e.to_string(),
+                }));
+                continue;
+            }
+        }
         let affinity = config.cpu_affinity();
         eprintln!(
             "[bench] lockstep {areas} areas, {duration} s simulated, runtime.record = {record}, \
@@ -2110,6 +2141,9 @@ fn bench_lockstep(
     }
     // Steps/s of the 4-area pinned in-callbacks rows (the target row and its comparisons).
     let mut pinned_4: BTreeMap<&str, f64> = BTreeMap::new();
+    // The default configuration's deliveries per second at each grid size: steps/s times
+    // deliveries per step.
+    let mut deliveries_per_s = serde_json::Map::new();
     let mut fifo_4 = None;
     let mut unpinned_4 = None;
     let mut tcp_4 = None;
@@ -2133,8 +2167,19 @@ fn bench_lockstep(
             &row,
             &["steps_per_s_ceiling_at_crowded_zenoh_delivery_cost"],
         );
-        lockstep.push(row);
         let default_recording = record == "auto";
+        if default_recording && pinned && dispatch == "auto" && !fifo && !tcp {
+            deliveries_per_s.insert(
+                areas.to_string(),
+                json!({
+                    "deliveries_per_s": sps * f(&row, &["deliveries_per_step"]),
+                    "deliveries_per_step": row["deliveries_per_step"],
+                    "control_steps_per_s": sps,
+                    "fraction_of_inv_rtt_p50": row["fraction_of_inv_rtt_p50"],
+                }),
+            );
+        }
+        lockstep.push(row);
         if tcp {
             tcp_4 = Some(sps);
         } else if fifo {
@@ -2236,8 +2281,34 @@ fn bench_lockstep(
         report.insert("lockstep_4_unix_over_tcp".into(), json!(default / tcp));
     }
     report.insert("lockstep".into(), Value::Array(lockstep));
+    report.insert(
+        "lockstep_deliveries_per_s_by_areas".into(),
+        Value::Object(deliveries_per_s),
+    );
 
     Ok(())
+}
+
+/// The bench's smallest lockstep grid.
+const TWO_AREA_PRESET: &str = "two-area-textbook";
+
+/// `--set`s that move each disturbance of `scenario` given for an area beyond `areas` onto area
+/// ((a - 1) mod areas) + 1, so that a row on a smaller grid than the scenario's runs its whole
+/// schedule (the paper's loads of areas 3 and 4 fall on areas 1 and 2 of the two-area grid).
+fn fold_disturbances(scenario: &Scenario, areas: usize) -> Vec<String> {
+    let d = &scenario.file.disturbances;
+    let mut sets = Vec::new();
+    for (kind, events) in [("load", &d.load), ("pv", &d.pv), ("wind", &d.wind)] {
+        for (i, event) in events.iter().enumerate() {
+            if let crate::scenario::AreaSelector::One(a) = event.area {
+                if a > areas as i64 {
+                    let folded = (a - 1).rem_euclid(areas as i64) + 1;
+                    sets.push(format!("disturbances.{kind}.{i}.area={folded}"));
+                }
+            }
+        }
+    }
+    sets
 }
 
 /// One row of the lockstep part: what its run sets in the scenario (see [`bench_lockstep`]).
@@ -2748,6 +2819,14 @@ pub fn p_rate_at_most(
     tail.min(1.0)
 }
 
+/// "1 pair" or "N pairs".
+fn pairs(n: &Value) -> String {
+    match n.as_u64() {
+        Some(1) => "1 pair".into(),
+        _ => format!("{n} pairs"),
+    }
+}
+
 fn print_table(r: &Value, targets: &[Target]) -> Result<()> {
     crate::outln!(
         "\n== in-process, paper scenario ({} steps) ==",
@@ -2931,8 +3010,8 @@ fn print_table(r: &Value, targets: &[Target]) -> Result<()> {
                 .skip(1)
             {
                 crate::outln!(
-                    "  crowded at {} pairs per CPU: zenoh {:.1} us, raw TCP {:.1} us per delivery ({:.2}x)",
-                    c["pairs_per_cpu"],
+                    "  crowded at {} per CPU: zenoh {:.1} us, raw TCP {:.1} us per delivery ({:.2}x)",
+                    pairs(&c["pairs_per_cpu"]),
                     f(c, &["zenoh_in_callbacks"]),
                     f(c, &["raw_tcp"]),
                     f(c, &["zenoh_over_raw"])
@@ -2952,7 +3031,7 @@ fn print_table(r: &Value, targets: &[Target]) -> Result<()> {
                 continue;
             }
             crate::outln!(
-                "{} areas, record = {} ({}){}{}{}: {:.0} steps/s{} = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes), {:.1} us per delivery ({:.0} per step); the CPUs allow {:.0}/s at a lone zenoh delivery's cost, {:.0}/s at a crowded one's ({} pairs per CPU; reached: {:.0} %), {:.0}/s at a crowded raw socket's; peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
+                "{} areas, record = {} ({}){}{}{}: {:.0} steps/s{} = {:.0} % of 1/RTT ({:.0} % of the unpinned ping-pong's); {:.0} us CPU per step (all processes), {:.1} us per delivery ({:.0} per step); the CPUs allow {:.0}/s at a lone zenoh delivery's cost, {:.0}/s at a crowded one's ({} per CPU; reached: {:.0} %), {:.0}/s at a crowded raw socket's; peak RSS node {:.1} MB; CPU {:.2e} s per area per sim s",
                 l["areas"],
                 l["record"].as_str().unwrap_or("?"),
                 l["record_in_run"].as_str().unwrap_or("?"),
@@ -2992,11 +3071,34 @@ fn print_table(r: &Value, targets: &[Target]) -> Result<()> {
                 f(l, &["deliveries_per_step"]),
                 f(l, &["steps_per_s_ceiling_at_zenoh_delivery_cost"]),
                 f(l, &["steps_per_s_ceiling_at_crowded_zenoh_delivery_cost"]),
-                l["crowded_pairs_per_cpu"],
+                pairs(&l["crowded_pairs_per_cpu"]),
                 100.0 * f(l, &["fraction_of_crowded_zenoh_ceiling"]),
                 f(l, &["steps_per_s_ceiling_at_crowded_raw_tcp_delivery_cost"]),
                 f(&l["cost"], &["peak_rss_max_node_mb"]),
                 f(&l["cost"], &["cpu_s_per_area_per_sim_s"])
+            );
+        }
+    }
+    if let Some(by_areas) = r["lockstep_deliveries_per_s_by_areas"].as_object() {
+        let mut sizes: Vec<(u64, &Value)> = by_areas
+            .iter()
+            .filter_map(|(areas, v)| Some((areas.parse().ok()?, v)))
+            .collect();
+        sizes.sort_by_key(|(areas, _)| *areas);
+        if !sizes.is_empty() {
+            crate::outln!(
+                "deliveries per second (default configuration): {}",
+                sizes
+                    .iter()
+                    .map(|(areas, v)| format!(
+                        "{areas} areas {:.0}/s ({:.0} steps/s x {:.1} per step; {:.0} % of 1/RTT)",
+                        f(v, &["deliveries_per_s"]),
+                        f(v, &["control_steps_per_s"]),
+                        f(v, &["deliveries_per_step"]),
+                        100.0 * f(v, &["fraction_of_inv_rtt_p50"])
+                    ))
+                    .collect::<Vec<_>>()
+                    .join(", ")
             );
         }
     }
@@ -3270,6 +3372,58 @@ mod tests {
             deliveries_per_step(&sixteen, "measurements"),
             (3 * 16 + ends) as f64
         );
+    }
+
+    #[test]
+    fn a_smaller_grid_runs_the_whole_schedule_folded_onto_its_areas() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper.toml");
+        let two = format!("system.preset=\"{TWO_AREA_PRESET}\"");
+        // The paper's loads of areas 3 and 4 name areas the two-area grid does not have.
+        assert!(Scenario::load(&path, std::slice::from_ref(&two)).is_err());
+        let paper = paper();
+        let folds = fold_disturbances(&paper, 2);
+        assert_eq!(
+            folds,
+            ["disturbances.load.2.area=1", "disturbances.load.3.area=2"]
+        );
+        assert!(fold_disturbances(&paper, 4).is_empty());
+        assert!(fold_disturbances(&paper, 16).is_empty());
+        let mut sets = vec![two];
+        sets.extend(folds);
+        let folded = Scenario::load(&path, &sets).unwrap();
+        assert_eq!(folded.area_count(), 2);
+        let areas = |s: &Scenario| -> Vec<String> {
+            let d = &s.file.disturbances;
+            d.load
+                .iter()
+                .chain(&d.pv)
+                .chain(&d.wind)
+                .map(|e| format!("{:?}", e.area))
+                .collect()
+        };
+        assert_eq!(
+            areas(&folded),
+            [
+                "One(1)",
+                "One(2)",
+                "One(1)",
+                "One(2)",
+                "Named(\"all\")",
+                "Named(\"all\")",
+                "Named(\"all\")"
+            ]
+        );
+        // Only the areas moved: every time and value is the paper's.
+        let when = |s: &Scenario| -> Vec<(f64, Option<f64>, f64)> {
+            let d = &s.file.disturbances;
+            d.load
+                .iter()
+                .chain(&d.pv)
+                .chain(&d.wind)
+                .map(|e| (e.from_s, e.until_s, e.value_pu))
+                .collect()
+        };
+        assert_eq!(when(&folded), when(&paper));
     }
 
     #[test]

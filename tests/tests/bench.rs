@@ -366,6 +366,20 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         crowded_runs.push(("denser, in callbacks", &d["in_callbacks"], false, 16));
         crowded_runs.push(("denser, raw TCP", &d["raw_socket"], true, 16));
     }
+    // And of the 2-area run, where it puts fewer pairs on a CPU than the 4-area run.
+    let sparser = pingpong["crowded_sparser"]
+        .as_array()
+        .expect("crowded_sparser");
+    assert_eq!(
+        sparser.len(),
+        usize::from(busiest(2) != busiest(4)),
+        "{sparser:?}"
+    );
+    for d in sparser {
+        assert_eq!(d["for_areas"], 2, "{d}");
+        crowded_runs.push(("sparser, in callbacks", &d["in_callbacks"], false, 2));
+        crowded_runs.push(("sparser, raw TCP", &d["raw_socket"], true, 2));
+    }
     for (way, crowded, raw, areas) in crowded_runs {
         assert_eq!(
             crowded["cpus"].as_array().map_or(0, |c| c.len()),
@@ -429,7 +443,7 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     // Lockstep: every configuration ran, each node was seen by the poller and reaped by the
     // coordinator.
     let lockstep = bench["lockstep"].as_array().expect("lockstep rows");
-    assert_eq!(lockstep.len(), 9, "{lockstep:?}");
+    assert_eq!(lockstep.len(), 10, "{lockstep:?}");
     // The kernel boundary's price, timed at both ends of the invocation.
     for end in ["start", "end"] {
         let ns = finite(&bench["machine_kernel_entry_ns"][end], end);
@@ -497,9 +511,15 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         finite(&row["fraction_of_inv_rtt_p50"], &what);
         assert!(finite(&row["cpu_us_per_step_all_processes"], &what) > 0.0);
         // Per area a measurement and a command, a share per tie-line end, and the recorder's:
-        // paper 4 areas and 4 lines, sparse-random-16 16 areas and 23 lines.
+        // two-area-textbook 2 areas and 1 line, paper 4 areas and 4 lines, sparse-random-16
+        // 16 areas and 23 lines.
         let areas = row["areas"].as_f64().expect("areas");
-        let shares = if areas == 4.0 { 8.0 } else { 46.0 };
+        let shares = match areas as u64 {
+            2 => 2.0,
+            4 => 8.0,
+            16 => 46.0,
+            other => panic!("{what}: a lockstep row of {other} areas"),
+        };
         let recorder = match row["record_in_run"].as_str() {
             Some("all") => 3.0 * areas,
             Some("measurements") => areas,
@@ -540,6 +560,42 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
     }
     assert_eq!(fifo_rows, 1, "{lockstep:?}");
     finite(&bench["lockstep_4_default_over_all"], "default over all");
+    // The default configuration at 2, 4 and 16 areas, in deliveries per second: its steps/s
+    // times its deliveries per step, each from its own row.
+    let by_areas = bench["lockstep_deliveries_per_s_by_areas"]
+        .as_object()
+        .expect("lockstep_deliveries_per_s_by_areas");
+    let mut sizes: Vec<&str> = by_areas.keys().map(String::as_str).collect();
+    sizes.sort_unstable();
+    assert_eq!(sizes, ["16", "2", "4"], "{by_areas:?}");
+    for (areas, entry) in by_areas {
+        let row = lockstep
+            .iter()
+            .find(|r| {
+                r["areas"].as_u64().map(|n| n.to_string()).as_ref() == Some(areas)
+                    && r["record"] == "auto"
+                    && r["dispatch"] == "auto"
+                    && r["cpu_affinity"] == "areas"
+                    && r["scheduling"]["setting"] == "inherit"
+                    && r["link"] == "unix"
+            })
+            .unwrap_or_else(|| panic!("no default row of {areas} areas: {lockstep:?}"));
+        let sps = finite(&row["control_steps_per_s"], areas);
+        let per_step = finite(&row["deliveries_per_step"], areas);
+        let per_s = finite(&entry["deliveries_per_s"], areas);
+        assert!(
+            (per_s - sps * per_step).abs() <= 1e-9 * per_s,
+            "{areas} areas: {entry} against {row}"
+        );
+        assert!(
+            bench["cost"][format!("lockstep_{areas}")].is_object(),
+            "{areas} areas"
+        );
+    }
+    assert!(
+        stdout.contains("deliveries per second (default configuration): 2 areas "),
+        "{stdout}"
+    );
 
     // bench-compare of the report with itself: the same machine, every figure found and
     // unchanged, every target listed once with the same verdict on both sides.
