@@ -115,6 +115,10 @@ pub struct BenchArgs {
     /// Directory of the coordinator, node and lfc-pingpong binaries (default: next to this one).
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
+    /// The user's `--set`s (the global option), which every networked child run gets before
+    /// its row's own: filled by [`cmd_bench`].
+    #[arg(skip)]
+    pub scenario_overrides: Vec<String>,
 }
 
 fn config_for(scenario: &Scenario, kind: ControllerKind) -> ControllerConfig {
@@ -1054,6 +1058,10 @@ impl BenchArgs {
 /// `coordinator bench`.
 pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
     let started = Instant::now();
+    let args = &BenchArgs {
+        scenario_overrides: set.to_vec(),
+        ..args.clone()
+    };
     create_dir(&args.out)?;
     let scenario = Scenario::load(&args.scenario, set).map_err(anyhow::Error::new)?;
     let quick = args.quick;
@@ -2063,7 +2071,9 @@ fn bench_lockstep(
             tcp,
             ..
         } = config;
-        let mut sets = config.sets(fifo_priority);
+        // The user's overrides first; the row's own settings win over them.
+        let mut sets = args.scenario_overrides.clone();
+        sets.extend(config.sets(fifo_priority));
         sets.extend(fold_disturbances(scenario, areas));
         if config.preset.is_some() {
             // A scenario this grid cannot take (an area's parameters or impairments set for an
@@ -2129,6 +2139,8 @@ fn bench_lockstep(
             "fraction_of_inv_rtt_p50_unpinned_pingpong": sps / inv_rtt_unpinned,
             "latency_measurement_to_command_s": t["latency_measurement_to_command_s"],
             "wall_s": t["wall_s"], "cost": procs,
+            // Every `--set` of the child run, in order: the user's, then the row's.
+            "overrides": run.summary["provenance"]["overrides"],
             // The summary's cost (the kernel's figures at exit of each node the coordinator
             // reaped, and the nodes' own last reports under reported_by_nodes), beside the
             // polling.
@@ -2481,10 +2493,12 @@ fn realtime_round(
             String::new()
         }
     ));
-    let mut sets = vec![
+    // The user's overrides first; the row's own settings win over them.
+    let mut sets = args.scenario_overrides.clone();
+    sets.extend([
         format!("time.duration_s={sim_s}"),
         format!("runtime.dispatch=\"{}\"", dispatch.name()),
-    ];
+    ]);
     if let Scheduling::Fifo { priority } = scheduling {
         sets.push("runtime.scheduling=\"fifo\"".into());
         sets.push(format!("runtime.fifo_priority={priority}"));
@@ -2517,6 +2531,8 @@ fn realtime_round(
         "loop_delay": t["loop_delay"],
         "ise": run.summary["indices"]["ISE"],
         "cost": proc_json(&run.procs, areas, sim_s),
+        // Every `--set` of the child run, in order: the user's, then the row's.
+        "overrides": run.summary["provenance"]["overrides"],
     });
     Ok(RealtimeRound {
         entry,

@@ -261,6 +261,27 @@ const FIGURES: &[(&str, &str, Better, Getter)] = &[
         |b| lockstep_row(b, 16, "auto").and_then(over_coordinator_wall),
     ),
     (
+        "lockstep 2 areas, default, by the plants' clocks (since 2026-12-25)",
+        "steps/s",
+        Better::Higher,
+        |b| lockstep_row(b, 2, "auto").and_then(|r| num(r, &["control_steps_per_s"])),
+    ),
+    (
+        "lockstep deliveries per second, 4 areas, default (since 2026-12-25)",
+        "/s",
+        Better::Higher,
+        |b| {
+            num(
+                b,
+                &[
+                    "lockstep_deliveries_per_s_by_areas",
+                    "4",
+                    "deliveries_per_s",
+                ],
+            )
+        },
+    ),
+    (
         "realtime 100 Hz, p99 over paced ping-pong p99",
         "x",
         Better::Lower,

@@ -509,6 +509,23 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         }
         assert!(finite(&row["control_steps_per_s"], &what) > 0.0);
         finite(&row["fraction_of_inv_rtt_p50"], &what);
+        // The user's `--set` reached the child run, before the row's own settings.
+        let overrides: Vec<&str> = row["overrides"]
+            .as_array()
+            .unwrap_or_else(|| panic!("{what}: overrides"))
+            .iter()
+            .filter_map(Value::as_str)
+            .collect();
+        assert_eq!(
+            overrides.first(),
+            Some(&PAPER_PREFIX),
+            "{what}: {overrides:?}"
+        );
+        let own_record = format!("runtime.record=\"{}\"", row["record"].as_str().unwrap());
+        assert!(
+            overrides[1..].contains(&own_record.as_str()),
+            "{what}: {overrides:?}"
+        );
         assert!(finite(&row["cpu_us_per_step_all_processes"], &what) > 0.0);
         // Per area a measurement and a command, a share per tie-line end, and the recorder's:
         // two-area-textbook 2 areas and 1 line, paper 4 areas and 4 lines, sparse-random-16
@@ -656,6 +673,20 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         // thread), on the node threads in the comparison row.
         let in_callbacks = row["dispatch"] == "auto";
         assert_eq!(row["judged"], in_callbacks, "{what}");
+        // The user's `--set` reached the child run, before the row's own settings.
+        assert_eq!(
+            row["overrides"][0], PAPER_PREFIX,
+            "{what}: {}",
+            row["overrides"]
+        );
+        assert!(
+            row["overrides"].as_array().is_some_and(|o| o.len() > 1
+                && o[1..].iter().any(|s| s
+                    .as_str()
+                    .is_some_and(|s| s.starts_with("time.duration_s=")))),
+            "{what}: {}",
+            row["overrides"]
+        );
         // The judged 1 kHz rows ran in two rounds: their overruns are the rounds' summed, the
         // rest of the row is the round with the median latency ratio.
         let rounds = if in_callbacks && row["control_hz"].as_f64() == Some(1000.0) {
