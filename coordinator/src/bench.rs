@@ -1990,7 +1990,9 @@ fn bench_lockstep(
     let fifo_priority = crate::scenario::DEFAULT_FIFO_PRIORITY as u8;
     let fifo_refused = fifo_refusal(fifo_priority);
     let default_4 = LockstepRow {
-        areas: 4,
+        // The paper's 4, unless the user's overrides chose another grid: the rows are labelled,
+        // and judged against the 4-area targets, by the grid they ran.
+        areas: scenario.area_count(),
         preset: None,
         simulated_s: paper_duration,
         record: "auto",
@@ -2192,9 +2194,9 @@ fn bench_lockstep(
             );
         }
         lockstep.push(row);
-        if tcp {
+        if tcp && areas == 4 {
             tcp_4 = Some(sps);
-        } else if fifo {
+        } else if fifo && areas == 4 {
             fifo_4 = Some(sps);
         } else if pinned && dispatch == "auto" && areas == 4 {
             pinned_4.insert(record, sps);
@@ -2204,7 +2206,7 @@ fn bench_lockstep(
         // A variant of the target row judged beside it: another recording, or `SCHED_FIFO`
         // (not the default: it takes root or CAP_SYS_NICE, and would starve the machine's
         // other work for the run).
-        let variant = if fifo {
+        let variant = if fifo && areas == 4 {
             Some("scheduling = fifo".to_string())
         } else if pinned && dispatch == "auto" && !default_recording && areas == 4 {
             Some(format!("record = {record}"))
@@ -2230,7 +2232,7 @@ fn bench_lockstep(
                 ),
                 Some(sps >= 0.5 * inv_rtt),
             ));
-        } else if !pinned || dispatch != "auto" || tcp {
+        } else if !pinned || dispatch != "auto" || tcp || fifo {
             // A comparison, not a target.
         } else if areas == 4 {
             // What the transport leaves room for: the CPUs' steps/s if every delivery cost
