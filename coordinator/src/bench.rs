@@ -2077,10 +2077,11 @@ fn bench_lockstep(
         let mut sets = args.scenario_overrides.clone();
         sets.extend(config.sets(fifo_priority));
         sets.extend(fold_disturbances(scenario, areas));
-        if config.preset.is_some() {
-            // A scenario this grid cannot take (an area's parameters or impairments set for an
-            // area it does not have) skips the row and says why; the bench goes on.
-            if let Err(e) = Scenario::load_quietly(&args.scenario, &sets) {
+        let system = match Scenario::load_quietly(&args.scenario, &sets) {
+            Ok(s) => s.system,
+            // A scenario another grid cannot take (an area's parameters or impairments set for
+            // an area it does not have) skips that row and says why; the bench goes on.
+            Err(e) if config.preset.is_some() => {
                 eprintln!("[bench] lockstep {areas} areas: skipped ({e})");
                 lockstep.push(json!({
                     "areas": areas, "record": record, "cpu_affinity": config.cpu_affinity(),
@@ -2089,7 +2090,8 @@ fn bench_lockstep(
                 }));
                 continue;
             }
-        }
+            Err(e) => return Err(anyhow::Error::new(e)),
+        };
         let affinity = config.cpu_affinity();
         eprintln!(
             "[bench] lockstep {areas} areas, {duration} s simulated, runtime.record = {record}, \
@@ -2108,9 +2110,6 @@ fn bench_lockstep(
         // What the CPUs allow if every delivery cost what a ping-pong delivery costs and
         // nothing else did: the transport's ceiling, with Zenoh and with a raw socket, for a
         // lone pair on one CPU and for pairs crowded as the run's nodes are.
-        let system = Scenario::load_quietly(&args.scenario, &sets)
-            .map_err(anyhow::Error::new)?
-            .system;
         let deliveries = deliveries_per_step(&system, t["record"].as_str().unwrap_or("?"));
         let allowed = crate::launch::allowed_cpus().len();
         let cpus = allowed.max(1) as f64;

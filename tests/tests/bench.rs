@@ -336,7 +336,7 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
         assert!(timed > 0.0 && timed <= whole * 1.02, "{variant}: {ping}");
     }
     // Crowded: pairs on every CPU at once, as many per CPU as the busiest CPU of the 4-area
-    // run has (and, in `crowded_denser`, of the 16-area run), each pair's own figures kept.
+    // run has (and of the 16- and 2-area runs where theirs differ), each pair's own figures kept.
     let cpus = bench["machine"]["allowed_cpus"]
         .as_array()
         .map_or(0, |c| c.len());
@@ -349,36 +349,35 @@ fn bench_quick_measures_every_target_and_its_peers_agree() {
             areas.div_ceil(cpus)
         }
     };
-    let denser = pingpong["crowded_denser"]
-        .as_array()
-        .expect("crowded_denser");
-    assert_eq!(
-        denser.len(),
-        usize::from(busiest(16) != busiest(4)),
-        "{denser:?}"
-    );
     let mut crowded_runs = vec![
         ("in callbacks", &pingpong["crowded_in_callbacks"], false, 4),
         ("raw TCP", &pingpong["crowded_raw_socket"], true, 4),
     ];
-    for d in denser {
-        assert_eq!(d["for_areas"], 16, "{d}");
-        crowded_runs.push(("denser, in callbacks", &d["in_callbacks"], false, 16));
-        crowded_runs.push(("denser, raw TCP", &d["raw_socket"], true, 16));
-    }
-    // And of the 2-area run, where it puts fewer pairs on a CPU than the 4-area run.
-    let sparser = pingpong["crowded_sparser"]
-        .as_array()
-        .expect("crowded_sparser");
-    assert_eq!(
-        sparser.len(),
-        usize::from(busiest(2) != busiest(4)),
-        "{sparser:?}"
-    );
-    for d in sparser {
-        assert_eq!(d["for_areas"], 2, "{d}");
-        crowded_runs.push(("sparser, in callbacks", &d["in_callbacks"], false, 2));
-        crowded_runs.push(("sparser, raw TCP", &d["raw_socket"], true, 2));
+    // And of the 16-area run (denser) and the 2-area run (sparser), where their busiest CPU
+    // differs from the 4-area run's.
+    for (key, areas, ways) in [
+        (
+            "crowded_denser",
+            16,
+            ["denser, in callbacks", "denser, raw TCP"],
+        ),
+        (
+            "crowded_sparser",
+            2,
+            ["sparser, in callbacks", "sparser, raw TCP"],
+        ),
+    ] {
+        let others = pingpong[key].as_array().expect(key);
+        assert_eq!(
+            others.len(),
+            usize::from(busiest(areas) != busiest(4)),
+            "{key}: {others:?}"
+        );
+        for d in others {
+            assert_eq!(d["for_areas"], areas, "{d}");
+            crowded_runs.push((ways[0], &d["in_callbacks"], false, areas));
+            crowded_runs.push((ways[1], &d["raw_socket"], true, areas));
+        }
     }
     for (way, crowded, raw, areas) in crowded_runs {
         assert_eq!(
