@@ -1989,68 +1989,7 @@ fn bench_lockstep(
     let rounds = args.lockstep_rounds.unwrap_or(if quick { 1 } else { 3 });
     let fifo_priority = crate::scenario::DEFAULT_FIFO_PRIORITY as u8;
     let fifo_refused = fifo_refusal(fifo_priority);
-    let default_4 = LockstepRow {
-        // The paper's 4, unless the user's overrides chose another grid: the rows are labelled,
-        // and judged against the 4-area targets, by the grid they ran.
-        areas: scenario.area_count(),
-        preset: None,
-        simulated_s: paper_duration,
-        record: "auto",
-        pinned: true,
-        dispatch: "auto",
-        fifo: false,
-        tcp: false,
-    };
-    let mut plan = vec![LockstepRow {
-        dispatch: "thread",
-        ..default_4
-    }];
-    for round in 0..rounds {
-        plan.push(default_4);
-        plan.push(LockstepRow {
-            record: "all",
-            ..default_4
-        });
-        plan.push(LockstepRow {
-            fifo: true,
-            ..default_4
-        });
-        plan.push(LockstepRow {
-            pinned: false,
-            ..default_4
-        });
-        plan.push(LockstepRow {
-            tcp: true,
-            ..default_4
-        });
-        if round == 0 {
-            // Two areas (five processes, six deliveries a step) beside four and sixteen: how
-            // the steps/s fall as the deliveries per step grow, with the transport the same.
-            let two_areas = LockstepRow {
-                areas: 2,
-                preset: Some(TWO_AREA_PRESET),
-                ..default_4
-            };
-            plan.push(two_areas);
-            let sixteen_areas = LockstepRow {
-                areas: 16,
-                preset: Some("sparse-random-16"),
-                simulated_s: sixteen,
-                ..default_4
-            };
-            plan.extend([
-                sixteen_areas,
-                LockstepRow {
-                    record: "all",
-                    ..sixteen_areas
-                },
-                LockstepRow {
-                    record: "measurements",
-                    ..default_4
-                },
-            ]);
-        }
-    }
+    let mut plan = lockstep_plan(scenario.area_count(), paper_duration, sixteen, rounds);
     let mut lockstep = Vec::new();
     if let Some(e) = &fifo_refused {
         eprintln!("[bench] lockstep 4 areas, scheduling = fifo: skipped ({e})");
@@ -2202,17 +2141,8 @@ fn bench_lockstep(
         } else if !pinned && default_recording && dispatch == "auto" && areas == 4 {
             unpinned_4 = Some(sps);
         }
-        // A variant of the target row judged beside it: another recording, or `SCHED_FIFO`
-        // (not the default: it takes root or CAP_SYS_NICE, and would starve the machine's
-        // other work for the run).
-        let variant = if fifo && areas == 4 {
-            Some("scheduling = fifo".to_string())
-        } else if pinned && dispatch == "auto" && !default_recording && areas == 4 {
-            Some(format!("record = {record}"))
-        } else {
-            None
-        };
-        if let Some(variant) = variant {
+        let role = config.role();
+        if let RowRole::Variant(variant) = role {
             targets.push(target(
                 &format!("({variant}) lockstep 4 areas >= 5,000 control steps/s"),
                 format!(
@@ -2231,9 +2161,7 @@ fn bench_lockstep(
                 ),
                 Some(sps >= 0.5 * inv_rtt),
             ));
-        } else if !pinned || dispatch != "auto" || tcp || fifo {
-            // A comparison, not a target.
-        } else if areas == 4 {
+        } else if role == RowRole::Target {
             // What the transport leaves room for: the CPUs' steps/s if every delivery cost
             // what the cheapest ping-pong delivery costs and nothing else cost anything.
             let ceiling = zenoh_ceiling;
@@ -2267,7 +2195,7 @@ fn bench_lockstep(
                 Some(mb < 30.0 && procs["node_processes_seen"].as_u64().unwrap_or(0) > 0),
             ));
             cost.insert("lockstep_4".into(), procs.clone());
-        } else if default_recording {
+        } else if role == RowRole::OtherGrid && default_recording {
             cost.insert(format!("lockstep_{areas}"), procs.clone());
         }
     }
@@ -2300,6 +2228,85 @@ fn bench_lockstep(
     );
 
     Ok(())
+}
+
+/// The lockstep part's runs in order (see [`bench_lockstep`]): the scenario's own grid of
+/// `scenario_areas` (the paper's 4 unless the user's overrides chose another) in `rounds`
+/// alternating rounds, and once each the smaller and larger grids beside it.
+fn lockstep_plan(
+    scenario_areas: usize,
+    paper_duration: f64,
+    sixteen_s: f64,
+    rounds: u32,
+) -> Vec<LockstepRow> {
+    let default_row = LockstepRow {
+        // The paper's 4, unless the user's overrides chose another grid: the rows are labelled,
+        // and judged against the 4-area targets, by the grid they ran.
+        areas: scenario_areas,
+        preset: None,
+        simulated_s: paper_duration,
+        record: "auto",
+        pinned: true,
+        dispatch: "auto",
+        fifo: false,
+        tcp: false,
+    };
+    let mut plan = vec![LockstepRow {
+        dispatch: "thread",
+        ..default_row
+    }];
+    for round in 0..rounds {
+        plan.push(default_row);
+        plan.push(LockstepRow {
+            record: "all",
+            ..default_row
+        });
+        plan.push(LockstepRow {
+            fifo: true,
+            ..default_row
+        });
+        plan.push(LockstepRow {
+            pinned: false,
+            ..default_row
+        });
+        plan.push(LockstepRow {
+            tcp: true,
+            ..default_row
+        });
+        if round == 0 {
+            // Two areas (five processes, six deliveries a step) beside four and sixteen: how
+            // the steps/s fall as the deliveries per step grow, with the transport the same.
+            // A grid the scenario's own rows already run is not run again under a preset (its
+            // rows would share their directory and their entry by grid size).
+            if scenario_areas != 2 {
+                plan.push(LockstepRow {
+                    areas: 2,
+                    preset: Some(TWO_AREA_PRESET),
+                    ..default_row
+                });
+            }
+            if scenario_areas != 16 {
+                let sixteen_areas = LockstepRow {
+                    areas: 16,
+                    preset: Some("sparse-random-16"),
+                    simulated_s: sixteen_s,
+                    ..default_row
+                };
+                plan.extend([
+                    sixteen_areas,
+                    LockstepRow {
+                        record: "all",
+                        ..sixteen_areas
+                    },
+                ]);
+            }
+            plan.push(LockstepRow {
+                record: "measurements",
+                ..default_row
+            });
+        }
+    }
+    plan
 }
 
 /// The bench's smallest lockstep grid.
@@ -2343,7 +2350,38 @@ struct LockstepRow {
     tcp: bool,
 }
 
+/// What a lockstep row is for: the targets are for the paper's 4 areas, so a row on another
+/// grid is reported and never judged.
+#[derive(Clone, Debug, PartialEq)]
+enum RowRole {
+    /// The default configuration on 4 areas, judged against the targets.
+    Target,
+    /// Another recording or `SCHED_FIFO` on 4 areas, judged beside the target row (not the
+    /// default: FIFO takes root or CAP_SYS_NICE, and would starve the machine's other work).
+    Variant(String),
+    /// A setting compared with the default (unpinned, on the node threads, TCP), not judged.
+    Comparison,
+    /// The default or a recording on a grid other than 4 areas, reported only.
+    OtherGrid,
+}
+
 impl LockstepRow {
+    fn role(&self) -> RowRole {
+        let four = self.areas == 4;
+        let in_callbacks_pinned = self.pinned && self.dispatch == "auto";
+        if self.fifo && four {
+            RowRole::Variant("scheduling = fifo".into())
+        } else if in_callbacks_pinned && !self.tcp && !self.fifo && self.record != "auto" && four {
+            RowRole::Variant(format!("record = {}", self.record))
+        } else if !in_callbacks_pinned || self.tcp || self.fifo {
+            RowRole::Comparison
+        } else if four {
+            RowRole::Target
+        } else {
+            RowRole::OtherGrid
+        }
+    }
+
     fn cpu_affinity(&self) -> &'static str {
         if self.pinned {
             "areas"
@@ -2844,20 +2882,18 @@ fn pairs(n: &Value) -> String {
     }
 }
 
-fn print_table(r: &Value, targets: &[Target]) -> Result<()> {
-    crate::outln!(
-        "\n== in-process, paper scenario ({} steps) ==",
-        r["inprocess"]["steps"]
-    );
-    let t = &r["inprocess"]["times"];
+/// The in-process part's section of the table.
+fn print_inprocess(p: &Value) -> Result<()> {
+    crate::outln!("\n== in-process, paper scenario ({} steps) ==", p["steps"]);
+    let t = &p["times"];
     crate::outln!(
         "ours: GITSMC {:.2} ms  PI {:.2} ms  none {:.2} ms (best of {})",
         f(t, &["gitsmc_s"]) * 1e3,
         f(t, &["pi_s"]) * 1e3,
         f(t, &["none_s"]) * 1e3,
-        r["inprocess"]["best_of"]
+        p["best_of"]
     );
-    if let Some(runs) = r["inprocess"]["peers"]["runs"].as_object() {
+    if let Some(runs) = p["peers"]["runs"].as_object() {
         crate::outln!(
             "{:<8} {:<11} {:>10} {:>12} {:>12}",
             "law",
@@ -2882,27 +2918,43 @@ fn print_table(r: &Value, targets: &[Target]) -> Result<()> {
             }
         }
     }
+    Ok(())
+}
+
+/// The scaling part's section of the table.
+fn print_scaling(scaling: &Value) -> Result<()> {
     crate::outln!("\n== scaling (GITSMC, sparse-random-N) ==");
-    if let Some(runs) = r["scaling"]["runs"].as_array() {
-        for s in runs {
+    if let Some(runs) = scaling["runs"].as_array() {
+        for run in runs {
             crate::outln!(
                 "N={:<5} lines {:<5} simulate loop {:>9.2} ms  {:>7.1} ns/area-step  stable {} | kernel {:>6.1} | compact {:>6.1} ns/area-step (ISE diff {:.0e})",
-                s["areas"],
-                s["tie_lines"],
-                f(s, &["loop_best_s"]) * 1e3,
-                f(s, &["ns_per_area_step"]),
-                s["stable"],
-                f(s, &["kernel_ns_per_area_step"]),
-                f(s, &["compact_ns_per_area_step"]),
-                f(s, &["compact_ise_rel_diff_to_simulate"])
+                run["areas"],
+                run["tie_lines"],
+                f(run, &["loop_best_s"]) * 1e3,
+                f(run, &["ns_per_area_step"]),
+                run["stable"],
+                f(run, &["kernel_ns_per_area_step"]),
+                f(run, &["compact_ns_per_area_step"]),
+                f(run, &["compact_ise_rel_diff_to_simulate"])
             );
         }
         crate::outln!(
             "exponent 64..1024: simulate {:.3}; kernel (same calls, no trace/channel layer) {:.3}; compact prototype {:.3}",
-            f(&r["scaling"], &["exponent_64_1024_lsq"]),
-            f(&r["scaling"], &["kernel_exponent_64_1024_lsq"]),
-            f(&r["scaling"], &["compact_prototype_exponent_64_1024_lsq"])
+            f(scaling, &["exponent_64_1024_lsq"]),
+            f(scaling, &["kernel_exponent_64_1024_lsq"]),
+            f(scaling, &["compact_prototype_exponent_64_1024_lsq"])
         );
+    }
+    Ok(())
+}
+
+fn print_table(r: &Value, targets: &[Target]) -> Result<()> {
+    // A section per part that ran: `--only batch` prints no in-process or scaling heading.
+    if r["inprocess"].is_object() {
+        print_inprocess(&r["inprocess"])?;
+    }
+    if r["scaling"].is_object() {
+        print_scaling(&r["scaling"])?;
     }
     if r["recorder"].is_object() {
         let rec = &r["recorder"];
@@ -3389,6 +3441,61 @@ mod tests {
             deliveries_per_step(&sixteen, "measurements"),
             (3 * 16 + ends) as f64
         );
+    }
+
+    #[test]
+    fn lockstep_rows_are_judged_only_on_the_four_areas_the_targets_are_for() {
+        use std::collections::BTreeSet;
+        let roles = |plan: &[LockstepRow]| -> Vec<(usize, RowRole)> {
+            plan.iter().map(|row| (row.areas, row.role())).collect()
+        };
+        // Each configuration has its own directory; a configuration run in several rounds
+        // reuses its own.
+        let directories_are_per_configuration = |plan: &[LockstepRow]| {
+            let mut configs: Vec<LockstepRow> = Vec::new();
+            for row in plan {
+                if !configs.contains(row) {
+                    configs.push(*row);
+                }
+            }
+            let dirs: BTreeSet<String> = configs.iter().map(|c| c.directory_name()).collect();
+            dirs.len() == configs.len()
+        };
+
+        // The paper's grid: the default judged once per round, FIFO and the other recordings
+        // beside it, 2 and 16 areas reported.
+        let plan = lockstep_plan(4, 50.0, 20.0, 3);
+        let r = roles(&plan);
+        assert_eq!(r.iter().filter(|(_, x)| *x == RowRole::Target).count(), 3);
+        assert!(r.contains(&(4, RowRole::Variant("scheduling = fifo".into()))));
+        assert!(r.contains(&(4, RowRole::Variant("record = all".into()))));
+        assert!(r.contains(&(4, RowRole::Variant("record = measurements".into()))));
+        assert!(r.contains(&(2, RowRole::OtherGrid)));
+        assert!(r.contains(&(16, RowRole::OtherGrid)));
+        assert!(
+            r.iter()
+                .all(|(areas, x)| *areas == 4
+                    || matches!(x, RowRole::OtherGrid | RowRole::Comparison))
+        );
+        assert!(directories_are_per_configuration(&plan));
+
+        // A 16-area scenario (`--set system.preset=...`): its own rows are labelled 16 and
+        // nothing is judged; the 16-area preset rows are not run beside them again.
+        let plan = lockstep_plan(16, 50.0, 20.0, 3);
+        assert!(plan.iter().all(|row| row.areas == 16 || row.areas == 2));
+        assert!(plan
+            .iter()
+            .all(|row| row.preset != Some("sparse-random-16")));
+        assert!(roles(&plan)
+            .iter()
+            .all(|(_, x)| matches!(x, RowRole::OtherGrid | RowRole::Comparison)));
+        assert!(directories_are_per_configuration(&plan));
+
+        // A 2-area scenario is not run a second time under the 2-area preset.
+        let plan = lockstep_plan(2, 50.0, 20.0, 1);
+        assert!(plan.iter().all(|row| row.preset != Some(TWO_AREA_PRESET)));
+        assert!(plan.iter().any(|row| row.areas == 16));
+        assert!(directories_are_per_configuration(&plan));
     }
 
     #[test]
