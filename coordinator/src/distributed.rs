@@ -187,7 +187,16 @@ struct NodeReport {
     /// The node's scheduling class when the run started: read from /proc for the nodes this
     /// coordinator spawned, else as the node reported it in its status.
     scheduling: Option<transport::sched::Policy>,
+    /// The wire format version of the first status on this node's key that this coordinator
+    /// could not read, and when it came: a node built from another version, refused after
+    /// [`FOREIGN_VERSION_GRACE`] rather than waited for until the ready timeout.
+    foreign_version: Option<(u16, Instant)>,
 }
+
+/// How long a node's statuses may come only in another wire format version before the run is
+/// refused. Not at once: anything that can put on a status key (the fault test's injector, a
+/// stray process) could then refuse a run whose real node was a moment from its first status.
+const FOREIGN_VERSION_GRACE: Duration = Duration::from_secs(5);
 
 fn node_name(role: Role, area: usize) -> String {
     format!("{}-{}", role.key_segment(), area)
@@ -734,9 +743,9 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                 }
                 return Ok(progressed);
             }
-            KeyKind::Status { role, index } => {
-                if let Ok(s) = proto::decode::<NodeStatus>(&msg.payload) {
-                    if role != Role::Coordinator {
+            KeyKind::Status { role, index } if role != Role::Coordinator => {
+                match proto::decode::<NodeStatus>(&msg.payload) {
+                    Ok(s) => {
                         let r = reports.entry(node_name(role, index as usize)).or_default();
                         match s.state {
                             NodeState::Ready | NodeState::Running => r.ready = true,
@@ -746,6 +755,16 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                         }
                         r.status = Some(s);
                     }
+                    // The version leads every header in every version, so it can be read
+                    // from a node whose messages cannot.
+                    Err(proto::DecodeError::UnsupportedVersion { got }) => {
+                        reports
+                            .entry(node_name(role, index as usize))
+                            .or_default()
+                            .foreign_version
+                            .get_or_insert((got, Instant::now()));
+                    }
+                    Err(_) => {}
                 }
             }
             _ => {}
@@ -775,6 +794,28 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             ));
         }
         if failure.is_some() {
+            break;
+        }
+        // A node heard only in another version (no status of it readable).
+        if let Some((name, got)) = reports
+            .iter()
+            .find_map(|(name, r)| match r.foreign_version {
+                Some((got, since))
+                    if r.status.is_none()
+                        && !r.ready
+                        && since.elapsed() >= FOREIGN_VERSION_GRACE =>
+                {
+                    Some((name, got))
+                }
+                _ => None,
+            })
+        {
+            failure = Some(format!(
+                "{name} speaks wire format version {got}, this coordinator version {}: every \
+                 node of a run must be built from the same version (docs/wire-format.md, \
+                 \"Versioning\")",
+                proto::FORMAT_VERSION
+            ));
             break;
         }
         if Instant::now() > ready_deadline {

@@ -217,3 +217,74 @@ fn a_realtime_controller_of_an_outside_plant_answers_on_its_node_thread() {
     let status = plant.wait_bounded(Duration::from_secs(30)).status;
     assert!(status.success(), "the outside plant failed: {status}");
 }
+
+/// An outside node built from another wire format version: its statuses cannot be read, so it
+/// would never count as ready. The coordinator says so, naming the node and both versions, a
+/// few seconds after it first hears it, instead of at the ready timeout (600 s with an
+/// outside node).
+#[test]
+fn an_outside_node_of_another_wire_version_is_refused_by_name() {
+    use proto::{Header, MessageKind, NodeState, NodeStatus, Role};
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    use zenoh::Wait;
+
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let dir = temp_dir("foreign-version");
+    let run_id = format!("foreign{}", std::process::id());
+    let mut coord = Guard::spawn(
+        Command::new(binary("coordinator"))
+            .args(["run", paper_scenario().to_str().unwrap()])
+            .args(["--mode", "lockstep", "--json", "--no-plots"])
+            .args(["--external", "plant-2", "--listen", &endpoint])
+            .args(["--run-id", &run_id, "--set", "time.duration_s=10"])
+            .args(["--out", dir.to_str().unwrap()])
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    );
+    // Plant 2 as an older build would announce itself: a `Ready` status whose leading version
+    // (one varint byte) is the previous one.
+    let older = proto::FORMAT_VERSION - 1;
+    let session = transport::open_session(&transport::ZenohArgs {
+        zenoh_config: None,
+        connect: vec![endpoint.clone()],
+        listen: vec![],
+    })
+    .expect("the test's session");
+    let run = proto::keys::RunId::new(run_id.clone()).unwrap();
+    let key = proto::keys::status(&run, Role::Plant, 2);
+    let stop = Arc::new(AtomicBool::new(false));
+    let announcer = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let mut seq = 0;
+            while !stop.load(Ordering::Relaxed) {
+                let status = NodeStatus {
+                    header: Header::new(MessageKind::NodeStatus, Role::Plant, 2, seq, 0, 0.0),
+                    state: NodeState::Ready,
+                    counters: Default::default(),
+                    process: Default::default(),
+                };
+                let mut payload = proto::encode(&status);
+                assert_eq!(payload[0] as u16, proto::FORMAT_VERSION);
+                payload[0] = older as u8;
+                let _ = session.put(key.clone(), payload).wait();
+                seq += 1;
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            transport::close_session(session);
+        })
+    };
+    // Well before the 600 s an outside node is given to be ready (wait_bounded panics after).
+    let out = coord.wait_bounded(Duration::from_secs(90));
+    stop.store(true, Ordering::Relaxed);
+    announcer.join().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "a run with a foreign node went on");
+    let expected = format!(
+        "plant-2 speaks wire format version {older}, this coordinator version {}",
+        proto::FORMAT_VERSION
+    );
+    assert!(stderr.contains(&expected), "{stderr}");
+}
