@@ -11,6 +11,9 @@
 //! many commands for area 1 as for the unattacked area 2, and the rogues saw no measurement.
 //! The same run from a deployment written with `--no-acl` (TLS only) shows the rogue, which
 //! proves the test can fail.
+//!
+//! And the example router configuration in `deploy/router/router.json5` is what
+//! `deploy-config` writes for the example deployment today, rules and all.
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -362,5 +365,45 @@ fn only_the_right_controller_commands_an_area() {
     assert!(
         refused > 0 || s["indices"] != sim["indices"],
         "without access control plant 1 must show the rogue: {plant}"
+    );
+}
+
+/// deploy/router/router.json5 says it is `deploy-config`'s output for the example deployment
+/// (docs/deploy.md). Until 2026-12-25 it had fallen behind the generator: no clock-query rules
+/// (a restarted controller could not fetch `Start`), no `area/<i>/record` puts (no lockstep
+/// recording by default). Compared as JSON; the comments are the file's own.
+#[test]
+fn the_example_router_configuration_is_what_deploy_config_writes() {
+    let out = temp_dir("router-example");
+    let (ok, _, err) = coordinator(
+        &[
+            "deploy-config",
+            paper_scenario().to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--router",
+            "tls/192.168.50.10:7447",
+            "--cert-dir",
+            "/etc/lfc",
+        ],
+        Duration::from_secs(60),
+    );
+    assert!(ok, "deploy-config: {err}");
+    // The generator writes JSON under whole-line comments.
+    let json = |path: &Path| -> Value {
+        let text = std::fs::read_to_string(path).unwrap();
+        let body: String = text
+            .lines()
+            .filter(|line| !line.trim_start().starts_with("//"))
+            .collect::<Vec<_>>()
+            .join("\n");
+        serde_json::from_str(&body).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+    };
+    let committed = json(&workspace().join("deploy/router/router.json5"));
+    let written = json(&out.join("router.json5"));
+    assert!(
+        committed == written,
+        "deploy/router/router.json5 differs from what deploy-config writes now; regenerate it \
+         (docs/deploy.md)"
     );
 }
