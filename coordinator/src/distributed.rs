@@ -187,10 +187,10 @@ struct NodeReport {
     /// The node's scheduling class when the run started: read from /proc for the nodes this
     /// coordinator spawned, else as the node reported it in its status.
     scheduling: Option<transport::sched::Policy>,
-    /// The wire format version of the first status on this node's key that this coordinator
-    /// could not read, and when it came: a node built from another version, refused after
-    /// [`FOREIGN_VERSION_GRACE`] rather than waited for until the ready timeout.
-    foreign_version: Option<(u16, Instant)>,
+}
+
+fn node_name(role: Role, area: usize) -> String {
+    format!("{}-{}", role.key_segment(), area)
 }
 
 /// How long a node's statuses may come only in another wire format version before the run is
@@ -198,8 +198,42 @@ struct NodeReport {
 /// stray process) could then refuse a run whose real node was a moment from its first status.
 const FOREIGN_VERSION_GRACE: Duration = Duration::from_secs(5);
 
-fn node_name(role: Role, area: usize) -> String {
-    format!("{}-{}", role.key_segment(), area)
+/// The node and the wire format version of a status this coordinator cannot read because it
+/// is of another version. The version leads every header in every version, so it can be read
+/// from a node whose messages cannot.
+///
+/// Kept out of the run loop's message handler: that code carries the PGO profile's counts
+/// (pgo/README.md), which an edit to it would lose.
+fn foreign_status_version(msg: &Incoming) -> Option<(String, u16)> {
+    let (_, KeyKind::Status { role, index }) = keys::parse_key_with_run(&msg.key)? else {
+        return None;
+    };
+    match proto::decode_header(&msg.payload) {
+        Err(proto::DecodeError::UnsupportedVersion { got }) if role != Role::Coordinator => {
+            Some((node_name(role, index as usize), got))
+        }
+        _ => None,
+    }
+}
+
+/// Why the run is refused, if a node not yet ready has been heard only in another wire format
+/// version (none of its statuses readable) for [`FOREIGN_VERSION_GRACE`].
+fn foreign_version_refusal(
+    foreign: &BTreeMap<String, (u16, Instant)>,
+    reports: &BTreeMap<String, NodeReport>,
+) -> Option<String> {
+    foreign.iter().find_map(|(name, (got, since))| {
+        let heard = reports.get(name);
+        let readable = heard.is_some_and(|r| r.status.is_some() || r.ready);
+        (!readable && since.elapsed() >= FOREIGN_VERSION_GRACE).then(|| {
+            format!(
+                "{name} speaks wire format version {got}, this coordinator version {}: every \
+                 node of a run must be built from the same version (docs/wire-format.md, \
+                 \"Versioning\")",
+                proto::FORMAT_VERSION
+            )
+        })
+    })
 }
 
 /// What a node's departure means for the run, judged once everything it sent has been read
@@ -743,9 +777,9 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                 }
                 return Ok(progressed);
             }
-            KeyKind::Status { role, index } if role != Role::Coordinator => {
-                match proto::decode::<NodeStatus>(&msg.payload) {
-                    Ok(s) => {
+            KeyKind::Status { role, index } => {
+                if let Ok(s) = proto::decode::<NodeStatus>(&msg.payload) {
+                    if role != Role::Coordinator {
                         let r = reports.entry(node_name(role, index as usize)).or_default();
                         match s.state {
                             NodeState::Ready | NodeState::Running => r.ready = true,
@@ -755,16 +789,6 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                         }
                         r.status = Some(s);
                     }
-                    // The version leads every header in every version, so it can be read
-                    // from a node whose messages cannot.
-                    Err(proto::DecodeError::UnsupportedVersion { got }) => {
-                        reports
-                            .entry(node_name(role, index as usize))
-                            .or_default()
-                            .foreign_version
-                            .get_or_insert((got, Instant::now()));
-                    }
-                    Err(_) => {}
                 }
             }
             _ => {}
@@ -773,6 +797,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     };
 
     // 1. Wait for every node to be ready.
+    let mut foreign_versions: BTreeMap<String, (u16, Instant)> = BTreeMap::new();
     let ready_deadline = Instant::now()
         + Duration::from_secs(if opts.attach || !opts.external.is_empty() {
             600
@@ -796,26 +821,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         if failure.is_some() {
             break;
         }
-        // A node heard only in another version (no status of it readable).
-        if let Some((name, got)) = reports
-            .iter()
-            .find_map(|(name, r)| match r.foreign_version {
-                Some((got, since))
-                    if r.status.is_none()
-                        && !r.ready
-                        && since.elapsed() >= FOREIGN_VERSION_GRACE =>
-                {
-                    Some((name, got))
-                }
-                _ => None,
-            })
-        {
-            failure = Some(format!(
-                "{name} speaks wire format version {got}, this coordinator version {}: every \
-                 node of a run must be built from the same version (docs/wire-format.md, \
-                 \"Versioning\")",
-                proto::FORMAT_VERSION
-            ));
+        failure = foreign_version_refusal(&foreign_versions, &reports);
+        if failure.is_some() {
             break;
         }
         if Instant::now() > ready_deadline {
@@ -828,6 +835,11 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             break;
         }
         if let Ok(msg) = rx.recv_timeout(Duration::from_millis(50)) {
+            if let Some((name, got)) = foreign_status_version(&msg) {
+                foreign_versions
+                    .entry(name)
+                    .or_insert((got, Instant::now()));
+            }
             handle(msg, &mut recorder, &mut reports, &mut last_step_seen)?;
         }
     }
@@ -1688,6 +1700,65 @@ fn plant_at(step: Option<u64>) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_node_heard_only_in_another_version_is_refused_after_the_grace_not_before() {
+        let run = proto::keys::RunId::new("r1").unwrap();
+        let status = |version: u8| {
+            let mut payload = proto::encode(&NodeStatus {
+                header: proto::Header::new(
+                    proto::MessageKind::NodeStatus,
+                    Role::Plant,
+                    2,
+                    0,
+                    0,
+                    0.0,
+                ),
+                state: NodeState::Ready,
+                counters: Default::default(),
+                process: Default::default(),
+            });
+            payload[0] = version;
+            Incoming {
+                key: keys::status(&run, Role::Plant, 2),
+                payload,
+                wall_ns: 0,
+            }
+        };
+        let ours = proto::FORMAT_VERSION as u8;
+        assert_eq!(foreign_status_version(&status(ours)), None);
+        assert_eq!(
+            foreign_status_version(&status(ours - 1)),
+            Some(("plant-2".to_string(), (ours - 1) as u16))
+        );
+        // Another key's foreign payload is the subscribers' business, not a node's status.
+        let mut meas = status(ours - 1);
+        meas.key = keys::measurement(&run, 2);
+        assert_eq!(foreign_status_version(&meas), None);
+
+        let long_ago = Instant::now() - FOREIGN_VERSION_GRACE - Duration::from_millis(1);
+        let foreign = |since| BTreeMap::from([("plant-2".to_string(), (2u16, since))]);
+        let mut reports = BTreeMap::new();
+        // Within the grace: not yet.
+        assert_eq!(
+            foreign_version_refusal(&foreign(Instant::now()), &reports),
+            None
+        );
+        let refusal = foreign_version_refusal(&foreign(long_ago), &reports).unwrap();
+        assert!(
+            refusal.starts_with("plant-2 speaks wire format version 2"),
+            "{refusal}"
+        );
+        // A readable status of the same node (the foreign one was someone else's put): no.
+        reports.insert(
+            "plant-2".to_string(),
+            NodeReport {
+                ready: true,
+                ..Default::default()
+            },
+        );
+        assert_eq!(foreign_version_refusal(&foreign(long_ago), &reports), None);
+    }
 
     #[test]
     fn runtime_link_is_unix_only_for_a_run_the_coordinator_configures_and_starts_entirely() {
