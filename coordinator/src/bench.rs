@@ -1992,9 +1992,10 @@ fn bench_lockstep(
     let mut plan = lockstep_plan(scenario.area_count(), paper_duration, sixteen, rounds);
     let mut lockstep = Vec::new();
     if let Some(e) = &fifo_refused {
-        eprintln!("[bench] lockstep 4 areas, scheduling = fifo: skipped ({e})");
+        let areas = scenario.area_count();
+        eprintln!("[bench] lockstep {areas} areas, scheduling = fifo: skipped ({e})");
         lockstep.push(json!({
-            "areas": 4, "record": "auto", "cpu_affinity": "areas", "dispatch": "auto",
+            "areas": areas, "record": "auto", "cpu_affinity": "areas", "dispatch": "auto",
             "scheduling": {"setting": "fifo"}, "skipped": e,
         }));
         plan.retain(|row| !row.fifo);
