@@ -1055,6 +1055,36 @@ impl BenchArgs {
     }
 }
 
+/// The networked parts start these beside the coordinator; checked before anything runs, so
+/// that a bench after `scripts/paper.sh` (which builds only the coordinator and the nodes) says
+/// what is missing at once rather than failing minutes in.
+fn check_network_binaries(args: &BenchArgs) -> Result<()> {
+    let parts = args.parts();
+    if !parts.contains(&BenchPart::Lockstep) && !parts.contains(&BenchPart::Realtime) {
+        return Ok(());
+    }
+    let dir = bin_dir(args);
+    let missing: Vec<&str> = [
+        "coordinator",
+        "plant-node",
+        "controller-node",
+        "lfc-pingpong",
+    ]
+    .into_iter()
+    .filter(|name| !dir.join(name).is_file())
+    .collect();
+    if missing.is_empty() {
+        return Ok(());
+    }
+    bail!(
+        "the lockstep and realtime parts run {} from {}, which is not there: build every \
+         binary with scripts/build.sh (scripts/paper.sh builds only the coordinator and the \
+         nodes), point --bin-dir at them, or leave those parts out with --no-network",
+        missing.join(", "),
+        dir.display()
+    )
+}
+
 /// `coordinator bench`.
 pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
     let started = Instant::now();
@@ -1064,6 +1094,7 @@ pub fn cmd_bench(args: &BenchArgs, set: &[String]) -> Result<()> {
     };
     create_dir(&args.out)?;
     let scenario = Scenario::load(&args.scenario, set).map_err(anyhow::Error::new)?;
+    check_network_binaries(args)?;
     let quick = args.quick;
     let mut report = serde_json::Map::new();
     let mut targets: Vec<Target> = Vec::new();

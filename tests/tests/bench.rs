@@ -832,6 +832,32 @@ fn bench_only_runs_the_parts_asked_for() {
         stderr.contains("lockstp") && stderr.contains("lockstep") && stderr.contains("in-process"),
         "{stderr}"
     );
+
+    // The networked parts without their binaries (a directory with none of them, as a bench
+    // after scripts/paper.sh lacks lfc-pingpong): refused before anything runs, naming what is
+    // missing and where.
+    let empty = dir.join("no-binaries");
+    std::fs::create_dir_all(&empty).unwrap();
+    let (ok, _, stderr) = coordinator(
+        &[
+            "bench",
+            "--quick",
+            "--only",
+            "batch,lockstep",
+            "--bin-dir",
+            empty.to_str().unwrap(),
+            "--out",
+            out_arg,
+        ],
+        Duration::from_secs(30),
+    );
+    assert!(!ok, "{stderr}");
+    assert!(
+        stderr.contains("coordinator, plant-node, controller-node, lfc-pingpong")
+            && stderr.contains(empty.to_str().unwrap())
+            && !stderr.contains("[bench] batch:"),
+        "{stderr}"
+    );
 }
 
 #[test]
