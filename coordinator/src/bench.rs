@@ -1077,11 +1077,16 @@ fn check_network_binaries(args: &BenchArgs) -> Result<()> {
         return Ok(());
     }
     bail!(
-        "the lockstep and realtime parts run {} from {}, which is not there: build every \
+        "the lockstep and realtime parts run {} from {}, where {} not there: build every \
          binary with scripts/build.sh (scripts/paper.sh builds only the coordinator and the \
          nodes), point --bin-dir at them, or leave those parts out with --no-network",
         missing.join(", "),
-        dir.display()
+        dir.display(),
+        if missing.len() == 1 {
+            "it is"
+        } else {
+            "they are"
+        }
     )
 }
 

@@ -22,8 +22,13 @@ pub struct Summary {
     /// "inprocess", "lockstep" or "realtime".
     pub mode: String,
     pub stable: bool,
-    /// Every area at the end: |df| < 1e-4 pu and |dP_tie| < 1e-3 pu.
+    /// Every area at the end: |df| < 1e-4 pu and |dP_tie| < 1e-3 pu. It judges the end
+    /// state only: read it with `areas_on_command_fallback_at_end`.
     pub regulated: bool,
+    /// Areas (1-based) whose plant stepped with the mu = 0 command fallback at the last step:
+    /// their controller was out of the loop at the end (its commands timed out or were refused
+    /// by the plant's bound), so `regulated` then describes the grid without it.
+    pub areas_on_command_fallback_at_end: Vec<usize>,
     pub duration_s: f64,
     pub indices: Indices,
     pub areas: Vec<AreaFigures>,
@@ -81,6 +86,17 @@ pub fn summarize(
     let regulated = areas
         .iter()
         .all(|a| a.final_df.abs() < 1e-4 && a.final_tie.abs() < 1e-3);
+    let areas_on_command_fallback_at_end = trace
+        .network
+        .iter()
+        .enumerate()
+        .filter(|(_, a)| {
+            a.fallback_episodes
+                .last()
+                .is_some_and(|(_, end)| end.is_none())
+        })
+        .map(|(i, _)| i + 1)
+        .collect();
     Summary {
         schema: SUMMARY_SCHEMA,
         scenario: scenario.name().to_string(),
@@ -88,6 +104,7 @@ pub fn summarize(
         mode: mode.to_string(),
         stable: is_stable(trace),
         regulated,
+        areas_on_command_fallback_at_end,
         duration_s: t_end,
         indices: indices(trace),
         areas,
@@ -300,6 +317,19 @@ pub fn area_table(summary: &Summary) -> String {
             s,
             "{:<5} {:>11.4e} {:>11.4e} {:>11.3e} {:>11.3e} {:>10} {:>10.4}",
             a.area, a.max_abs_df, a.max_abs_tie, a.final_df, a.final_tie, settle, a.control_tv
+        );
+    }
+    if !summary.areas_on_command_fallback_at_end.is_empty() {
+        let list: Vec<String> = summary
+            .areas_on_command_fallback_at_end
+            .iter()
+            .map(|a| a.to_string())
+            .collect();
+        let _ = writeln!(
+            s,
+            "controller out of the loop at the end (the plant's mu = 0 command fallback) in area{} {}",
+            if list.len() > 1 { "s" } else { "" },
+            list.join(", ")
         );
     }
     s

@@ -253,8 +253,30 @@ fn paper_literal_surface_does_not_regulate() {
         !summary.regulated || fell_back > 0,
         "regulated without a fallback"
     );
+    // A regulated end state here is the grid without some of its controllers, and the summary
+    // must say which.
+    assert!(
+        !summary.regulated || !summary.areas_on_command_fallback_at_end.is_empty(),
+        "regulated with every controller in the loop"
+    );
+    eprintln!(
+        "paper-literal: regulated {}, on the fallback at the end: {:?}\n{}",
+        summary.regulated,
+        summary.areas_on_command_fallback_at_end,
+        coordinator::report::area_table(&summary)
+    );
     assert!(!summary.stable || fell_back > 0);
     assert!(summary.linear_spectral_radius.unwrap() >= 1.0 - 1e-9);
+
+    // The designed surface regulates with every controller in the loop.
+    let s = load(&[]);
+    let c = cfg(&s, ControllerKind::Gitsmc);
+    let designed = summarize(&s, &simulate(&s, &c).unwrap(), "inprocess", 0.0, None);
+    assert!(designed.regulated && designed.stable);
+    assert_eq!(
+        designed.areas_on_command_fallback_at_end,
+        Vec::<usize>::new()
+    );
 }
 
 /// The scenario's steppers and its laws' linearisations.

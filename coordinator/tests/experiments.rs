@@ -184,6 +184,44 @@ fn sweep_grid_has_the_expected_shape_and_sees_instability() {
     assert_eq!(r.csv().lines().count(), 1 + 8);
 }
 
+/// A cell whose commands are all lost is stable because the plants ran without their
+/// controllers (mu = 0 after the command timeout); the cell says how much of the run that was.
+#[test]
+fn a_sweep_cell_says_how_long_the_plants_ran_without_their_controllers() {
+    let s = load(&["time.duration_s=40"]);
+    let spec = SweepSpec {
+        delays_s: vec![0.0],
+        losses: vec![0.0, 0.5, 1.0],
+        controllers: vec![ControllerKind::Pi],
+        delay_channel: Channel::Command,
+        loss_channel: Channel::Command,
+        jobs: 2,
+    };
+    let r = run_sweep(&s, &spec, &ProgressBar::hidden()).unwrap();
+    let fraction = |l: usize| r.cell(0, 0, l).metrics.command_fallback_fraction;
+    assert_eq!(fraction(0), 0.0);
+    // Every command lost: every step after the first timeout is a fallback step.
+    let timeout_s = s.file.resilience.command_timeout_s;
+    let expected = 1.0 - timeout_s / 40.0;
+    assert!(
+        (fraction(2) - expected).abs() < 0.01,
+        "fallback fraction at loss 1: {} (expected about {expected})",
+        fraction(2)
+    );
+    assert!(r.cell(0, 0, 2).metrics.stable);
+    // Half the commands lost: far fewer timeouts than at loss 1.
+    assert!(fraction(1) < fraction(2), "{} {}", fraction(1), fraction(2));
+    let csv = r.csv();
+    assert!(csv
+        .lines()
+        .next()
+        .unwrap()
+        .ends_with(",command_fallback_fraction"));
+    let last = csv.lines().last().unwrap();
+    let value: f64 = last.rsplit(',').next().unwrap().parse().unwrap();
+    assert_eq!(value, fraction(2), "{last}");
+}
+
 #[test]
 fn montecarlo_without_spread_reproduces_simulate_and_with_spread_varies() {
     let s = load(&["time.duration_s=140"]);

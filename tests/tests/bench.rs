@@ -855,6 +855,7 @@ fn bench_only_runs_the_parts_asked_for() {
     assert!(
         stderr.contains("coordinator, plant-node, controller-node, lfc-pingpong")
             && stderr.contains(empty.to_str().unwrap())
+            && stderr.contains("they are not there")
             && !stderr.contains("[bench] batch:"),
         "{stderr}"
     );

@@ -147,6 +147,15 @@ fn controller_2_events_and_its_one_fallback(s: &Value) -> (Vec<String>, Value) {
             assert_eq!(steps, 0, "area {} fell back: {f}", i + 1);
         }
     }
+    // The summary names area 2 as out of the loop at the end exactly when its episode is open.
+    let open = fallbacks[1]["episodes"][0]["end_s"].is_null();
+    let expected: &[u64] = if open { &[2] } else { &[] };
+    assert_eq!(
+        s["areas_on_command_fallback_at_end"],
+        serde_json::json!(expected),
+        "{}",
+        fallbacks[1]
+    );
     (of_c2, fallbacks[1].clone())
 }
 

@@ -119,6 +119,10 @@ pub struct RunMetrics {
     pub peak_abs_df: f64,
     /// [`crate::indices::is_stable`].
     pub stable: bool,
+    /// Share of the area-steps a plant stepped on its mu = 0 command fallback (commands lost
+    /// or refused past the plant's timeout): how much of the run the controllers were out of
+    /// the loop. A cell can be stable at a high loss rate because the plants ran without them.
+    pub command_fallback_fraction: f64,
 }
 
 pub fn metrics(trace: &RunTrace) -> RunMetrics {
@@ -140,7 +144,18 @@ pub fn metrics(trace: &RunTrace) -> RunMetrics {
         iae: ix.iae,
         peak_abs_df,
         stable: is_stable(trace),
+        command_fallback_fraction: command_fallback_fraction(trace),
     }
+}
+
+/// [`RunMetrics::command_fallback_fraction`]; 0 for a trace without steps.
+fn command_fallback_fraction(trace: &RunTrace) -> f64 {
+    let area_steps = trace.areas.len() * trace.len().saturating_sub(1);
+    if area_steps == 0 {
+        return 0.0;
+    }
+    let fallback: u64 = trace.network.iter().map(|a| a.fallback_steps).sum();
+    fallback as f64 / area_steps as f64
 }
 
 /// Parses a controller list (`gitsmc,pi,none`); `arg` names the option in the error.

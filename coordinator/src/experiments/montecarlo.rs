@@ -149,7 +149,9 @@ pub struct MonteCarloResult {
 
 impl MonteCarloResult {
     pub fn csv(&self) -> String {
-        let mut s = String::from("sample,controller,ISE,ITAE,IAE,peak_abs_df,stable");
+        let mut s = String::from(
+            "sample,controller,ISE,ITAE,IAE,peak_abs_df,stable,command_fallback_fraction",
+        );
         let areas = self.runs.first().map_or(0, |r| r.areas.len());
         let lines = self.runs.first().map_or(0, |r| r.tie_lines.len());
         for a in 1..=areas {
@@ -163,13 +165,14 @@ impl MonteCarloResult {
         for r in &self.runs {
             for (name, m) in self.controllers.iter().zip(&r.results) {
                 s.push_str(&format!(
-                    "{},{name},{},{},{},{},{}",
+                    "{},{name},{},{},{},{},{},{}",
                     r.index,
                     f(m.ise),
                     f(m.itae),
                     f(m.iae),
                     f(m.peak_abs_df),
-                    m.stable
+                    m.stable,
+                    f(m.command_fallback_fraction)
                 ));
                 for a in &r.areas {
                     s.push_str(&format!(

@@ -98,11 +98,11 @@ impl SweepResult {
 
     pub fn csv(&self) -> String {
         let mut s = String::from(
-            "controller,delay_channel,delay_s,delay_steps,loss_channel,loss,ISE,ITAE,IAE,peak_abs_df,stable\n",
+            "controller,delay_channel,delay_s,delay_steps,loss_channel,loss,ISE,ITAE,IAE,peak_abs_df,stable,command_fallback_fraction\n",
         );
         for c in &self.cells {
             s.push_str(&format!(
-                "{},{},{},{},{},{},{},{},{},{},{}\n",
+                "{},{},{},{},{},{},{},{},{},{},{},{}\n",
                 c.controller,
                 self.delay_channel.name(),
                 super::csv_f64(c.delay_s),
@@ -113,7 +113,8 @@ impl SweepResult {
                 super::csv_f64(c.metrics.itae),
                 super::csv_f64(c.metrics.iae),
                 super::csv_f64(c.metrics.peak_abs_df),
-                c.metrics.stable
+                c.metrics.stable,
+                super::csv_f64(c.metrics.command_fallback_fraction)
             ));
         }
         s
