@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use controller_node::ControllerKind;
 use coordinator::compare::delay_margin_on;
+use coordinator::experiments::cli::{fallback_warning, loss_line};
 use coordinator::experiments::margin::loss_margin;
 use coordinator::experiments::montecarlo::{perturbed_scenario, run_montecarlo, MonteCarloSpec};
 use coordinator::experiments::sweep::{run_sweep, SweepSpec};
@@ -139,6 +140,46 @@ fn loss_margin_of_gitsmc_matches_direct_runs_with_the_same_seed() {
     assert!(
         m.tested.iter().all(|&(r, ok)| ok == (r <= p + 1e-12)),
         "{m:?}"
+    );
+    // Lost measurements never take a controller out of the loop: it holds its last one.
+    assert_eq!(m.command_fallback_fraction_at_margin, Some(0.0), "{m:?}");
+    assert!(fallback_warning(&m).is_none());
+}
+
+/// PI is "stable at every loss rate up to 1" on the command channel because at high rates the
+/// plants run without it: the margin says how much, and warns.
+#[test]
+fn a_loss_margin_held_by_the_command_fallback_says_so() {
+    let s = load(&["time.duration_s=40"]);
+    let m = loss_margin(
+        &s,
+        &config_for(&s, ControllerKind::Pi),
+        Channel::Command,
+        1,
+        0.25,
+        0.25,
+    )
+    .unwrap();
+    assert_eq!(
+        (m.stable_probability, m.unstable_probability),
+        (Some(1.0), None),
+        "{m:?}"
+    );
+    let timeout_s = s.file.resilience.command_timeout_s;
+    let fraction = m.command_fallback_fraction_at_margin.unwrap();
+    assert!((fraction - (1.0 - timeout_s / 40.0)).abs() < 0.01, "{m:?}");
+    let warning = fallback_warning(&m).expect("a warning");
+    assert!(
+        warning.contains("pi on command at loss 1") && warning.contains("without its controllers"),
+        "{warning}"
+    );
+    assert!(
+        loss_line(&m).ends_with(&format!(
+            "; command fallback {:.1} % of area-steps",
+            fraction * 100.0
+        )),
+        "{}",
+        loss_line(&m)
     );
 }
 
@@ -572,6 +613,10 @@ fn margin_command_keeps_its_delay_output_and_json() {
         m["unstable_probability"].as_f64().unwrap(),
     );
     assert!((q - p - 0.01).abs() < 1e-9 && p > 0.5, "{m}");
+    // At its margin GITSMC is still in the loop (a 0.5 s command timeout needs 50 losses in a
+    // row): the fallback share is written, and small.
+    let fraction = m["command_fallback_fraction_at_margin"].as_f64().unwrap();
+    assert!((0.0..0.05).contains(&fraction), "{m}");
     for f in [
         "margin.json",
         "margin.csv",
@@ -580,6 +625,17 @@ fn margin_command_keeps_its_delay_output_and_json() {
     ] {
         assert!(tmp.join(f).exists(), "{f}");
     }
+    let csv = std::fs::read_to_string(tmp.join("margin.csv")).unwrap();
+    let header = csv.lines().next().unwrap();
+    assert!(
+        header.ends_with(",command_fallback_fraction_at_margin"),
+        "{csv}"
+    );
+    let columns = header.split(',').count();
+    assert!(
+        csv.lines().all(|l| l.split(',').count() == columns),
+        "{csv}"
+    );
     let written: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(tmp.join("margin.json")).unwrap()).unwrap();
     assert_eq!(written["base_overrides"], serde_json::json!([]));

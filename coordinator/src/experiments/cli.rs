@@ -410,6 +410,11 @@ fn print_margins(args: &MarginArgs, result: &MarginResult) -> Result<()> {
     for m in &result.loss {
         outln!("{}", loss_line(m));
     }
+    for m in &result.loss {
+        if let Some(warning) = fallback_warning(m) {
+            eprintln!("{warning}");
+        }
+    }
     outln!("results in {}", args.out.display());
     Ok(())
 }
@@ -438,8 +443,41 @@ pub fn delay_line(m: &DelayMargin) -> String {
     }
 }
 
-/// One loss margin: `gitsmc   loss margin on command 0.88 (...)`, to the resolution's decimals.
+/// Above this share of area-steps on the command fallback at the margin, `margin` warns that
+/// the margin is the grid without its controllers.
+pub const FALLBACK_WARNING_FRACTION: f64 = 0.5;
+
+/// The warning for a loss margin reached with the controllers mostly out of the loop.
+pub fn fallback_warning(m: &LossMargin) -> Option<String> {
+    let (rate, fraction) = (
+        m.stable_probability?,
+        m.command_fallback_fraction_at_margin?,
+    );
+    (fraction > FALLBACK_WARNING_FRACTION).then(|| {
+        format!(
+            "warning: {} on {} at loss {rate}: the plants ran on their mu = 0 command fallback \
+             for {:.1} % of the area-steps (lost commands time out after \
+             resilience.command_timeout_s), so that stability is the governors' droop holding \
+             the grid without its controllers, not a margin of {}",
+            m.controller,
+            m.channel,
+            fraction * 100.0,
+            m.controller
+        )
+    })
+}
+
+/// One loss margin: `gitsmc   loss margin on command 0.88 (...)`, to the resolution's decimals;
+/// with the share of the run at the margin spent on the command fallback when there was any.
 pub fn loss_line(m: &LossMargin) -> String {
+    let line = loss_line_without_fallback(m);
+    match m.command_fallback_fraction_at_margin {
+        Some(f) if f > 0.0 => format!("{line}; command fallback {:.1} % of area-steps", f * 100.0),
+        _ => line,
+    }
+}
+
+fn loss_line_without_fallback(m: &LossMargin) -> String {
     let runs = count(m.evaluations as u64, "run", "runs");
     let p = |v: f64| format!("{v:.*}", crate::output::decimals_for(m.tolerance));
     match (m.stable_probability, m.unstable_probability) {
@@ -472,10 +510,10 @@ fn write_margin_files(out: &Path, result: &MarginResult, limit_steps: u32) -> Re
     )?;
     let opt = |v: Option<f64>| v.map_or(String::new(), super::csv_f64);
     let mut csv =
-        String::from("controller,channel,quantity,stable,unstable,tolerance,seed,evaluations\n");
+        String::from("controller,channel,quantity,stable,unstable,tolerance,seed,evaluations,command_fallback_fraction_at_margin\n");
     for m in &result.delay {
         csv.push_str(&format!(
-            "{},{},delay_s,{},{},{},,{}\n",
+            "{},{},delay_s,{},{},{},,{},\n",
             m.controller,
             m.channel,
             opt(m.stable_s),
@@ -486,14 +524,15 @@ fn write_margin_files(out: &Path, result: &MarginResult, limit_steps: u32) -> Re
     }
     for m in &result.loss {
         csv.push_str(&format!(
-            "{},{},loss,{},{},{},{},{}\n",
+            "{},{},loss,{},{},{},{},{},{}\n",
             m.controller,
             m.channel,
             opt(m.stable_probability),
             opt(m.unstable_probability),
             m.tolerance,
             m.seed,
-            m.evaluations
+            m.evaluations,
+            opt(m.command_fallback_fraction_at_margin)
         ));
     }
     write_file(&out.join("margin.csv"), csv)?;

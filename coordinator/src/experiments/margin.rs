@@ -13,7 +13,7 @@ use anyhow::{bail, Result};
 use controller_node::ControllerConfig;
 use serde::Serialize;
 
-use super::{derive, loss_override, seed_override, Channel};
+use super::{command_fallback_fraction, derive, loss_override, seed_override, Channel};
 use crate::indices::is_stable;
 use crate::scenario::Scenario;
 use crate::sim::simulate;
@@ -32,22 +32,39 @@ pub struct LossMargin {
     pub evaluations: usize,
     /// Every rate run, with its verdict, in the order run.
     pub tested: Vec<(f64, bool)>,
+    /// [`super::RunMetrics::command_fallback_fraction`] of the run at `stable_probability`:
+    /// the share of its area-steps the plants ran on their mu = 0 command fallback. Near 1 the
+    /// margin is the grid's own droop holding it, not the controller (lost commands time out).
+    pub command_fallback_fraction_at_margin: Option<f64>,
 }
 
-/// Whether the scenario stays stable with Bernoulli loss `p` on `channel`, seed `seed`.
-pub fn stable_with_loss(
+/// The verdict of one run of a margin search.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossRun {
+    pub stable: bool,
+    /// [`super::RunMetrics::command_fallback_fraction`].
+    pub command_fallback_fraction: f64,
+}
+
+/// Whether the scenario stays stable with Bernoulli loss `p` on `channel`, seed `seed`, and how
+/// much of that run the plants spent on their command fallback.
+pub fn run_with_loss(
     scenario: &Scenario,
     config: &ControllerConfig,
     channel: Channel,
     p: f64,
     seed: u64,
-) -> Result<bool> {
+) -> Result<LossRun> {
     let mut overrides = vec![seed_override(channel, seed)];
     if p > 0.0 {
         overrides.push(loss_override(channel, p));
     }
     let s = derive(scenario, &overrides)?;
-    Ok(is_stable(&simulate(&s, config)?))
+    let trace = simulate(&s, config)?;
+    Ok(LossRun {
+        stable: is_stable(&trace),
+        command_fallback_fraction: command_fallback_fraction(&trace),
+    })
 }
 
 /// The finest loss-margin resolution: rates are rounded to 1e-9 and counted in u32 steps of
@@ -73,10 +90,12 @@ pub fn loss_margin(
     let step = ((coarse / tolerance).round() as u32).clamp(1, n);
     let rate = |k: u32| ((k as f64 * tolerance) * 1e9).round() / 1e9;
     let mut tested = Vec::new();
+    let mut fallback = std::collections::HashMap::new();
     let mut run = |k: u32| -> Result<bool> {
-        let ok = stable_with_loss(scenario, config, channel, rate(k).min(1.0), seed)?;
-        tested.push((rate(k).min(1.0), ok));
-        Ok(ok)
+        let r = run_with_loss(scenario, config, channel, rate(k).min(1.0), seed)?;
+        tested.push((rate(k).min(1.0), r.stable));
+        fallback.insert(k, r.command_fallback_fraction);
+        Ok(r.stable)
     };
     let (stable, unstable) = 'search: {
         if !run(0)? {
@@ -113,5 +132,6 @@ pub fn loss_margin(
         tolerance,
         evaluations: tested.len(),
         tested,
+        command_fallback_fraction_at_margin: stable.and_then(|k| fallback.get(&k).copied()),
     })
 }

@@ -149,7 +149,7 @@ pub fn metrics(trace: &RunTrace) -> RunMetrics {
 }
 
 /// [`RunMetrics::command_fallback_fraction`]; 0 for a trace without steps.
-fn command_fallback_fraction(trace: &RunTrace) -> f64 {
+pub fn command_fallback_fraction(trace: &RunTrace) -> f64 {
     let area_steps = trace.areas.len() * trace.len().saturating_sub(1);
     if area_steps == 0 {
         return 0.0;
