@@ -261,6 +261,24 @@ fn a_sweep_cell_says_how_long_the_plants_ran_without_their_controllers() {
     let last = csv.lines().last().unwrap();
     let value: f64 = last.rsplit(',').next().unwrap().parse().unwrap();
     assert_eq!(value, fraction(2), "{last}");
+    // The printed table marks the loss-1 cell, and only it, and says why.
+    let table = r.table();
+    let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("| ")).collect();
+    assert_eq!(rows.len(), 1 + 3, "{table}");
+    assert!(
+        rows[3].starts_with("| 1 |") && rows[3].contains('\u{2020}'),
+        "{table}"
+    );
+    assert!(
+        rows[1..3].iter().all(|r| !r.contains('\u{2020}')),
+        "{table}"
+    );
+    assert!(
+        table.contains(
+            "\u{2020} the plants ran on their mu = 0 command fallback for more than 50 %"
+        ),
+        "{table}"
+    );
 }
 
 #[test]

@@ -443,17 +443,13 @@ pub fn delay_line(m: &DelayMargin) -> String {
     }
 }
 
-/// Above this share of area-steps on the command fallback at the margin, `margin` warns that
-/// the margin is the grid without its controllers.
-pub const FALLBACK_WARNING_FRACTION: f64 = 0.5;
-
 /// The warning for a loss margin reached with the controllers mostly out of the loop.
 pub fn fallback_warning(m: &LossMargin) -> Option<String> {
     let (rate, fraction) = (
         m.stable_probability?,
         m.command_fallback_fraction_at_margin?,
     );
-    (fraction > FALLBACK_WARNING_FRACTION).then(|| {
+    (fraction > super::FALLBACK_WARNING_FRACTION).then(|| {
         format!(
             "warning: {} on {} at loss {rate}: the plants ran on their mu = 0 command fallback \
              for {:.1} % of the area-steps (lost commands time out after \

@@ -148,6 +148,10 @@ pub fn metrics(trace: &RunTrace) -> RunMetrics {
     }
 }
 
+/// Above this share of area-steps on the command fallback, `margin` warns and the sweep's
+/// table marks the cell: what held the grid was its governors' droop, not its controllers.
+pub const FALLBACK_WARNING_FRACTION: f64 = 0.5;
+
 /// [`RunMetrics::command_fallback_fraction`]; 0 for a trace without steps.
 pub fn command_fallback_fraction(trace: &RunTrace) -> f64 {
     let area_steps = trace.areas.len() * trace.len().saturating_sub(1);

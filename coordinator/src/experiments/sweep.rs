@@ -121,10 +121,13 @@ impl SweepResult {
     }
 
     /// One Markdown table per controller: rows are loss rates, columns delays, cells ISE,
-    /// `unstable` or (interrupted sweep) `not run`.
+    /// `unstable` or (interrupted sweep) `not run`; a stable cell whose plants ran on their
+    /// command fallback for more than [`super::FALLBACK_WARNING_FRACTION`] of the area-steps is
+    /// marked with a dagger, explained under its table.
     pub fn table(&self) -> String {
         let mut s = String::new();
         for (ci, name) in self.controllers.iter().enumerate() {
+            let mut marked = false;
             s.push_str(&format!(
                 "{name}: ISE (delay on {}, loss on {})\n\n| loss \\ delay |",
                 self.delay_channel.name(),
@@ -141,13 +144,28 @@ impl SweepResult {
                 for di in 0..self.delays_s.len() {
                     match self.get_cell(ci, di, li) {
                         Some(c) if c.metrics.stable => {
-                            s.push_str(&format!(" {} |", super::fmt4(c.metrics.ise)))
+                            let mark = c.metrics.command_fallback_fraction
+                                > super::FALLBACK_WARNING_FRACTION;
+                            marked |= mark;
+                            s.push_str(&format!(
+                                " {}{} |",
+                                super::fmt4(c.metrics.ise),
+                                if mark { " \u{2020}" } else { "" }
+                            ))
                         }
                         Some(_) => s.push_str(" unstable |"),
                         None => s.push_str(" not run |"),
                     }
                 }
                 s.push('\n');
+            }
+            if marked {
+                s.push_str(&format!(
+                    "\n\u{2020} the plants ran on their mu = 0 command fallback for more than {:.0} % \
+                     of the area-steps (command_fallback_fraction in sweep.csv): the grid without \
+                     its controllers\n",
+                    super::FALLBACK_WARNING_FRACTION * 100.0
+                ));
             }
             s.push('\n');
         }
