@@ -89,12 +89,11 @@ pub fn loss_margin(
     let n = (1.0 / tolerance).round() as u32;
     let step = ((coarse / tolerance).round() as u32).clamp(1, n);
     let rate = |k: u32| ((k as f64 * tolerance) * 1e9).round() / 1e9;
-    let mut tested = Vec::new();
-    let mut fallback = std::collections::HashMap::new();
+    // Every run in the order run, by its grid index.
+    let mut runs: Vec<(u32, LossRun)> = Vec::new();
     let mut run = |k: u32| -> Result<bool> {
         let r = run_with_loss(scenario, config, channel, rate(k).min(1.0), seed)?;
-        tested.push((rate(k).min(1.0), r.stable));
-        fallback.insert(k, r.command_fallback_fraction);
+        runs.push((k, r));
         Ok(r.stable)
     };
     let (stable, unstable) = 'search: {
@@ -130,8 +129,15 @@ pub fn loss_margin(
         stable_probability: stable.map(|k| rate(k).min(1.0)),
         unstable_probability: unstable.map(|k| rate(k).min(1.0)),
         tolerance,
-        evaluations: tested.len(),
-        tested,
-        command_fallback_fraction_at_margin: stable.and_then(|k| fallback.get(&k).copied()),
+        evaluations: runs.len(),
+        tested: runs
+            .iter()
+            .map(|&(k, r)| (rate(k).min(1.0), r.stable))
+            .collect(),
+        command_fallback_fraction_at_margin: stable.and_then(|k| {
+            runs.iter()
+                .find(|&&(run_k, _)| run_k == k)
+                .map(|(_, r)| r.command_fallback_fraction)
+        }),
     })
 }
