@@ -33,7 +33,10 @@ pub struct Summary {
     pub indices: Indices,
     pub areas: Vec<AreaFigures>,
     pub wall_s: f64,
+    /// The preset the areas' parameters started from (`system.preset`).
     pub preset: String,
+    /// The grid's tie lines as run: the preset's, or the scenario's `[[system.tie_line]]`.
+    pub tie_lines: Vec<crate::scenario::TieLineSpec>,
     pub step_s: f64,
     /// Steps in the trace: `steps_planned` unless the run ended early.
     pub steps: u64,
@@ -110,6 +113,7 @@ pub fn summarize(
         areas,
         wall_s,
         preset: scenario.system.preset.clone(),
+        tie_lines: crate::scenario::tie_line_specs_of(&scenario.system.tie_lines),
         step_s: scenario.step_s(),
         steps: trace.len().saturating_sub(1) as u64,
         steps_planned: scenario.steps,

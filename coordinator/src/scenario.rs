@@ -6,7 +6,7 @@ use std::fmt;
 use std::path::Path;
 
 use controller_node::ControllerConfig;
-use plant_node::model::AreaParams;
+use plant_node::model::{AreaParams, TieLine};
 use plant_node::presets::{PlantSystem, Preset, PRESET_NAMES};
 use plant_node::Nonlinearities;
 use serde::{Deserialize, Serialize};
@@ -154,10 +154,39 @@ pub struct AreaOverride {
     pub wind_gain: Option<f64>,
 }
 
+/// One tie line of `[[system.tie_line]]`: the two areas it connects and its synchronising
+/// coefficient.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TieLineSpec {
+    /// The two areas (1-based) at its ends. A list, not a pair type, so that a list of the
+    /// wrong length gets the field's own message instead of the deserializer's.
+    pub between: Vec<i64>,
+    /// Synchronising torque coefficient T_ij (pu power per rad).
+    pub sync_coefficient_pu_per_rad: f64,
+}
+
+/// Largest `system.areas`: the in-process scaling bench runs 1024 areas; four times that
+/// still fits a run's trace in a few hundred MB at the default step for a minute.
+pub const MAX_AREAS: i64 = 4096;
+
+/// Upper end of a tie line's T_ij (pu/rad): the presets' lines are 0.07-1.33.
+pub const MAX_SYNC_COEFFICIENT_PU_PER_RAD: f64 = 100.0;
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SystemSection {
     pub preset: String,
+    /// Number of areas; the preset's when absent. Areas beyond the preset's take its areas'
+    /// parameters in turn (area N+1 those of area 1 ...), which `area` then overrides. Any
+    /// other count than the preset's needs `tie_line`. Wider than `usize` so that any integer
+    /// gets the range error, not a type error.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub areas: Option<i64>,
+    /// The grid's tie lines; they replace the preset's when given (`tie_line = []`: none).
+    /// Two lines between the same areas add their T_ij (parallel lines).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tie_line: Option<Vec<TieLineSpec>>,
     /// Per-area overrides keyed by 1-based area number or "all" (applied first).
     pub area: BTreeMap<String, AreaOverride>,
 }
@@ -166,6 +195,8 @@ impl Default for SystemSection {
     fn default() -> Self {
         SystemSection {
             preset: "ieee39-4area".into(),
+            areas: None,
+            tie_line: None,
             area: BTreeMap::new(),
         }
     }
@@ -562,13 +593,16 @@ impl Scenario {
     /// leaves out what has a default (controller gains, resilience, noise seed ...) and names
     /// the preset, not its parameters, so a later version with other defaults would run it
     /// differently; this text pins them. The preset's per-area parameters are written out as
-    /// `[system.area.<i>]` (numbered areas only, so no `all` entry is left to apply first);
-    /// what the scenario cannot set (the tie lines, a matrix preset's matrices) stays the
-    /// preset's and is listed in the header for comparison. Loading it gives the same plant,
+    /// `[system.area.<i>]` (numbered areas only, so no `all` entry is left to apply first),
+    /// with `system.areas` and every tie line as `[[system.tie_line]]`; what the scenario
+    /// cannot set (a matrix preset's matrices and lines) stays the preset's and is listed in
+    /// the header for comparison. Loading it gives the same plant,
     /// controllers, disturbances and results (tested); its own `complete_toml` is the same text.
     pub fn complete_toml(&self) -> String {
         let mut file = self.file.clone();
         if let Some(params) = &self.system.params {
+            file.system.areas = Some(params.len() as i64);
+            file.system.tie_line = Some(tie_line_specs_of(&self.system.tie_lines));
             file.system.area = params
                 .iter()
                 .enumerate()
@@ -606,22 +640,23 @@ impl Scenario {
             "\n# Complete: every field at the value the run used, defaults included, so that other\n\
              # defaults in a later version cannot change it; `coordinator simulate` runs it as is.\n",
         );
-        head.push_str(&format!(
-            "# Not scenario fields, the preset {}'s in this version: tie lines (area-area: T_ij pu/rad)",
-            self.system.preset
-        ));
-        for t in &self.system.tie_lines {
-            head.push_str(&format!(
-                " {}-{}: {:?}",
-                t.area_a + 1,
-                t.area_b + 1,
-                t.sync_coefficient_pu
-            ));
-        }
         if self.system.params.is_none() {
-            head.push_str("; the printed state-space matrices");
+            head.push_str(&format!(
+                "# Not scenario fields, the preset {}'s in this version: the printed state-space \
+                 matrices and the tie lines (area-area: T_ij pu/rad)",
+                self.system.preset
+            ));
+            for t in &self.system.tie_lines {
+                head.push_str(&format!(
+                    " {}-{}: {:?}",
+                    t.area_a + 1,
+                    t.area_b + 1,
+                    t.sync_coefficient_pu
+                ));
+            }
+            head.push_str(".\n");
         }
-        head.push_str(".\n\n");
+        head.push('\n');
         head + &body
     }
 
@@ -898,9 +933,13 @@ fn is_event_area(field: &str) -> bool {
     matches!(segs.as_slice(), ["disturbances", "load" | "pv" | "wind", i, "area"] if i.parse::<usize>().is_ok())
 }
 
-/// The number of areas of the preset `resolved` names (the default one where it names none).
+/// The number of areas of `resolved`: its `system.areas`, else that of the preset it names
+/// (the default one where it names none).
 fn area_count(resolved: &str) -> Option<usize> {
     let doc: toml_edit::ImDocument<&str> = toml_edit::ImDocument::parse(resolved).ok()?;
+    if let Some(areas) = doc.get("system").and_then(|s| s.get("areas")) {
+        return usize::try_from(areas.as_integer()?).ok();
+    }
     let name = match doc.get("system").and_then(|s| s.get("preset")) {
         Some(p) => p.as_str()?.to_string(),
         None => SystemSection::default().preset,
@@ -1022,19 +1061,55 @@ fn resolve_system(section: &SystemSection) -> Result<PlantSystem, (String, Strin
             format!("unknown preset; allowed: {}", PRESET_NAMES.join(", ")),
         )
     })?;
-    if section.area.is_empty() {
+    let custom_grid = section.areas.is_some() || section.tie_line.is_some();
+    if section.area.is_empty() && !custom_grid {
         return Ok(preset.system());
     }
-    let Some(mut params) = preset.params() else {
+    let Some(preset_params) = preset.params() else {
+        let field = if !section.area.is_empty() {
+            "system.area"
+        } else if section.areas.is_some() {
+            "system.areas"
+        } else {
+            "system.tie_line"
+        };
         return Err((
-            "system.area".into(),
+            field.into(),
             format!(
                 "preset {} is given as printed matrices and has no physical parameters to override",
                 preset.name()
             ),
         ));
     };
-    let n = params.len();
+    let preset_areas = preset_params.len();
+    let n = match section.areas {
+        None => preset_areas,
+        Some(a) if (1..=MAX_AREAS).contains(&a) => a as usize,
+        Some(a) => {
+            return Err((
+                "system.areas".into(),
+                format!("{a} is outside the allowed range [1, {MAX_AREAS}]"),
+            ))
+        }
+    };
+    let tie_lines = match &section.tie_line {
+        Some(specs) => tie_lines_of(specs, n)?,
+        None if n == preset_areas => preset.tie_lines(),
+        // Named by the count, which is what made the preset's lines wrong.
+        None => {
+            return Err((
+                "system.areas".into(),
+                format!(
+                    "{n} areas need their tie lines in [[system.tie_line]]: the preset {}'s \
+                     connect its own {preset_areas} areas",
+                    preset.name()
+                ),
+            ))
+        }
+    };
+    let mut params: Vec<AreaParams> = (0..n)
+        .map(|i| preset_params[i % preset_areas].clone())
+        .collect();
     let mut keys: Vec<&String> = section.area.keys().collect();
     // "all" first, then numbered areas, so a specific override wins.
     keys.sort_by_key(|k| (k.as_str() != "all", k.parse::<usize>().unwrap_or(0)));
@@ -1067,11 +1142,66 @@ fn resolve_system(section: &SystemSection) -> Result<PlantSystem, (String, Strin
             }
         }
     }
-    Ok(PlantSystem::from_params(
-        preset.name(),
-        params,
-        preset.tie_lines(),
-    ))
+    Ok(PlantSystem::from_params(preset.name(), params, tie_lines))
+}
+
+/// `[[system.tie_line]]` as the model's 0-based lines, each checked against `areas`.
+fn tie_lines_of(specs: &[TieLineSpec], areas: usize) -> Result<Vec<TieLine>, (String, String)> {
+    let mut lines = Vec::with_capacity(specs.len());
+    for (k, spec) in specs.iter().enumerate() {
+        let field = |name: &str| format!("system.tie_line.{k}.{name}");
+        let ends: Vec<String> = spec.between.iter().map(|a| a.to_string()).collect();
+        let [a, b] = spec.between[..] else {
+            return Err((
+                field("between"),
+                format!(
+                    "[{}] must be two area numbers in 1..={areas}",
+                    ends.join(", ")
+                ),
+            ));
+        };
+        for end in [a, b] {
+            if !(1..=areas as i64).contains(&end) {
+                return Err((
+                    field("between"),
+                    format!("area {end} is outside the allowed range [1, {areas}]"),
+                ));
+            }
+        }
+        if a == b {
+            return Err((
+                field("between"),
+                format!("[{a}, {b}] connects area {a} to itself: a tie line joins two areas"),
+            ));
+        }
+        let t = spec.sync_coefficient_pu_per_rad;
+        if !(t.is_finite() && t > 0.0 && t <= MAX_SYNC_COEFFICIENT_PU_PER_RAD) {
+            return Err((
+                field("sync_coefficient_pu_per_rad"),
+                format!(
+                    "{} is outside the allowed range (0, {MAX_SYNC_COEFFICIENT_PU_PER_RAD}]",
+                    number(t)
+                ),
+            ));
+        }
+        lines.push(TieLine {
+            area_a: a as usize - 1,
+            area_b: b as usize - 1,
+            sync_coefficient_pu: t,
+        });
+    }
+    Ok(lines)
+}
+
+/// The model's tie lines as `[[system.tie_line]]` entries (1-based areas).
+pub fn tie_line_specs_of(lines: &[TieLine]) -> Vec<TieLineSpec> {
+    lines
+        .iter()
+        .map(|t| TieLineSpec {
+            between: vec![t.area_a as i64 + 1, t.area_b as i64 + 1],
+            sync_coefficient_pu_per_rad: t.sync_coefficient_pu,
+        })
+        .collect()
 }
 
 /// Every parameter of an area, as an override that sets them all.

@@ -728,7 +728,7 @@ fn every_node_configuration_carries_the_runs_scheduling_class() {
 #[test]
 fn the_complete_scenario_file_loads_back_to_the_same_runs() {
     let scenarios = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios");
-    let cases: [(&str, &[&str]); 5] = [
+    let cases: [(&str, &[&str]); 6] = [
         ("paper.toml", &["time.duration_s=60"]),
         (
             "paper.toml",
@@ -750,6 +750,8 @@ fn the_complete_scenario_file_loads_back_to_the_same_runs() {
             "paper.toml",
             &["time.duration_s=30", "system.preset=\"paper-appendix-b\""],
         ),
+        // A grid of the scenario's own: six areas, its tie lines, two areas' overrides.
+        ("six-area-ring.toml", &["time.duration_s=40"]),
     ];
     let dir = std::env::temp_dir().join(format!("lfc-complete-toml-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -789,4 +791,201 @@ fn the_complete_scenario_file_loads_back_to_the_same_runs() {
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn six_area_ring() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/six-area-ring.toml")
+}
+
+/// `[[system.tie_line]]` as a `--set` value.
+fn tie_lines_set(lines: &[(i64, i64, f64)]) -> String {
+    let entries: Vec<String> = lines
+        .iter()
+        .map(|(a, b, t)| format!("{{between=[{a},{b}],sync_coefficient_pu_per_rad={t:?}}}"))
+        .collect();
+    format!("system.tie_line=[{}]", entries.join(","))
+}
+
+/// A scenario's own tie lines and area count make the plant: the preset's lines written out
+/// give its bits, other lines another plant, and added areas take the preset's areas'
+/// parameters in turn until `[system.area.<i>]` changes them.
+#[test]
+fn the_scenario_sets_the_grid_its_areas_and_tie_lines() {
+    let base = load(&["time.duration_s=60"]);
+    let preset_lines: Vec<(i64, i64, f64)> = base
+        .system
+        .tie_lines
+        .iter()
+        .map(|t| {
+            (
+                t.area_a as i64 + 1,
+                t.area_b as i64 + 1,
+                t.sync_coefficient_pu,
+            )
+        })
+        .collect();
+    assert_eq!(preset_lines.len(), 4);
+    let written = load(&["time.duration_s=60", &tie_lines_set(&preset_lines)]);
+    assert_eq!(written.system, base.system);
+    let run = |s: &Scenario| simulate(s, &cfg(s, ControllerKind::Gitsmc)).unwrap();
+    assert_eq!(format!("{:?}", run(&base)), format!("{:?}", run(&written)));
+
+    // Lines of the wrong order or direction are the same grid; a changed T_ij is not.
+    let mut reversed: Vec<(i64, i64, f64)> =
+        preset_lines.iter().map(|&(a, b, t)| (b, a, t)).collect();
+    reversed.reverse();
+    let reversed = load(&["time.duration_s=60", &tie_lines_set(&reversed)]);
+    assert_eq!(reversed.system.model, base.system.model);
+    let mut stronger = preset_lines.clone();
+    stronger[0].2 *= 2.0;
+    let stronger = load(&["time.duration_s=60", &tie_lines_set(&stronger)]);
+    assert_ne!(stronger.system.model, base.system.model);
+    assert_ne!(
+        indices(&run(&stronger)).ise.to_bits(),
+        indices(&run(&base)).ise.to_bits()
+    );
+    // Two parallel lines add up to one of their sum.
+    let mut parallel = preset_lines.clone();
+    let (a, b, t) = parallel[1];
+    parallel[1].2 = t * 0.25;
+    parallel.push((a, b, t * 0.75));
+    let parallel = load(&["time.duration_s=60", &tie_lines_set(&parallel)]);
+    for (x, y) in parallel
+        .system
+        .model
+        .areas
+        .iter()
+        .zip(&base.system.model.areas)
+    {
+        assert_eq!(x.neighbours.len(), y.neighbours.len());
+        for (nx, ny) in x.neighbours.iter().zip(&y.neighbours) {
+            assert_eq!(nx.area, ny.area);
+            assert!((nx.coupling_per_s - ny.coupling_per_s).abs() <= 1e-12 * ny.coupling_per_s);
+        }
+    }
+
+    // An area without a line exchanges no power: its tie-line flow stays exactly zero.
+    let islanded = load(&[
+        "time.duration_s=80",
+        &tie_lines_set(&[(1, 2, 0.3), (2, 3, 0.3)]),
+        "disturbances.load=[{area=1,from_s=10.0,value_pu=0.5},{area=4,from_s=20.0,value_pu=0.5}]",
+        "disturbances.pv=[]",
+        "disturbances.wind=[]",
+    ]);
+    assert!(islanded.system.model.areas[3].neighbours.is_empty());
+    for kind in [ControllerKind::Gitsmc, ControllerKind::Pi] {
+        let trace = simulate(&islanded, &cfg(&islanded, kind)).unwrap();
+        let summary = summarize(&islanded, &trace, "inprocess", 0.0, None);
+        assert!(summary.stable && summary.regulated, "{kind:?}");
+        assert_eq!(summary.areas[3].max_abs_tie, 0.0, "{kind:?}");
+        assert!(summary.areas[0].max_abs_tie > 0.0, "{kind:?}");
+    }
+
+    // Six areas: 5 and 6 start as copies of 1 and 2; the file makes them lighter.
+    let six = Scenario::load(&six_area_ring(), &[]).unwrap();
+    let params = six.system.params.as_ref().unwrap();
+    let preset = base.system.params.as_ref().unwrap();
+    assert_eq!(params.len(), 6);
+    assert_eq!(six.system.tie_lines.len(), 7);
+    for (added, copied) in [(4, 0), (5, 1)] {
+        assert_eq!(params[added].inertia_h_s, 4.0);
+        let mut p = params[added].clone();
+        p.inertia_h_s = preset[copied].inertia_h_s;
+        assert_eq!(p, preset[copied], "area {}", added + 1);
+    }
+    assert_eq!(&params[..4], &preset[..]);
+    // Area 1 meets 2, 6 and 4 (the chord).
+    let firsts: Vec<usize> = six.system.model.areas[0]
+        .neighbours
+        .iter()
+        .map(|n| n.area)
+        .collect();
+    assert_eq!(firsts, vec![1, 3, 5]);
+    let trace = simulate(&six, &cfg(&six, ControllerKind::Gitsmc)).unwrap();
+    let summary = summarize(&six, &trace, "inprocess", 0.0, None);
+    assert_eq!(summary.areas.len(), 6);
+    assert!(summary.stable && summary.regulated);
+
+    // One area alone, no lines.
+    let alone = load(&[
+        "time.duration_s=80",
+        "system.areas=1",
+        "system.tie_line=[]",
+        "disturbances.load=[{area=1,from_s=10.0,value_pu=0.5}]",
+        "disturbances.pv=[]",
+        "disturbances.wind=[]",
+    ]);
+    assert_eq!(alone.area_count(), 1);
+    let summary = summarize(&alone, &run(&alone), "inprocess", 0.0, None);
+    assert!(summary.stable && summary.regulated);
+}
+
+#[test]
+fn a_bad_grid_names_the_line_field_and_range() {
+    let text = std::fs::read_to_string(six_area_ring()).unwrap();
+    let file_error = |from: &str, to: &str| {
+        assert!(text.contains(from), "{from}");
+        let bad = text.replacen(from, to, 1);
+        let err = Scenario::from_str(&bad, "six.toml", &[]).unwrap_err();
+        let line = bad.lines().position(|l| l.contains(to.trim())).unwrap() + 1;
+        (err, line)
+    };
+    let (err, line) = file_error("between = [5, 6]", "between = [5, 7]");
+    assert_eq!(err.field, "system.tie_line.4.between");
+    assert_eq!(err.line, Some(line));
+    assert!(
+        err.to_string()
+            .contains("area 7 is outside the allowed range [1, 6]"),
+        "{err}"
+    );
+    let (err, line) = file_error("between = [3, 4]", "between = [3, 3]");
+    assert_eq!(err.field, "system.tie_line.2.between");
+    assert_eq!(err.line, Some(line));
+    assert!(err.to_string().contains("to itself"), "{err}");
+    let (err, _) = file_error("between = [2, 3]", "between = [2]");
+    assert_eq!(err.field, "system.tie_line.1.between");
+    assert!(
+        err.to_string()
+            .contains("must be two area numbers in 1..=6"),
+        "{err}"
+    );
+    let (err, line) = file_error(
+        "sync_coefficient_pu_per_rad = 0.60",
+        "sync_coefficient_pu_per_rad = 0.0",
+    );
+    assert_eq!(err.field, "system.tie_line.6.sync_coefficient_pu_per_rad");
+    assert_eq!(err.line, Some(line));
+    assert!(err.to_string().contains("(0, 100]"), "{err}");
+    let (err, line) = file_error("areas = 6", "areas = 5000");
+    assert_eq!(err.field, "system.areas");
+    assert_eq!(err.line, Some(line));
+    assert!(err.to_string().contains("[1, 4096]"), "{err}");
+    // Fewer areas than the lines use; per-area overrides and events past the count.
+    let (err, _) = file_error("areas = 6", "areas = 5");
+    assert_eq!(err.field, "system.tie_line.4.between");
+    let (err, _) = file_error("[system.area.6]", "[system.area.7]");
+    assert_eq!(err.field, "system.area.7");
+    assert!(err.to_string().contains("1..=6"), "{err}");
+    let (err, _) = file_error("area = 5, from_s", "area = 8, from_s");
+    assert_eq!(err.field, "disturbances.load.1.area");
+    assert!(err.to_string().contains("1..=6"), "{err}");
+
+    // Another count than the preset's needs lines: the count is named, by its override.
+    let paper_text = std::fs::read_to_string(paper()).unwrap();
+    let err = Scenario::from_str(&paper_text, "p.toml", &["system.areas=6".into()]).unwrap_err();
+    assert_eq!(err.field, "system.areas");
+    assert_eq!(err.set.as_deref(), Some("system.areas=6"));
+    assert!(err.to_string().contains("[[system.tie_line]]"), "{err}");
+    // A preset of printed matrices has no parameters to build lines into.
+    let err = Scenario::from_str(
+        &paper_text,
+        "p.toml",
+        &[
+            "system.preset=\"paper-appendix-b\"".into(),
+            tie_lines_set(&[(1, 2, 0.3)]),
+        ],
+    )
+    .unwrap_err();
+    assert_eq!(err.field, "system.tie_line");
+    assert!(err.to_string().contains("printed matrices"), "{err}");
 }

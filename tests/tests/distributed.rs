@@ -874,3 +874,55 @@ fn lockstep_with_every_impairment_equals_simulate_counters_included() {
         true
     );
 }
+
+/// A grid the scenario defines itself (six areas, seven tie lines, one a chord) runs as
+/// thirteen processes, each plant subscribing to its own neighbours' shares, and gives the
+/// in-process run's bits.
+#[test]
+fn a_six_area_grid_of_the_scenarios_own_runs_distributed_as_in_process() {
+    let _serial = serial();
+    let scenario = workspace().join("deploy/scenarios/six-area-ring.toml");
+    let scenario = scenario.to_str().unwrap();
+    let short = ["--set", "time.duration_s=40"];
+    let mut csvs = Vec::new();
+    let mut summaries = Vec::new();
+    for mode in ["simulate", "lockstep"] {
+        let dir = temp_dir(&format!("six-{mode}"));
+        let mut args = if mode == "simulate" {
+            vec!["simulate", scenario]
+        } else {
+            vec!["run", scenario, "--mode", "lockstep"]
+        };
+        args.extend(["--json", "--no-plots", "--out", dir.to_str().unwrap()]);
+        args.extend(short);
+        let (ok, out, err) = coordinator(&args, Duration::from_secs(180));
+        assert!(ok, "{mode}: {err}");
+        summaries.push(serde_json::from_str::<Value>(&out).unwrap());
+        csvs.push(std::fs::read(dir.join("gitsmc.csv")).unwrap());
+    }
+    assert!(
+        csvs[0] == csvs[1],
+        "the six-area lockstep run differs from simulate"
+    );
+    let net = &summaries[1];
+    assert_eq!(net["areas"].as_array().unwrap().len(), 6);
+    let mut names: Vec<&str> = net["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| n["name"].as_str().unwrap())
+        .collect();
+    names.sort_unstable();
+    let mut expected: Vec<String> = (1..=6)
+        .flat_map(|i| [format!("controller-{i}"), format!("plant-{i}")])
+        .collect();
+    expected.sort_unstable();
+    assert_eq!(names, expected);
+    // The summary names the grid it ran, as the scenario gave it.
+    let lines = net["tie_lines"].as_array().unwrap();
+    assert_eq!(lines.len(), 7);
+    assert_eq!(lines[6]["between"], serde_json::json!([1, 4]));
+    assert_eq!(lines[6]["sync_coefficient_pu_per_rad"], 0.6);
+    assert_eq!(summaries[0]["tie_lines"], net["tie_lines"]);
+    assert_eq!(net["stable"], true);
+}
