@@ -1032,7 +1032,35 @@ mod tests {
 pub struct HeatPanel {
     pub title: String,
     pub values: Vec<Vec<Option<f64>>>,
+    /// `marked[y][x]`: a cell with a value to flag ([`HeatMap::mark_desc`] says why), drawn
+    /// with a [`MARK_COLOUR`] border and a dagger after its value. Missing entries are false.
+    pub marked: Vec<Vec<bool>>,
 }
+
+impl HeatPanel {
+    /// Whether cell (x, y) has a value and is marked.
+    fn is_marked(&self, x: usize, y: usize) -> bool {
+        let has_value = self
+            .values
+            .get(y)
+            .and_then(|r| r.get(x))
+            .is_some_and(|v| v.is_some());
+        has_value
+            && self
+                .marked
+                .get(y)
+                .and_then(|r| r.get(x))
+                .copied()
+                .unwrap_or(false)
+    }
+
+    fn marks_any(&self) -> bool {
+        (0..self.values.len()).any(|y| (0..self.values[y].len()).any(|x| self.is_marked(x, y)))
+    }
+}
+
+/// The border of a marked heat-map cell: no viridis colour is near it.
+pub const MARK_COLOUR: RGBColor = RGBColor(230, 20, 60);
 
 /// A grid of panels sharing one colour scale, the log10 of the values (ISE): one panel per
 /// controller, x and y the grid's two axes. Unstable cells are grey with a cross. Cells show
@@ -1044,6 +1072,8 @@ pub struct HeatMap<'a> {
     pub y_desc: &'a str,
     pub y_labels: &'a [String],
     pub colour_desc: &'a str,
+    /// The legend of a marked cell, shown when a panel marks one.
+    pub mark_desc: &'a str,
     pub panels: &'a [HeatPanel],
 }
 
@@ -1155,6 +1185,15 @@ fn draw_heat_map(path: &Path, map: &HeatMap<'_>) -> Result<(), BoxError> {
             BLACK.stroke_width(2),
         ))?;
         header.draw_text("unstable", &text, (ux + 24, uy))?;
+        if map.panels.iter().any(HeatPanel::marks_any) {
+            let (unstable_w, _) = header.estimate_text_size("unstable", &text)?;
+            let mx = ux + 24 + unstable_w as i32 + 30;
+            header.draw(&Rectangle::new(
+                [(mx, uy), (mx + 16, uy + 16)],
+                MARK_COLOUR.stroke_width(3),
+            ))?;
+            header.draw_text(map.mark_desc, &text, (mx + 24, uy))?;
+        }
     }
     let n = map.panels.len();
     let cols = grid_columns(n);
@@ -1198,6 +1237,14 @@ fn draw_heat_map(path: &Path, map: &HeatMap<'_>) -> Result<(), BoxError> {
                     [(x0, y0), (x0 + 1.0, y0 + 1.0)],
                     WHITE.stroke_width(1),
                 )))?;
+                let marked = panel.is_marked(xi, yi);
+                if marked {
+                    let m = 0.04;
+                    chart.draw_series(std::iter::once(Rectangle::new(
+                        [(x0 + m, y0 + m), (x0 + 1.0 - m, y0 + 1.0 - m)],
+                        MARK_COLOUR.stroke_width(px(4.0)),
+                    )))?;
+                }
                 match v {
                     None => {
                         let m = 0.2;
@@ -1221,6 +1268,11 @@ fn draw_heat_map(path: &Path, map: &HeatMap<'_>) -> Result<(), BoxError> {
                         let label = format!("{v:.3}");
                         let label = if v.abs() >= 1e3 || v.abs() < 1e-2 {
                             format!("{v:.2e}")
+                        } else {
+                            label
+                        };
+                        let label = if marked {
+                            format!("{label} \u{2020}")
                         } else {
                             label
                         };
@@ -1568,4 +1620,61 @@ fn draw_spread(path: &Path, title: &str, panels: &[SpreadPanel]) -> Result<(), B
     }
     root.present()?;
     Ok(())
+}
+
+#[cfg(test)]
+mod heat_map_tests {
+    use super::*;
+
+    /// Pixels of `colour` in the PNG at `path`.
+    fn pixels_of(path: &Path, colour: RGBColor) -> usize {
+        let img = image::open(path).expect("a PNG").to_rgb8();
+        img.pixels()
+            .filter(|p| p.0 == [colour.0, colour.1, colour.2])
+            .count()
+    }
+
+    fn draw(dir: &Path, name: &str, marked: Vec<Vec<bool>>) -> (PathBuf, usize) {
+        let labels = vec!["0".to_string(), "0.5".to_string()];
+        let panels = [HeatPanel {
+            title: "pi".into(),
+            values: vec![vec![Some(1e-2), Some(2e-2)], vec![Some(1.5e-2), None]],
+            marked,
+        }];
+        let path = dir.join(name);
+        write_heat_map(
+            &path,
+            &HeatMap {
+                title: "t".into(),
+                x_desc: "delay",
+                x_labels: &labels,
+                y_desc: "loss",
+                y_labels: &labels,
+                colour_desc: "ISE",
+                mark_desc: "\u{2020} marked",
+                panels: &panels,
+            },
+        )
+        .expect("heat map");
+        let n = pixels_of(&path, MARK_COLOUR);
+        (path, n)
+    }
+
+    /// A marked cell gets its border (and the legend its sample); an unmarked map has no pixel
+    /// of the mark's colour, and a mark on an unstable cell (no value) draws nothing.
+    #[test]
+    fn marked_cells_and_only_they_are_drawn_in_the_mark_colour() {
+        let dir = std::env::temp_dir().join(format!("lfc-heat-mark-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (_, none) = draw(&dir, "none.png", vec![]);
+        assert_eq!(none, 0);
+        let (_, unstable_only) = draw(&dir, "unstable.png", vec![vec![], vec![false, true]]);
+        assert_eq!(unstable_only, 0);
+        let (_, one) = draw(&dir, "one.png", vec![vec![false, false], vec![true, false]]);
+        let (_, two) = draw(&dir, "two.png", vec![vec![false, true], vec![true, false]]);
+        // The border of a cell is hundreds of pixels; the legend's square is 16 x 16.
+        assert!(one > 500, "{one}");
+        assert!(two > one + 400, "{one} then {two}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

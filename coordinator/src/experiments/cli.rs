@@ -151,6 +151,21 @@ pub fn sweep(args: &SweepArgs, set: &[String]) -> Result<()> {
     Ok(())
 }
 
+/// `f` of each cell of controller `ci`, as `[loss][delay]`: a heat-map panel's layout.
+fn cell_grid<T>(
+    result: &super::sweep::SweepResult,
+    ci: usize,
+    f: impl Fn(&super::RunMetrics) -> T,
+) -> Vec<Vec<T>> {
+    (0..result.losses.len())
+        .map(|li| {
+            (0..result.delays_s.len())
+                .map(|di| f(&result.cell(ci, di, li).metrics))
+                .collect()
+        })
+        .collect()
+}
+
 fn write_sweep_plot(out: &Path, result: &super::sweep::SweepResult) -> Result<()> {
     let x_labels: Vec<String> = result.delays_s.iter().map(|d| format!("{d}")).collect();
     let y_labels: Vec<String> = result.losses.iter().map(|l| format!("{l}")).collect();
@@ -160,18 +175,14 @@ fn write_sweep_plot(out: &Path, result: &super::sweep::SweepResult) -> Result<()
         .enumerate()
         .map(|(ci, name)| HeatPanel {
             title: name.clone(),
-            values: (0..result.losses.len())
-                .map(|li| {
-                    (0..result.delays_s.len())
-                        .map(|di| {
-                            let c = result.cell(ci, di, li);
-                            c.metrics.stable.then_some(c.metrics.ise)
-                        })
-                        .collect()
-                })
-                .collect(),
+            values: cell_grid(result, ci, |m| m.stable.then_some(m.ise)),
+            marked: cell_grid(result, ci, |m| m.stable_mostly_on_command_fallback()),
         })
         .collect();
+    let mark_desc = format!(
+        "\u{2020} over {:.0} % on the mu = 0 fallback",
+        super::FALLBACK_WARNING_FRACTION * 100.0
+    );
     let x_desc = format!("delay on the {} channel (s)", result.delay_channel.name());
     let y_desc = format!("loss rate on the {} channel", result.loss_channel.name());
     write_heat_map(
@@ -183,6 +194,7 @@ fn write_sweep_plot(out: &Path, result: &super::sweep::SweepResult) -> Result<()
             y_desc: &y_desc,
             y_labels: &y_labels,
             colour_desc: "ISE",
+            mark_desc: &mark_desc,
             panels: &panels,
         },
     )

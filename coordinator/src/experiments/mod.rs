@@ -125,6 +125,15 @@ pub struct RunMetrics {
     pub command_fallback_fraction: f64,
 }
 
+impl RunMetrics {
+    /// A stable run whose plants were on their command fallback for more than
+    /// [`FALLBACK_WARNING_FRACTION`] of the area-steps: its stability is the grid's without
+    /// the controllers (the sweep's tables and heat map mark it).
+    pub fn stable_mostly_on_command_fallback(&self) -> bool {
+        self.stable && self.command_fallback_fraction > FALLBACK_WARNING_FRACTION
+    }
+}
+
 pub fn metrics(trace: &RunTrace) -> RunMetrics {
     let ix = indices(trace);
     let peak_abs_df = trace
@@ -149,7 +158,8 @@ pub fn metrics(trace: &RunTrace) -> RunMetrics {
 }
 
 /// Above this share of area-steps on the command fallback, `margin` warns and the sweep's
-/// table marks the cell: what held the grid was its governors' droop, not its controllers.
+/// tables and heat map mark the cell: what held the grid was its governors' droop, not its
+/// controllers.
 pub const FALLBACK_WARNING_FRACTION: f64 = 0.5;
 
 /// [`RunMetrics::command_fallback_fraction`]; 0 for a trace without steps.

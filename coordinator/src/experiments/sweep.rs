@@ -144,8 +144,7 @@ impl SweepResult {
                 for di in 0..self.delays_s.len() {
                     match self.get_cell(ci, di, li) {
                         Some(c) if c.metrics.stable => {
-                            let mark = c.metrics.command_fallback_fraction
-                                > super::FALLBACK_WARNING_FRACTION;
+                            let mark = c.metrics.stable_mostly_on_command_fallback();
                             marked |= mark;
                             s.push_str(&format!(
                                 " {}{} |",
