@@ -1,5 +1,6 @@
 //! Disturbance schedules: piecewise-constant steps per area for load, PV input and wind input,
-//! plus optional zero-mean Gaussian noise with a seed.
+//! time-series profiles (linear or held between samples), and optional zero-mean Gaussian
+//! noise with a seed; all three add.
 //!
 //! Noise is drawn every `sample_period_s` and held, from a counter-based generator (a hash of
 //! seed, area, channel and sample index), so any step's value can be computed on its own, by any
@@ -7,7 +8,9 @@
 
 use controller_node::impairment::{splitmix64, unit_open};
 
-use crate::scenario::{DisturbanceSection, NoiseSection, StepEvent};
+use std::sync::Arc;
+
+use crate::scenario::{DisturbanceSection, Interpolation, NoiseSection, ProfileSpec, StepEvent};
 
 /// Values held over one step: load, PV input, wind input (pu).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -24,16 +27,73 @@ struct Step {
     value_pu: f64,
 }
 
+/// A profile's samples (shared by the areas an `"all"` profile drives).
+#[derive(Debug)]
+struct Profile {
+    times_s: Vec<f64>,
+    values_pu: Vec<f64>,
+    hold: bool,
+}
+
+impl Profile {
+    fn of(spec: &ProfileSpec) -> Profile {
+        // Checked at load: at least two samples of two finite numbers, times increasing.
+        Profile {
+            times_s: spec.samples.iter().map(|s| s[0]).collect(),
+            values_pu: spec.samples.iter().map(|s| s[1]).collect(),
+            hold: spec.interpolation == Interpolation::Hold,
+        }
+    }
+
+    fn first_s(&self) -> f64 {
+        self.times_s[0]
+    }
+
+    fn last_s(&self) -> f64 {
+        self.times_s[self.times_s.len() - 1]
+    }
+
+    /// The value at a step's start: on [first, last), 0 outside (half open, like a step).
+    /// `t_edge` (the start nudged inside, as for the steps) picks the span and the samples
+    /// around it; `t` itself is interpolated, so a step on a sample reads its value exactly.
+    fn at(&self, t_edge: f64, t: f64) -> f64 {
+        if !(t_edge >= self.first_s() && t_edge < self.last_s()) {
+            return 0.0;
+        }
+        // The last sample at or before t_edge; t_edge < last, so there is one after it.
+        let i = self.times_s.partition_point(|x| *x <= t_edge) - 1;
+        let (t0, v0) = (self.times_s[i], self.values_pu[i]);
+        if self.hold {
+            return v0;
+        }
+        let (t1, v1) = (self.times_s[i + 1], self.values_pu[i + 1]);
+        let fraction = ((t - t0) / (t1 - t0)).clamp(0.0, 1.0);
+        v0 + (v1 - v0) * fraction
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct DisturbanceSchedule {
     step_s: f64,
     /// [area][channel] -> steps
     steps: Vec<[Vec<Step>; 3]>,
+    /// [area][channel] -> profiles
+    profiles: Vec<[Vec<Arc<Profile>>; 3]>,
     noise: NoiseSection,
 }
 
 impl DisturbanceSchedule {
     pub fn new(section: &DisturbanceSection, areas: usize, step_s: f64) -> Self {
+        let mut profiles: Vec<[Vec<Arc<Profile>>; 3]> =
+            (0..areas).map(|_| Default::default()).collect();
+        for spec in &section.profile {
+            let profile = Arc::new(Profile::of(spec));
+            for (area, slot) in profiles.iter_mut().enumerate() {
+                if spec.area.includes(area) {
+                    slot[spec.kind.channel()].push(Arc::clone(&profile));
+                }
+            }
+        }
         let mut steps: Vec<[Vec<Step>; 3]> = (0..areas).map(|_| Default::default()).collect();
         for (channel, events) in [&section.load, &section.pv, &section.wind]
             .iter()
@@ -50,6 +110,7 @@ impl DisturbanceSchedule {
         DisturbanceSchedule {
             step_s,
             steps,
+            profiles,
             noise: section.noise.clone(),
         }
     }
@@ -65,6 +126,9 @@ impl DisturbanceSchedule {
                 .filter(|s| s.from_s <= t && t < s.until_s)
                 .map(|s| s.value_pu)
                 .sum();
+            for p in &self.profiles[area][channel] {
+                *slot += p.at(t, k as f64 * self.step_s);
+            }
         }
         if self.noise.enabled {
             let j = (t / self.noise.sample_period_s).floor() as u64;
@@ -93,10 +157,22 @@ impl DisturbanceSchedule {
         if self.noise.enabled {
             return after + 1;
         }
+        let next = after.saturating_add(1) as f64 * self.step_s;
+        // A profile may change at every step between its first sample and its last (one step
+        // of margin on either side for the rounding of k h).
+        let profiles = self.profiles[area].iter().flatten();
+        if profiles
+            .clone()
+            .any(|p| next >= p.first_s() - self.step_s && next <= p.last_s() + self.step_s)
+        {
+            return after + 1;
+        }
+        let profile_edges = profiles.flat_map(|p| [p.first_s(), p.last_s()]);
         self.steps[area]
             .iter()
             .flatten()
             .flat_map(|s| [s.from_s, s.until_s])
+            .chain(profile_edges)
             .filter(|e| e.is_finite())
             .flat_map(|e| {
                 let c = (e / self.step_s).round().max(0.0) as u64;
@@ -107,13 +183,19 @@ impl DisturbanceSchedule {
             .unwrap_or(u64::MAX)
     }
 
-    /// Times (s) at which any scheduled step begins or ends, sorted.
+    /// Times (s) at which any scheduled step or profile begins or ends, sorted.
     pub fn event_times(&self) -> Vec<f64> {
+        let profile_edges = self
+            .profiles
+            .iter()
+            .flat_map(|a| a.iter().flatten())
+            .flat_map(|p| [p.first_s(), p.last_s()]);
         let mut t: Vec<f64> = self
             .steps
             .iter()
             .flat_map(|a| a.iter().flatten())
             .flat_map(|s| [s.from_s, s.until_s])
+            .chain(profile_edges)
             .filter(|t| t.is_finite())
             .collect();
         t.sort_by(|a, b| a.partial_cmp(b).unwrap());
@@ -182,7 +264,7 @@ pub fn standard_normal(seed: u64, area: u64, channel: u64, index: u64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scenario::AreaSelector;
+    use crate::scenario::{AreaSelector, DisturbanceKind};
 
     fn ev(area: AreaSelector, from: f64, until: Option<f64>, v: f64) -> StepEvent {
         StepEvent {
@@ -212,6 +294,65 @@ mod tests {
         assert_eq!(s.event_times(), vec![1.0, 1.5, 2.0]);
     }
 
+    fn profile(
+        area: AreaSelector,
+        kind: DisturbanceKind,
+        samples: &[(f64, f64)],
+        interpolation: Interpolation,
+    ) -> ProfileSpec {
+        ProfileSpec {
+            kind,
+            area,
+            file: None,
+            samples: samples.iter().map(|&(t, v)| vec![t, v]).collect(),
+            interpolation,
+        }
+    }
+
+    #[test]
+    fn profiles_interpolate_or_hold_on_their_span_and_add_to_the_steps() {
+        let samples = [(1.0, 0.0), (2.0, 1.0), (4.0, -1.0)];
+        let section = DisturbanceSection {
+            pv: vec![ev(AreaSelector::One(1), 0.0, None, 0.5)],
+            profile: vec![
+                profile(
+                    AreaSelector::One(1),
+                    DisturbanceKind::Pv,
+                    &samples,
+                    Interpolation::Linear,
+                ),
+                profile(
+                    AreaSelector::Named("all".into()),
+                    DisturbanceKind::Wind,
+                    &samples,
+                    Interpolation::Hold,
+                ),
+            ],
+            ..Default::default()
+        };
+        let s = DisturbanceSchedule::new(&section, 2, 0.25);
+        let pv = |a, k| s.at_step(a, k).pv_input_pu;
+        let wind = |a, k| s.at_step(a, k).wind_input_pu;
+        // Before the first sample only the step; then the line; 0 from the last sample on.
+        assert_eq!(pv(0, 3), 0.5); // t = 0.75
+        assert_eq!(pv(0, 4), 0.5); // t = 1.0: the first sample's value, 0
+        assert!((pv(0, 6) - 1.0).abs() < 1e-8); // t = 1.5: halfway to 1.0
+        assert!((pv(0, 8) - 1.5).abs() < 1e-8); // t = 2.0: the second sample
+        assert!((pv(0, 12) - 0.5).abs() < 1e-8); // t = 3.0: halfway down to -1
+        assert_eq!(pv(0, 16), 0.5); // t = 4.0: past the span
+        assert_eq!(pv(1, 8), 0.0); // the PV profile is area 1's alone
+                                   // Held: each sample's value until the next.
+        for a in 0..2 {
+            assert_eq!(wind(a, 3), 0.0);
+            assert_eq!(wind(a, 4), 0.0);
+            assert_eq!(wind(a, 7), 0.0); // t = 1.75
+            assert_eq!(wind(a, 8), 1.0); // t = 2.0
+            assert_eq!(wind(a, 15), 1.0); // t = 3.75
+            assert_eq!(wind(a, 16), 0.0); // t = 4.0
+        }
+        assert_eq!(s.event_times(), vec![0.0, 1.0, 4.0]);
+    }
+
     #[test]
     fn cursor_reads_exactly_what_at_step_gives() {
         // Edges on, next to and between step boundaries (0.1 is not exact in binary).
@@ -222,6 +363,20 @@ mod tests {
                 ev(AreaSelector::One(2), 1.234_567, Some(1.234_568), -0.125),
             ],
             pv: vec![ev(AreaSelector::One(2), 2.0 / 3.0, Some(1.9999999999), 0.1)],
+            profile: vec![
+                profile(
+                    AreaSelector::One(3),
+                    DisturbanceKind::Wind,
+                    &[(0.35, 0.0), (0.9, 1.0), (1.3, 0.2)],
+                    Interpolation::Linear,
+                ),
+                profile(
+                    AreaSelector::Named("all".into()),
+                    DisturbanceKind::Load,
+                    &[(2.05, 0.1), (2.5, -0.1), (2.7, 0.0)],
+                    Interpolation::Hold,
+                ),
+            ],
             ..Default::default()
         };
         for step_s in [0.1, 0.01, 1e-3 / 3.0] {

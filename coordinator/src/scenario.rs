@@ -132,8 +132,66 @@ pub struct DisturbanceSection {
     pub load: Vec<StepEvent>,
     pub pv: Vec<StepEvent>,
     pub wind: Vec<StepEvent>,
+    /// Time series (measured or synthetic) on top of the steps: `[[disturbances.profile]]`.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub profile: Vec<ProfileSpec>,
     pub noise: NoiseSection,
 }
+
+/// The disturbance input a profile drives (the index is the schedule's channel).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DisturbanceKind {
+    Load,
+    Pv,
+    Wind,
+}
+
+impl DisturbanceKind {
+    pub fn channel(self) -> usize {
+        match self {
+            DisturbanceKind::Load => 0,
+            DisturbanceKind::Pv => 1,
+            DisturbanceKind::Wind => 2,
+        }
+    }
+}
+
+/// How a profile's value is read between two samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Interpolation {
+    /// A straight line between the two samples.
+    #[default]
+    Linear,
+    /// The earlier sample's value until the next sample (a zero-order hold).
+    Hold,
+}
+
+/// A time series of one disturbance input in one area (or all): the value on
+/// `[first sample, last sample)`, 0 outside it, added to the steps and the noise. Read at each
+/// step's start, like the steps.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProfileSpec {
+    pub kind: DisturbanceKind,
+    pub area: AreaSelector,
+    /// A CSV file with the header `time_s,value_pu` (lines starting with `#` skipped), relative
+    /// to the scenario file's directory. Read at load; `scenario.resolved.toml` holds its
+    /// samples inline instead.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub file: Option<String>,
+    /// `[[time_s, value_pu], ...]`, times increasing; what `file` was read into.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub samples: Vec<Vec<f64>>,
+    #[serde(default)]
+    pub interpolation: Interpolation,
+}
+
+/// Largest profile value (pu), the steps' own bound.
+pub const MAX_PROFILE_VALUE_PU: f64 = 100.0;
+/// Latest profile time (s), the steps' own bound.
+pub const MAX_PROFILE_TIME_S: f64 = 1e6;
 
 /// Overrides of an area's physical parameters (every field optional).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -609,6 +667,10 @@ impl Scenario {
                 .map(|(i, p)| ((i + 1).to_string(), area_override_of(p)))
                 .collect();
         }
+        // The samples a file was read into, inline: the file beside the results is complete.
+        for p in &mut file.disturbances.profile {
+            p.file = None;
+        }
         // Off means off, but the substeps of a nonlinearity that is on default in plant-node.
         if file.nonlinear.has_state_nonlinearity() {
             file.nonlinear
@@ -726,6 +788,9 @@ impl Scenario {
         if let Some((field, message)) = problems.into_iter().next() {
             return Err(origin.error(field, message));
         }
+        let mut parsed = parsed;
+        resolve_profiles(&mut parsed.disturbances.profile, Path::new(file))
+            .map_err(|(field, message)| origin.error(field, message))?;
         let system = resolve_system(&parsed.system)
             .map_err(|(field, message)| origin.error(field, message))?;
         let steps = (parsed.time.duration_s / parsed.time.step_s).round() as u64;
@@ -746,6 +811,18 @@ impl Scenario {
                         format!("must be an area number in 1..={n} or \"all\""),
                     ));
                 }
+            }
+        }
+        for (k, p) in parsed.disturbances.profile.iter().enumerate() {
+            let ok = match &p.area {
+                AreaSelector::One(a) => *a >= 1 && *a <= n as i64,
+                AreaSelector::Named(s) => s == "all",
+            };
+            if !ok {
+                return Err(origin.error(
+                    format!("disturbances.profile.{k}.area"),
+                    format!("must be an area number in 1..={n} or \"all\""),
+                ));
             }
         }
         for key in parsed.impairments.area.keys() {
@@ -898,7 +975,8 @@ impl Origin<'_> {
             return message.replace(AREA_EXPECTED, &allowed);
         }
         if let Some(names) = choices_of(field) {
-            if !message.contains("expected one of") {
+            // serde lists the variants itself after an unknown one ("expected `a` or `b`").
+            if !message.contains("expected one of") && !message.contains("unknown variant") {
                 let names: Vec<String> = names.iter().map(|n| format!("\"{n}\"")).collect();
                 return format!("{message}; allowed: {}", names.join(", "));
             }
@@ -927,10 +1005,140 @@ fn unknown_field_name(message: &str) -> Option<&str> {
     message.strip_prefix("unknown field `")?.split('`').next()
 }
 
-/// `disturbances.<kind>.<index>.area`.
+/// `disturbances.<kind>.<index>.area` (also of a profile).
 fn is_event_area(field: &str) -> bool {
     let segs: Vec<&str> = field.split('.').collect();
-    matches!(segs.as_slice(), ["disturbances", "load" | "pv" | "wind", i, "area"] if i.parse::<usize>().is_ok())
+    matches!(segs.as_slice(), ["disturbances", "load" | "pv" | "wind" | "profile", i, "area"] if i.parse::<usize>().is_ok())
+}
+
+/// Reads every profile's `file` (relative to `scenario`'s directory) into its `samples` and
+/// checks the samples: at least two, each `[time_s, value_pu]`, times increasing within
+/// [0, 1e6] s, values within +-100 pu. A file's errors name it and its line.
+fn resolve_profiles(profiles: &mut [ProfileSpec], scenario: &Path) -> Result<(), (String, String)> {
+    for (k, p) in profiles.iter_mut().enumerate() {
+        let field = |name: &str| format!("disturbances.profile.{k}.{name}");
+        // Where each sample came from, for the messages: a file's line, or the list's index.
+        let origin: Vec<String>;
+        let what: String;
+        match &p.file {
+            Some(_) if !p.samples.is_empty() => {
+                return Err((
+                    format!("disturbances.profile.{k}"),
+                    "has both `file` and `samples`: give one".into(),
+                ))
+            }
+            Some(name) => {
+                let path = scenario.parent().unwrap_or(Path::new("")).join(name);
+                let text = std::fs::read_to_string(&path).map_err(|e| {
+                    (
+                        field("file"),
+                        format!("cannot read {}: {e}", path.display()),
+                    )
+                })?;
+                let rows = parse_profile_csv(&text).map_err(|(line, m)| {
+                    (field("file"), format!("{}:{line}: {m}", path.display()))
+                })?;
+                origin = rows
+                    .iter()
+                    .map(|(line, ..)| format!("{}:{line}", path.display()))
+                    .collect();
+                p.samples = rows.iter().map(|&(_, t, v)| vec![t, v]).collect();
+                what = field("file");
+            }
+            None => {
+                origin = (0..p.samples.len())
+                    .map(|i| format!("sample {i}"))
+                    .collect();
+                what = field("samples");
+            }
+        }
+        if p.samples.len() < 2 {
+            return Err((
+                what,
+                format!(
+                    "{} sample(s): a profile needs at least two (its value is defined from the \
+                     first sample's time to the last one's)",
+                    p.samples.len()
+                ),
+            ));
+        }
+        let mut previous: Option<f64> = None;
+        for (i, sample) in p.samples.iter().enumerate() {
+            let at = &origin[i];
+            let [t, v] = sample[..] else {
+                return Err((what, format!("{at}: {sample:?} must be [time_s, value_pu]")));
+            };
+            if !(t.is_finite() && (0.0..=MAX_PROFILE_TIME_S).contains(&t)) {
+                return Err((
+                    what,
+                    format!(
+                        "{at}: time_s {} is outside the allowed range [0, {MAX_PROFILE_TIME_S}]",
+                        number(t)
+                    ),
+                ));
+            }
+            if let Some(before) = previous.filter(|b| t <= *b) {
+                return Err((
+                    what,
+                    format!(
+                        "{at}: time_s {} is not after the previous sample's {}: times must increase",
+                        number(t),
+                        number(before)
+                    ),
+                ));
+            }
+            if !(v.is_finite() && v.abs() <= MAX_PROFILE_VALUE_PU) {
+                return Err((
+                    what,
+                    format!(
+                        "{at}: value_pu {} is outside the allowed range [-{MAX_PROFILE_VALUE_PU}, {MAX_PROFILE_VALUE_PU}]",
+                        number(v)
+                    ),
+                ));
+            }
+            previous = Some(t);
+        }
+    }
+    Ok(())
+}
+
+/// A row of a profile CSV: (line, time_s, value_pu).
+type ProfileRow = (usize, f64, f64);
+
+/// The rows of a profile CSV: a `time_s,value_pu` header first (blank lines and lines
+/// starting with `#` are skipped anywhere). Errors: (line, message).
+fn parse_profile_csv(text: &str) -> Result<Vec<ProfileRow>, (usize, String)> {
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.trim()))
+        .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
+    let Some((line, header)) = lines.next() else {
+        return Err((1, "empty: expected the header `time_s,value_pu`".into()));
+    };
+    let columns: Vec<&str> = header.split(',').map(str::trim).collect();
+    if columns != ["time_s", "value_pu"] {
+        return Err((
+            line,
+            format!("header `{header}`: expected `time_s,value_pu`"),
+        ));
+    }
+    lines
+        .map(|(line, l)| {
+            let cells: Vec<&str> = l.split(',').map(str::trim).collect();
+            let [t, v] = cells[..] else {
+                return Err((
+                    line,
+                    format!("`{l}`: expected two columns, time_s and value_pu"),
+                ));
+            };
+            let number = |name: &str, cell: &str| {
+                cell.parse::<f64>()
+                    .map_err(|_| (line, format!("{name} `{cell}` is not a number")))
+            };
+            Ok((line, number("time_s", t)?, number("value_pu", v)?))
+        })
+        .collect()
 }
 
 /// The number of areas of `resolved`: its `system.areas`, else that of the preset it names
@@ -962,6 +1170,8 @@ fn choices_of(field: &str) -> Option<&'static [&'static str]> {
         ("impairments", "jitter") => &["uniform", "normal"],
         ("impairments", "loss") => &["bernoulli", "gilbert-elliott"],
         ("resilience", "stale_policy") => &["hold", "extrapolate"],
+        ("disturbances", "kind") => &["load", "pv", "wind"],
+        ("disturbances", "interpolation") => &["linear", "hold"],
         _ => return None,
     })
 }
@@ -1018,6 +1228,38 @@ pub fn warnings(f: &ScenarioFile) -> Vec<String> {
             2.0 * window_s,
             at + 40.0
         ));
+    }
+    for (k, p) in f.disturbances.profile.iter().enumerate() {
+        let times: Vec<f64> = p
+            .samples
+            .iter()
+            .filter_map(|s| s.first().copied())
+            .collect();
+        let (Some(&first), Some(&last)) = (times.first(), times.last()) else {
+            continue;
+        };
+        if first >= d {
+            out.push(format!(
+                "disturbances.profile.{k} starts at {first} s, at or after the run's end ({d} s): it has no effect"
+            ));
+            continue;
+        }
+        // A linear profile changes all along; a held one at its samples; both at their end.
+        let changes_late = match p.interpolation {
+            Interpolation::Linear => last > judged_from,
+            Interpolation::Hold => {
+                times.iter().any(|t| *t > judged_from && *t < d) || last > judged_from && last < d
+            }
+        };
+        if changes_late {
+            out.push(format!(
+                "disturbances.profile.{k} changes within the last {} s of the run ({d} s) that the \
+                 stability verdict compares (two windows of {window_s} s): `stable` and the \
+                 settling time then judge the profile, not the controller (end it, or lengthen \
+                 time.duration_s, at least 40 s before the run's end)",
+                2.0 * window_s
+            ));
+        }
     }
     for (prefix, spec) in channel_specs(&f.impairments) {
         if spec.delay_s > d {
@@ -1958,6 +2200,8 @@ mod error_tests {
         accepts::<transport::channel::JitterKind>("impairments.area.1.command.jitter");
         accepts::<transport::channel::LossKind>("impairments.command.loss");
         accepts::<transport::channel::StalePolicy>("resilience.stale_policy");
+        accepts::<DisturbanceKind>("disturbances.profile.0.kind");
+        accepts::<Interpolation>("disturbances.profile.0.interpolation");
     }
 
     #[test]

@@ -728,7 +728,7 @@ fn every_node_configuration_carries_the_runs_scheduling_class() {
 #[test]
 fn the_complete_scenario_file_loads_back_to_the_same_runs() {
     let scenarios = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios");
-    let cases: [(&str, &[&str]); 6] = [
+    let cases: [(&str, &[&str]); 7] = [
         ("paper.toml", &["time.duration_s=60"]),
         (
             "paper.toml",
@@ -752,6 +752,8 @@ fn the_complete_scenario_file_loads_back_to_the_same_runs() {
         ),
         // A grid of the scenario's own: six areas, its tie lines, two areas' overrides.
         ("six-area-ring.toml", &["time.duration_s=40"]),
+        // A profile read from a CSV file: written back inline, so the copy needs no file.
+        ("paper-clouds.toml", &["time.duration_s=60"]),
     ];
     let dir = std::env::temp_dir().join(format!("lfc-complete-toml-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -774,7 +776,10 @@ fn the_complete_scenario_file_loads_back_to_the_same_runs() {
         let (fa, fb) = (&a.file, &b.file);
         assert_eq!(fa.time, fb.time, "case {k}");
         assert_eq!(fa.controller, fb.controller, "case {k}");
-        assert_eq!(fa.disturbances, fb.disturbances, "case {k}");
+        // The copy holds a profile file's samples inline, without the file's name.
+        let mut da = fa.disturbances.clone();
+        da.profile.iter_mut().for_each(|p| p.file = None);
+        assert_eq!(da, fb.disturbances, "case {k}");
         assert_eq!(fa.impairments, fb.impairments, "case {k}");
         assert_eq!(fa.resilience, fb.resilience, "case {k}");
         assert_eq!(fa.runtime, fb.runtime, "case {k}");
@@ -988,4 +993,112 @@ fn a_bad_grid_names_the_line_field_and_range() {
     .unwrap_err();
     assert_eq!(err.field, "system.tie_line");
     assert!(err.to_string().contains("printed matrices"), "{err}");
+}
+
+/// A profile from a CSV file beside the scenario gives the bits of the same samples inline; the
+/// file's errors name it, its line and what is wrong; a profile still changing in the windows
+/// the stability verdict compares is warned about.
+#[test]
+fn disturbance_profiles_come_from_a_file_or_inline_and_bad_files_name_their_line() {
+    let dir = std::env::temp_dir().join(format!("lfc-profile-{}", std::process::id()));
+    std::fs::create_dir_all(dir.join("data")).unwrap();
+    let paper_text = std::fs::read_to_string(paper()).unwrap();
+    let with_profile = |file: &str| {
+        format!(
+            "{paper_text}\n[[disturbances.profile]]\nkind = \"load\"\narea = \"all\"\nfile = \"{file}\"\ninterpolation = \"hold\"\n"
+        )
+    };
+    let csv = "# a comment\ntime_s,value_pu\n5,0.2\n\n7.5,-0.1\n9,0.3\n12,0\n";
+    std::fs::write(dir.join("data/load.csv"), csv).unwrap();
+    let scenario_path = dir.join("s.toml");
+    std::fs::write(&scenario_path, with_profile("data/load.csv")).unwrap();
+    let short = ["time.duration_s=60".to_string()];
+    let from_file = Scenario::load(&scenario_path, &short).unwrap();
+    let inline = Scenario::load(
+        &paper(),
+        &[
+            short[0].clone(),
+            "disturbances.profile=[{kind=\"load\",area=\"all\",interpolation=\"hold\",samples=[[5,0.2],[7.5,-0.1],[9,0.3],[12,0]]}]".into(),
+        ],
+    )
+    .unwrap();
+    assert_eq!(
+        from_file.file.disturbances.profile[0].samples,
+        inline.file.disturbances.profile[0].samples
+    );
+    let run = |s: &Scenario| simulate(s, &cfg(s, ControllerKind::Gitsmc)).unwrap();
+    let (a, b, plain) = (
+        run(&from_file),
+        run(&inline),
+        run(&load(&["time.duration_s=60"])),
+    );
+    assert_eq!(format!("{a:?}"), format!("{b:?}"));
+    assert_ne!(format!("{a:?}"), format!("{plain:?}"));
+    // Held values in every area over [5, 12) s, nothing after: the load the plant saw.
+    for area in &a.areas {
+        let load_at = |t: f64| area.load_pu[(t / 0.01).round() as usize];
+        assert_eq!(load_at(4.99), 0.0);
+        assert_eq!(load_at(6.0), 0.2);
+        assert_eq!(load_at(8.0), -0.1);
+        assert_eq!(load_at(11.99), 0.3);
+        assert_eq!(load_at(12.0), 0.0);
+    }
+
+    let error = |csv: &str| {
+        std::fs::write(dir.join("data/load.csv"), csv).unwrap();
+        Scenario::load(&scenario_path, &short).unwrap_err()
+    };
+    let e = error("time_s,value_pu\n1,0.1\n2,abc\n");
+    assert_eq!(e.field, "disturbances.profile.0.file");
+    let msg = e.to_string();
+    assert!(
+        msg.contains("load.csv:3: value_pu `abc` is not a number"),
+        "{msg}"
+    );
+    let e = error("time_s,value_pu\n1,0.1\n# dip\n1,0.2\n");
+    assert!(
+        e.to_string()
+            .contains("load.csv:4: time_s 1 is not after the previous sample's 1"),
+        "{e}"
+    );
+    let e = error("time,value\n1,0.1\n");
+    assert!(
+        e.to_string()
+            .contains("load.csv:1: header `time,value`: expected `time_s,value_pu`"),
+        "{e}"
+    );
+    let e = error("time_s,value_pu\n1,0.1,3\n");
+    assert!(
+        e.to_string()
+            .contains("load.csv:2: `1,0.1,3`: expected two columns"),
+        "{e}"
+    );
+    let e = error("time_s,value_pu\n1,1000\n2,0\n");
+    assert!(
+        e.to_string()
+            .contains("load.csv:2: value_pu 1000 is outside the allowed range [-100, 100]"),
+        "{e}"
+    );
+    std::fs::remove_file(dir.join("data/load.csv")).unwrap();
+    let e = Scenario::load(&scenario_path, &short).unwrap_err();
+    assert_eq!(e.field, "disturbances.profile.0.file");
+    assert!(e.to_string().contains("cannot read"), "{e}");
+
+    // Warned: a held profile with a sample in the last 30 s (two windows of 15 s); not: one
+    // that ends before them.
+    std::fs::write(
+        dir.join("data/load.csv"),
+        "time_s,value_pu\n0,0\n45,0.5\n100,0\n",
+    )
+    .unwrap();
+    let late = Scenario::load(&scenario_path, &short).unwrap();
+    let warned = |s: &Scenario| {
+        coordinator::scenario::warnings(&s.file)
+            .iter()
+            .any(|w| w.starts_with("disturbances.profile.0 changes within the last"))
+    };
+    assert!(warned(&late));
+    std::fs::write(dir.join("data/load.csv"), "time_s,value_pu\n0,0\n10,0.5\n").unwrap();
+    assert!(!warned(&Scenario::load(&scenario_path, &short).unwrap()));
+    let _ = std::fs::remove_dir_all(&dir);
 }

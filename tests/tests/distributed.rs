@@ -926,3 +926,45 @@ fn a_six_area_grid_of_the_scenarios_own_runs_distributed_as_in_process() {
     assert_eq!(summaries[0]["tie_lines"], net["tie_lines"]);
     assert_eq!(net["stable"], true);
 }
+
+/// A disturbance profile read from a CSV file reaches the plants in lockstep as it does the
+/// in-process loop: the same CSV byte for byte (the clouds over area 2 begin at once).
+#[test]
+fn a_csv_disturbance_profile_runs_distributed_as_in_process() {
+    let _serial = serial();
+    let scenario = workspace().join("deploy/scenarios/paper-clouds.toml");
+    let scenario = scenario.to_str().unwrap();
+    let mut csvs = Vec::new();
+    for mode in ["simulate", "lockstep"] {
+        let dir = temp_dir(&format!("clouds-{mode}"));
+        let mut args = if mode == "simulate" {
+            vec!["simulate", scenario]
+        } else {
+            vec!["run", scenario, "--mode", "lockstep"]
+        };
+        args.extend(["--json", "--no-plots", "--out", dir.to_str().unwrap()]);
+        args.extend(["--set", "time.duration_s=30"]);
+        let (ok, _, err) = coordinator(&args, Duration::from_secs(180));
+        assert!(ok, "{mode}: {err}");
+        csvs.push(std::fs::read_to_string(dir.join("gitsmc.csv")).unwrap());
+    }
+    assert!(
+        csvs[0] == csvs[1],
+        "the lockstep run with a profile differs from simulate"
+    );
+    // The profile is in the trace: area 2's PV input moves before any step of the paper's.
+    let header: Vec<&str> = csvs[0].lines().next().unwrap().split(',').collect();
+    let pv2 = header
+        .iter()
+        .position(|c| *c == "a2_pv_input_pu")
+        .expect("a2_pv_input_pu column");
+    let moved = csvs[0]
+        .lines()
+        .skip(1)
+        .filter(|l| l.split(',').nth(pv2).unwrap().parse::<f64>().unwrap() < -0.1)
+        .count();
+    assert!(
+        moved > 100,
+        "{moved} steps of area 2's PV input below -0.1 pu"
+    );
+}
