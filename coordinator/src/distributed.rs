@@ -32,7 +32,7 @@ use crate::departures::{Departure, Departures, How};
 use crate::launch::{self, node_binary, Children};
 use crate::record::{Recorder, RunMetadata};
 use crate::scenario::{CpuAffinity, LinkSetting, RecordSelection, Scenario};
-use crate::trace::{AreaNetwork, AreaTrace, RunTrace};
+use crate::trace::{AreaNetwork, RunTrace};
 
 /// How often the listening loop checks liveliness, child processes and the end of the run.
 const HOUSEKEEPING_PERIOD: Duration = Duration::from_millis(10);
@@ -1418,39 +1418,14 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
         );
     }
 
-    // Rebuild the time series (held values fill steps a realtime run did not deliver).
-    let mut areas = Vec::with_capacity(n);
-    for i in 0..n {
-        let mut a = AreaTrace::with_capacity(steps as usize + 1);
-        let mut last_x = [0.0; 7];
-        let mut last_mu = 0.0;
-        let upto = last_step_seen[i].unwrap_or(0) as usize;
-        for k in 0..=upto {
-            if let Some(x) = trace_states[i][k] {
-                last_x = x;
-            }
-            if k < steps as usize {
-                if let Some((mu, _)) = trace_applied[i][k] {
-                    last_mu = mu;
-                }
-            }
-            let d = scenario.disturbances.at_step(i, k as u64);
-            a.states.push(last_x);
-            a.command_pu.push(last_mu);
-            a.load_pu.push(d.load_pu);
-            a.pv_input_pu.push(d.pv_input_pu);
-            a.wind_input_pu.push(d.wind_input_pu);
-        }
-        areas.push(a);
-    }
-    let len = areas.iter().map(|a| a.states.len()).min().unwrap_or(0);
-    for a in &mut areas {
-        a.states.truncate(len);
-        a.command_pu.truncate(len);
-        a.load_pu.truncate(len);
-        a.pv_input_pu.truncate(len);
-        a.wind_input_pu.truncate(len);
-    }
+    let areas = crate::trace::rebuild_areas(
+        &scenario.disturbances,
+        &trace_states,
+        &trace_applied,
+        &last_step_seen,
+        steps,
+    );
+    let len = areas.first().map_or(0, |a| a.states.len());
     let trace = RunTrace {
         scenario: scenario.name().to_string(),
         controller: opts.controller.kind.name().to_string(),

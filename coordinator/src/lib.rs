@@ -12,6 +12,7 @@
 //! - [`distributed`]: `run`, the scenario as node processes over Zenoh (lockstep or realtime);
 //!   [`departures`] judges a node that left only once everything it sent is read;
 //!   [`launch`] starts and always stops the children; [`record`] writes the MCAP recording;
+//!   [`replay`] rebuilds a run's results from it (`coordinator report`);
 //!   [`clock_skew`] says how far a realtime run's areas drifted apart in simulated time.
 //! - [`bench`]: `coordinator bench`, every speed figure beside its baseline;
 //!   [`bench_compare`] sets two of its reports side by side.
@@ -36,6 +37,7 @@ pub mod output;
 pub mod plots;
 pub mod provenance;
 pub mod record;
+pub mod replay;
 pub mod report;
 pub mod scenario;
 pub mod sim;

@@ -147,6 +147,21 @@ enum Command {
     },
     /// The scenario's exact discrete-time hybrid model as JSON, for peer tools (scripts/peers/).
     ExportModel(coordinator::bench::ExportArgs),
+    /// Rebuild a run's results from its recording (run.mcap): the trace, indices, summary, CSV
+    /// and plots, also from the unfinished recording of a run whose coordinator died.
+    Report {
+        /// The recording, e.g. results/paper/run.mcap.
+        recording: PathBuf,
+        /// Results directory (default: `report/` beside the recording).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print the JSON summary on stdout.
+        #[arg(long)]
+        json: bool,
+        /// Skip the PNG plots.
+        #[arg(long)]
+        no_plots: bool,
+    },
     /// GITSMC vs the paper-style PI vs an ISE-optimal PI, as the paper's table.
     Compare {
         /// Scenario file (TOML), e.g. deploy/scenarios/paper.toml.
@@ -209,6 +224,21 @@ fn run(cli: Cli) -> Result<()> {
             out,
             json,
         } => cmd_compare(&scenario, &cli.set, &out, json),
+        Command::Report {
+            recording,
+            out,
+            json,
+            no_plots,
+        } => {
+            if let Some(s) = cli.set.first() {
+                anyhow::bail!(
+                    "--set {s}: report rebuilds the run the recording holds, with its own scenario"
+                );
+            }
+            let out =
+                out.unwrap_or_else(|| recording.parent().unwrap_or(Path::new(".")).join("report"));
+            cmd_report(&recording, &out, json, no_plots)
+        }
         Command::DeployConfig {
             scenario,
             out,
@@ -403,6 +433,54 @@ fn cmd_simulate(
         }
         outln!("\nresults in {}", out.display());
     }
+    Ok(())
+}
+
+fn cmd_report(recording: &Path, out: &Path, json: bool, no_plots: bool) -> Result<()> {
+    let r = coordinator::replay::replay(recording)?;
+    let mut summary = summarize(&r.scenario, &r.trace, &r.mode, 0.0, None);
+    let steps = summary.steps;
+    if !summary.complete {
+        summary.stop_reason = Some(format!(
+            "rebuilt from {} recording that ends at step {steps} of {}",
+            if r.finished { "a" } else { "an unfinished" },
+            summary.steps_planned
+        ));
+    }
+    write_run(out, &r.trace, &summary, &r.scenario)?;
+    if !no_plots {
+        coordinator::plots::write_plots(out, &[&r.trace]).context("writing plots")?;
+    }
+    if json {
+        outln!("{}", serde_json::to_string(&summary)?);
+        return Ok(());
+    }
+    outln!(
+        "recording {} ({}): scenario {}, {} ({} areas), {} of {} steps{}",
+        recording.display(),
+        if r.finished {
+            "finished"
+        } else {
+            "unfinished: read up to where it was cut"
+        },
+        r.scenario.name(),
+        r.mode,
+        r.scenario.area_count(),
+        steps,
+        summary.steps_planned,
+        if r.skipped > 0 {
+            format!("; {} measurement messages not usable, skipped", r.skipped)
+        } else {
+            String::new()
+        }
+    );
+    out!("{}", index_table(&[&summary]));
+    outln!("\n{}:", summary.controller);
+    out!("{}", area_table(&summary));
+    outln!(
+        "\nresults in {} (the channels' counters and the nodes' figures are in the live run's summary, not in the measurements)",
+        out.display()
+    );
     Ok(())
 }
 

@@ -124,6 +124,54 @@ impl RunTrace {
     }
 }
 
+/// The areas' time series from what the plants reported: `states[i][k]` the state of area i
+/// after step k, `applied[i][k]` the command it applied over step k (from its measurement of
+/// step k + 1), `last_step_seen[i]` its newest step. Held values fill the steps a realtime run
+/// did not deliver; every area is cut to the shortest, and the disturbances are the
+/// schedule's. The live run and `coordinator report` (from a recording) both build theirs
+/// here, so the same measurements give the same trace.
+pub fn rebuild_areas(
+    disturbances: &crate::disturbance::DisturbanceSchedule,
+    states: &[Vec<Option<[f64; STATE_DIM]>>],
+    applied: &[Vec<Option<(f64, proto::CommandStatus)>>],
+    last_step_seen: &[Option<u64>],
+    steps: u64,
+) -> Vec<AreaTrace> {
+    let mut areas = Vec::with_capacity(states.len());
+    for i in 0..states.len() {
+        let mut a = AreaTrace::with_capacity(steps as usize + 1);
+        let mut last_x = [0.0; STATE_DIM];
+        let mut last_mu = 0.0;
+        let upto = last_step_seen[i].unwrap_or(0) as usize;
+        for k in 0..=upto {
+            if let Some(x) = states[i][k] {
+                last_x = x;
+            }
+            if k < steps as usize {
+                if let Some((mu, _)) = applied[i][k] {
+                    last_mu = mu;
+                }
+            }
+            let d = disturbances.at_step(i, k as u64);
+            a.states.push(last_x);
+            a.command_pu.push(last_mu);
+            a.load_pu.push(d.load_pu);
+            a.pv_input_pu.push(d.pv_input_pu);
+            a.wind_input_pu.push(d.wind_input_pu);
+        }
+        areas.push(a);
+    }
+    let len = areas.iter().map(|a| a.states.len()).min().unwrap_or(0);
+    for a in &mut areas {
+        a.states.truncate(len);
+        a.command_pu.truncate(len);
+        a.load_pu.truncate(len);
+        a.pv_input_pu.truncate(len);
+        a.wind_input_pu.truncate(len);
+    }
+    areas
+}
+
 #[cfg(test)]
 mod size_tests {
     use super::*;

@@ -666,6 +666,56 @@ fn a_coordinator_killed_by_sigkill_takes_its_nodes_and_the_next_run_removes_its_
         "the next run left the killed run's {} behind",
         socket_dirs[0].display()
     );
+
+    // The killed run's results, rebuilt from what its recording holds: every row but the last
+    // is the in-process run's (the last one's command is held, its successor not recorded).
+    let report = dir.join("report");
+    let (ok, out, err) = coordinator(
+        &[
+            "report",
+            mcap.to_str().unwrap(),
+            "--json",
+            "--no-plots",
+            "--out",
+            report.to_str().unwrap(),
+        ],
+        Duration::from_secs(120),
+    );
+    assert!(ok, "report of the killed run: {err}");
+    let summary: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(summary["complete"], false);
+    let steps = summary["steps"].as_u64().unwrap();
+    assert!(steps > 100 && steps < 40_000, "{steps} steps");
+    assert!(
+        summary["stop_reason"]
+            .as_str()
+            .unwrap()
+            .contains("unfinished"),
+        "{summary}"
+    );
+    let sim = temp_dir("sigkill-sim");
+    let (ok, _, err) = coordinator(
+        &[
+            "simulate",
+            paper_scenario().to_str().unwrap(),
+            "--no-plots",
+            "--out",
+            sim.to_str().unwrap(),
+        ],
+        Duration::from_secs(60),
+    );
+    assert!(ok, "{err}");
+    let rebuilt = std::fs::read_to_string(report.join("gitsmc.csv")).unwrap();
+    let simulated = std::fs::read_to_string(sim.join("gitsmc.csv")).unwrap();
+    let rows: Vec<&str> = rebuilt.lines().collect();
+    assert_eq!(rows.len() as u64, steps + 2, "header and steps + 1 rows");
+    for (k, (a, b)) in rows[..rows.len() - 1]
+        .iter()
+        .zip(simulated.lines())
+        .enumerate()
+    {
+        assert_eq!(a, &b, "row {k}");
+    }
 }
 
 #[test]
@@ -886,6 +936,7 @@ fn a_six_area_grid_of_the_scenarios_own_runs_distributed_as_in_process() {
     let short = ["--set", "time.duration_s=40"];
     let mut csvs = Vec::new();
     let mut summaries = Vec::new();
+    let mut dirs = Vec::new();
     for mode in ["simulate", "lockstep"] {
         let dir = temp_dir(&format!("six-{mode}"));
         let mut args = if mode == "simulate" {
@@ -899,11 +950,30 @@ fn a_six_area_grid_of_the_scenarios_own_runs_distributed_as_in_process() {
         assert!(ok, "{mode}: {err}");
         summaries.push(serde_json::from_str::<Value>(&out).unwrap());
         csvs.push(std::fs::read(dir.join("gitsmc.csv")).unwrap());
+        dirs.push(dir);
     }
     assert!(
         csvs[0] == csvs[1],
         "the six-area lockstep run differs from simulate"
     );
+    // `report` rebuilds the same results from the finished recording alone.
+    let report = dirs[1].join("report");
+    let (ok, out, err) = coordinator(
+        &[
+            "report",
+            dirs[1].join("run.mcap").to_str().unwrap(),
+            "--json",
+            "--no-plots",
+        ],
+        Duration::from_secs(60),
+    );
+    assert!(ok, "{err}");
+    let rebuilt: Value = serde_json::from_str(&out).unwrap();
+    assert!(std::fs::read(report.join("gitsmc.csv")).unwrap() == csvs[1]);
+    assert_eq!(rebuilt["indices"], summaries[1]["indices"]);
+    assert_eq!(rebuilt["complete"], true);
+    assert_eq!(rebuilt["mode"], "lockstep");
+    assert_eq!(rebuilt["tie_lines"], summaries[1]["tie_lines"]);
     let net = &summaries[1];
     assert_eq!(net["areas"].as_array().unwrap().len(), 6);
     let mut names: Vec<&str> = net["nodes"]
