@@ -41,7 +41,8 @@ pub enum ReplayError {
     #[error("{path}: the recorded scenario does not load: {source}")]
     Scenario {
         path: PathBuf,
-        source: ScenarioError,
+        // Boxed: a ScenarioError is large, and every Result of this module carries the enum.
+        source: Box<ScenarioError>,
     },
     #[error("{path}: the recorded controller `{name}` is none of gitsmc, pi, none")]
     Controller { path: PathBuf, name: String },
@@ -133,7 +134,7 @@ pub fn replay(path: &Path) -> Result<Replayed, ReplayError> {
     let scenario =
         Scenario::from_str(&toml, &source, &[]).map_err(|source| ReplayError::Scenario {
             path: path.to_owned(),
-            source,
+            source: Box::new(source),
         })?;
     let controller =
         ControllerKind::from_name(&controller_name).ok_or_else(|| ReplayError::Controller {
