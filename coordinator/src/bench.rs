@@ -1537,6 +1537,7 @@ fn bench_batch(scenario: &Scenario, quick: bool, single_run_s: Option<f64>) -> R
         controllers: vec![ControllerKind::Gitsmc],
         seed: 1,
         jobs,
+        vary_seeds: false,
     };
     let bar = indicatif::ProgressBar::hidden();
     let (mut one, mut all) = (f64::INFINITY, f64::INFINITY);

@@ -291,6 +291,7 @@ fn montecarlo_without_spread_reproduces_simulate_and_with_spread_varies() {
         controllers: kinds.clone(),
         seed: 7,
         jobs: 2,
+        vary_seeds: false,
     };
     let zero = run_montecarlo(&s, &spec(0.0), &ProgressBar::hidden()).unwrap();
     for (ci, &kind) in kinds.iter().enumerate() {
@@ -705,6 +706,7 @@ fn a_montecarlo_stopped_before_its_first_sample_writes_valid_json() {
         controllers: vec![ControllerKind::Gitsmc],
         seed: 1,
         jobs: 1,
+        vary_seeds: false,
     };
     let r = coordinator::experiments::montecarlo::run_montecarlo_until(
         &s,
@@ -797,4 +799,45 @@ fn an_out_that_cannot_be_made_fails_before_the_runs_and_unwritable_results_are_n
         "{stderr}"
     );
     let _ = std::fs::remove_dir_all(&tmp);
+}
+
+/// `vary_seeds` at spread 0: the same plant under a different loss pattern per sample, the
+/// same samples whatever the threads, and each sample rerun by `simulate` from its listed seeds.
+#[test]
+fn montecarlo_with_its_own_seeds_per_sample_spans_the_loss_patterns_reproducibly() {
+    let base_set = [
+        "time.duration_s=40",
+        "impairments.command.loss_probability=0.3",
+    ];
+    let s = load(&base_set);
+    let spec = |jobs: usize| MonteCarloSpec {
+        samples: 4,
+        spread_percent: 0.0,
+        controllers: vec![ControllerKind::Gitsmc],
+        seed: 3,
+        jobs,
+        vary_seeds: true,
+    };
+    let two = run_montecarlo(&s, &spec(2), &ProgressBar::hidden()).unwrap();
+    let one = run_montecarlo(&s, &spec(1), &ProgressBar::hidden()).unwrap();
+    let ise: Vec<f64> = two.runs.iter().map(|r| r.results[0].ise).collect();
+    for (i, a) in ise.iter().enumerate() {
+        for b in &ise[i + 1..] {
+            assert_ne!(a, b, "two samples with the same loss pattern: {ise:?}");
+        }
+    }
+    assert!(two.vary_seeds);
+    for (a, b) in two.runs.iter().zip(&one.runs) {
+        assert_eq!(a.results, b.results, "sample {}", a.index);
+        assert_eq!(a.seed_overrides, b.seed_overrides);
+        // Three channels, no per-area channel and no noise in this scenario.
+        assert_eq!(a.seed_overrides.len(), 3, "{:?}", a.seed_overrides);
+        let mut set: Vec<String> = base_set.iter().map(|x| x.to_string()).collect();
+        set.extend(a.seed_overrides.iter().cloned());
+        let direct = Scenario::load(&paper(), &set).unwrap();
+        let m = metrics(&simulate(&direct, &config_for(&direct, ControllerKind::Gitsmc)).unwrap());
+        assert_eq!(m, a.results[0], "sample {} replayed", a.index);
+    }
+    // The nominal run keeps the scenario's own seed: none of the samples is it.
+    assert!(ise.iter().all(|x| *x != two.summary[0].nominal.ise));
 }

@@ -625,6 +625,11 @@ pub struct MonteCarloArgs {
     /// Seed of the parameter draws (the same seed draws the same plants).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Each sample also draws its own seeds for every impairment channel and for the noise
+    /// (from --seed and the sample): the spread of the network's and the noise's randomness,
+    /// alone with --spread 0.
+    #[arg(long)]
+    pub vary_seeds: bool,
     /// Parallel runs (default: available parallelism).
     #[arg(long)]
     pub jobs: Option<usize>,
@@ -643,9 +648,22 @@ pub fn montecarlo(args: &MonteCarloArgs, set: &[String]) -> Result<()> {
         controllers: parse_controllers("--controller", &args.controller)?,
         seed: args.seed,
         jobs: jobs_or_default(args.jobs)?,
+        vary_seeds: args.vary_seeds,
     };
     spec.validate()?;
     let scenario = load(&args.scenario, set)?;
+    if spec.vary_seeds
+        && scenario
+            .file
+            .impairments
+            .is_transparent(scenario.area_count())
+        && !scenario.file.disturbances.noise.enabled
+    {
+        eprintln!(
+            "warning: --vary-seeds: no channel is impaired and the noise is off, so the samples' \
+             own seeds change nothing (set impairments.<channel>.* or disturbances.noise.enabled)"
+        );
+    }
     let out = &args.out;
     // Before the samples: an --out that cannot be made fails at once, not after them.
     create_dir(out)?;

@@ -7,6 +7,13 @@
 //! on the same perturbed plant of a sample (paired comparison) with its laws built from the
 //! scenario's nominal model (`sim::laws` on the unperturbed scenario), the plant steppers from
 //! the perturbed one. Spread 0 reproduces `simulate` exactly.
+//!
+//! With `vary_seeds`, sample s also gets its own seeds for every impairment channel (the three
+//! defaults and each area's own) and for the disturbance noise, hashed from (seed, s, which):
+//! the Monte Carlo then spans the network's and the noise's draws too, or only them at spread
+//! 0 (a loss rate's verdict over many loss patterns instead of one). Each sample lists those
+//! seeds as `seed_overrides`, so `simulate --set <base_overrides> --set <each>` reruns it at
+//! spread 0.
 
 use anyhow::{bail, Context, Result};
 use controller_node::ControllerKind;
@@ -29,6 +36,8 @@ pub struct MonteCarloSpec {
     pub controllers: Vec<ControllerKind>,
     pub seed: u64,
     pub jobs: usize,
+    /// Each sample draws its own impairment and noise seeds (module docs).
+    pub vary_seeds: bool,
 }
 
 impl MonteCarloSpec {
@@ -67,6 +76,46 @@ pub struct Sample {
     pub tie_lines: Vec<f64>,
     /// Per controller, in the spec's order.
     pub results: Vec<RunMetrics>,
+    /// The sample's own impairment and noise seeds as `--set` overrides (with `vary_seeds`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub seed_overrides: Vec<String>,
+}
+
+/// Sample `index`'s seeds for every channel of `base`'s `[impairments]` (defaults and areas)
+/// and for its noise where that is on, as overrides: each a hash of (seed, index, the field).
+pub fn sample_seed_overrides(base: &Scenario, seed: u64, index: usize) -> Vec<String> {
+    use controller_node::impairment::splitmix64;
+    let imp = &base.file.impairments;
+    let mut fields: Vec<String> = ["measurement", "command", "frequency"]
+        .iter()
+        .map(|ch| format!("impairments.{ch}.seed"))
+        .collect();
+    for (area, a) in &imp.area {
+        for (ch, spec) in [
+            ("measurement", &a.measurement),
+            ("command", &a.command),
+            ("frequency", &a.frequency),
+        ] {
+            if spec.is_some() {
+                fields.push(format!("impairments.area.{area}.{ch}.seed"));
+            }
+        }
+    }
+    if base.file.disturbances.noise.enabled {
+        fields.push("disturbances.noise.seed".into());
+    }
+    fields
+        .into_iter()
+        .map(|field| {
+            // FNV-1a of the field's name, so that each field draws its own stream.
+            let name = field.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+                (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
+            });
+            let value = splitmix64(seed ^ splitmix64(index as u64 ^ splitmix64(name)));
+            // Within i64, which a TOML integer holds.
+            format!("{field}={}", value >> 1)
+        })
+        .collect()
 }
 
 /// min, 5th percentile, median, 95th percentile, max (linear interpolation between order
@@ -139,6 +188,8 @@ pub struct MonteCarloResult {
     pub complete: bool,
     pub spread_percent: f64,
     pub seed: u64,
+    /// Each sample ran with its own impairment and noise seeds (`Sample::seed_overrides`).
+    pub vary_seeds: bool,
     pub parameters: &'static str,
     pub controllers: Vec<String>,
     pub stability_criterion: &'static str,
@@ -207,11 +258,16 @@ impl MonteCarloResult {
 
     pub fn table(&self) -> String {
         let mut s = format!(
-            "{}, parameters within +-{} % (seed {}); spreads over stable samples\n\n\
+            "{}, parameters within +-{} % (seed {}){}; spreads over stable samples\n\n\
              | controller | stable | ISE nominal | ISE min / p5 / median / p95 / max | ITAE median | peak abs(df) median / max |\n|---|---|---|---|---|---|\n",
             self.samples_label(),
             self.spread_percent,
-            self.seed
+            self.seed,
+            if self.vary_seeds {
+                ", each sample with its own impairment and noise seeds"
+            } else {
+                ""
+            }
         );
         use super::fmt4 as f;
         for c in &self.summary {
@@ -336,16 +392,24 @@ pub fn run_montecarlo_until(
         let (plant, areas, tie_lines) =
             perturbed_scenario(base, spec.spread_percent, spec.seed, i)?;
         let st = steppers(&plant).with_context(|| format!("sample {i}"))?;
+        let seed_overrides = if spec.vary_seeds {
+            sample_seed_overrides(base, spec.seed, i)
+        } else {
+            Vec::new()
+        };
+        // The run's channels and noise: the base's, or with the sample's own seeds.
+        let run = super::derive(base, &seed_overrides).with_context(|| format!("sample {i}"))?;
         let mut results = Vec::with_capacity(configs.len());
         for c in &configs {
             let mut l = laws(base, c)?;
-            results.push(metrics(&simulate_with(base, &st, &mut l, c.kind.name())));
+            results.push(metrics(&simulate_with(&run, &st, &mut l, c.kind.name())));
         }
         Ok(Sample {
             index: i,
             areas,
             tie_lines,
             results,
+            seed_overrides,
         })
     });
     let runs = runs.into_iter().collect::<Result<Vec<_>>>()?;
@@ -385,6 +449,7 @@ pub fn run_montecarlo_until(
         complete: runs.len() == spec.samples,
         spread_percent: spec.spread_percent,
         seed: spec.seed,
+        vary_seeds: spec.vary_seeds,
         parameters: "per area H, D, R, T_t, T_g and per tie line T_ij, each nominal * (1 + P/100 * U[-1, 1)); ChaCha8, seed, stream = sample",
         controllers: spec
             .controllers
