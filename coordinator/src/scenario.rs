@@ -795,32 +795,29 @@ impl Scenario {
             .map_err(|(field, message)| origin.error(field, message))?;
         let steps = (parsed.time.duration_s / parsed.time.step_s).round() as u64;
         let n = system.model.area_count();
-        for (kind, events) in [
-            ("load", &parsed.disturbances.load),
-            ("pv", &parsed.disturbances.pv),
-            ("wind", &parsed.disturbances.wind),
-        ] {
-            for (k, ev) in events.iter().enumerate() {
-                let ok = match &ev.area {
-                    AreaSelector::One(a) => *a >= 1 && *a <= n as i64,
-                    AreaSelector::Named(s) => s == "all",
-                };
-                if !ok {
-                    return Err(origin.error(
-                        format!("disturbances.{kind}.{k}.area"),
-                        format!("must be an area number in 1..={n} or \"all\""),
-                    ));
-                }
-            }
-        }
-        for (k, p) in parsed.disturbances.profile.iter().enumerate() {
-            let ok = match &p.area {
+        // Every area a step event or a profile names, with its field.
+        let d = &parsed.disturbances;
+        let event_areas = [("load", &d.load), ("pv", &d.pv), ("wind", &d.wind)]
+            .into_iter()
+            .flat_map(|(kind, events)| {
+                events
+                    .iter()
+                    .enumerate()
+                    .map(move |(k, ev)| (format!("disturbances.{kind}.{k}.area"), &ev.area))
+            });
+        let profile_areas = d
+            .profile
+            .iter()
+            .enumerate()
+            .map(|(k, p)| (format!("disturbances.profile.{k}.area"), &p.area));
+        for (field, area) in event_areas.chain(profile_areas) {
+            let ok = match area {
                 AreaSelector::One(a) => *a >= 1 && *a <= n as i64,
                 AreaSelector::Named(s) => s == "all",
             };
             if !ok {
                 return Err(origin.error(
-                    format!("disturbances.profile.{k}.area"),
+                    field,
                     format!("must be an area number in 1..={n} or \"all\""),
                 ));
             }
