@@ -745,7 +745,6 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             let i = area as usize - 1;
             let k = m.header.step as usize;
             if i < n && k <= steps as usize && m.header.area == area {
-                trace_states[i][k] = Some(m.state);
                 if let Some(w) = sent_walls.get_mut(i) {
                     w[k] = m.sent_wall_ns;
                 }
@@ -755,10 +754,16 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                     // The newest step so far: x(steps) in the end, unless the run ends early.
                     stepping_ns[i].1 = Some(m.sent_wall_ns);
                 }
-                if k > 0 {
-                    trace_applied[i][k - 1] = Some((m.applied_command_pu, m.command_status));
-                }
-                last_step_seen[i] = Some(last_step_seen[i].map_or(k as u64, |s| s.max(k as u64)));
+                crate::trace::note_measurement(
+                    &mut trace_states,
+                    &mut trace_applied,
+                    last_step_seen,
+                    i,
+                    k,
+                    m.state,
+                    m.applied_command_pu,
+                    m.command_status,
+                );
                 true
             } else {
                 false

@@ -175,16 +175,21 @@ pub fn replay(path: &Path) -> Result<Replayed, ReplayError> {
         for (slot, v) in x.iter_mut().zip(&m.state) {
             *slot = v.unwrap_or(f64::NAN);
         }
-        states[i][k] = Some(x);
-        if k > 0 {
-            let status = match m.command_status.as_str() {
-                "Held" => CommandStatus::Held,
-                "Fallback" => CommandStatus::Fallback,
-                _ => CommandStatus::Fresh,
-            };
-            applied[i][k - 1] = Some((m.applied_command_pu.unwrap_or(f64::NAN), status));
-        }
-        last_step_seen[i] = Some(last_step_seen[i].map_or(k as u64, |s| s.max(k as u64)));
+        let status = match m.command_status.as_str() {
+            "Held" => CommandStatus::Held,
+            "Fallback" => CommandStatus::Fallback,
+            _ => CommandStatus::Fresh,
+        };
+        crate::trace::note_measurement(
+            &mut states,
+            &mut applied,
+            &mut last_step_seen,
+            i,
+            k,
+            x,
+            m.applied_command_pu.unwrap_or(f64::NAN),
+            status,
+        );
         measurements_per_area[i] += 1;
     }
     if measurements_per_area.iter().all(|c| *c == 0) {

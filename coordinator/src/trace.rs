@@ -124,6 +124,27 @@ impl RunTrace {
     }
 }
 
+/// Notes area `i`'s measurement of step `k` for [`rebuild_areas`]: its state, the command it
+/// applied over step k - 1, and the newest step seen. The live run and the replay of a
+/// recording both note theirs here (a later copy of a step replaces an earlier one).
+#[allow(clippy::too_many_arguments)]
+pub fn note_measurement(
+    states: &mut [Vec<Option<[f64; STATE_DIM]>>],
+    applied: &mut [Vec<Option<(f64, proto::CommandStatus)>>],
+    last_step_seen: &mut [Option<u64>],
+    i: usize,
+    k: usize,
+    state: [f64; STATE_DIM],
+    applied_command_pu: f64,
+    command_status: proto::CommandStatus,
+) {
+    states[i][k] = Some(state);
+    if k > 0 {
+        applied[i][k - 1] = Some((applied_command_pu, command_status));
+    }
+    last_step_seen[i] = Some(last_step_seen[i].map_or(k as u64, |s| s.max(k as u64)));
+}
+
 /// The areas' time series from what the plants reported: `states[i][k]` the state of area i
 /// after step k, `applied[i][k]` the command it applied over step k (from its measurement of
 /// step k + 1), `last_step_seen[i]` its newest step. Held values fill the steps a realtime run
