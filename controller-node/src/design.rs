@@ -62,6 +62,9 @@ pub enum DesignError {
     RiccatiDiverged,
     #[error("the model's governor has no input from the command")]
     NoGovernorInput,
+    /// The area's `controller.area.<i>` table does not make a configuration.
+    #[error("{0}")]
+    AreaOverride(String),
 }
 
 const REDUCED: [usize; 4] = [

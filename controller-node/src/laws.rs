@@ -4,6 +4,7 @@
 use nalgebra::{DMatrix, SVector};
 use plant_node::model::{signed_power, state_index, AreaModel, AreaState, STATE_DIM};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 use crate::design::{design_surface, DesignError, SurfaceDesign};
 
@@ -116,6 +117,15 @@ pub struct ControllerConfig {
     pub sample_period_s: Option<f64>,
     /// Optional controller-side output limit |mu| <= limit (PI integrates conditionally).
     pub command_limit_pu: Option<f64>,
+    /// Per-area changes, keyed by the 1-based area number: area i runs this configuration
+    /// with the fields of its table replaced and every other field inherited (nested tables
+    /// merge key by key, so `[controller.area.2.pi] kp = 0.3` keeps the grid's `ki`). Areas
+    /// are run by different operators, each with its own law and tuning. Resolved by
+    /// [`ControllerConfig::for_area`]; a controller node is given its area's resolved
+    /// configuration, without tables. Untyped here because a table is partial; the
+    /// coordinator's scenario loader checks each one against this type, with its line.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub area: BTreeMap<String, serde_json::Value>,
 }
 
 impl Default for ControllerConfig {
@@ -126,7 +136,99 @@ impl Default for ControllerConfig {
             pi: PiConfig::default(),
             sample_period_s: None,
             command_limit_pu: None,
+            area: BTreeMap::new(),
         }
+    }
+}
+
+/// What [`ControllerConfig::label`] calls a grid whose areas run different kinds of law.
+pub const MIXED_LABEL: &str = "mixed";
+
+/// A per-area table of [`ControllerConfig::area`] that does not make a configuration.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("controller.area.{area}: {message}")]
+pub struct AreaOverrideError {
+    /// 1-based, as in the table's key.
+    pub area: usize,
+    pub message: String,
+}
+
+impl ControllerConfig {
+    /// The configuration area `area` (0-based) runs: this one with its `area` table merged in,
+    /// and no tables of its own.
+    pub fn for_area(&self, area: usize) -> Result<ControllerConfig, AreaOverrideError> {
+        let mut base = self.clone();
+        let table = base.area.remove(&(area + 1).to_string());
+        base.area.clear();
+        let Some(table) = table else {
+            return Ok(base);
+        };
+        let fail = |message: String| AreaOverrideError {
+            area: area + 1,
+            message,
+        };
+        if !table.is_object() {
+            return Err(fail(format!("must be a table, not `{table}`")));
+        }
+        // Through JSON values: f64 -> Number -> f64 is exact, so inherited fields keep their bits.
+        let mut merged = serde_json::to_value(&base).map_err(|e| fail(e.to_string()))?;
+        merge_into(&mut merged, table);
+        let resolved: ControllerConfig =
+            serde_json::from_value(merged).map_err(|e| fail(e.to_string()))?;
+        if !resolved.area.is_empty() {
+            return Err(fail(
+                "an area's table cannot hold `area` tables of its own".to_string(),
+            ));
+        }
+        Ok(resolved)
+    }
+
+    /// The kind of law each of `areas` areas runs (an unusable table counts as the grid's kind;
+    /// building that area's law reports it).
+    pub fn kinds(&self, areas: usize) -> Vec<ControllerKind> {
+        (0..areas)
+            .map(|i| self.for_area(i).map_or(self.kind, |c| c.kind))
+            .collect()
+    }
+
+    /// The name results go by: the kind every area runs, or [`MIXED_LABEL`].
+    pub fn label(&self, areas: usize) -> String {
+        let kinds = self.kinds(areas);
+        match kinds.first() {
+            Some(first) if kinds.iter().any(|k| k != first) => MIXED_LABEL.to_string(),
+            Some(first) => first.name().to_string(),
+            None => self.kind.name().to_string(),
+        }
+    }
+
+    /// Every area on `kind`: `--controller` compares laws on the whole grid. The areas' own
+    /// tunings stay (a PI area's gains apply when it runs PI).
+    pub fn uniform(&self, kind: ControllerKind) -> ControllerConfig {
+        let mut c = self.clone();
+        c.kind = kind;
+        for table in c.area.values_mut() {
+            if let Some(t) = table.as_object_mut() {
+                t.remove("kind");
+            }
+        }
+        c
+    }
+}
+
+/// `patch` over `target`: tables merge key by key, anything else replaces.
+fn merge_into(target: &mut serde_json::Value, patch: serde_json::Value) {
+    match (target, patch) {
+        (serde_json::Value::Object(t), serde_json::Value::Object(p)) => {
+            for (key, value) in p {
+                match t.get_mut(&key) {
+                    Some(slot) => merge_into(slot, value),
+                    None => {
+                        t.insert(key, value);
+                    }
+                }
+            }
+        }
+        (slot, value) => *slot = value,
     }
 }
 
@@ -168,14 +270,23 @@ pub trait ControlLaw: Send {
     }
 }
 
-/// Builds the law of `config` for area `area` (0-based) with nominal model `nominal`, run every
+/// Builds the law of `config` (its `area` table merged in) for area `area` (0-based) with nominal model `nominal`, run every
 /// `control_period_s`.
 pub fn build_law(
     config: &ControllerConfig,
     nominal: &AreaModel,
     control_period_s: f64,
-    _area: usize,
+    area: usize,
 ) -> Result<Box<dyn ControlLaw>, DesignError> {
+    let resolved;
+    let config = if config.area.is_empty() {
+        config
+    } else {
+        resolved = config
+            .for_area(area)
+            .map_err(|e| DesignError::AreaOverride(e.to_string()))?;
+        &resolved
+    };
     let period = match config.sample_period_s {
         Some(p) => p,
         None => control_period_s,
@@ -505,6 +616,87 @@ mod tests {
         x[state_index::GOVERNOR] = 0.05;
         x[state_index::MECHANICAL] = 0.04;
         x
+    }
+
+    #[test]
+    fn an_area_table_replaces_its_fields_and_inherits_the_rest() {
+        let mut grid = ControllerConfig::default();
+        grid.pi.ki = 0.2;
+        grid.gitsmc.lambda1 = 3.0;
+        grid.area.insert(
+            "2".into(),
+            serde_json::json!({"kind": "pi", "pi": {"kp": 0.3}, "sample_period_s": 0.1}),
+        );
+        grid.area
+            .insert("3".into(), serde_json::json!({"gitsmc": {"eta1": 2.5}}));
+        let two = grid.for_area(1).unwrap();
+        assert_eq!(two.kind, ControllerKind::Pi);
+        assert_eq!((two.pi.kp, two.pi.ki), (0.3, 0.2));
+        assert_eq!(two.sample_period_s, Some(0.1));
+        assert_eq!(two.gitsmc, grid.gitsmc);
+        assert!(two.area.is_empty());
+        let three = grid.for_area(2).unwrap();
+        assert_eq!(
+            (three.kind, three.gitsmc.eta1),
+            (ControllerKind::Gitsmc, 2.5)
+        );
+        assert_eq!(three.gitsmc.lambda1, 3.0);
+        // An area without a table runs the grid's configuration, bit for bit.
+        let mut plain = grid.clone();
+        plain.area.clear();
+        assert_eq!(grid.for_area(0).unwrap(), plain);
+        assert_eq!(grid.for_area(7).unwrap(), plain);
+
+        assert_eq!(
+            grid.kinds(4),
+            [
+                ControllerKind::Gitsmc,
+                ControllerKind::Pi,
+                ControllerKind::Gitsmc,
+                ControllerKind::Gitsmc
+            ]
+        );
+        assert_eq!(grid.label(4), MIXED_LABEL);
+        assert_eq!(grid.label(1), "gitsmc");
+        let uniform = grid.uniform(ControllerKind::Pi);
+        assert_eq!(uniform.label(4), "pi");
+        // Its tuning stays: area 2 still has its own kp and sampling.
+        assert_eq!(uniform.for_area(1).unwrap().pi.kp, 0.3);
+        assert_eq!(uniform.for_area(1).unwrap().sample_period_s, Some(0.1));
+    }
+
+    #[test]
+    fn area_tables_that_make_no_configuration_are_refused_by_area() {
+        let with = |table: serde_json::Value| {
+            let mut c = ControllerConfig::default();
+            c.area.insert("2".into(), table);
+            c
+        };
+        let e = with(serde_json::json!({"pi": {"kp": "abc"}}))
+            .for_area(1)
+            .unwrap_err();
+        assert_eq!(e.area, 2);
+        assert!(
+            e.to_string().starts_with("controller.area.2: invalid type"),
+            "{e}"
+        );
+        let e = with(serde_json::json!({"kind": "lqr"}))
+            .for_area(1)
+            .unwrap_err();
+        assert!(e.message.contains("unknown variant `lqr`"), "{e}");
+        let e = with(serde_json::json!({"area": {"3": {}}}))
+            .for_area(1)
+            .unwrap_err();
+        assert!(e.message.contains("of its own"), "{e}");
+        let e = with(serde_json::json!(3)).for_area(1).unwrap_err();
+        assert!(e.message.contains("must be a table"), "{e}");
+        // The law builder reports it for that area, and only for it.
+        let bad = with(serde_json::json!({"pi": {"kpp": 1}}));
+        assert!(matches!(
+            build_law(&bad, &model(), 0.01, 1),
+            Err(DesignError::AreaOverride(m)) if m.contains("unknown field `kpp`")
+        ));
+        assert!(build_law(&bad, &model(), 0.01, 0).is_ok());
     }
 
     #[test]

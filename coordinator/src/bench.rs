@@ -28,11 +28,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use controller_node::laws::Gitsmc;
-use controller_node::{ControllerConfig, ControllerKind};
+use controller_node::ControllerKind;
 use plant_node::model::{signed_power, state_index, STATE_DIM};
 use serde_json::{json, Value};
 use transport::sched::Scheduling;
 
+use crate::experiments::config_for;
 use crate::indices::{indices, Indices};
 use crate::output::{create_dir, write_file};
 use crate::scenario::{Dispatch, Scenario};
@@ -119,12 +120,6 @@ pub struct BenchArgs {
     /// its row's own: filled by [`cmd_bench`].
     #[arg(skip)]
     pub scenario_overrides: Vec<String>,
-}
-
-fn config_for(scenario: &Scenario, kind: ControllerKind) -> ControllerConfig {
-    let mut c = scenario.file.controller.clone();
-    c.kind = kind;
-    c
 }
 
 fn mat_rows<const R: usize, const C: usize>(m: &nalgebra::SMatrix<f64, R, C>) -> Vec<Vec<f64>> {
@@ -1534,7 +1529,7 @@ fn bench_batch(scenario: &Scenario, quick: bool, single_run_s: Option<f64>) -> R
     let spec = |jobs| MonteCarloSpec {
         samples,
         spread_percent: 10.0,
-        controllers: vec![ControllerKind::Gitsmc],
+        controllers: vec![ControllerKind::Gitsmc.into()],
         seed: 1,
         jobs,
         vary_seeds: false,

@@ -22,8 +22,8 @@ pub struct PiSearch {
 
 /// ISE of a PI run, or +inf when the run is not stable.
 fn pi_ise(scenario: &Scenario, base: &ControllerConfig, kp: f64, ki: f64) -> Result<f64, SimError> {
-    let mut cfg = base.clone();
-    cfg.kind = ControllerKind::Pi;
+    // Every area on PI with the searched gains (an area whose table sets its own keeps them).
+    let mut cfg = base.uniform(ControllerKind::Pi);
     cfg.pi = PiConfig { kp, ki };
     let trace = simulate(scenario, &cfg)?;
     Ok(if is_stable(&trace) {
@@ -190,7 +190,7 @@ pub fn delay_margin_on(
         (Some(lo), Some(hi))
     };
     Ok(DelayMargin {
-        controller: config.kind.name().to_string(),
+        controller: config.label(scenario.area_count()),
         channel: channel.name().to_string(),
         stable_steps: stable,
         stable_s: stable.map(|d| d as f64 * h),

@@ -111,7 +111,7 @@ fn loop_delay(
              {speed}; {} {margin} on this scenario: the loop ran outside its delay margin (a \
              lower speed factor shortens the delay in steps)",
             p99.unwrap_or(0),
-            controller.kind.name(),
+            controller.label(scenario.area_count()),
         );
     }
     json!({
@@ -361,7 +361,10 @@ pub fn write_node_configs_with_outside(
             run_id: run_id.to_string(),
             area: i,
             nominal: model.clone(),
-            controller: controller.clone(),
+            // Its own area's law, resolved: a node never sees another area's table.
+            controller: controller
+                .for_area(i)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", scenario.source))?,
             step_s: scenario.step_s(),
             startup_timeout_s: 60.0,
             channels: scenario.file.impairments.for_area(i),
@@ -598,10 +601,7 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
             software_version: env!("CARGO_PKG_VERSION").to_string(),
             mode: opts.mode.name().to_string(),
             extra: BTreeMap::from([
-                (
-                    "controller".to_string(),
-                    opts.controller.kind.name().to_string(),
-                ),
+                ("controller".to_string(), opts.controller.label(n)),
                 ("areas".to_string(), n.to_string()),
                 (
                     "record".to_string(),
@@ -1433,7 +1433,8 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
     let len = areas.first().map_or(0, |a| a.states.len());
     let trace = RunTrace {
         scenario: scenario.name().to_string(),
-        controller: opts.controller.kind.name().to_string(),
+        controller: opts.controller.label(n),
+        area_controllers: crate::sim::kind_names(&opts.controller, n),
         step_s: scenario.step_s(),
         time_s: (0..len).map(|k| k as f64 * scenario.step_s()).collect(),
         areas,

@@ -54,6 +54,8 @@ pub fn indices(trace: &RunTrace) -> Indices {
 pub struct AreaFigures {
     /// 1-based area number.
     pub area: usize,
+    /// The kind of law the area ran.
+    pub controller: String,
     pub max_abs_df: f64,
     pub max_abs_tie: f64,
     pub final_df: f64,
@@ -104,6 +106,11 @@ pub fn area_figures(
             let abs_mu: Vec<f64> = mu.iter().map(|m| m.abs()).collect();
             AreaFigures {
                 area: i + 1,
+                controller: trace
+                    .area_controllers
+                    .get(i)
+                    .unwrap_or(&trace.controller)
+                    .clone(),
                 max_abs_df: max_df,
                 max_abs_tie: max_tie,
                 final_df: df.last().copied().unwrap_or(0.0),

@@ -6,6 +6,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use controller_node::{ControllerConfig, ControllerKind};
+use coordinator::experiments::{config_for, ControllerChoice, CONTROLLER_CHOICES};
 use coordinator::output::{count, create_dir, write_file};
 use coordinator::report::{area_table, index_table, summarize, write_csv, Summary};
 use coordinator::scenario::Scenario;
@@ -35,7 +36,8 @@ enum Command {
     Simulate {
         /// Scenario file (TOML), e.g. deploy/scenarios/paper.toml.
         scenario: PathBuf,
-        /// Controller(s) to run; comma separated (gitsmc,pi,none). Default: the scenario's.
+        /// Controller(s) to run on every area; comma separated (gitsmc,pi,none; mixed: the
+        /// scenario's per-area kinds). Default: the scenario's [controller] as written.
         #[arg(long, value_delimiter = ',')]
         controller: Vec<String>,
         /// Results directory (CSV, JSON summary, PNG plots).
@@ -56,8 +58,8 @@ enum Command {
         /// realtime (plants paced by the wall clock times --speed; overruns, jitter, latency).
         #[arg(long, value_enum, default_value = "lockstep")]
         mode: ModeArg,
-        /// Controller law for every area: gitsmc, pi or none (default: the scenario's
-        /// controller.kind).
+        /// Controller law for every area: gitsmc, pi or none, or mixed (the scenario's
+        /// per-area kinds; default: the scenario's [controller] as written).
         #[arg(long)]
         controller: Option<String>,
         /// Realtime speed factor, simulated seconds per wall-clock second, in [0.001, 10000]
@@ -282,11 +284,9 @@ fn run(cli: Cli) -> Result<()> {
             zenoh,
         } => {
             let scenario = load(&scenario, &cli.set)?;
-            let kind = match controller {
-                Some(name) => ControllerKind::from_name(&name).with_context(|| {
-                    format!("--controller {name}: allowed are gitsmc, pi, none")
-                })?,
-                None => scenario.file.controller.kind,
+            let controller = match controller {
+                Some(name) => choice(&name)?.config(&scenario),
+                None => scenario.file.controller.clone(),
             };
             let speed_factor = speed.unwrap_or(scenario.file.runtime.speed_factor);
             let allowed = coordinator::scenario::SPEED_FACTOR_RANGE;
@@ -322,7 +322,7 @@ fn run(cli: Cli) -> Result<()> {
                     ModeArg::Realtime => coordinator::distributed::TimeMode::Realtime,
                 },
                 speed_factor,
-                controller: config_for(&scenario, kind),
+                controller,
                 out,
                 attach,
                 external,
@@ -340,22 +340,19 @@ fn load(path: &Path, set: &[String]) -> Result<Scenario> {
     Scenario::load(path, set).map_err(anyhow::Error::new)
 }
 
-fn config_for(scenario: &Scenario, kind: ControllerKind) -> ControllerConfig {
-    let mut c = scenario.file.controller.clone();
-    c.kind = kind;
-    c
+fn choice(name: &str) -> Result<ControllerChoice> {
+    ControllerChoice::from_name(name.trim())
+        .with_context(|| format!("--controller {name}: allowed are {CONTROLLER_CHOICES}"))
 }
 
-fn parse_kinds(scenario: &Scenario, names: &[String]) -> Result<Vec<ControllerKind>> {
+/// The configurations `--controller` names; none named: the scenario's, as written.
+fn parse_controllers(scenario: &Scenario, names: &[String]) -> Result<Vec<ControllerConfig>> {
     if names.is_empty() {
-        return Ok(vec![scenario.file.controller.kind]);
+        return Ok(vec![scenario.file.controller.clone()]);
     }
     names
         .iter()
-        .map(|n| {
-            ControllerKind::from_name(n)
-                .with_context(|| format!("--controller {n}: allowed are gitsmc, pi, none"))
-        })
+        .map(|n| Ok(choice(n)?.config(scenario)))
         .collect()
 }
 
@@ -400,10 +397,10 @@ fn cmd_simulate(
     no_plots: bool,
 ) -> Result<()> {
     let scenario = load(path, set)?;
-    let kinds = parse_kinds(&scenario, controllers)?;
+    let configs = parse_controllers(&scenario, controllers)?;
     let mut runs = Vec::new();
-    for kind in kinds {
-        let (trace, summary) = run_inprocess(&scenario, &config_for(&scenario, kind))?;
+    for config in &configs {
+        let (trace, summary) = run_inprocess(&scenario, config)?;
         write_run(out, &trace, &summary, &scenario)?;
         runs.push((trace, summary));
     }

@@ -791,6 +791,7 @@ mod tests {
         RunTrace {
             scenario: "test".to_string(),
             controller: controller.to_string(),
+            area_controllers: vec![],
             step_s,
             time_s,
             areas,

@@ -10,7 +10,7 @@
 
 use std::path::{Path, PathBuf};
 
-use controller_node::ControllerKind;
+use controller_node::{ControllerConfig, ControllerKind};
 use mcap::read::Options as ReadOptions;
 use proto::keys::{parse_key_with_run, KeyKind};
 use proto::CommandStatus;
@@ -44,7 +44,7 @@ pub enum ReplayError {
         // Boxed: a ScenarioError is large, and every Result of this module carries the enum.
         source: Box<ScenarioError>,
     },
-    #[error("{path}: the recorded controller `{name}` is none of gitsmc, pi, none")]
+    #[error("{path}: the recorded controller `{name}` is none of gitsmc, pi, none, mixed")]
     Controller { path: PathBuf, name: String },
     #[error("{path} holds no measurement of any area: nothing to rebuild")]
     NoMeasurements { path: PathBuf },
@@ -56,7 +56,9 @@ pub struct Replayed {
     /// The scenario as the run resolved it (`scenario.resolved.toml`'s text, from the
     /// recording's metadata).
     pub scenario: Scenario,
-    pub controller: ControllerKind,
+    /// The run's controllers: the scenario's `[controller]` with the recorded kind on every
+    /// area, or as written when the run was `mixed` (which only the scenario's own areas make).
+    pub controller: ControllerConfig,
     /// `lockstep` or `realtime`.
     pub mode: String,
     pub trace: RunTrace,
@@ -136,11 +138,16 @@ pub fn replay(path: &Path) -> Result<Replayed, ReplayError> {
             path: path.to_owned(),
             source: Box::new(source),
         })?;
-    let controller =
-        ControllerKind::from_name(&controller_name).ok_or_else(|| ReplayError::Controller {
-            path: path.to_owned(),
-            name: controller_name.clone(),
-        })?;
+    let controller = if controller_name == controller_node::laws::MIXED_LABEL {
+        scenario.file.controller.clone()
+    } else {
+        let kind =
+            ControllerKind::from_name(&controller_name).ok_or_else(|| ReplayError::Controller {
+                path: path.to_owned(),
+                name: controller_name.clone(),
+            })?;
+        scenario.file.controller.uniform(kind)
+    };
 
     let n = scenario.area_count();
     let steps = scenario.steps;
@@ -207,7 +214,8 @@ pub fn replay(path: &Path) -> Result<Replayed, ReplayError> {
     let len = areas.first().map_or(0, |a| a.states.len());
     let trace = RunTrace {
         scenario: scenario.name().to_string(),
-        controller: controller.name().to_string(),
+        controller: controller.label(n),
+        area_controllers: crate::sim::kind_names(&controller, n),
         step_s: scenario.step_s(),
         time_s: (0..len).map(|k| k as f64 * scenario.step_s()).collect(),
         areas,

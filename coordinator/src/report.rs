@@ -306,10 +306,29 @@ pub fn index_table(summaries: &[&Summary]) -> String {
 /// Per-area figures of one summary, as plain text.
 pub fn area_table(summary: &Summary) -> String {
     let mut s = String::new();
+    // A grid whose areas run different laws says which ran where.
+    let mixed = summary
+        .areas
+        .windows(2)
+        .any(|w| w[0].controller != w[1].controller);
+    let law = |name: &str| {
+        if mixed {
+            format!(" {name:<7}")
+        } else {
+            String::new()
+        }
+    };
     let _ = writeln!(
         s,
-        "{:<5} {:>11} {:>11} {:>11} {:>11} {:>10} {:>10}",
-        "area", "max|df|", "max|tie|", "final df", "final tie", "settle s", "TV(mu)"
+        "{:<5}{} {:>11} {:>11} {:>11} {:>11} {:>10} {:>10}",
+        "area",
+        law("law"),
+        "max|df|",
+        "max|tie|",
+        "final df",
+        "final tie",
+        "settle s",
+        "TV(mu)"
     );
     for a in &summary.areas {
         // On the step grid: to the step's precision (the JSON keeps the f64).
@@ -319,8 +338,15 @@ pub fn area_table(summary: &Summary) -> String {
             .unwrap_or_else(|| "-".into());
         let _ = writeln!(
             s,
-            "{:<5} {:>11.4e} {:>11.4e} {:>11.3e} {:>11.3e} {:>10} {:>10.4}",
-            a.area, a.max_abs_df, a.max_abs_tie, a.final_df, a.final_tie, settle, a.control_tv
+            "{:<5}{} {:>11.4e} {:>11.4e} {:>11.3e} {:>11.3e} {:>10} {:>10.4}",
+            a.area,
+            law(&a.controller),
+            a.max_abs_df,
+            a.max_abs_tie,
+            a.final_df,
+            a.final_tie,
+            settle,
+            a.control_tv
         );
     }
     if !summary.areas_on_command_fallback_at_end.is_empty() {

@@ -784,6 +784,7 @@ impl Scenario {
         };
         let parsed: ScenarioFile =
             toml::from_str(&resolved).map_err(|e| origin.deserialize_error(&e))?;
+        check_area_controller_types(&resolved).map_err(|e| origin.deserialize_error(&e))?;
         let problems = validate(&parsed);
         if let Some((field, message)) = problems.into_iter().next() {
             return Err(origin.error(field, message));
@@ -820,6 +821,27 @@ impl Scenario {
                     field,
                     format!("must be an area number in 1..={n} or \"all\""),
                 ));
+            }
+        }
+        for key in parsed.controller.area.keys() {
+            let field = format!("controller.area.{key}");
+            let Some(area) = key
+                .parse::<usize>()
+                .ok()
+                .filter(|a| (1..=n).contains(a) && a.to_string() == *key)
+            else {
+                return Err(origin.error(
+                    field,
+                    format!("`{key}` is not an area: use an area number in 1..={n}"),
+                ));
+            };
+            let config = parsed
+                .controller
+                .for_area(area - 1)
+                .map_err(|e| origin.error(field.clone(), e.message))?;
+            let problems = controller_problems(&field, &config, parsed.time.step_s);
+            if let Some((field, message)) = problems.into_iter().next() {
+                return Err(origin.error(field, message));
             }
         }
         for key in parsed.impairments.area.keys() {
@@ -1501,6 +1523,133 @@ fn area_param_ranges(p: &AreaParams) -> Vec<(&'static str, f64, f64, f64)> {
     ]
 }
 
+/// Pushes a problem onto `out` unless `v` is finite and in the range (`lo_open`: `lo` itself
+/// is outside).
+fn check_range(
+    out: &mut Vec<(String, String)>,
+    field: &str,
+    v: f64,
+    lo: f64,
+    hi: f64,
+    lo_open: bool,
+) {
+    let ok = v.is_finite() && (if lo_open { v > lo } else { v >= lo }) && v <= hi;
+    if !ok {
+        let open = if lo_open { "(" } else { "[" };
+        out.push((
+            field.to_string(),
+            format!(
+                "{} is outside the allowed range {open}{lo}, {hi}]",
+                number(v)
+            ),
+        ));
+    }
+}
+
+/// The range checks of one controller configuration whose fields are under `prefix`
+/// (`controller`, or `controller.area.<i>` for an area's resolved configuration).
+fn controller_problems(prefix: &str, c: &ControllerConfig, step_s: f64) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    let mut range = |field: &str, v: f64, lo: f64, hi: f64, lo_open: bool| {
+        check_range(&mut out, field, v, lo, hi, lo_open)
+    };
+    let g = &c.gitsmc;
+    range(
+        &format!("{prefix}.gitsmc.lambda1"),
+        g.lambda1,
+        0.0,
+        1e4,
+        false,
+    );
+    range(
+        &format!("{prefix}.gitsmc.lambda2"),
+        g.lambda2,
+        0.0,
+        1e4,
+        false,
+    );
+    range(&format!("{prefix}.gitsmc.alpha"), g.alpha, 0.0, 2.0, true);
+    range(&format!("{prefix}.gitsmc.eta1"), g.eta1, 0.0, 1e4, false);
+    range(&format!("{prefix}.gitsmc.eta2"), g.eta2, 0.0, 1e4, false);
+    range(
+        &format!("{prefix}.gitsmc.boundary_layer"),
+        g.boundary_layer,
+        0.0,
+        1e3,
+        false,
+    );
+    let d = &g.design;
+    range(
+        &format!("{prefix}.gitsmc.design.q_tie_line"),
+        d.q_tie_line,
+        0.0,
+        1e12,
+        false,
+    );
+    range(
+        &format!("{prefix}.gitsmc.design.q_frequency"),
+        d.q_frequency,
+        0.0,
+        1e12,
+        false,
+    );
+    range(
+        &format!("{prefix}.gitsmc.design.q_mechanical"),
+        d.q_mechanical,
+        0.0,
+        1e12,
+        false,
+    );
+    range(
+        &format!("{prefix}.gitsmc.design.q_ace_integral"),
+        d.q_ace_integral,
+        0.0,
+        1e12,
+        false,
+    );
+    range(
+        &format!("{prefix}.gitsmc.design.r_governor"),
+        d.r_governor,
+        0.0,
+        1e12,
+        true,
+    );
+    range(&format!("{prefix}.pi.kp"), c.pi.kp, -1e4, 1e4, false);
+    range(&format!("{prefix}.pi.ki"), c.pi.ki, -1e4, 1e4, false);
+    if let Some(p) = c.sample_period_s {
+        range(
+            &format!("{prefix}.sample_period_s"),
+            p,
+            step_s * 0.999,
+            3600.0,
+            false,
+        );
+    }
+    if let Some(l) = c.command_limit_pu {
+        range(&format!("{prefix}.command_limit_pu"), l, 0.0, 1e3, true);
+    }
+    out
+}
+
+/// Every `[controller.area.<i>]` table against [`ControllerConfig`] itself, from the resolved
+/// text so that an error keeps its position (and so its line and field). `ScenarioFile` holds
+/// the tables untyped because each is partial (its missing fields are inherited, not defaulted).
+fn check_area_controller_types(resolved: &str) -> Result<(), toml::de::Error> {
+    #[derive(Deserialize)]
+    struct File {
+        #[serde(default)]
+        #[allow(dead_code)]
+        controller: Section,
+    }
+    #[derive(Deserialize, Default)]
+    struct Section {
+        #[serde(default)]
+        #[allow(dead_code)]
+        area: BTreeMap<String, ControllerConfig>,
+    }
+    toml::from_str::<File>(resolved).map(|_| ())
+}
+
 /// Every range check, as (dotted field, message). Empty when the file is valid.
 fn validate(f: &ScenarioFile) -> Vec<(String, String)> {
     let mut out = Vec::new();
@@ -1522,17 +1671,7 @@ fn validate(f: &ScenarioFile) -> Vec<(String, String)> {
         ));
     }
     let mut range = |field: &str, v: f64, lo: f64, hi: f64, lo_open: bool| {
-        let ok = v.is_finite() && (if lo_open { v > lo } else { v >= lo }) && v <= hi;
-        if !ok {
-            let open = if lo_open { "(" } else { "[" };
-            out.push((
-                field.to_string(),
-                format!(
-                    "{} is outside the allowed range {open}{lo}, {hi}]",
-                    number(v)
-                ),
-            ));
-        }
+        check_range(&mut out, field, v, lo, hi, lo_open)
     };
     range("time.duration_s", f.time.duration_s, 0.0, 1e6, true);
     range("time.step_s", f.time.step_s, 0.0, 1.0, true);
@@ -1560,69 +1699,14 @@ fn validate(f: &ScenarioFile) -> Vec<(String, String)> {
         hi as f64,
         false,
     );
-    let g = &f.controller.gitsmc;
-    range("controller.gitsmc.lambda1", g.lambda1, 0.0, 1e4, false);
-    range("controller.gitsmc.lambda2", g.lambda2, 0.0, 1e4, false);
-    range("controller.gitsmc.alpha", g.alpha, 0.0, 2.0, true);
-    range("controller.gitsmc.eta1", g.eta1, 0.0, 1e4, false);
-    range("controller.gitsmc.eta2", g.eta2, 0.0, 1e4, false);
-    range(
-        "controller.gitsmc.boundary_layer",
-        g.boundary_layer,
-        0.0,
-        1e3,
-        false,
-    );
-    let d = &g.design;
-    range(
-        "controller.gitsmc.design.q_tie_line",
-        d.q_tie_line,
-        0.0,
-        1e12,
-        false,
-    );
-    range(
-        "controller.gitsmc.design.q_frequency",
-        d.q_frequency,
-        0.0,
-        1e12,
-        false,
-    );
-    range(
-        "controller.gitsmc.design.q_mechanical",
-        d.q_mechanical,
-        0.0,
-        1e12,
-        false,
-    );
-    range(
-        "controller.gitsmc.design.q_ace_integral",
-        d.q_ace_integral,
-        0.0,
-        1e12,
-        false,
-    );
-    range(
-        "controller.gitsmc.design.r_governor",
-        d.r_governor,
-        0.0,
-        1e12,
-        true,
-    );
-    range("controller.pi.kp", f.controller.pi.kp, -1e4, 1e4, false);
-    range("controller.pi.ki", f.controller.pi.ki, -1e4, 1e4, false);
-    if let Some(p) = f.controller.sample_period_s {
-        range(
-            "controller.sample_period_s",
-            p,
-            f.time.step_s * 0.999,
-            3600.0,
-            false,
-        );
-    }
-    if let Some(l) = f.controller.command_limit_pu {
-        range("controller.command_limit_pu", l, 0.0, 1e3, true);
-    }
+    out.extend(controller_problems(
+        "controller",
+        &f.controller,
+        f.time.step_s,
+    ));
+    let mut range = |field: &str, v: f64, lo: f64, hi: f64, lo_open: bool| {
+        check_range(&mut out, field, v, lo, hi, lo_open)
+    };
     let nl = &f.nonlinear;
     if let Some(v) = nl.governor_rate_limit_pu_per_s {
         range("nonlinear.governor_rate_limit_pu_per_s", v, 0.0, 1e3, true);
@@ -2214,6 +2298,66 @@ mod error_tests {
         // Broken beyond one value: no field is made up.
         let bad = text.replace("[time]", "[time");
         assert_eq!(err(&bad, &[]).field, "-");
+    }
+
+    #[test]
+    fn a_bad_area_controller_table_names_its_line_field_and_range() {
+        let with = |table: &str| format!("{}\n{table}", paper());
+        // No such area (of 4), and a key that is not the area's number as written.
+        for key in ["5", "0", "02", "two"] {
+            let text = with(&format!("[controller.area.{key}]\nkind = \"pi\"\n"));
+            let e = err(&text, &[]);
+            assert_eq!(e.field, format!("controller.area.{key}"));
+            assert_eq!(e.line, Some(line_of(&text, "[controller.area")), "{e}");
+            assert!(e.message.contains("use an area number in 1..=4"), "{e}");
+        }
+        let text = with("[controller.area.2.pi]\nkp = 0.2\nkpp = 1\n");
+        let e = err(&text, &[]);
+        assert_eq!(
+            (e.line, e.field.as_str()),
+            (Some(line_of(&text, "kpp")), "controller.area.2.pi.kpp")
+        );
+        assert!(e.message.contains("unknown field `kpp`"), "{e}");
+        let text = with("[controller.area.3]\nkind = \"lqr\"\n");
+        let e = err(&text, &[]);
+        assert_eq!(
+            (e.line, e.field.as_str()),
+            (
+                Some(line_of(&text, "kind = \"lqr")),
+                "controller.area.3.kind"
+            )
+        );
+        assert!(e.message.contains("`gitsmc`, `pi`, `none`"), "{e}");
+        // A range error in an area's own value names the area's field and its line.
+        let text = with("[controller.area.4.gitsmc]\nalpha = 2.5\n");
+        let e = err(&text, &[]);
+        assert_eq!(
+            (e.line, e.field.as_str()),
+            (
+                Some(line_of(&text, "alpha = 2.5")),
+                "controller.area.4.gitsmc.alpha"
+            )
+        );
+        assert!(
+            e.message.contains("outside the allowed range (0, 2]"),
+            "{e}"
+        );
+        let text = with("[controller.area.1]\nsample_period_s = 0.001\n");
+        assert_eq!(err(&text, &[]).field, "controller.area.1.sample_period_s");
+        // From the command line: the override, not a line.
+        let e = err(&paper(), &["controller.area.2.pi.ki=1e5"]);
+        assert_eq!(
+            (e.line, e.field.as_str()),
+            (None, "controller.area.2.pi.ki")
+        );
+        assert_eq!(e.set.as_deref(), Some("controller.area.2.pi.ki=1e5"));
+        let e = err(&paper(), &["controller.area.2.area.1.kind=\"pi\""]);
+        assert!(e.message.contains("of its own"), "{e}");
+        // A valid table loads, and an area's inherited fields stay the grid's.
+        let text = with("[controller.area.2]\nkind = \"pi\"\n[controller.area.2.pi]\nkp = 0.4\n");
+        let s = Scenario::from_str(&text, "p.toml", &["controller.pi.ki=0.07".into()]).unwrap();
+        let two = s.file.controller.for_area(1).unwrap();
+        assert_eq!((two.kind.name(), two.pi.kp, two.pi.ki), ("pi", 0.4, 0.07));
     }
 
     #[test]

@@ -93,7 +93,12 @@ pub fn linear_spectral_radius(scenario: &Scenario, config: &ControllerConfig) ->
     let laws = laws(scenario, config).ok()?;
     let lin: Option<Vec<_>> = laws.iter().map(|l| l.linearization()).collect();
     let lin = lin?;
-    if config.sample_period_s.is_some() {
+    let sampled = (0..scenario.area_count()).any(|i| {
+        config
+            .for_area(i)
+            .map_or(true, |c| c.sample_period_s.is_some())
+    });
+    if sampled {
         return None;
     }
     let dim = closed_loop_dimension(&steppers, &lin);
@@ -185,12 +190,19 @@ pub fn simulate(scenario: &Scenario, config: &ControllerConfig) -> Result<RunTra
         .map_err(SimError::TooLarge)?;
     let steppers = steppers(scenario)?;
     let mut laws = laws(scenario, config)?;
-    Ok(simulate_with(
-        scenario,
-        &steppers,
-        &mut laws,
-        config.kind.name(),
-    ))
+    let n = scenario.area_count();
+    let mut trace = simulate_with(scenario, &steppers, &mut laws, &config.label(n));
+    trace.area_controllers = kind_names(config, n);
+    Ok(trace)
+}
+
+/// The kind of law each area runs under `config`, by name (a run's `area_controllers`).
+pub fn kind_names(config: &ControllerConfig, areas: usize) -> Vec<String> {
+    config
+        .kinds(areas)
+        .into_iter()
+        .map(|k| k.name().to_string())
+        .collect()
 }
 
 /// The loop itself, with given plants and laws (Monte Carlo gives perturbed plants).
@@ -365,6 +377,7 @@ pub fn simulate_with(
     RunTrace {
         scenario: scenario.name().to_string(),
         controller: controller.to_string(),
+        area_controllers: Vec::new(),
         step_s: h,
         time_s,
         areas,

@@ -90,7 +90,10 @@ impl AreaTrace {
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct RunTrace {
     pub scenario: String,
+    /// The name the run goes by: the kind every area ran, or "mixed" (`ControllerConfig::label`).
     pub controller: String,
+    /// Per area, the kind of law it ran (empty: each ran `controller`).
+    pub area_controllers: Vec<String>,
     pub step_s: f64,
     pub time_s: Vec<f64>,
     pub areas: Vec<AreaTrace>,

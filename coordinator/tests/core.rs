@@ -25,9 +25,7 @@ fn load(set: &[&str]) -> Scenario {
 }
 
 fn cfg(s: &Scenario, kind: ControllerKind) -> ControllerConfig {
-    let mut c = s.file.controller.clone();
-    c.kind = kind;
-    c
+    coordinator::experiments::config_for(s, kind)
 }
 
 #[test]
@@ -728,7 +726,7 @@ fn every_node_configuration_carries_the_runs_scheduling_class() {
 #[test]
 fn the_complete_scenario_file_loads_back_to_the_same_runs() {
     let scenarios = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios");
-    let cases: [(&str, &[&str]); 7] = [
+    let cases: [(&str, &[&str]); 8] = [
         ("paper.toml", &["time.duration_s=60"]),
         (
             "paper.toml",
@@ -754,6 +752,15 @@ fn the_complete_scenario_file_loads_back_to_the_same_runs() {
         ("six-area-ring.toml", &["time.duration_s=40"]),
         // A profile read from a CSV file: written back inline, so the copy needs no file.
         ("paper-clouds.toml", &["time.duration_s=60"]),
+        // Areas on their own laws and tunings.
+        (
+            "paper-mixed.toml",
+            &[
+                "time.duration_s=60",
+                "controller.area.2.pi.kp=0.3",
+                "controller.area.4.gitsmc.eta1=2",
+            ],
+        ),
     ];
     let dir = std::env::temp_dir().join(format!("lfc-complete-toml-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -784,14 +791,23 @@ fn the_complete_scenario_file_loads_back_to_the_same_runs() {
         assert_eq!(fa.resilience, fb.resilience, "case {k}");
         assert_eq!(fa.runtime, fb.runtime, "case {k}");
         assert_eq!(fa.report, fb.report, "case {k}");
-        for kind in [ControllerKind::Gitsmc, ControllerKind::Pi] {
-            let ta = simulate(&a, &cfg(&a, kind)).unwrap();
-            let tb = simulate(&b, &cfg(&b, kind)).unwrap();
+        let as_written = |s: &Scenario| s.file.controller.clone();
+        for (kind, config) in [
+            (
+                "gitsmc",
+                (&|s: &Scenario| cfg(s, ControllerKind::Gitsmc))
+                    as &dyn Fn(&Scenario) -> ControllerConfig,
+            ),
+            ("pi", &|s: &Scenario| cfg(s, ControllerKind::Pi)),
+            ("as written", &as_written),
+        ] {
+            let ta = simulate(&a, &config(&a)).unwrap();
+            let tb = simulate(&b, &config(&b)).unwrap();
             // Debug prints each f64 so that it parses back to the same bits (and tells -0.0).
-            assert_eq!(format!("{ta:?}"), format!("{tb:?}"), "case {k}, {kind:?}");
+            assert_eq!(format!("{ta:?}"), format!("{tb:?}"), "case {k}, {kind}");
             let (ia, ib) = (indices(&ta), indices(&tb));
             for (x, y) in [(ia.ise, ib.ise), (ia.itae, ib.itae), (ia.iae, ib.iae)] {
-                assert_eq!(x.to_bits(), y.to_bits(), "case {k}, {kind:?}");
+                assert_eq!(x.to_bits(), y.to_bits(), "case {k}, {kind}");
             }
         }
     }
@@ -1101,4 +1117,129 @@ fn disturbance_profiles_come_from_a_file_or_inline_and_bad_files_name_their_line
     std::fs::write(dir.join("data/load.csv"), "time_s,value_pu\n0,0\n10,0.5\n").unwrap();
     assert!(!warned(&Scenario::load(&scenario_path, &short).unwrap()));
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn paper_mixed() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper-mixed.toml")
+}
+
+/// Area i's commands, recomputed by a law built from `config` fed area i's recorded states;
+/// the run's own commands must be these, bit for bit.
+fn commands_follow(
+    trace: &coordinator::trace::RunTrace,
+    s: &Scenario,
+    i: usize,
+    config: &ControllerConfig,
+) {
+    let mut law =
+        controller_node::build_law(config, &s.system.model.areas[i], s.step_s(), i).unwrap();
+    let area = &trace.areas[i];
+    for k in 0..area.states.len() - 1 {
+        let expected = law.command_at(k as u64, &AreaState::from(area.states[k]));
+        assert_eq!(
+            expected.to_bits(),
+            area.command_pu[k].to_bits(),
+            "area {}, step {k}: {expected} vs {}",
+            i + 1,
+            area.command_pu[k]
+        );
+    }
+}
+
+/// `[controller.area.<i>]`: each area runs its own law and tuning, inheriting what its table
+/// does not set; `--controller K` (ControllerConfig::uniform) puts every area on K and keeps
+/// the areas' tunings.
+#[test]
+fn each_area_runs_the_law_its_table_gives_and_inherits_the_rest() {
+    let set: Vec<String> = [
+        "time.duration_s=60",
+        "controller.pi.ki=0.08",
+        "controller.area.2.pi.kp=0.3",
+        "controller.area.4.gitsmc.eta1=2",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let s = Scenario::load(&paper_mixed(), &set).unwrap();
+    let grid = {
+        let mut c = s.file.controller.clone();
+        c.area.clear();
+        c
+    };
+    assert_eq!(grid.kind, ControllerKind::Gitsmc);
+    let mut pi_area_2 = grid.clone();
+    pi_area_2.kind = ControllerKind::Pi;
+    pi_area_2.pi.kp = 0.3;
+    let mut area_4 = grid.clone();
+    area_4.gitsmc.eta1 = 2.0;
+    let expected = [
+        grid.clone(),
+        pi_area_2.clone(),
+        grid.clone(),
+        area_4.clone(),
+    ];
+
+    let trace = simulate(&s, &s.file.controller).unwrap();
+    assert_eq!(trace.controller, "mixed");
+    assert_eq!(trace.area_controllers, ["gitsmc", "pi", "gitsmc", "gitsmc"]);
+    for (i, config) in expected.iter().enumerate() {
+        assert!(config.area.is_empty());
+        commands_follow(&trace, &s, i, config);
+    }
+    let summary = summarize(&s, &trace, "inprocess", 0.0, None);
+    let laws: Vec<&str> = summary
+        .areas
+        .iter()
+        .map(|a| a.controller.as_str())
+        .collect();
+    assert_eq!(laws, ["gitsmc", "pi", "gitsmc", "gitsmc"]);
+    // A different law in area 2 is a different grid: every area's frequency changes.
+    let all_gitsmc = simulate(&s, &cfg(&s, ControllerKind::Gitsmc)).unwrap();
+    for i in 0..4 {
+        assert_ne!(
+            trace.areas[i].states,
+            all_gitsmc.areas[i].states,
+            "area {}",
+            i + 1
+        );
+    }
+
+    // Every area on PI: area 2 keeps its kp, the others run the grid's gains.
+    let uniform = cfg(&s, ControllerKind::Pi);
+    let trace = simulate(&s, &uniform).unwrap();
+    assert_eq!(trace.controller, "pi");
+    let mut pi_grid = grid.clone();
+    pi_grid.kind = ControllerKind::Pi;
+    let mut area_4_pi = area_4.clone();
+    area_4_pi.kind = ControllerKind::Pi;
+    for (i, config) in [&pi_grid, &pi_area_2, &pi_grid, &area_4_pi]
+        .into_iter()
+        .enumerate()
+    {
+        commands_follow(&trace, &s, i, config);
+    }
+    // Every area on GITSMC is the paper scenario's run when no area changes its tuning.
+    let plain = Scenario::load(&paper_mixed(), &["time.duration_s=60".to_string()]).unwrap();
+    let paper_run = simulate(
+        &load(&["time.duration_s=60"]),
+        &cfg(&plain, ControllerKind::Gitsmc),
+    );
+    assert_eq!(
+        format!(
+            "{:?}",
+            simulate(&plain, &cfg(&plain, ControllerKind::Gitsmc))
+                .unwrap()
+                .areas
+        ),
+        format!("{:?}", paper_run.unwrap().areas)
+    );
+    // The linearised closed loop is each area's own law: area 2's PI brings the marginal
+    // mode every PI grid has (radius 1 to rounding), which the all-GITSMC grid has not.
+    let radius = |c: &ControllerConfig| linear_spectral_radius(&s, c).expect("a radius");
+    let (mixed, gitsmc) = (
+        radius(&s.file.controller),
+        radius(&cfg(&s, ControllerKind::Gitsmc)),
+    );
+    assert!(gitsmc < 1.0 - 1e-4, "{gitsmc}");
+    assert!((mixed - 1.0).abs() < 1e-9, "{mixed}");
 }

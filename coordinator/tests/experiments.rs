@@ -189,7 +189,7 @@ fn sweep_grid_has_the_expected_shape_and_sees_instability() {
     let spec = SweepSpec {
         delays_s: vec![0.0, 0.5],
         losses: vec![0.0, 0.3],
-        controllers: vec![ControllerKind::Gitsmc, ControllerKind::Pi],
+        controllers: vec![ControllerKind::Gitsmc.into(), ControllerKind::Pi.into()],
         delay_channel: Channel::Command,
         loss_channel: Channel::Measurement,
         jobs: 2,
@@ -233,7 +233,7 @@ fn a_sweep_cell_says_how_long_the_plants_ran_without_their_controllers() {
     let spec = SweepSpec {
         delays_s: vec![0.0],
         losses: vec![0.0, 0.5, 1.0],
-        controllers: vec![ControllerKind::Pi],
+        controllers: vec![ControllerKind::Pi.into()],
         delay_channel: Channel::Command,
         loss_channel: Channel::Command,
         jobs: 2,
@@ -284,11 +284,11 @@ fn a_sweep_cell_says_how_long_the_plants_ran_without_their_controllers() {
 #[test]
 fn montecarlo_without_spread_reproduces_simulate_and_with_spread_varies() {
     let s = load(&["time.duration_s=140"]);
-    let kinds = vec![ControllerKind::Gitsmc, ControllerKind::Pi];
+    let kinds = [ControllerKind::Gitsmc, ControllerKind::Pi];
     let spec = |spread: f64| MonteCarloSpec {
         samples: 4,
         spread_percent: spread,
-        controllers: kinds.clone(),
+        controllers: kinds.iter().map(|&k| k.into()).collect(),
         seed: 7,
         jobs: 2,
         vary_seeds: false,
@@ -340,7 +340,7 @@ fn bad_lists_are_refused_naming_the_argument() {
     let spec = SweepSpec {
         delays_s: vec![-0.1],
         losses: vec![0.0],
-        controllers: vec![ControllerKind::Gitsmc],
+        controllers: vec![ControllerKind::Gitsmc.into()],
         delay_channel: Channel::Command,
         loss_channel: Channel::Measurement,
         jobs: 1,
@@ -669,7 +669,7 @@ fn a_stopped_sweep_keeps_the_cells_that_finished_in_grid_order_and_says_it_is_pa
     let spec = SweepSpec {
         delays_s: vec![0.0, 0.05, 0.1],
         losses: vec![0.0, 0.1],
-        controllers: vec![ControllerKind::Gitsmc, ControllerKind::Pi],
+        controllers: vec![ControllerKind::Gitsmc.into(), ControllerKind::Pi.into()],
         delay_channel: Channel::Command,
         loss_channel: Channel::Measurement,
         jobs: 2,
@@ -703,7 +703,7 @@ fn a_montecarlo_stopped_before_its_first_sample_writes_valid_json() {
     let spec = MonteCarloSpec {
         samples: 5,
         spread_percent: 10.0,
-        controllers: vec![ControllerKind::Gitsmc],
+        controllers: vec![ControllerKind::Gitsmc.into()],
         seed: 1,
         jobs: 1,
         vary_seeds: false,
@@ -813,7 +813,7 @@ fn montecarlo_with_its_own_seeds_per_sample_spans_the_loss_patterns_reproducibly
     let spec = |jobs: usize| MonteCarloSpec {
         samples: 4,
         spread_percent: 0.0,
-        controllers: vec![ControllerKind::Gitsmc],
+        controllers: vec![ControllerKind::Gitsmc.into()],
         seed: 3,
         jobs,
         vary_seeds: true,
@@ -840,4 +840,52 @@ fn montecarlo_with_its_own_seeds_per_sample_spans_the_loss_patterns_reproducibly
     }
     // The nominal run keeps the scenario's own seed: none of the samples is it.
     assert!(ise.iter().all(|x| *x != two.summary[0].nominal.ise));
+}
+
+/// `--controller mixed` is the scenario's `[controller]` as written, each area on its own
+/// kind; its results go by "mixed" (or by the one kind when every area runs it).
+#[test]
+fn experiments_run_the_scenarios_per_area_laws_as_mixed() {
+    use coordinator::experiments::{parse_controllers, ControllerChoice};
+    let mixed_path =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper-mixed.toml");
+    let s = Scenario::load(&mixed_path, &["time.duration_s=60".to_string()]).unwrap();
+    let choices = parse_controllers("--controller", &["mixed".into(), "pi".into()]).unwrap();
+    assert_eq!(
+        choices,
+        [ControllerChoice::Mixed, ControllerKind::Pi.into()]
+    );
+    assert!(parse_controllers("--controller", &["mixd".into()])
+        .unwrap_err()
+        .to_string()
+        .contains("gitsmc, pi, none, mixed"));
+    let spec = SweepSpec {
+        delays_s: vec![0.0],
+        losses: vec![0.0],
+        controllers: vec![ControllerChoice::Mixed, ControllerKind::Gitsmc.into()],
+        delay_channel: Channel::Command,
+        loss_channel: Channel::Command,
+        jobs: 2,
+    };
+    let r = run_sweep(&s, &spec, &ProgressBar::hidden()).unwrap();
+    assert_eq!(r.controllers, ["mixed", "gitsmc"]);
+    assert_eq!(r.cell(0, 0, 0).controller, "mixed");
+    let direct = metrics(&simulate(&s, &s.file.controller).unwrap());
+    assert_eq!(r.cell(0, 0, 0).metrics, direct);
+    assert_ne!(r.cell(1, 0, 0).metrics, direct);
+    // On a grid of one kind, mixed is that kind, by name and by numbers.
+    let uniform = load(&["time.duration_s=60"]);
+    assert_eq!(ControllerChoice::Mixed.label(&uniform), "gitsmc");
+    // The whole scenario (its last disturbance ends at 350 s): the GITSMC areas limit the
+    // mixed grid's margin to theirs, 0.14 s.
+    let full = Scenario::load(&mixed_path, &[]).unwrap();
+    let m = delay_margin_on(
+        &full,
+        &ControllerChoice::Mixed.config(&full),
+        Channel::Command,
+        30,
+    )
+    .unwrap();
+    assert_eq!(m.controller, "mixed");
+    assert_eq!(m.stable_steps, Some(14), "{m:?}");
 }

@@ -925,6 +925,50 @@ fn lockstep_with_every_impairment_equals_simulate_counters_included() {
     );
 }
 
+/// `scenario` run by `simulate` and by a lockstep `run`, each with `set` and into its own
+/// directory: (CSV `csv` of each, its JSON summary, its directory), simulate's first.
+fn simulate_then_lockstep(
+    scenario: &str,
+    tag: &str,
+    set: &[&str],
+    csv: &str,
+) -> (Vec<Vec<u8>>, Vec<Value>, Vec<TestDir>) {
+    let (mut csvs, mut summaries, mut dirs) = (Vec::new(), Vec::new(), Vec::new());
+    for mode in ["simulate", "lockstep"] {
+        let dir = temp_dir(&format!("{tag}-{mode}"));
+        let mut args = if mode == "simulate" {
+            vec!["simulate", scenario]
+        } else {
+            vec!["run", scenario, "--mode", "lockstep"]
+        };
+        args.extend(["--json", "--no-plots", "--out", dir.to_str().unwrap()]);
+        args.extend(set);
+        let (ok, out, err) = coordinator(&args, Duration::from_secs(180));
+        assert!(ok, "{mode}: {err}");
+        let summary: Value = serde_json::from_str(&out).unwrap();
+        // simulate prints one summary per controller it ran.
+        summaries.push(summary.get(0).cloned().unwrap_or(summary));
+        csvs.push(std::fs::read(dir.join(csv)).unwrap());
+        dirs.push(dir);
+    }
+    (csvs, summaries, dirs)
+}
+
+/// `coordinator report` of the recording in `dir` (into `dir/report/`): its JSON summary.
+fn report_of(dir: &Path) -> Value {
+    let (ok, out, err) = coordinator(
+        &[
+            "report",
+            dir.join("run.mcap").to_str().unwrap(),
+            "--json",
+            "--no-plots",
+        ],
+        Duration::from_secs(60),
+    );
+    assert!(ok, "{err}");
+    serde_json::from_str(&out).unwrap()
+}
+
 /// A grid the scenario defines itself (six areas, seven tie lines, one a chord) runs as
 /// thirteen processes, each plant subscribing to its own neighbours' shares, and gives the
 /// in-process run's bits.
@@ -933,42 +977,19 @@ fn a_six_area_grid_of_the_scenarios_own_runs_distributed_as_in_process() {
     let _serial = serial();
     let scenario = workspace().join("deploy/scenarios/six-area-ring.toml");
     let scenario = scenario.to_str().unwrap();
-    let short = ["--set", "time.duration_s=40"];
-    let mut csvs = Vec::new();
-    let mut summaries = Vec::new();
-    let mut dirs = Vec::new();
-    for mode in ["simulate", "lockstep"] {
-        let dir = temp_dir(&format!("six-{mode}"));
-        let mut args = if mode == "simulate" {
-            vec!["simulate", scenario]
-        } else {
-            vec!["run", scenario, "--mode", "lockstep"]
-        };
-        args.extend(["--json", "--no-plots", "--out", dir.to_str().unwrap()]);
-        args.extend(short);
-        let (ok, out, err) = coordinator(&args, Duration::from_secs(180));
-        assert!(ok, "{mode}: {err}");
-        summaries.push(serde_json::from_str::<Value>(&out).unwrap());
-        csvs.push(std::fs::read(dir.join("gitsmc.csv")).unwrap());
-        dirs.push(dir);
-    }
+    let (csvs, summaries, dirs) = simulate_then_lockstep(
+        scenario,
+        "six",
+        &["--set", "time.duration_s=40"],
+        "gitsmc.csv",
+    );
     assert!(
         csvs[0] == csvs[1],
         "the six-area lockstep run differs from simulate"
     );
     // `report` rebuilds the same results from the finished recording alone.
     let report = dirs[1].join("report");
-    let (ok, out, err) = coordinator(
-        &[
-            "report",
-            dirs[1].join("run.mcap").to_str().unwrap(),
-            "--json",
-            "--no-plots",
-        ],
-        Duration::from_secs(60),
-    );
-    assert!(ok, "{err}");
-    let rebuilt: Value = serde_json::from_str(&out).unwrap();
+    let rebuilt = report_of(&dirs[1]);
     assert!(std::fs::read(report.join("gitsmc.csv")).unwrap() == csvs[1]);
     assert_eq!(rebuilt["indices"], summaries[1]["indices"]);
     assert_eq!(rebuilt["complete"], true);
@@ -1004,20 +1025,16 @@ fn a_csv_disturbance_profile_runs_distributed_as_in_process() {
     let _serial = serial();
     let scenario = workspace().join("deploy/scenarios/paper-clouds.toml");
     let scenario = scenario.to_str().unwrap();
-    let mut csvs = Vec::new();
-    for mode in ["simulate", "lockstep"] {
-        let dir = temp_dir(&format!("clouds-{mode}"));
-        let mut args = if mode == "simulate" {
-            vec!["simulate", scenario]
-        } else {
-            vec!["run", scenario, "--mode", "lockstep"]
-        };
-        args.extend(["--json", "--no-plots", "--out", dir.to_str().unwrap()]);
-        args.extend(["--set", "time.duration_s=30"]);
-        let (ok, _, err) = coordinator(&args, Duration::from_secs(180));
-        assert!(ok, "{mode}: {err}");
-        csvs.push(std::fs::read_to_string(dir.join("gitsmc.csv")).unwrap());
-    }
+    let (csvs, _, _) = simulate_then_lockstep(
+        scenario,
+        "clouds",
+        &["--set", "time.duration_s=30"],
+        "gitsmc.csv",
+    );
+    let csvs: Vec<String> = csvs
+        .into_iter()
+        .map(|c| String::from_utf8(c).unwrap())
+        .collect();
     assert!(
         csvs[0] == csvs[1],
         "the lockstep run with a profile differs from simulate"
@@ -1037,4 +1054,55 @@ fn a_csv_disturbance_profile_runs_distributed_as_in_process() {
         moved > 100,
         "{moved} steps of area 2's PV input below -0.1 pu"
     );
+}
+
+/// Areas on their own laws (`[controller.area.2] kind = "pi"`) run distributed as in-process:
+/// each controller node is given its own area's resolved law and nothing of the others', the
+/// lockstep CSV is simulate's byte for byte, and `report` rebuilds it from the recording.
+#[test]
+fn areas_on_different_laws_run_distributed_as_in_process() {
+    let _serial = serial();
+    let scenario = workspace().join("deploy/scenarios/paper-mixed.toml");
+    let scenario = scenario.to_str().unwrap();
+    let set = [
+        "--set",
+        "time.duration_s=30",
+        "--set",
+        "controller.area.3.gitsmc.eta1=2",
+    ];
+    let (csvs, summaries, dirs) = simulate_then_lockstep(scenario, "mixed", &set, "mixed.csv");
+    assert!(
+        csvs[0] == csvs[1],
+        "the mixed lockstep run differs from simulate"
+    );
+    for s in &summaries {
+        assert_eq!(s["controller"], "mixed");
+        let laws: Vec<&str> = s["areas"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| a["controller"].as_str().unwrap())
+            .collect();
+        assert_eq!(laws, ["gitsmc", "pi", "gitsmc", "gitsmc"]);
+    }
+    for (area, kind, eta1) in [
+        (1, "gitsmc", 1.0),
+        (2, "pi", 1.0),
+        (3, "gitsmc", 2.0),
+        (4, "gitsmc", 1.0),
+    ] {
+        let path = dirs[1].join(format!("nodes/controller-{area}.json"));
+        let node: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let law = &node["controller"];
+        assert_eq!(law["kind"], kind, "controller-{area}");
+        assert_eq!(law["gitsmc"]["eta1"], eta1, "controller-{area}");
+        assert!(
+            law.get("area").is_none(),
+            "controller-{area} got tables: {law}"
+        );
+    }
+    let rebuilt = report_of(&dirs[1]);
+    assert!(std::fs::read(dirs[1].join("report/mixed.csv")).unwrap() == csvs[1]);
+    assert_eq!(rebuilt["indices"], summaries[1]["indices"]);
+    assert_eq!(rebuilt["areas"][1]["controller"], "pi");
 }

@@ -10,8 +10,7 @@ use super::margin::{loss_margin, LossMargin};
 use super::montecarlo::{run_montecarlo_until, MonteCarloSpec};
 use super::sweep::{run_sweep_until, SweepSpec, STABILITY_CRITERION};
 use super::{
-    config_for, interrupted, jobs_or_default, par_map_until, parse_controllers, parse_list,
-    progress, Channel,
+    interrupted, jobs_or_default, par_map_until, parse_controllers, parse_list, progress, Channel,
 };
 use crate::compare::{delay_margin_on, DelayMargin};
 use crate::output::{count, create_dir, write_file};
@@ -66,7 +65,7 @@ pub struct SweepArgs {
     /// Bernoulli loss probabilities in [0, 1], same syntax.
     #[arg(long, default_value = "0", allow_hyphen_values = true)]
     pub loss: String,
-    /// Controllers, comma separated (gitsmc, pi, none).
+    /// Controllers, comma separated (gitsmc, pi, none; mixed: the scenario's per-area kinds).
     #[arg(long, value_delimiter = ',', default_value = "gitsmc,pi")]
     pub controller: Vec<String>,
     /// Channel of both the delay and the loss (overrides the two defaults below).
@@ -213,7 +212,7 @@ pub enum Quantity {
 pub struct MarginArgs {
     /// Scenario file (TOML), e.g. deploy/scenarios/paper.toml.
     pub scenario: PathBuf,
-    /// Controllers, comma separated (gitsmc, pi, none).
+    /// Controllers, comma separated (gitsmc, pi, none; mixed: the scenario's per-area kinds).
     #[arg(long, value_delimiter = ',', default_value = "gitsmc,pi")]
     pub controller: Vec<String>,
     /// Channel(s) to impair, comma separated (measurement, command, frequency).
@@ -325,7 +324,7 @@ pub fn margin(args: &MarginArgs, set: &[String]) -> Result<()> {
         &bar,
         &interrupted,
         |&(q, ch, k)| -> Result<Search> {
-            let cfg = config_for(&scenario, k);
+            let cfg = k.config(&scenario);
             Ok(match q {
                 Quantity::Delay => Search::Delay(delay_margin_on(&scenario, &cfg, ch, limit)?),
                 _ => Search::Loss(loss_margin(
@@ -371,7 +370,7 @@ pub fn margin(args: &MarginArgs, set: &[String]) -> Result<()> {
                 } else {
                     "loss"
                 };
-                format!("{} {q} on {}", k.name(), ch.name())
+                format!("{} {q} on {}", k.label(&scenario), ch.name())
             })
             .collect();
         eprintln!(
@@ -619,7 +618,7 @@ pub struct MonteCarloArgs {
     /// Half-width of the uniform parameter draw, in percent of the nominal value, in [0, 100).
     #[arg(long, default_value_t = 10.0, allow_hyphen_values = true)]
     pub spread: f64,
-    /// Controllers, comma separated (gitsmc, pi, none); each runs on every sampled plant.
+    /// Controllers, comma separated (gitsmc, pi, none; mixed: the scenario's per-area kinds); each runs on every sampled plant.
     #[arg(long, value_delimiter = ',', default_value = "gitsmc,pi")]
     pub controller: Vec<String>,
     /// Seed of the parameter draws (the same seed draws the same plants).

@@ -123,7 +123,7 @@ pub fn loss_margin(
         (Some(lo), Some(hi))
     };
     Ok(LossMargin {
-        controller: config.kind.name().to_string(),
+        controller: config.label(scenario.area_count()),
         channel: channel.name().to_string(),
         seed,
         stable_probability: stable.map(|k| rate(k).min(1.0)),

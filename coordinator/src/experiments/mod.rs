@@ -99,11 +99,49 @@ pub fn derive(base: &Scenario, overrides: &[String]) -> Result<Scenario> {
     Ok(s)
 }
 
-/// The scenario's controller section with another law.
+/// The scenario's controller section with `kind` in every area (the areas' own tunings kept).
 pub fn config_for(scenario: &Scenario, kind: ControllerKind) -> ControllerConfig {
-    let mut c = scenario.file.controller.clone();
-    c.kind = kind;
-    c
+    scenario.file.controller.uniform(kind)
+}
+
+/// What `--controller` names: one law on every area, or `mixed`, the scenario's
+/// `[controller]` as written, each area on its own kind (`[controller.area.<i>] kind`).
+/// Every result's controller name ([`ControllerConfig::label`]) is a choice that reruns it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControllerChoice {
+    Every(ControllerKind),
+    Mixed,
+}
+
+/// The `--controller` names, for messages.
+pub const CONTROLLER_CHOICES: &str = "gitsmc, pi, none, mixed";
+
+impl ControllerChoice {
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            controller_node::laws::MIXED_LABEL => Some(ControllerChoice::Mixed),
+            other => ControllerKind::from_name(other).map(ControllerChoice::Every),
+        }
+    }
+
+    /// The configuration this choice runs on `scenario`.
+    pub fn config(self, scenario: &Scenario) -> ControllerConfig {
+        match self {
+            ControllerChoice::Every(kind) => config_for(scenario, kind),
+            ControllerChoice::Mixed => scenario.file.controller.clone(),
+        }
+    }
+
+    /// The name its results go by on `scenario`.
+    pub fn label(self, scenario: &Scenario) -> String {
+        self.config(scenario).label(scenario.area_count())
+    }
+}
+
+impl From<ControllerKind> for ControllerChoice {
+    fn from(kind: ControllerKind) -> Self {
+        ControllerChoice::Every(kind)
+    }
 }
 
 /// What every experiment reports of one run.
@@ -173,15 +211,15 @@ pub fn command_fallback_fraction(trace: &RunTrace) -> f64 {
 }
 
 /// Parses a controller list (`gitsmc,pi,none`); `arg` names the option in the error.
-pub fn parse_controllers(arg: &str, names: &[String]) -> Result<Vec<ControllerKind>> {
+pub fn parse_controllers(arg: &str, names: &[String]) -> Result<Vec<ControllerChoice>> {
     if names.is_empty() {
-        bail!("{arg}: give at least one controller (gitsmc, pi, none)");
+        bail!("{arg}: give at least one controller ({CONTROLLER_CHOICES})");
     }
     let mut out = Vec::new();
     for n in names {
         let n = n.trim();
-        let Some(k) = ControllerKind::from_name(n) else {
-            bail!("{arg} {n}: unknown controller; allowed are gitsmc, pi, none");
+        let Some(k) = ControllerChoice::from_name(n) else {
+            bail!("{arg} {n}: unknown controller; allowed are {CONTROLLER_CHOICES}");
         };
         if !out.contains(&k) {
             out.push(k);

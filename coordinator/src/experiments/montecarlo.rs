@@ -16,7 +16,6 @@
 //! spread 0.
 
 use anyhow::{bail, Context, Result};
-use controller_node::ControllerKind;
 use indicatif::ProgressBar;
 use plant_node::model::{AreaParams, TieLine};
 use plant_node::presets::PlantSystem;
@@ -24,7 +23,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use super::{config_for, metrics, par_map_until, RunMetrics};
+use super::{metrics, par_map_until, ControllerChoice, RunMetrics, CONTROLLER_CHOICES};
 use crate::scenario::Scenario;
 use crate::sim::{laws, simulate_with, steppers};
 
@@ -33,7 +32,7 @@ pub struct MonteCarloSpec {
     pub samples: usize,
     /// Half-width of the uniform draw, in percent of the nominal value.
     pub spread_percent: f64,
-    pub controllers: Vec<ControllerKind>,
+    pub controllers: Vec<ControllerChoice>,
     pub seed: u64,
     pub jobs: usize,
     /// Each sample draws its own impairment and noise seeds (module docs).
@@ -52,7 +51,7 @@ impl MonteCarloSpec {
             );
         }
         if self.controllers.is_empty() {
-            bail!("--controller: give at least one controller (gitsmc, pi, none)");
+            bail!("--controller: give at least one controller ({CONTROLLER_CHOICES})");
         }
         Ok(())
     }
@@ -377,14 +376,14 @@ pub fn run_montecarlo_until(
     let configs: Vec<_> = spec
         .controllers
         .iter()
-        .map(|&k| config_for(base, k))
+        .map(|&k| (k.label(base), k.config(base)))
         .collect();
     let nominal = configs
         .iter()
-        .map(|c| -> Result<RunMetrics> {
+        .map(|(name, c)| -> Result<RunMetrics> {
             let st = steppers(base)?;
             let mut l = laws(base, c)?;
-            Ok(metrics(&simulate_with(base, &st, &mut l, c.kind.name())))
+            Ok(metrics(&simulate_with(base, &st, &mut l, name)))
         })
         .collect::<Result<Vec<_>>>()?;
     let indices: Vec<usize> = (0..spec.samples).collect();
@@ -400,9 +399,9 @@ pub fn run_montecarlo_until(
         // The run's channels and noise: the base's, or with the sample's own seeds.
         let run = super::derive(base, &seed_overrides).with_context(|| format!("sample {i}"))?;
         let mut results = Vec::with_capacity(configs.len());
-        for c in &configs {
+        for (name, c) in &configs {
             let mut l = laws(base, c)?;
-            results.push(metrics(&simulate_with(&run, &st, &mut l, c.kind.name())));
+            results.push(metrics(&simulate_with(&run, &st, &mut l, name)));
         }
         Ok(Sample {
             index: i,
@@ -417,7 +416,7 @@ pub fn run_montecarlo_until(
     let summary = configs
         .iter()
         .enumerate()
-        .map(|(ci, c)| {
+        .map(|(ci, (name, _))| {
             let stable: Vec<&RunMetrics> = runs
                 .iter()
                 .map(|r| &r.results[ci])
@@ -427,7 +426,7 @@ pub fn run_montecarlo_until(
                 Spread::of(&stable.iter().map(|m| f(m)).collect::<Vec<_>>())
             };
             ControllerSpread {
-                controller: c.kind.name().to_string(),
+                controller: name.clone(),
                 nominal: nominal[ci],
                 samples: runs.len(),
                 stable: stable.len(),
@@ -451,11 +450,7 @@ pub fn run_montecarlo_until(
         seed: spec.seed,
         vary_seeds: spec.vary_seeds,
         parameters: "per area H, D, R, T_t, T_g and per tie line T_ij, each nominal * (1 + P/100 * U[-1, 1)); ChaCha8, seed, stream = sample",
-        controllers: spec
-            .controllers
-            .iter()
-            .map(|k| k.name().to_string())
-            .collect(),
+        controllers: configs.iter().map(|(name, _)| name.clone()).collect(),
         stability_criterion: super::sweep::STABILITY_CRITERION,
         summary,
         runs,

@@ -1,13 +1,12 @@
 //! `sweep`: the grid delay x loss x controller, one in-process run per cell.
 
 use anyhow::{Context, Result};
-use controller_node::ControllerKind;
 use indicatif::ProgressBar;
 use serde::Serialize;
 
 use super::{
-    check_delays, check_losses, config_for, delay_override, delay_steps, derive, loss_override,
-    metrics, par_map_until, Channel, RunMetrics,
+    check_delays, check_losses, delay_override, delay_steps, derive, loss_override, metrics,
+    par_map_until, Channel, ControllerChoice, RunMetrics, CONTROLLER_CHOICES,
 };
 use crate::scenario::Scenario;
 use crate::sim::simulate;
@@ -18,7 +17,7 @@ pub struct SweepSpec {
     pub delays_s: Vec<f64>,
     /// Bernoulli loss probabilities on `loss_channel`.
     pub losses: Vec<f64>,
-    pub controllers: Vec<ControllerKind>,
+    pub controllers: Vec<ControllerChoice>,
     pub delay_channel: Channel,
     pub loss_channel: Channel,
     pub jobs: usize,
@@ -29,7 +28,7 @@ impl SweepSpec {
         check_delays("--delay", &self.delays_s)?;
         check_losses("--loss", &self.losses)?;
         if self.controllers.is_empty() {
-            anyhow::bail!("--controller: give at least one controller (gitsmc, pi, none)");
+            anyhow::bail!("--controller: give at least one controller ({CONTROLLER_CHOICES})");
         }
         Ok(())
     }
@@ -222,10 +221,11 @@ pub fn run_sweep_until(
                 overrides.push(loss_override(spec.loss_channel, l));
             }
             let scenario = derive(base, &overrides)?;
-            let trace = simulate(&scenario, &config_for(&scenario, kind))
-                .with_context(|| format!("{} at delay {d} s, loss {l}", kind.name()))?;
+            let name = kind.label(&scenario);
+            let trace = simulate(&scenario, &kind.config(&scenario))
+                .with_context(|| format!("{name} at delay {d} s, loss {l}"))?;
             Ok(SweepCell {
-                controller: kind.name().to_string(),
+                controller: name,
                 delay_s: d,
                 delay_steps: delay_steps(d, h),
                 loss: l,
@@ -248,11 +248,7 @@ pub fn run_sweep_until(
         loss_seed: loss_seed(base, spec.loss_channel),
         delays_s: spec.delays_s.clone(),
         losses: spec.losses.clone(),
-        controllers: spec
-            .controllers
-            .iter()
-            .map(|k| k.name().to_string())
-            .collect(),
+        controllers: spec.controllers.iter().map(|k| k.label(base)).collect(),
         stability_criterion: STABILITY_CRITERION,
         complete: cells.len() == jobs.len(),
         cells_done: cells.len(),
