@@ -159,36 +159,11 @@ pub fn delay_margin_on(
 ) -> anyhow::Result<DelayMargin> {
     let h = scenario.step_s();
     let mut tested = Vec::new();
-    let mut run = |steps: u32| -> anyhow::Result<bool> {
+    let (stable, unstable) = first_unstable_step(limit_steps, |steps| {
         let ok = stable_with_delay(scenario, config, channel, steps)?;
         tested.push((steps, ok));
         Ok(ok)
-    };
-    let (stable, unstable) = 'search: {
-        if !run(0)? {
-            break 'search (None, Some(0));
-        }
-        let (mut lo, mut hi) = (0u32, 1u32);
-        loop {
-            if !run(hi)? {
-                break;
-            }
-            lo = hi;
-            if hi >= limit_steps {
-                break 'search (Some(lo), None);
-            }
-            hi = hi.saturating_mul(2).min(limit_steps);
-        }
-        while hi - lo > 1 {
-            let mid = lo + (hi - lo) / 2;
-            if run(mid)? {
-                lo = mid;
-            } else {
-                hi = mid;
-            }
-        }
-        (Some(lo), Some(hi))
-    };
+    })?;
     Ok(DelayMargin {
         controller: config.label(scenario.area_count()),
         channel: channel.name().to_string(),
@@ -199,4 +174,38 @@ pub fn delay_margin_on(
         evaluations: tested.len(),
         tested,
     })
+}
+
+/// The search of a margin counted in whole steps: `stable(0)`, then 1, 2, 4, ... up to
+/// `limit_steps` until a run is unstable, then bisection to one step. Returns (largest stable,
+/// smallest unstable above it): (None, Some(0)) when 0 is unstable, (Some(limit), None) when
+/// every step tried up to the limit is stable. The first crossing of that sequence: a stable
+/// island above an unstable count is not found.
+pub fn first_unstable_step(
+    limit_steps: u32,
+    mut stable: impl FnMut(u32) -> anyhow::Result<bool>,
+) -> anyhow::Result<(Option<u32>, Option<u32>)> {
+    if !stable(0)? {
+        return Ok((None, Some(0)));
+    }
+    let (mut lo, mut hi) = (0u32, 1u32);
+    loop {
+        if !stable(hi)? {
+            break;
+        }
+        lo = hi;
+        if hi >= limit_steps {
+            return Ok((Some(lo), None));
+        }
+        hi = hi.saturating_mul(2).min(limit_steps);
+    }
+    while hi - lo > 1 {
+        let mid = lo + (hi - lo) / 2;
+        if stable(mid)? {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Ok((Some(lo), Some(hi)))
 }

@@ -889,3 +889,112 @@ fn experiments_run_the_scenarios_per_area_laws_as_mixed() {
     assert_eq!(m.controller, "mixed");
     assert_eq!(m.stable_steps, Some(14), "{m:?}");
 }
+
+/// The jitter margin: its bracket ends are what a user's `--set` gives, and under the
+/// newest-wins channel a uniform jitter is far less harmful than a fixed delay of its width
+/// (the command applied is the newest that arrived, so its age is far below the width).
+#[test]
+fn jitter_margins_match_direct_runs_and_exceed_the_fixed_delay_margin() {
+    use coordinator::experiments::margin::jitter_margin_on;
+    let s = load(&[]);
+    let h = s.step_s();
+    let gitsmc = config_for(&s, ControllerKind::Gitsmc);
+    let m = jitter_margin_on(&s, &gitsmc, Channel::Command, 1, 400).unwrap();
+    let stable = m.stable_steps.expect("stable without jitter");
+    let unstable = m
+        .unstable_steps
+        .unwrap_or_else(|| panic!("{m:?}: no unstable width below the limit"));
+    assert_eq!(unstable, stable + 1, "{m:?}");
+    assert_eq!(
+        (m.seed, m.tolerance_s, m.controller.as_str()),
+        (1, h, "gitsmc")
+    );
+    let run = |steps: u32| {
+        stable_direct(
+            &[
+                "impairments.command.seed=1".to_string(),
+                "impairments.command.jitter=\"uniform\"".to_string(),
+                format!("impairments.command.jitter_s={}", steps as f64 * h),
+            ],
+            ControllerKind::Gitsmc,
+        )
+    };
+    assert!(run(stable), "{m:?}: not stable at {stable} steps");
+    assert!(!run(unstable), "{m:?}: stable at {unstable} steps");
+    let delay = delay_margin_on(&s, &gitsmc, Channel::Command, 400).unwrap();
+    assert!(
+        stable > 4 * delay.stable_steps.unwrap(),
+        "jitter {m:?} vs delay {delay:?}"
+    );
+    // Another seed, another pattern: the margin is that seed's, and the search says so.
+    let other = jitter_margin_on(&s, &gitsmc, Channel::Command, 2, 400).unwrap();
+    assert_eq!(other.seed, 2);
+    assert!(other.stable_steps.is_some(), "{other:?}");
+    // A jitter the scenario already gives the channel is replaced, not added to: at width 0
+    // the search's first run is the jitter-free one.
+    let jittery = load(&["impairments.command.jitter_s=3"]);
+    let again = jitter_margin_on(&jittery, &gitsmc, Channel::Command, 1, 400).unwrap();
+    assert_eq!(again.stable_steps, m.stable_steps, "{again:?}");
+}
+
+fn read_json(path: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+#[test]
+fn margin_quantity_jitter_and_all_write_their_rows() {
+    let scenario = paper();
+    let scenario = scenario.to_str().unwrap();
+    let dir = std::env::temp_dir().join(format!("lfc-jitter-margin-{}", std::process::id()));
+    let out = dir.to_str().unwrap();
+    // PI on 30 s with coarse loss steps: a few runs per search.
+    let margins = |quantity: &str| {
+        let (ok, stderr) = coordinator(&[
+            "margin",
+            scenario,
+            "--controller",
+            "pi",
+            "--quantity",
+            quantity,
+            "--max-delay-s",
+            "0.05",
+            "--loss-tolerance",
+            "0.25",
+            "--loss-scan-step",
+            "0.5",
+            "--set",
+            "time.duration_s=30",
+            "--out",
+            out,
+        ]);
+        assert!(ok, "{stderr}");
+        read_json(&dir.join("margin.json"))
+    };
+    let written = margins("all");
+    for q in ["delay", "loss", "jitter"] {
+        assert_eq!(written[q].as_array().unwrap().len(), 1, "{q}: {written}");
+    }
+    assert_eq!(written["jitter"][0]["seed"], 1);
+    let csv = std::fs::read_to_string(dir.join("margin.csv")).unwrap();
+    let rows = |q: &str| {
+        csv.lines()
+            .filter(|l| l.contains(&format!(",{q},")))
+            .count()
+    };
+    assert_eq!(
+        (rows("delay_s"), rows("loss"), rows("jitter_s")),
+        (1, 1, 1),
+        "{csv}"
+    );
+    assert!(dir.join("margin.png").exists());
+    // `both` stays delay and loss; `jitter` alone is jitter alone.
+    let written = margins("both");
+    assert!(
+        written["jitter"].as_array().unwrap().is_empty(),
+        "{written}"
+    );
+    let written = margins("jitter");
+    assert!(written["delay"].as_array().unwrap().is_empty(), "{written}");
+    assert_eq!(written["jitter"][0]["controller"], "pi");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 
-use super::margin::{loss_margin, LossMargin};
+use super::margin::{jitter_margin_on, loss_margin, JitterMargin, LossMargin};
 use super::montecarlo::{run_montecarlo_until, MonteCarloSpec};
 use super::sweep::{run_sweep_until, SweepSpec, STABILITY_CRITERION};
 use super::{
@@ -205,7 +205,29 @@ fn write_sweep_plot(out: &Path, result: &super::sweep::SweepResult) -> Result<()
 pub enum Quantity {
     Delay,
     Loss,
+    /// Uniform jitter U[0, J) on top of the channel's fixed delay, its draws seeded by --seed.
+    Jitter,
+    /// Delay and loss.
     Both,
+    /// Delay, loss and jitter.
+    All,
+}
+
+impl Quantity {
+    /// Whether `--quantity self` runs the search of `q` (one of delay, loss, jitter).
+    fn includes(self, q: Quantity) -> bool {
+        self == q || self == Quantity::All || (self == Quantity::Both && q != Quantity::Jitter)
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Quantity::Delay => "delay",
+            Quantity::Loss => "loss",
+            Quantity::Jitter => "jitter",
+            Quantity::Both => "both",
+            Quantity::All => "all",
+        }
+    }
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -218,14 +240,15 @@ pub struct MarginArgs {
     /// Channel(s) to impair, comma separated (measurement, command, frequency).
     #[arg(long, value_enum, value_delimiter = ',', default_value = "command")]
     pub channel: Vec<Channel>,
-    /// Which margin: the fixed delay, the Bernoulli loss rate, or both.
+    /// Which margin: the fixed delay, the Bernoulli loss rate, the uniform jitter width, both
+    /// (delay and loss) or all three.
     #[arg(long, value_enum, default_value = "delay")]
     pub quantity: Quantity,
-    /// Delay search limit in seconds.
+    /// Delay and jitter search limit in seconds.
     #[arg(long, default_value_t = 5.0, allow_hyphen_values = true)]
     pub max_delay_s: f64,
-    /// Seed of the loss draws (`impairments.<channel>.seed`): the loss margin is the one of
-    /// this seed's loss pattern.
+    /// Seed of the loss and jitter draws (`impairments.<channel>.seed`): the loss and jitter
+    /// margins are those of this seed's pattern.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Resolution of the loss margin.
@@ -241,8 +264,8 @@ pub struct MarginArgs {
     /// Results directory (margin.json, margin.csv, margin.png).
     #[arg(long, default_value = "results/margin")]
     pub out: PathBuf,
-    /// Print JSON on stdout instead of the lines: the array of margins for --quantity delay or
-    /// loss, the whole margin.json for both.
+    /// Print JSON on stdout instead of the lines: the array of margins for --quantity delay,
+    /// loss or jitter, the whole margin.json for both and all.
     #[arg(long)]
     pub json: bool,
 }
@@ -261,7 +284,8 @@ pub struct MarginResult {
     pub stability_criterion: &'static str,
     pub delay: Vec<DelayMargin>,
     pub loss: Vec<LossMargin>,
-    /// False when interrupted (Ctrl-C): `delay` and `loss` then hold the searches that
+    pub jitter: Vec<JitterMargin>,
+    /// False when interrupted (Ctrl-C): `delay`, `loss` and `jitter` then hold the searches that
     /// finished, the first `searches_done` of the planned order (quantity, channel, controller).
     pub complete: bool,
     pub searches_done: usize,
@@ -271,6 +295,7 @@ pub struct MarginResult {
 enum Search {
     Delay(DelayMargin),
     Loss(LossMargin),
+    Jitter(JitterMargin),
 }
 
 pub fn margin(args: &MarginArgs, set: &[String]) -> Result<()> {
@@ -304,8 +329,8 @@ pub fn margin(args: &MarginArgs, set: &[String]) -> Result<()> {
     write_resolved(&args.out, &scenario)?;
     let limit = (args.max_delay_s / scenario.step_s()).round().max(1.0) as u32;
     let mut searches = Vec::new();
-    for q in [Quantity::Delay, Quantity::Loss] {
-        if args.quantity != q && args.quantity != Quantity::Both {
+    for q in [Quantity::Delay, Quantity::Loss, Quantity::Jitter] {
+        if !args.quantity.includes(q) {
             continue;
         }
         for &ch in &args.channel {
@@ -327,6 +352,9 @@ pub fn margin(args: &MarginArgs, set: &[String]) -> Result<()> {
             let cfg = k.config(&scenario);
             Ok(match q {
                 Quantity::Delay => Search::Delay(delay_margin_on(&scenario, &cfg, ch, limit)?),
+                Quantity::Jitter => {
+                    Search::Jitter(jitter_margin_on(&scenario, &cfg, ch, args.seed, limit)?)
+                }
                 _ => Search::Loss(loss_margin(
                     &scenario,
                     &cfg,
@@ -349,6 +377,7 @@ pub fn margin(args: &MarginArgs, set: &[String]) -> Result<()> {
         stability_criterion: STABILITY_CRITERION,
         delay: Vec::new(),
         loss: Vec::new(),
+        jitter: Vec::new(),
         complete: results.len() == searches.len(),
         searches_done: results.len(),
         searches_planned: searches.len(),
@@ -357,6 +386,7 @@ pub fn margin(args: &MarginArgs, set: &[String]) -> Result<()> {
         match r? {
             Search::Delay(m) => result.delay.push(m),
             Search::Loss(m) => result.loss.push(m),
+            Search::Jitter(m) => result.jitter.push(m),
         }
     }
     write_margin_files(&args.out, &result, limit)?;
@@ -364,14 +394,7 @@ pub fn margin(args: &MarginArgs, set: &[String]) -> Result<()> {
     if !result.complete {
         let finished: Vec<String> = searches[..result.searches_done]
             .iter()
-            .map(|(q, ch, k)| {
-                let q = if *q == Quantity::Delay {
-                    "delay"
-                } else {
-                    "loss"
-                };
-                format!("{} {q} on {}", k.label(&scenario), ch.name())
-            })
+            .map(|(q, ch, k)| format!("{} {} on {}", k.label(&scenario), q.name(), ch.name()))
             .collect();
         eprintln!(
             "margin interrupted: {} of {} searches finished{} (margin.json: \"complete\": false)",
@@ -398,7 +421,8 @@ fn print_margins(args: &MarginArgs, result: &MarginResult) -> Result<()> {
             // when they are partial.
             Quantity::Delay => outln!("{}", serde_json::to_string(&result.delay)?),
             Quantity::Loss => outln!("{}", serde_json::to_string(&result.loss)?),
-            Quantity::Both => outln!("{}", serde_json::to_string(&result)?),
+            Quantity::Jitter => outln!("{}", serde_json::to_string(&result.jitter)?),
+            Quantity::Both | Quantity::All => outln!("{}", serde_json::to_string(&result)?),
         }
         return Ok(());
     }
@@ -426,6 +450,9 @@ fn print_margins(args: &MarginArgs, result: &MarginResult) -> Result<()> {
             eprintln!("{warning}");
         }
     }
+    for m in &result.jitter {
+        outln!("{}", jitter_line(m));
+    }
     outln!("results in {}", args.out.display());
     Ok(())
 }
@@ -450,6 +477,31 @@ pub fn delay_line(m: &DelayMargin) -> String {
         (Some(s), None) => format!(
             "{:<8} stable on {} at every delay up to the search limit {:.3} s ({runs})",
             m.controller, m.channel, s
+        ),
+    }
+}
+
+/// One jitter margin, worded like [`delay_line`]: `gitsmc   jitter margin on command 0.200 s (...)`.
+pub fn jitter_line(m: &JitterMargin) -> String {
+    let runs = count(m.evaluations as u64, "run", "runs");
+    match (m.stable_s, m.unstable_steps) {
+        (None, _) => format!(
+            "{:<8} unstable on {} even without jitter ({runs})",
+            m.controller, m.channel
+        ),
+        (Some(s), Some(u)) => format!(
+            "{:<8} jitter margin on {} {:.3} s (uniform width: {} stable, {} unstable; resolution {} s, seed {}, {runs})",
+            m.controller,
+            m.channel,
+            s,
+            count(m.stable_steps.unwrap_or(0) as u64, "step", "steps"),
+            u,
+            m.tolerance_s,
+            m.seed,
+        ),
+        (Some(s), None) => format!(
+            "{:<8} stable on {} at every jitter width up to the search limit {:.3} s (seed {}, {runs})",
+            m.controller, m.channel, s, m.seed
         ),
     }
 }
@@ -542,6 +594,19 @@ fn write_margin_files(out: &Path, result: &MarginResult, limit_steps: u32) -> Re
             opt(m.command_fallback_fraction_at_margin)
         ));
     }
+    for m in &result.jitter {
+        csv.push_str(&format!(
+            "{},{},jitter_s,{},{},{},{},{},{}\n",
+            m.controller,
+            m.channel,
+            opt(m.stable_s),
+            opt(m.unstable_steps.map(|u| u as f64 * result.step_s)),
+            m.tolerance_s,
+            m.seed,
+            m.evaluations,
+            opt(m.command_fallback_fraction_at_margin)
+        ));
+    }
     write_file(&out.join("margin.csv"), csv)?;
     let h = result.step_s;
     let mut panels = Vec::new();
@@ -555,19 +620,9 @@ fn write_margin_files(out: &Path, result: &MarginResult, limit_steps: u32) -> Re
             bars: result
                 .delay
                 .iter()
-                .map(|m| MarginBar {
-                    label: format!("{} / {}", m.controller, m.channel),
-                    stable: m.stable_s,
-                    unstable: m.unstable_steps.map(|u| u as f64 * h),
-                    text: match (m.stable_s, m.unstable_steps) {
-                        (None, _) => "unstable without delay".into(),
-                        (Some(s), Some(u)) => {
-                            format!("{s:.2} s (unstable at {:.2} s)", u as f64 * h)
-                        }
-                        (Some(_), None) => {
-                            format!("> {:.2} s (search limit)", limit_steps as f64 * h)
-                        }
-                    },
+                .map(|m| {
+                    let who = (m.controller.as_str(), m.channel.as_str());
+                    step_bar(who, m.stable_s, m.unstable_steps, h, limit_steps, "delay")
                 })
                 .collect(),
         });
@@ -596,6 +651,24 @@ fn write_margin_files(out: &Path, result: &MarginResult, limit_steps: u32) -> Re
                 .collect(),
         });
     }
+    if !result.jitter.is_empty() {
+        let seed = result.jitter[0].seed;
+        panels.push(MarginPanel {
+            title: format!(
+                "Jitter margin (uniform width, seed {seed}; whisker: to the first unstable; resolution {h} s)"
+            ),
+            x_desc: "jitter width J, delay + U[0, J) (s, log scale)".into(),
+            log_x: true,
+            bars: result
+                .jitter
+                .iter()
+                .map(|m| {
+                    let who = (m.controller.as_str(), m.channel.as_str());
+                    step_bar(who, m.stable_s, m.unstable_steps, h, limit_steps, "jitter")
+                })
+                .collect(),
+        });
+    }
     if panels.is_empty() {
         return remove_stale(&out.join("margin.png"));
     }
@@ -606,6 +679,29 @@ fn write_margin_files(out: &Path, result: &MarginResult, limit_steps: u32) -> Re
     )
     .context("writing margin.png")?;
     Ok(())
+}
+
+/// The bar of a margin searched in whole steps of `step_s` (delay, jitter) for `(controller,
+/// channel)`.
+fn step_bar(
+    (controller, channel): (&str, &str),
+    stable_s: Option<f64>,
+    unstable_steps: Option<u32>,
+    step_s: f64,
+    limit_steps: u32,
+    quantity: &str,
+) -> MarginBar {
+    let unstable = unstable_steps.map(|u| u as f64 * step_s);
+    MarginBar {
+        label: format!("{controller} / {channel}"),
+        stable: stable_s,
+        unstable,
+        text: match (stable_s, unstable) {
+            (None, _) => format!("unstable without {quantity}"),
+            (Some(s), Some(u)) => format!("{s:.2} s (unstable at {u:.2} s)"),
+            (Some(_), None) => format!("> {:.2} s (search limit)", limit_steps as f64 * step_s),
+        },
+    }
 }
 
 #[derive(Debug, Clone, clap::Args)]

@@ -1,5 +1,12 @@
-//! `margin`: the largest loss rate on a channel at which a controller keeps the scenario stable
-//! (the delay margin is [`crate::compare::delay_margin_on`]).
+//! `margin`: the largest loss rate, and the widest jitter, on a channel at which a controller
+//! keeps the scenario stable (the delay margin is [`crate::compare::delay_margin_on`]).
+//!
+//! Jitter, like loss, is made deterministic by a fixed seed: message i's delay is
+//! `delay_s + u_i * J` with u_i a pure function of (seed, link, i), so for one seed every
+//! message is later (or as late) at a wider J, and the search over J in whole steps is the
+//! delay margin's ([`crate::compare::first_unstable_step`]). Jitter also reorders: a message
+//! overtaken by a newer one is dropped as late (never applied backwards), so a wide jitter is
+//! a varying delay and a loss at once.
 //!
 //! Loss makes stability a random event. Here it is made deterministic by fixing the channel's
 //! seed: which messages are lost is a pure function of (seed, link, step), and a message lost at
@@ -13,7 +20,10 @@ use anyhow::{bail, Result};
 use controller_node::ControllerConfig;
 use serde::Serialize;
 
-use super::{command_fallback_fraction, derive, loss_override, seed_override, Channel};
+use super::{
+    command_fallback_fraction, derive, jitter_steps_overrides, loss_override, seed_override,
+    Channel,
+};
 use crate::indices::is_stable;
 use crate::scenario::Scenario;
 use crate::sim::simulate;
@@ -139,5 +149,65 @@ pub fn loss_margin(
                 .find(|&&(run_k, _)| run_k == k)
                 .map(|(_, r)| r.command_fallback_fraction)
         }),
+    })
+}
+
+/// The widest uniform jitter (whole steps, seed fixed) on one channel at which a controller
+/// keeps the scenario stable.
+#[derive(Debug, Clone, Serialize)]
+pub struct JitterMargin {
+    pub controller: String,
+    pub channel: String,
+    /// Seed of the channel's jitter draws (`impairments.<channel>.seed`).
+    pub seed: u64,
+    /// Widest stable jitter width J found (delay U[0, J) on top of the channel's `delay_s`), in
+    /// steps and seconds (None when the scenario is unstable without jitter).
+    pub stable_steps: Option<u32>,
+    pub stable_s: Option<f64>,
+    /// Narrowest unstable width above it (None when every width up to the limit is stable).
+    pub unstable_steps: Option<u32>,
+    /// The search resolution: one step.
+    pub tolerance_s: f64,
+    pub evaluations: usize,
+    /// Every width run, in steps, with its verdict, in the order run.
+    pub tested: Vec<(u32, bool)>,
+    /// [`super::RunMetrics::command_fallback_fraction`] of the run at `stable_steps`.
+    pub command_fallback_fraction_at_margin: Option<f64>,
+}
+
+/// The jitter margin on `channel` for the jitter draws of `seed`, up to `limit_steps` of width.
+pub fn jitter_margin_on(
+    scenario: &Scenario,
+    config: &ControllerConfig,
+    channel: Channel,
+    seed: u64,
+    limit_steps: u32,
+) -> Result<JitterMargin> {
+    let h = scenario.step_s();
+    let mut runs: Vec<(u32, LossRun)> = Vec::new();
+    let (stable, unstable) = crate::compare::first_unstable_step(limit_steps, |steps| {
+        // Width 0 too: a jitter the scenario gives the channel is replaced, not added to.
+        let mut overrides = vec![seed_override(channel, seed)];
+        overrides.extend(jitter_steps_overrides(channel, u64::from(steps), h));
+        let trace = simulate(&derive(scenario, &overrides)?, config)?;
+        let run = LossRun {
+            stable: is_stable(&trace),
+            command_fallback_fraction: command_fallback_fraction(&trace),
+        };
+        runs.push((steps, run));
+        Ok(run.stable)
+    })?;
+    let at_margin = stable.and_then(|s| runs.iter().find(|(k, _)| *k == s));
+    Ok(JitterMargin {
+        controller: config.label(scenario.area_count()),
+        channel: channel.name().to_string(),
+        seed,
+        stable_steps: stable,
+        stable_s: stable.map(|k| k as f64 * h),
+        unstable_steps: unstable,
+        tolerance_s: h,
+        evaluations: runs.len(),
+        tested: runs.iter().map(|(k, r)| (*k, r.stable)).collect(),
+        command_fallback_fraction_at_margin: at_margin.map(|(_, r)| r.command_fallback_fraction),
     })
 }

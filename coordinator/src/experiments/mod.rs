@@ -74,6 +74,20 @@ pub fn loss_override(channel: Channel, probability: f64) -> String {
     )
 }
 
+/// Uniform jitter of `steps` whole steps' width on `channel`: each message's delay is the
+/// channel's `delay_s` plus U[0, width) (`impairments.<channel>.jitter = "uniform"`,
+/// `jitter_s`).
+pub fn jitter_steps_overrides(channel: Channel, steps: u64, step_s: f64) -> [String; 2] {
+    [
+        format!("impairments.{}.jitter=\"uniform\"", channel.name()),
+        format!(
+            "impairments.{}.jitter_s={:?}",
+            channel.name(),
+            round_sig(steps as f64 * step_s)
+        ),
+    ]
+}
+
 /// `impairments.<channel>.seed=<seed>`.
 pub fn seed_override(channel: Channel, seed: u64) -> String {
     format!("impairments.{}.seed={seed}", channel.name())
