@@ -32,7 +32,7 @@ use crate::departures::{Departure, Departures, How};
 use crate::launch::{self, node_binary, Children};
 use crate::record::{Recorder, RunMetadata};
 use crate::scenario::{CpuAffinity, LinkSetting, RecordSelection, Scenario};
-use crate::trace::{AreaNetwork, RunTrace};
+use crate::trace::RunTrace;
 
 /// How often the listening loop checks liveliness, child processes and the end of the run.
 const HOUSEKEEPING_PERIOD: Duration = Duration::from_millis(10);
@@ -1447,19 +1447,11 @@ pub fn run_distributed(scenario: &Scenario, opts: &RunOptions) -> Result<RunOutc
                         .map(|s| s.counters)
                         .unwrap_or_default()
                 };
-                let plant = counters(Role::Plant);
-                let ctl = counters(Role::Controller);
-                let mut channels = plant.channels;
-                channels[ChannelKind::Measurement.index()] =
-                    ctl.channels[ChannelKind::Measurement.index()];
-                AreaNetwork {
-                    channels,
-                    fallback_steps: plant.fallbacks,
-                    fallback_episodes: fallback_episodes(&trace_applied[a - 1]),
-                    stale_steps: ctl.fallbacks,
-                    stale_spells: ctl.fallback_episodes,
-                    steps_without_data: 0,
-                }
+                crate::trace::area_network(
+                    &counters(Role::Plant),
+                    &counters(Role::Controller),
+                    &trace_applied[a - 1],
+                )
             })
             .collect(),
     };
@@ -1626,25 +1618,6 @@ fn counters_json(c: &proto::NodeCounters, role: Role) -> serde_json::Value {
         }
     }
     v
-}
-
-/// Spells of `CommandStatus::Fallback` in the plant's per-step reports: (first, end exclusive).
-fn fallback_episodes(applied: &[Option<(f64, CommandStatus)>]) -> Vec<(u64, Option<u64>)> {
-    let mut out: Vec<(u64, Option<u64>)> = Vec::new();
-    let mut open = false;
-    for (k, a) in applied.iter().enumerate() {
-        let Some((_, status)) = a else { continue };
-        let fallback = *status == CommandStatus::Fallback;
-        if fallback && !open {
-            out.push((k as u64, None));
-        } else if !fallback && open {
-            if let Some(last) = out.last_mut() {
-                last.1 = Some(k as u64);
-            }
-        }
-        open = fallback;
-    }
-    out
 }
 
 /// How often the coordinator repeats its last `Recorded` while pacing lockstep plants.

@@ -475,8 +475,13 @@ fn cmd_report(recording: &Path, out: &Path, json: bool, no_plots: bool) -> Resul
     outln!("\n{}:", summary.controller);
     out!("{}", area_table(&summary));
     outln!(
-        "\nresults in {} (the channels' counters and the nodes' figures are in the live run's summary, not in the measurements)",
-        out.display()
+        "\nresults in {} ({}; the nodes' process figures and the transport's latencies are in the live run's summary only)",
+        out.display(),
+        if r.trace.network.is_empty() {
+            "no channel counters: the recording lacks a node's status report"
+        } else {
+            "channel counters and fallbacks from the nodes' last recorded status reports"
+        }
     );
     Ok(())
 }

@@ -83,6 +83,36 @@ struct RecordedMeasurement {
     command_status: String,
 }
 
+/// The counters of a recorded node status the channel figures need (`counters.channels` is an
+/// object keyed by channel name, as `crate::record` writes it).
+#[derive(Deserialize)]
+struct RecordedStatus {
+    counters: RecordedCounters,
+}
+
+#[derive(Deserialize)]
+struct RecordedCounters {
+    fallbacks: u64,
+    fallback_episodes: u64,
+    channels: std::collections::BTreeMap<String, proto::ChannelCounters>,
+}
+
+impl RecordedCounters {
+    fn node_counters(&self) -> proto::NodeCounters {
+        let mut c = proto::NodeCounters {
+            fallbacks: self.fallbacks,
+            fallback_episodes: self.fallback_episodes,
+            ..Default::default()
+        };
+        for kind in proto::ChannelKind::ALL {
+            if let Some(counters) = self.channels.get(kind.name()) {
+                c.channels[kind.index()] = *counters;
+            }
+        }
+        c
+    }
+}
+
 #[derive(Deserialize)]
 struct RecordedHeader {
     area: u16,
@@ -157,6 +187,8 @@ pub fn replay(path: &Path) -> Result<Replayed, ReplayError> {
     let mut measurements_per_area = vec![0u64; n];
     let mut skipped = 0u64;
     let mut read_error = None;
+    let mut plant_status: Vec<Option<proto::NodeCounters>> = vec![None; n];
+    let mut controller_status: Vec<Option<proto::NodeCounters>> = vec![None; n];
     for message in mcap::MessageStream::new_with_options(&buf, options).map_err(not_mcap)? {
         let message = match message {
             Ok(m) => m,
@@ -165,9 +197,24 @@ pub fn replay(path: &Path) -> Result<Replayed, ReplayError> {
                 break;
             }
         };
-        let Some((_, KeyKind::Measurement { area })) = parse_key_with_run(&message.channel.topic)
-        else {
-            continue;
+        let area = match parse_key_with_run(&message.channel.topic) {
+            Some((_, KeyKind::Measurement { area })) => area,
+            Some((_, KeyKind::Status { role, index })) => {
+                // The newest wins: a node's last status (its final one, in a finished run)
+                // holds its counters over the whole run.
+                let slot = match role {
+                    proto::Role::Plant => &mut plant_status,
+                    proto::Role::Controller => &mut controller_status,
+                    _ => continue,
+                };
+                if let Some(i) = usize::from(index).checked_sub(1).filter(|i| *i < n) {
+                    if let Ok(s) = serde_json::from_slice::<RecordedStatus>(&message.data) {
+                        slot[i] = Some(s.counters.node_counters());
+                    }
+                }
+                continue;
+            }
+            _ => continue,
         };
         let Ok(m) = serde_json::from_slice::<RecordedMeasurement>(&message.data) else {
             skipped += 1;
@@ -219,8 +266,20 @@ pub fn replay(path: &Path) -> Result<Replayed, ReplayError> {
         step_s: scenario.step_s(),
         time_s: (0..len).map(|k| k as f64 * scenario.step_s()).collect(),
         areas,
-        // The channels' counters are in the nodes' status reports, not in the measurements.
-        network: Vec::new(),
+        // From the nodes' last recorded status reports, where every node of the run has one.
+        network: plant_status
+            .iter()
+            .zip(&controller_status)
+            .zip(&applied)
+            .map(|((p, c), applied)| {
+                Some(crate::trace::area_network(
+                    p.as_ref()?,
+                    c.as_ref()?,
+                    applied,
+                ))
+            })
+            .collect::<Option<Vec<_>>>()
+            .unwrap_or_default(),
     };
     Ok(Replayed {
         scenario,

@@ -2,6 +2,7 @@
 //! CSV writer, the indices and the plots.
 
 use plant_node::model::{state_index, STATE_DIM};
+use proto::CommandStatus;
 
 /// Bytes a run's in-memory trace takes: per step its time, and per area and step the state, the
 /// command and the three disturbance inputs.
@@ -115,6 +116,48 @@ pub struct AreaNetwork {
     pub stale_spells: u64,
     /// Controller: steps answered before any measurement had arrived.
     pub steps_without_data: u64,
+}
+
+/// Area `i`'s [`AreaNetwork`] from its nodes' final counters (plant: the command and
+/// frequency channels and the command fallback; controller: the measurement channel and its
+/// stale spells) and the plant's per-step applied commands, which date the fallback episodes.
+/// The live run has the counters from the nodes' reports, `report` from their last recorded
+/// status.
+pub fn area_network(
+    plant: &proto::NodeCounters,
+    controller: &proto::NodeCounters,
+    applied: &[Option<(f64, CommandStatus)>],
+) -> AreaNetwork {
+    let mut channels = plant.channels;
+    let measurement = proto::ChannelKind::Measurement.index();
+    channels[measurement] = controller.channels[measurement];
+    AreaNetwork {
+        channels,
+        fallback_steps: plant.fallbacks,
+        fallback_episodes: fallback_episodes(applied),
+        stale_steps: controller.fallbacks,
+        stale_spells: controller.fallback_episodes,
+        steps_without_data: 0,
+    }
+}
+
+/// Spells of `CommandStatus::Fallback` in the plant's per-step reports: (first, end exclusive).
+fn fallback_episodes(applied: &[Option<(f64, CommandStatus)>]) -> Vec<(u64, Option<u64>)> {
+    let mut out: Vec<(u64, Option<u64>)> = Vec::new();
+    let mut open = false;
+    for (k, a) in applied.iter().enumerate() {
+        let Some((_, status)) = a else { continue };
+        let fallback = *status == CommandStatus::Fallback;
+        if fallback && !open {
+            out.push((k as u64, None));
+        } else if !fallback && open {
+            if let Some(last) = out.last_mut() {
+                last.1 = Some(k as u64);
+            }
+        }
+        open = fallback;
+    }
+    out
 }
 
 impl RunTrace {

@@ -867,26 +867,11 @@ fn lockstep_with_every_impairment_equals_simulate_counters_included() {
     for s in sets {
         overrides.extend(["--set", s]);
     }
-    let mut results = Vec::new();
-    for mode in ["simulate", "lockstep"] {
-        let dir = temp_dir(&format!("impaired-{mode}"));
-        let mut args = if mode == "simulate" {
-            vec!["simulate", scenario]
-        } else {
-            vec!["run", scenario, "--mode", "lockstep"]
-        };
-        args.extend(["--json", "--no-plots", "--out", dir.to_str().unwrap()]);
-        args.extend(overrides.iter().copied());
-        let (ok, out, err) = coordinator(&args, Duration::from_secs(120));
-        assert!(ok, "{mode}: {err}");
-        let s: Value = serde_json::from_str(&out).unwrap();
-        let csv = std::fs::read(dir.join("gitsmc.csv")).unwrap();
-        results.push((s, csv));
-    }
-    let (sim, sim_csv) = &results[0];
-    let (net, net_csv) = &results[1];
+    let (csvs, summaries, dirs) =
+        simulate_then_lockstep(scenario, "impaired", &overrides, "gitsmc.csv");
+    let (sim, net) = (&summaries[0], &summaries[1]);
     assert!(
-        sim_csv == net_csv,
+        csvs[0] == csvs[1],
         "the impaired lockstep run differs from simulate"
     );
     for ch in ["measurement", "command", "frequency"] {
@@ -918,6 +903,8 @@ fn lockstep_with_every_impairment_equals_simulate_counters_included() {
             > 0
     );
     assert!(indices(net).iter().all(|v| v.is_finite()));
+    // `report` rebuilds every channel counter and fallback from the nodes' recorded status.
+    assert_eq!(report_of(&dirs[1])["impairments"], net["impairments"]);
     assert_eq!(net["transport"]["dispatch"]["plants_in_callbacks"], true);
     assert_eq!(
         net["transport"]["dispatch"]["controllers_in_callbacks"],
