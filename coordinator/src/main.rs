@@ -513,8 +513,20 @@ fn cmd_compare(path: &Path, set: &[String], out: &Path, json: bool) -> Result<()
     best_cfg.pi.ki = search.ki;
     let (b_trace, mut best) = run_inprocess(&scenario, &best_cfg)?;
     best.controller = "pi-ise-optimal".into();
-    let mut traces = [g_trace, p_trace, b_trace];
-    for (t, s) in traces.iter_mut().zip([&gitsmc, &pi, &best]) {
+    // A scenario whose areas run different laws: its own mix beside the whole-grid kinds.
+    let areas = scenario.area_count();
+    let mix = if scenario.file.controller.label(areas) == controller_node::laws::MIXED_LABEL {
+        Some(run_inprocess(&scenario, &scenario.file.controller)?)
+    } else {
+        None
+    };
+    let mut traces = vec![g_trace, p_trace, b_trace];
+    let mut summaries = vec![&gitsmc, &pi, &best];
+    if let Some((t, s)) = &mix {
+        traces.push(t.clone());
+        summaries.push(s);
+    }
+    for (t, s) in traces.iter_mut().zip(&summaries) {
         t.controller = s.controller.clone();
         write_run(out, t, s, &scenario)?;
     }
@@ -551,6 +563,25 @@ fn cmd_compare(path: &Path, set: &[String], out: &Path, json: bool) -> Result<()
         ));
     }
     md.push_str("\nimprovement = (PI - GITSMC) / PI: positive means GITSMC is lower (better).\n");
+    if let Some((_, m)) = &mix {
+        let laws: Vec<String> = m
+            .areas
+            .iter()
+            .map(|a| format!("area {} {}", a.area, a.controller))
+            .collect();
+        md.push_str(&format!(
+            "\nThe scenario's own areas ({}):\n\n| index | mixed | GITSMC in every area | PI (paper-style) in every area |\n|---|---|---|---|\n",
+            laws.join(", ")
+        ));
+        for (name, x, g, p) in [
+            ("ITAE", m.indices.itae, gitsmc.indices.itae, pi.indices.itae),
+            ("IAE", m.indices.iae, gitsmc.indices.iae, pi.indices.iae),
+            ("ITSE", m.indices.itse, gitsmc.indices.itse, pi.indices.itse),
+            ("ISE", m.indices.ise, gitsmc.indices.ise, pi.indices.ise),
+        ] {
+            md.push_str(&format!("| {name} | {x:.6e} | {g:.6e} | {p:.6e} |\n"));
+        }
+    }
     write_file(&out.join("compare.md"), &md)?;
     let result = serde_json::json!({
         "schema": "lfc-compare/1",
@@ -562,6 +593,8 @@ fn cmd_compare(path: &Path, set: &[String], out: &Path, json: bool) -> Result<()
         "pi_paper": pi,
         "pi_ise_optimal": best,
         "pi_search": search,
+        // The scenario as written, when its areas run different laws (null otherwise).
+        "mixed": mix.as_ref().map(|(_, s)| s),
         "improvement_percent": {
             "vs_pi_paper": {"ITAE": rel(gitsmc.indices.itae, pi.indices.itae), "IAE": rel(gitsmc.indices.iae, pi.indices.iae), "ITSE": rel(gitsmc.indices.itse, pi.indices.itse), "ISE": rel(gitsmc.indices.ise, pi.indices.ise)},
             "vs_pi_ise_optimal": {"ITAE": rel(gitsmc.indices.itae, best.indices.itae), "IAE": rel(gitsmc.indices.iae, best.indices.iae), "ITSE": rel(gitsmc.indices.itse, best.indices.itse), "ISE": rel(gitsmc.indices.ise, best.indices.ise)},

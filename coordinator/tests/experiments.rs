@@ -998,3 +998,36 @@ fn margin_quantity_jitter_and_all_write_their_rows() {
     assert_eq!(written["jitter"][0]["controller"], "pi");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `compare` on a scenario whose areas run different laws adds the scenario's own mix beside
+/// the whole-grid kinds; on a grid of one kind it has none.
+#[test]
+fn compare_adds_the_scenarios_own_mix_when_its_areas_differ() {
+    let mixed_path =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper-mixed.toml");
+    let dir = std::env::temp_dir().join(format!("lfc-compare-mixed-{}", std::process::id()));
+    let run = |scenario: &std::path::Path| {
+        let (ok, stderr) = coordinator(&[
+            "compare",
+            scenario.to_str().unwrap(),
+            "--set",
+            "time.duration_s=60",
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert!(ok, "{stderr}");
+        read_json(&dir.join("compare.json"))
+    };
+    let written = run(&mixed_path);
+    let mix = &written["mixed"];
+    assert_eq!(mix["controller"], "mixed", "{written}");
+    let s = Scenario::load(&mixed_path, &["time.duration_s=60".to_string()]).unwrap();
+    let direct = coordinator::indices::indices(&simulate(&s, &s.file.controller).unwrap());
+    assert_eq!(mix["indices"]["ISE"].as_f64(), Some(direct.ise));
+    assert_eq!(written["gitsmc"]["controller"], "gitsmc");
+    let md = std::fs::read_to_string(dir.join("compare.md")).unwrap();
+    assert!(md.contains("area 2 pi"), "{md}");
+    assert!(dir.join("mixed.csv").exists());
+    assert!(run(&paper())["mixed"].is_null());
+    let _ = std::fs::remove_dir_all(&dir);
+}
