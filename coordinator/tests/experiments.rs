@@ -888,6 +888,19 @@ fn experiments_run_the_scenarios_per_area_laws_as_mixed() {
     .unwrap();
     assert_eq!(m.controller, "mixed");
     assert_eq!(m.stable_steps, Some(14), "{m:?}");
+    // Monte Carlo of the mix: at no spread every sample is the direct run.
+    let spec = MonteCarloSpec {
+        samples: 2,
+        spread_percent: 0.0,
+        controllers: vec![ControllerChoice::Mixed],
+        seed: 3,
+        jobs: 2,
+        vary_seeds: false,
+    };
+    let mc = run_montecarlo(&s, &spec, &ProgressBar::hidden()).unwrap();
+    assert_eq!(mc.summary[0].controller, "mixed");
+    assert_eq!(mc.summary[0].nominal, direct);
+    assert!(mc.runs.iter().all(|r| r.results[0] == direct));
 }
 
 /// The jitter margin: its bracket ends are what a user's `--set` gives, and under the
